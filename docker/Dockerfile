@@ -1,0 +1,47 @@
+# URPlanner on a full ROS 2 Jazzy install (Ubuntu 24.04, Python 3.12).
+#
+# Untested: this image has not been built on the development machine (no Docker engine
+# there). Unlike the pip-wheel set-up of the Makefile, ROS comes from /opt/ros/jazzy here,
+# so the ros-jazzy-* wheels and colcon from requirements.txt are not installed.
+#
+#   docker build -f docker/Dockerfile -t urplanner .
+#   docker run --rm urplanner                 # runs the demo
+#   docker run --rm -it urplanner bash        # workspace already sourced
+FROM ros:jazzy
+
+ENV DEBIAN_FRONTEND=noninteractive \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+    ROS_DOMAIN_ID=42
+
+RUN apt-get update && apt-get install -y --no-install-recommends \
+        python3-venv python3-pip python3-colcon-common-extensions \
+        ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rosidl-default-generators \
+        ros-jazzy-rmw-fastrtps-cpp \
+    && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /urplanner
+COPY . /urplanner
+
+# A venv that sees the apt-installed ROS Python packages (rclpy, generated messages).
+# requirements.txt pins cp311 ROS wheels, so only the non-ROS lines are installed here;
+# constraints.txt (made on Python 3.11) is not used on this Python 3.12 image.
+RUN python3 -m venv --system-site-packages /opt/venv \
+    && grep -v -E '^(-c |ros-jazzy-|colcon-|catkin-pkg|torch==)' requirements.txt \
+        > /tmp/requirements-noros.txt \
+    && /opt/venv/bin/pip install --no-cache-dir \
+        --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+    && /opt/venv/bin/pip install --no-cache-dir -r /tmp/requirements-noros.txt \
+    && /opt/venv/bin/pip install --no-cache-dir --no-deps -e ros2_ws/src/urplanner_core
+
+ENV PATH=/opt/venv/bin:$PATH
+
+RUN . /opt/ros/jazzy/setup.sh \
+    && cd ros2_ws \
+    && colcon build --symlink-install \
+        --cmake-args -DPython3_EXECUTABLE=/opt/venv/bin/python -DBUILD_TESTING=OFF \
+    && echo 'source /opt/ros/jazzy/setup.bash' >> /root/.bashrc \
+    && echo 'source /urplanner/ros2_ws/install/setup.bash' >> /root/.bashrc
+
+# Equivalent of `make demo`.
+CMD ["bash", "-c", "source /opt/ros/jazzy/setup.bash && source ros2_ws/install/setup.bash && urplanner demo"]

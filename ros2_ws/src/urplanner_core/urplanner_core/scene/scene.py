@@ -1,0 +1,427 @@
+"""Scenes: the workcell (robot, base pose, obstacle boxes, target region, start state).
+
+The YAML format is documented in ``models/scenes/README.md``. Loading is all-or-nothing:
+a malformed file raises :class:`SceneError` naming the file and the key, and no partial
+scene is returned.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from urplanner_core.robot.model import RobotModel, RobotModelError, load_robot, models_dir
+
+#: Default number of policy steps per episode / rollout.
+DEFAULT_MAX_STEPS = 200
+
+
+class SceneError(ValueError):
+    """A scene file is malformed; the message names the file and the offending key."""
+
+
+@dataclass(frozen=True)
+class TargetRegion:
+    """Box of goal positions with one goal orientation (world frame).
+
+    Attributes:
+        center: ``(3,)`` centre (m).
+        size: ``(3,)`` full extents (m); zero extents are allowed (a plane or a point).
+        orientation: ``(4,)`` goal orientation quaternion x y z w.
+        orientation_range: ``(3,)`` half-range (rad) of roll/pitch/yaw perturbations
+            applied to ``orientation`` when sampling goals (zeros = fixed orientation).
+    """
+
+    center: np.ndarray
+    size: np.ndarray
+    orientation: np.ndarray
+    orientation_range: np.ndarray
+
+    def sample(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` uniform goals: positions ``(n, 3)`` and rotation matrices ``(n, 3, 3)``."""
+        pos = self.center + (rng.random((n, 3)) - 0.5) * self.size
+        rpy = (rng.random((n, 3)) * 2.0 - 1.0) * self.orientation_range
+        return pos, self.rotation @ _rpy_matrix(rpy)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3)`` goal orientation."""
+        return quat_xyzw_to_matrix(self.orientation)
+
+    def sub_area_centres(self, per_axis: int = 5) -> np.ndarray:
+        """Centres of the ``per_axis²`` sub-areas tiling the region's x–y extent at its centre
+        height: ``(per_axis², 3)`` (25 for the default, as in Sec. VII)."""
+        ticks = (np.arange(per_axis) + 0.5) / per_axis - 0.5
+        gx, gy = np.meshgrid(ticks * self.size[0], ticks * self.size[1], indexing="ij")
+        offsets = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=-1)
+        return self.center + offsets
+
+
+@dataclass(frozen=True)
+class Scene:
+    """An immutable workcell. Obstacles are real (unexpanded) boxes in the world frame.
+
+    Attributes:
+        name: scene name.
+        source: file it was loaded from (``None`` if built in memory).
+        frame_id: the world frame (the planning frame of goals).
+        robot: the robot model.
+        robot_ref: how the scene names the robot (spec name or URDF path).
+        world_T_base: ``(4, 4)`` robot base pose in the world frame.
+        safety_offset: a_o (m).
+        obstacles: real obstacle boxes, world frame.
+        target_region: where goals are drawn.
+        start_configuration: ``(dof,)`` start joint angles (rad).
+        position_tolerance: success radius (m).
+        orientation_tolerance: success angle between TCP and goal orientation (rad).
+        max_steps: policy steps per episode.
+        max_joint_step: bound on each joint increment per step (rad).
+    """
+
+    name: str
+    source: Path | None
+    frame_id: str
+    robot: RobotModel
+    robot_ref: str
+    world_T_base: np.ndarray
+    safety_offset: float
+    obstacles: Boxes
+    target_region: TargetRegion
+    start_configuration: np.ndarray
+    position_tolerance: float
+    orientation_tolerance: float
+    max_steps: int = DEFAULT_MAX_STEPS
+    max_joint_step: float = 0.05
+    raw: Mapping[str, object] = field(default_factory=dict, repr=False, compare=False)
+
+    @cached_property
+    def base_T_world(self) -> np.ndarray:
+        """``(4, 4)`` inverse of :attr:`world_T_base`."""
+        return np.linalg.inv(self.world_T_base)
+
+    @cached_property
+    def expanded_obstacles(self) -> Boxes:
+        """Obstacles in the robot base frame, expanded by a_r + a_o (Sec. III-A)."""
+        margin = self.robot.link_radius + self.safety_offset
+        return self.obstacles.transformed(self.base_T_world).expanded(margin)
+
+    def with_safety_offset(self, safety_offset: float) -> Scene:
+        """A copy with another a_o (for the safety-offset sweep)."""
+        if safety_offset < 0:
+            raise SceneError(f"scene '{self.name}': safety_offset must be >= 0")
+        data = dict(self.raw)
+        data["safety_offset"] = float(safety_offset)
+        return scene_from_dict(data, self.source, name=self.name)
+
+    def goal_in_base(self, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """World-frame goal(s) → ``base_T_goal``: ``(..., 4, 4)``."""
+        world_T_goal = np.zeros(np.shape(position)[:-1] + (4, 4))
+        world_T_goal[..., :3, :3] = rotation
+        world_T_goal[..., :3, 3] = position
+        world_T_goal[..., 3, 3] = 1.0
+        return self.base_T_world @ world_T_goal
+
+    @cached_property
+    def content_hash(self) -> str:
+        """SHA-256 of the scene's geometric content (robot, base, obstacles, region, a_o).
+
+        Stored in policy files so a policy is not silently used in another workcell.
+        """
+        payload = {
+            "robot": self.robot.name,
+            "joints": list(self.robot.joint_names),
+            "world_T_base": np.round(self.world_T_base, 9).tolist(),
+            "safety_offset": round(self.safety_offset, 9),
+            "obstacles": [
+                [n, np.round(t, 9).tolist(), np.round(h, 9).tolist()]
+                for n, t, h in zip(
+                    self.obstacles.names, self.obstacles.world_T_box, self.obstacles.half_extents
+                )
+            ],
+            "target": [
+                np.round(self.target_region.center, 9).tolist(),
+                np.round(self.target_region.size, 9).tolist(),
+                np.round(self.target_region.orientation, 9).tolist(),
+            ],
+        }
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def to_dict(self) -> dict[str, object]:
+        """The scene in the YAML format (round-trips through :func:`scene_from_dict`)."""
+        obstacles = []
+        for name, world_T_box, half in zip(
+            self.obstacles.names, self.obstacles.world_T_box, self.obstacles.half_extents
+        ):
+            obstacles.append(
+                {
+                    "name": name,
+                    "center": world_T_box[:3, 3].tolist(),
+                    "size": (2.0 * half).tolist(),
+                    "orientation": matrix_to_quat_xyzw(world_T_box[:3, :3]).tolist(),
+                }
+            )
+        region = self.target_region
+        return {
+            "name": self.name,
+            "frame_id": self.frame_id,
+            "robot": self.robot_ref,
+            "base_pose": {
+                "position": self.world_T_base[:3, 3].tolist(),
+                "orientation": matrix_to_quat_xyzw(self.world_T_base[:3, :3]).tolist(),
+            },
+            "safety_offset": self.safety_offset,
+            "obstacles": obstacles,
+            "target_region": {
+                "center": region.center.tolist(),
+                "size": region.size.tolist(),
+                "orientation": region.orientation.tolist(),
+                "orientation_range": region.orientation_range.tolist(),
+            },
+            "start_configuration": self.start_configuration.tolist(),
+            "tolerances": {
+                "position": self.position_tolerance,
+                "orientation": self.orientation_tolerance,
+            },
+            "max_steps": self.max_steps,
+            "max_joint_step": self.max_joint_step,
+        }
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` roll/pitch/yaw → ``(..., 3, 3)``: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+class _Reader:
+    """Typed access to a YAML mapping that names the file and key on every error."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def error(self, key: str, why: str) -> SceneError:
+        return SceneError(f"{self.source}: key '{key}': {why}")
+
+    def get(self, data: Mapping[str, object], key: str, path: str) -> object:
+        if not isinstance(data, Mapping):
+            raise self.error(path, "must be a mapping")
+        if key not in data:
+            raise self.error(f"{path}.{key}" if path else key, "missing")
+        return data[key]
+
+    def number(self, value: object, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"must be a number, got {type(value).__name__}")
+        out = float(value)
+        if not np.isfinite(out):
+            raise self.error(key, "must be finite")
+        if positive and out <= 0:
+            raise self.error(key, f"must be > 0, got {out}")
+        if nonneg and out < 0:
+            raise self.error(key, f"must be >= 0, got {out}")
+        return out
+
+    def vector(self, value: object, key: str, n: int | None = None) -> np.ndarray:
+        if not isinstance(value, (list, tuple)):
+            raise self.error(key, f"must be a list of numbers, got {type(value).__name__}")
+        if n is not None and len(value) != n:
+            raise self.error(key, f"must have {n} numbers, got {len(value)}")
+        return np.array([self.number(v, f"{key}[{i}]") for i, v in enumerate(value)])
+
+    def quaternion(self, value: object, key: str) -> np.ndarray:
+        quat = self.vector(value, key, 4)
+        norm = float(np.linalg.norm(quat))
+        if abs(norm - 1.0) > 1e-3:
+            raise self.error(key, f"quaternion (x y z w) must be unit length, norm is {norm:.6f}")
+        return quat / norm
+
+
+def _pose_matrix(position: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = quat_xyzw_to_matrix(quat)
+    out[:3, 3] = position
+    return out
+
+
+def _resolve_robot(ref: str, source: Path | None, reader: _Reader) -> RobotModel:
+    candidates = [ref]
+    if source is not None and (ref.endswith(".urdf") or ref.endswith(".yaml")):
+        candidates.insert(0, str((source.parent / ref).resolve()))
+    last: Exception | None = None
+    for cand in candidates:
+        try:
+            return load_robot(cand)
+        except RobotModelError as exc:
+            last = exc
+    raise reader.error("robot", str(last))
+
+
+def scene_from_dict(
+    data: Mapping[str, object], source: Path | None = None, name: str | None = None
+) -> Scene:
+    """Validate a parsed scene mapping and build a :class:`Scene` (see the module doc)."""
+    reader = _Reader(str(source) if source else "<scene>")
+    if not isinstance(data, Mapping):
+        raise SceneError(f"{reader.source}: a scene must be a YAML mapping")
+    frame_id = reader.get(data, "frame_id", "")
+    if not isinstance(frame_id, str) or not frame_id:
+        raise reader.error("frame_id", "must be a non-empty string")
+    robot_ref = reader.get(data, "robot", "")
+    if not isinstance(robot_ref, str):
+        raise reader.error("robot", "must be a robot name or a URDF path")
+    robot = _resolve_robot(robot_ref, source, reader)
+
+    base = reader.get(data, "base_pose", "")
+    base_pos = reader.vector(reader.get(base, "position", "base_pose"), "base_pose.position", 3)
+    base_quat = reader.quaternion(
+        reader.get(base, "orientation", "base_pose"), "base_pose.orientation"
+    )
+    safety = reader.number(reader.get(data, "safety_offset", ""), "safety_offset", nonneg=True)
+
+    obstacles_raw = reader.get(data, "obstacles", "")
+    if not isinstance(obstacles_raw, list):
+        raise reader.error("obstacles", "must be a list of boxes")
+    names, centers, sizes, quats = [], [], [], []
+    for i, box in enumerate(obstacles_raw):
+        key = f"obstacles[{i}]"
+        box_name = reader.get(box, "name", key)
+        if not isinstance(box_name, str) or not box_name:
+            raise reader.error(f"{key}.name", "must be a non-empty string")
+        if box_name in names:
+            raise reader.error(f"{key}.name", f"duplicate obstacle name '{box_name}'")
+        centers.append(reader.vector(reader.get(box, "center", key), f"{key}.center", 3))
+        size = reader.vector(reader.get(box, "size", key), f"{key}.size", 3)
+        if np.any(size <= 0):
+            raise reader.error(f"{key}.size", f"extents must be > 0, got {size.tolist()}")
+        sizes.append(size)
+        if "orientation" in box and box["orientation"] is not None:
+            quats.append(reader.quaternion(box["orientation"], f"{key}.orientation"))
+        else:
+            quats.append(np.array([0.0, 0.0, 0.0, 1.0]))
+        names.append(box_name)
+    obstacles = (
+        Boxes.from_center_size(names, np.array(centers), np.array(sizes), np.array(quats))
+        if names
+        else Boxes.empty()
+    )
+
+    region_raw = reader.get(data, "target_region", "")
+    region_center = reader.vector(
+        reader.get(region_raw, "center", "target_region"), "target_region.center", 3
+    )
+    region_size = reader.vector(
+        reader.get(region_raw, "size", "target_region"), "target_region.size", 3
+    )
+    if np.any(region_size < 0):
+        raise reader.error("target_region.size", "extents must be >= 0")
+    region_quat = reader.quaternion(
+        reader.get(region_raw, "orientation", "target_region"), "target_region.orientation"
+    )
+    o_range = region_raw.get("orientation_range", [0.0, 0.0, 0.0])
+    region_range = reader.vector(o_range, "target_region.orientation_range", 3)
+    if np.any(region_range < 0):
+        raise reader.error("target_region.orientation_range", "half-ranges must be >= 0")
+    region = TargetRegion(region_center, region_size, region_quat, region_range)
+
+    start = reader.vector(
+        reader.get(data, "start_configuration", ""), "start_configuration", robot.dof
+    )
+    if not robot.within_limits(start):
+        bad = [
+            f"{robot.joint_names[i]}={start[i]:.4f} not in [{robot.lower[i]:.4f}, "
+            f"{robot.upper[i]:.4f}]"
+            for i in range(robot.dof)
+            if not robot.lower[i] <= start[i] <= robot.upper[i]
+        ]
+        raise reader.error("start_configuration", "outside joint limits: " + "; ".join(bad))
+
+    tol = reader.get(data, "tolerances", "")
+    pos_tol = reader.number(reader.get(tol, "position", "tolerances"), "tolerances.position",
+                            positive=True)
+    ori_tol = reader.number(reader.get(tol, "orientation", "tolerances"),
+                            "tolerances.orientation", positive=True)
+    max_steps = data.get("max_steps", DEFAULT_MAX_STEPS)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0:
+        raise reader.error("max_steps", "must be a positive integer")
+    max_joint_step = reader.number(data.get("max_joint_step", 0.05), "max_joint_step",
+                                   positive=True)
+    scene_name = name or str(data.get("name") or (source.stem if source else "scene"))
+    return Scene(
+        name=scene_name,
+        source=source,
+        frame_id=frame_id,
+        robot=robot,
+        robot_ref=robot_ref,
+        world_T_base=_pose_matrix(base_pos, base_quat),
+        safety_offset=safety,
+        obstacles=obstacles,
+        target_region=region,
+        start_configuration=start,
+        position_tolerance=pos_tol,
+        orientation_tolerance=ori_tol,
+        max_steps=max_steps,
+        max_joint_step=max_joint_step,
+        raw=dict(data),
+    )
+
+
+def load_scene(path: str | os.PathLike[str]) -> Scene:
+    """Load a scene YAML by path, or by name from ``models/scenes`` (``default``)."""
+    source = Path(path)
+    if not source.suffix and not source.exists():
+        source = models_dir() / "scenes" / f"{source}.yaml"
+    try:
+        text = source.read_text()
+    except OSError as exc:
+        raise SceneError(f"{source}: cannot read scene: {exc.strerror or exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SceneError(f"{source}: invalid YAML: {exc}") from exc
+    return scene_from_dict(data, source.resolve())
+
+
+def available_scenes() -> list[str]:
+    """Names of the scenes shipped under ``models/scenes``."""
+    return sorted(p.stem for p in (models_dir() / "scenes").glob("*.yaml"))
+
+
+def save_scene(scene: Scene, path: str | os.PathLike[str]) -> None:
+    """Write ``scene`` as YAML atomically (a temp file renamed over the target)."""
+    target = Path(path)
+    tmp = target.with_suffix(target.suffix + ".tmp")
+    tmp.write_text(yaml.safe_dump(scene.to_dict(), sort_keys=False))
+    os.replace(tmp, target)
+
+
+def scene_with_obstacles(scene: Scene, obstacles: Boxes, name: str | None = None) -> Scene:
+    """A copy of ``scene`` with other obstacles (re-validated through the dict form)."""
+    data = scene.to_dict()
+    data["obstacles"] = [
+        {
+            "name": n,
+            "center": t[:3, 3].tolist(),
+            "size": (2 * h).tolist(),
+            "orientation": matrix_to_quat_xyzw(t[:3, :3]).tolist(),
+        }
+        for n, t, h in zip(obstacles.names, obstacles.world_T_box, obstacles.half_extents)
+    ]
+    return scene_from_dict(data, scene.source, name=name or scene.name)
+
