@@ -47,6 +47,15 @@ class KinematicChain:
             raise ValueError("chain: frame placements do not match the frame count")
         for arr in (self.parent_T_joint, self.axes, self.frame_joint, self.joint_T_frame):
             arr.setflags(write=False)
+        # Rodrigues' cross-product matrices depend only on the axes: build them once.
+        x, y, z = self.axes[:, 0], self.axes[:, 1], self.axes[:, 2]
+        zero = np.zeros_like(x)
+        k = np.stack(
+            [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
+            -2,
+        )
+        object.__setattr__(self, "_axis_k", k)
+        object.__setattr__(self, "_axis_kk", k @ k)
 
     @property
     def dof(self) -> int:
@@ -61,11 +70,11 @@ class KinematicChain:
             raise KeyError(f"frame '{name}' is not part of the kinematic chain") from None
 
 
-def axis_rotations(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Rodrigues rotations about fixed unit axes.
+def axis_rotations(chain: KinematicChain, angles: np.ndarray) -> np.ndarray:
+    """Rodrigues rotations about the chain's fixed unit axes.
 
     Args:
-        axes: ``(dof, 3)`` unit axes.
+        chain: provides the axes (and their cached cross-product matrices).
         angles: ``(B, dof)`` angles (rad).
 
     Returns:
@@ -73,14 +82,7 @@ def axis_rotations(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """
     c = np.cos(angles)[..., None, None]
     s = np.sin(angles)[..., None, None]
-    x, y, z = axes[:, 0], axes[:, 1], axes[:, 2]
-    zero = np.zeros_like(x)
-    k = np.stack(
-        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
-        -2,
-    )
-    kk = k @ k
-    return np.eye(3) + s * k + (1.0 - c) * kk
+    return np.eye(3) + s * chain._axis_k + (1.0 - c) * chain._axis_kk
 
 
 def joint_poses(chain: KinematicChain, q: np.ndarray) -> np.ndarray:
@@ -99,15 +101,16 @@ def joint_poses(chain: KinematicChain, q: np.ndarray) -> np.ndarray:
     if qb.shape[-1] != chain.dof:
         raise ValueError(f"q has {qb.shape[-1]} joints, the chain has {chain.dof}")
     batch = qb.shape[0]
-    rot = axis_rotations(chain.axes, qb)
+    # parent_R_joint @ Rot(axis, q) for every joint at once; the loop then chains them.
+    local = chain.parent_T_joint[:, :3, :3] @ axis_rotations(chain, qb)
     out = np.empty((batch, chain.dof, 4, 4))
-    r_prev = np.broadcast_to(np.eye(3), (batch, 3, 3))
-    p_prev = np.zeros((batch, 3))
-    for j in range(chain.dof):
-        placement = chain.parent_T_joint[j]
-        r_fixed = r_prev @ placement[:3, :3]
-        p_prev = p_prev + r_prev @ placement[:3, 3]
-        r_prev = r_fixed @ rot[:, j]
+    r_prev = local[:, 0]
+    p_prev = np.broadcast_to(chain.parent_T_joint[0, :3, 3], (batch, 3))
+    out[:, 0, :3, :3] = r_prev
+    out[:, 0, :3, 3] = p_prev
+    for j in range(1, chain.dof):
+        p_prev = p_prev + r_prev @ chain.parent_T_joint[j, :3, 3]
+        r_prev = r_prev @ local[:, j]
         out[:, j, :3, :3] = r_prev
         out[:, j, :3, 3] = p_prev
     out[:, :, 3, :3] = 0.0

@@ -1,0 +1,292 @@
+"""The reaching MDP of Sec. II in the parameterized space, with a side-effect-free batched peek.
+
+State (Eq. 2.2): ``s = [q, p_T, p_G, Δp, Δo, D]`` where poses are position + the first two
+columns of the rotation matrix (the continuous 6-D rotation representation; quaternions
+have a sign ambiguity a network would have to learn) in the robot base frame, ``Δp = p_G − p_T`` (m), ``Δo`` the roll/pitch/yaw of the
+TCP relative to the goal (rad) and ``D`` the within-tolerance flag. Actions (Eq. 2.3) are
+joint increments ``a ∈ [−1, 1]^dof`` scaled by ``max_joint_step`` (rad per step); the
+result is clipped into the joint limits. The reward is Eq. 3.10 with the chosen obstacle
+term (UOAR by default; PLR / CAR / COR for the Sec. VII-B1 comparison).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from urplanner_core.geometry.pose import euler_delta, rotation_angle
+from urplanner_core.geometry.rewards import (
+    CapsuleBoxDistance,
+    RewardConfig,
+    box_surface_points,
+    car_reward,
+    cor_reward,
+    integrative_reward,
+    plr_reward,
+    pose_reward,
+    reached,
+)
+from urplanner_core.geometry.slab import segment_box_overlap, uoar
+from urplanner_core.scene.scene import Scene
+
+OBSTACLE_REWARDS = ("uoar", "plr", "car", "cor")
+
+
+def pose_features(base_T: np.ndarray) -> np.ndarray:
+    """``(B, 4, 4)`` poses → ``(B, 9)``: position and the first two rotation columns."""
+    return np.concatenate(
+        [base_T[:, :3, 3], base_T[:, :3, 0], base_T[:, :3, 1]], axis=-1
+    )
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Environment settings (defaults follow Table I and the scene).
+
+    Attributes:
+        obstacle_reward: ``uoar`` (Eq. 3.8) or a Sec. VII-B1 comparison: ``plr`` (CAR's
+            function on the segment–surface-point distance), ``car``/``cor`` (linear /
+            quadratic in the exact capsule–box distance from coal).
+        max_steps: step cap per episode (``None`` = the scene's).
+        max_joint_step: action bound, rad per step per joint (``None`` = the scene's).
+        position_scale: normalizes e_p in Eq. 3.9 (m).
+        terminate_on_collision: end the episode at the first overlap (default: keep going
+            and let UOAR's dense penalty teach avoidance; the episode can no longer succeed).
+        d_safe: distance (m) below which PLR/CAR/COR penalize; default a_r + a_o.
+        plr_spacing: spacing of PLR's box surface points (m).
+    """
+
+    obstacle_reward: str = "uoar"
+    max_steps: int | None = None
+    max_joint_step: float | None = None
+    position_scale: float = 1.0
+    terminate_on_collision: bool = False
+    d_safe: float | None = None
+    plr_spacing: float = 0.04
+
+    def __post_init__(self) -> None:
+        if self.obstacle_reward not in OBSTACLE_REWARDS:
+            raise ValueError(
+                f"obstacle_reward must be one of {', '.join(OBSTACLE_REWARDS)}, "
+                f"got '{self.obstacle_reward}'"
+            )
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise ValueError("max_steps must be > 0")
+        if self.max_joint_step is not None and self.max_joint_step <= 0:
+            raise ValueError("max_joint_step must be > 0")
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Batched evaluation of configurations against one goal (all arrays ``(B, …)``)."""
+
+    q: np.ndarray
+    obs: np.ndarray
+    reward: np.ndarray
+    position_error: np.ndarray
+    orientation_error: np.ndarray
+    angle_error: np.ndarray
+    collided: np.ndarray
+    reached: np.ndarray
+    base_T_tcp: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One environment step."""
+
+    obs: np.ndarray
+    reward: float
+    terminated: bool
+    truncated: bool
+    success: bool
+    collided: bool
+    position_error: float
+    orientation_error: float
+
+
+class ReachEnv:
+    """Reach a goal pose in the scene without overlapping an expanded obstacle box.
+
+    The scene is immutable; the environment holds only the episode state (``q``, goal,
+    step count, collision flag). ``peek`` never changes it.
+    """
+
+    def __init__(
+        self, scene: Scene, config: EnvConfig | None = None, rng: np.random.Generator | None = None
+    ) -> None:
+        self.scene = scene
+        self.config = config or EnvConfig()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.robot = scene.robot
+        self.max_steps = self.config.max_steps or scene.max_steps
+        self.max_joint_step = self.config.max_joint_step or scene.max_joint_step
+        self.reward_config = RewardConfig(
+            position_scale=self.config.position_scale,
+            position_tolerance=scene.position_tolerance,
+            orientation_tolerance=scene.orientation_tolerance,
+        )
+        self.boxes = scene.expanded_obstacles
+        self.d_safe = self.config.d_safe or (self.robot.link_radius + scene.safety_offset)
+        self._plr_points = None
+        self._distance = None
+        if self.config.obstacle_reward == "plr":
+            self._plr_points = box_surface_points(
+                scene.obstacles.transformed(scene.base_T_world), self.config.plr_spacing
+            )
+        elif self.config.obstacle_reward in ("car", "cor"):
+            self._distance = CapsuleBoxDistance(
+                scene.obstacles.transformed(scene.base_T_world), self.robot.link_radius
+            )
+        self.obs_dim = self.robot.dof + 9 + 9 + 3 + 3 + 1
+        self.action_dim = self.robot.dof
+        self.q = scene.start_configuration.copy()
+        self.base_T_goal = np.eye(4)
+        self.steps = 0
+        self.collided = False
+        self._obs = np.zeros(self.obs_dim)
+        self._peeked: tuple[np.ndarray, np.ndarray, Evaluation] | None = None
+
+    # -- episode control ---------------------------------------------------------------
+    def sample_goal(self) -> np.ndarray:
+        """A random goal from the target region: ``base_T_goal (4, 4)``."""
+        pos, rot = self.scene.target_region.sample(self.rng, 1)
+        return self.scene.goal_in_base(pos[0], rot[0])
+
+    def reset(
+        self, base_T_goal: np.ndarray | None = None, q_start: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Start an episode (random goal unless given; the scene's start unless given)."""
+        self.base_T_goal = np.asarray(
+            self.sample_goal() if base_T_goal is None else base_T_goal, dtype=float
+        )
+        start = self.scene.start_configuration if q_start is None else np.asarray(q_start)
+        if start.shape != (self.robot.dof,):
+            raise ValueError(f"q_start must have {self.robot.dof} joints")
+        self.q = self.robot.clip(start.astype(float))
+        self.steps = 0
+        self._peeked = None
+        ev = self.evaluate(self.q[None])
+        self.collided = bool(ev.collided[0])
+        self._obs = ev.obs[0]
+        return self._obs.copy()
+
+    @property
+    def obs(self) -> np.ndarray:
+        """Current observation ``(obs_dim,)``."""
+        return self._obs.copy()
+
+    # -- dynamics ---------------------------------------------------------------------
+    def next_q(self, q: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` in limits."""
+        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+        return self.robot.clip(q + a * self.max_joint_step)
+
+    def evaluate(self, q: np.ndarray, base_T_goal: np.ndarray | None = None) -> Evaluation:
+        """Observations, rewards and flags of configurations ``q (B, dof)``."""
+        goal = self.base_T_goal if base_T_goal is None else base_T_goal
+        q = np.asarray(q, dtype=float)
+        p_start, p_end, tcp = self.robot.segment_points(q)
+        overlap = segment_box_overlap(p_start, p_end, self.boxes)
+        collided = np.any(overlap > 0.0, axis=(-2, -1))
+        r_obstacle = self._obstacle_reward(p_start, p_end, overlap)
+        delta_p = goal[:3, 3] - tcp[:, :3, 3]
+        e_p = np.linalg.norm(delta_p, axis=-1)
+        delta_o = euler_delta(tcp[:, :3, :3], goal[:3, :3])
+        e_o = np.abs(delta_o).sum(-1)
+        angle = rotation_angle(tcp[:, :3, :3], goal[:3, :3])
+        done = reached(e_p, angle, self.reward_config)
+        r_pose = pose_reward(e_p, e_o, angle, self.reward_config)
+        reward = integrative_reward(r_pose, r_obstacle, self.reward_config)
+        batch = q.shape[0]
+        goal_vec = pose_features(goal[None])[0]
+        obs = np.concatenate(
+            [
+                q,
+                pose_features(tcp),
+                np.broadcast_to(goal_vec, (batch, 9)),
+                delta_p,
+                delta_o,
+                done[:, None].astype(float),
+            ],
+            axis=1,
+        )
+        return Evaluation(q, obs, reward, e_p, e_o, angle, collided, done, tcp)
+
+    def _obstacle_reward(
+        self, p_start: np.ndarray, p_end: np.ndarray, overlap: np.ndarray
+    ) -> np.ndarray:
+        kind = self.config.obstacle_reward
+        if kind == "uoar":
+            return uoar(overlap, np.linalg.norm(p_end - p_start, axis=-1))
+        if kind == "plr":
+            return plr_reward(p_start, p_end, self._plr_points, self.robot.link_radius, self.d_safe)
+        distance = self._distance.min_distances(p_start, p_end)
+        if kind == "car":
+            return car_reward(distance, self.d_safe)
+        return cor_reward(distance, self.d_safe)
+
+    def peek(self, actions: np.ndarray, horizon: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Next observations and immediate returns of candidate actions, without stepping.
+
+        Args:
+            actions: ``(K, dof)`` candidates from the current state.
+            horizon: H of Eq. 4.4; each candidate is held for H steps and the rewards summed.
+
+        Returns:
+            ``next_obs (K, obs_dim)`` after the first step and ``R_IR (K,)``.
+        """
+        if horizon < 1:
+            raise ValueError("horizon must be >= 1")
+        actions = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+        q = self.next_q(self.q, actions)
+        ev = self.evaluate(q)
+        # The chosen candidate is usually stepped next: keep its evaluation for step().
+        self._peeked = (self.q.copy(), actions, ev)
+        first_obs, total = ev.obs, ev.reward.copy()
+        for _ in range(horizon - 1):
+            q = self.next_q(q, actions)
+            total += self.evaluate(q).reward
+        return first_obs, total
+
+    def _from_peek(self, action: np.ndarray) -> Evaluation | None:
+        """The peeked evaluation of ``action`` from the current ``q``, if there is one."""
+        if self._peeked is None:
+            return None
+        q0, actions, ev = self._peeked
+        if not np.array_equal(q0, self.q):
+            return None
+        rows = np.flatnonzero(np.all(actions == action, axis=1))
+        if rows.size == 0:
+            return None
+        i = rows[:1]
+        return Evaluation(
+            ev.q[i], ev.obs[i], ev.reward[i], ev.position_error[i], ev.orientation_error[i],
+            ev.angle_error[i], ev.collided[i], ev.reached[i], ev.base_T_tcp[i],
+        )
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply one action ``(dof,)``; success = reached with no collision in the episode."""
+        action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        ev = self._from_peek(action)
+        if ev is None:
+            ev = self.evaluate(self.next_q(self.q, action[None]))
+        self._peeked = None
+        self.q = ev.q[0]
+        self.steps += 1
+        self._obs = ev.obs[0]
+        self.collided = self.collided or bool(ev.collided[0])
+        success = bool(ev.reached[0]) and not self.collided
+        terminated = success or (self.config.terminate_on_collision and self.collided)
+        truncated = not terminated and self.steps >= self.max_steps
+        return StepResult(
+            obs=self._obs.copy(),
+            reward=float(ev.reward[0]),
+            terminated=terminated,
+            truncated=truncated,
+            success=success,
+            collided=bool(ev.collided[0]),
+            position_error=float(ev.position_error[0]),
+            orientation_error=float(ev.angle_error[0]),
+        )
