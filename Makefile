@@ -13,6 +13,9 @@ WS := $(ROOT)/ros2_ws
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
+# The machine's pip config names local index folders that lack most projects; pip warns
+# once per such project. The filter keeps pip's real output and its exit status.
+PIP_QUIET := 2>&1 | { grep -v 'is ignored: it is neither a file nor a directory' || true; }
 # Empty: a ROS domain per run, derived from the shell's PID; set to pin it (0-101).
 TEST_DOMAIN_ID ?=
 
@@ -45,15 +48,15 @@ build: $(STAMP_COLCON)
 $(STAMP_VENV):
 	$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11) and "need Python 3.11")'
 	[ -x "$(PY)" ] || $(PYTHON) -m venv "$(VENV)"
-	$(PIP) install -q --upgrade pip==26.3
+	$(PIP) install -q --upgrade pip==26.3 $(PIP_QUIET)
 	touch $@
 
 $(STAMP_REQ): requirements.txt constraints.txt $(STAMP_VENV)
-	$(PIP) install -q -r requirements.txt
+	$(PIP) install -q -r requirements.txt $(PIP_QUIET)
 	touch $@
 
 $(STAMP_CORE): $(CORE_META) $(STAMP_REQ)
-	$(PIP) install -q --no-deps --no-build-isolation -e "$(WS)/src/urplanner_core"
+	$(PIP) install -q --no-deps --no-build-isolation -e "$(WS)/src/urplanner_core" $(PIP_QUIET)
 	touch $@
 
 $(STAMP_FIX): tools/fix_ros_wheels.py $(STAMP_REQ)
