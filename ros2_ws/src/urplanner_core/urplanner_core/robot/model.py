@@ -49,7 +49,7 @@ class SegmentSpec:
     to_xyz: tuple[float, float, float]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobotModel:
     """An immutable manipulator description.
 

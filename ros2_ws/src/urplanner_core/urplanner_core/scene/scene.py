@@ -66,9 +66,12 @@ class TargetRegion:
         return self.center + offsets
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scene:
     """An immutable workcell. Obstacles are real (unexpanded) boxes in the world frame.
+
+    Equality and hashing are by identity (the fields hold arrays); compare
+    :attr:`content_hash` to know whether two scenes describe the same workcell.
 
     Attributes:
         name: scene name.

@@ -1,0 +1,1 @@
+"""Benchmarks behind ``urplanner bench``: timed side by side, never as tests."""
