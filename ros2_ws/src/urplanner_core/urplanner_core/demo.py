@@ -63,19 +63,27 @@ def run(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     report = straight_line_report(scene, args.waypoints, args.seed)
     robot = scene.robot
-    print(f"scene {scene.name}: robot {robot.name} ({robot.dof} joints, {robot.n_segments} "
-          f"segments, a_r {robot.link_radius} m), {scene.obstacles.count} boxes, "
-          f"a_o {scene.safety_offset} m")
+    print(
+        f"scene {scene.name}: robot {robot.name} ({robot.dof} joints, {robot.n_segments} "
+        f"segments, a_r {robot.link_radius} m), {scene.obstacles.count} boxes, "
+        f"a_o {scene.safety_offset} m"
+    )
     goal = report["goal"][:3, 3]
     print(f"straight joint line start -> IK(target centre {np.round(goal, 3).tolist()})")
     print(f"{'waypoint':>8} {'collides':>9} {'UOAR':>9} {'clearance_cm':>13}")
     step = max(1, len(report["q"]) // 10)
     for i in range(0, len(report["q"]), step):
-        print(f"{i:>8} {str(bool(report['collides'][i])):>9} {report['uoar'][i]:>9.4f} "
-              f"{100 * report['clearance'][i]:>13.2f}")
-    print(f"waypoints colliding (expanded boxes): {int(report['collides'].sum())}/"
-          f"{len(report['q'])}; first: {report['first_collision_space']}")
+        print(
+            f"{i:>8} {str(bool(report['collides'][i])):>9} {report['uoar'][i]:>9.4f} "
+            f"{100 * report['clearance'][i]:>13.2f}"
+        )
+    print(
+        f"waypoints colliding (expanded boxes): {int(report['collides'].sum())}/"
+        f"{len(report['q'])}; first: {report['first_collision_space']}"
+    )
     link, obstacle = report["closest"]
-    print(f"exact min clearance {100 * report['min_clearance']:.2f} cm ({link} vs {obstacle}); "
-          f"first exact collision: {report['first_collision_exact']}")
+    print(
+        f"exact min clearance {100 * report['min_clearance']:.2f} cm ({link} vs {obstacle}); "
+        f"first exact collision: {report['first_collision_exact']}"
+    )
     return 0

@@ -48,11 +48,20 @@ def run_bench(
     for count in counts:
         scene = load_scene(SCALING_SCENES[count])
         for reward in rewards:
-            times = [time_interactions(scene, reward, interactions, seed=seed + r)
-                     for r in range(repeats)]
-            rows.append({"obstacles": scene.obstacles.count, "scene": scene.name,
-                         "reward": reward, "seconds": float(np.median(times)),
-                         "min": float(np.min(times)), "max": float(np.max(times))})
+            times = [
+                time_interactions(scene, reward, interactions, seed=seed + r)
+                for r in range(repeats)
+            ]
+            rows.append(
+                {
+                    "obstacles": scene.obstacles.count,
+                    "scene": scene.name,
+                    "reward": reward,
+                    "seconds": float(np.median(times)),
+                    "min": float(np.min(times)),
+                    "max": float(np.max(times)),
+                }
+            )
     return rows
 
 
@@ -102,8 +111,10 @@ def run(args: argparse.Namespace) -> int:
     table = format_table(rows, args.interactions)
     print(table)
     if args.out:
-        command = (f"urplanner bench env --obstacles {args.obstacles} --rewards {args.rewards} "
-                   f"--interactions {args.interactions} --repeats {args.repeats}")
+        command = (
+            f"urplanner bench env --obstacles {args.obstacles} --rewards {args.rewards} "
+            f"--interactions {args.interactions} --repeats {args.repeats}"
+        )
         write_section(args.out, "bench env", command, table)
         print(f"wrote {args.out}")
     return 0
@@ -115,7 +126,7 @@ def write_section(path: Path, key: str, command: str, body: str) -> None:
     text = path.read_text() if path.exists() else "# Benchmarks\n"
     block = f"{begin}\nCommand: `{command}`\n\n{body}\n{end}"
     if begin in text and end in text:
-        text = text[: text.index(begin)] + block + text[text.index(end) + len(end):]
+        text = text[: text.index(begin)] + block + text[text.index(end) + len(end) :]
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
     tmp = path.with_suffix(path.suffix + ".tmp")

@@ -2,8 +2,9 @@
 
 State (Eq. 2.2): ``s = [q, p_T, p_G, Δp, Δo, D]`` where poses are position + the first two
 columns of the rotation matrix (the continuous 6-D rotation representation; quaternions
-have a sign ambiguity a network would have to learn) in the robot base frame, ``Δp = p_G − p_T`` (m), ``Δo`` the roll/pitch/yaw of the
-TCP relative to the goal (rad) and ``D`` the within-tolerance flag. Actions (Eq. 2.3) are
+have a sign ambiguity a network would have to learn) in the robot base frame,
+``Δp = p_G − p_T`` (m), ``Δo`` the roll/pitch/yaw of the TCP relative to the goal (rad)
+and ``D`` the within-tolerance flag. Actions (Eq. 2.3) are
 joint increments ``a ∈ [−1, 1]^dof`` scaled by ``max_joint_step`` (rad per step); the
 result is clipped into the joint limits. The reward is Eq. 3.10 with the chosen obstacle
 term (UOAR by default; PLR / CAR / COR for the Sec. VII-B1 comparison).
@@ -35,9 +36,7 @@ OBSTACLE_REWARDS = ("uoar", "plr", "car", "cor")
 
 def pose_features(base_T: np.ndarray) -> np.ndarray:
     """``(B, 4, 4)`` poses → ``(B, 9)``: position and the first two rotation columns."""
-    return np.concatenate(
-        [base_T[:, :3, 3], base_T[:, :3, 0], base_T[:, :3, 1]], axis=-1
-    )
+    return np.concatenate([base_T[:, :3, 3], base_T[:, :3, 0], base_T[:, :3, 1]], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -221,7 +220,9 @@ class ReachEnv:
         if kind == "uoar":
             return uoar(overlap, np.linalg.norm(p_end - p_start, axis=-1))
         if kind == "plr":
-            return plr_reward(p_start, p_end, self._plr_points, self.robot.link_radius, self.d_safe)
+            return plr_reward(
+                p_start, p_end, self._plr_points, self.robot.link_radius, self.d_safe
+            )
         distance = self._distance.min_distances(p_start, p_end)
         if kind == "car":
             return car_reward(distance, self.d_safe)
@@ -262,8 +263,15 @@ class ReachEnv:
             return None
         i = rows[:1]
         return Evaluation(
-            ev.q[i], ev.obs[i], ev.reward[i], ev.position_error[i], ev.orientation_error[i],
-            ev.angle_error[i], ev.collided[i], ev.reached[i], ev.base_T_tcp[i],
+            ev.q[i],
+            ev.obs[i],
+            ev.reward[i],
+            ev.position_error[i],
+            ev.orientation_error[i],
+            ev.angle_error[i],
+            ev.collided[i],
+            ev.reached[i],
+            ev.base_T_tcp[i],
         )
 
     def step(self, action: np.ndarray) -> StepResult:

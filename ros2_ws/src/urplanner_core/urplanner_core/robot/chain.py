@@ -51,7 +51,11 @@ class KinematicChain:
         x, y, z = self.axes[:, 0], self.axes[:, 1], self.axes[:, 2]
         zero = np.zeros_like(x)
         k = np.stack(
-            [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
+            [
+                np.stack([zero, -z, y], -1),
+                np.stack([z, zero, -x], -1),
+                np.stack([-y, x, zero], -1),
+            ],
             -2,
         )
         object.__setattr__(self, "_axis_k", k)
@@ -201,7 +205,11 @@ def chain_from_pinocchio(
 
 def _revolute_axis(joint: object, pin: object) -> np.ndarray:
     shortname = joint.shortname()
-    principal = {"JointModelRX": (1.0, 0, 0), "JointModelRY": (0, 1.0, 0), "JointModelRZ": (0, 0, 1.0)}
+    principal = {
+        "JointModelRX": (1.0, 0, 0),
+        "JointModelRY": (0, 1.0, 0),
+        "JointModelRZ": (0, 0, 1.0),
+    }
     if shortname in principal:
         return np.array(principal[shortname], dtype=float)
     if shortname == "JointModelRevoluteUnaligned":

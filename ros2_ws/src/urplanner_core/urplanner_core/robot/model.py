@@ -340,7 +340,9 @@ def robot_from_urdf(
         raise RobotModelError(f"{source}: cannot parse URDF: {exc}") from exc
     urdf_joints = {j.get("name"): j.get("type") for j in tree.iter("joint")}
     if joint_names is None:
-        joint_names = [n for n in full.names[1:] if urdf_joints.get(n) in ("revolute", "continuous")]
+        joint_names = [
+            n for n in full.names[1:] if urdf_joints.get(n) in ("revolute", "continuous")
+        ]
     missing = [j for j in joint_names if not full.existJointName(j)]
     if missing:
         raise RobotModelError(f"{source}: joints not in the URDF: {', '.join(missing)}")
@@ -400,7 +402,9 @@ def robot_from_urdf(
 
 
 def _root_link(tree: ET.Element) -> str | None:
-    children = {j.find("child").get("link") for j in tree.iter("joint") if j.find("child") is not None}
+    children = {
+        j.find("child").get("link") for j in tree.iter("joint") if j.find("child") is not None
+    }
     for link in tree.iter("link"):
         if link.get("name") not in children:
             return link.get("name")
@@ -433,7 +437,8 @@ def _auto_segments(reduced: object, tcp_frame: str, base_frame: str) -> list[Seg
             keep.append(i)
     zero = (0.0, 0.0, 0.0)
     return [
-        SegmentSpec(frames[a], zero, frames[b], zero) for a, b in zip(keep[:-1], keep[1:])
+        SegmentSpec(frames[a], zero, frames[b], zero)
+        for a, b in zip(keep[:-1], keep[1:], strict=True)
     ]
 
 
@@ -472,7 +477,7 @@ def robot_from_dh(
     zero = (0.0, 0.0, 0.0)
     segments = [
         SegmentSpec(chain.frame_names[a], zero, chain.frame_names[b], zero)
-        for a, b in zip(keep[:-1], keep[1:])
+        for a, b in zip(keep[:-1], keep[1:], strict=True)
     ]
     return RobotModel(
         name=name,

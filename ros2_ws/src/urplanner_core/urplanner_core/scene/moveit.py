@@ -86,7 +86,7 @@ def planning_scene_boxes(path: str | os.PathLike[str]) -> list[dict[str, object]
         poses = obj.get("primitive_poses") or []
         if len(primitives) != len(poses):
             raise SceneError(f"{source}: key '{key}': primitives and primitive_poses differ")
-        for k, (prim, pose) in enumerate(zip(primitives, poses)):
+        for k, (prim, pose) in enumerate(zip(primitives, poses, strict=True)):
             pkey = f"{key}.primitives[{k}]"
             if not isinstance(prim, Mapping):
                 raise SceneError(f"{source}: key '{pkey}': must be a mapping")
@@ -117,7 +117,7 @@ def planning_scene_boxes(path: str | os.PathLike[str]) -> list[dict[str, object]
 
 
 def _joint_map(names: Sequence[object], values: Sequence[object]) -> dict[str, float]:
-    return {str(n): float(v) for n, v in zip(names, values)}
+    return {str(n): float(v) for n, v in zip(names, values, strict=True)}
 
 
 def import_moveit_scene(
@@ -155,7 +155,7 @@ def import_moveit_scene(
             goal = req["goal_constraints"][0]["joint_constraints"]
             goal_map = {str(c["joint_name"]): float(c["position"]) for c in goal}
             q_goal = np.array([goal_map[j] for j in model.joint_names])
-        except (KeyError, IndexError, TypeError) as exc:
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
             raise SceneError(f"{req_source}: key {exc}: missing in MotionPlanRequest") from None
         start = model.clip(start)
         base_T_tcp = model.tcp_pose(q_goal)

@@ -147,7 +147,10 @@ class Scene:
             "obstacles": [
                 [n, np.round(t, 9).tolist(), np.round(h, 9).tolist()]
                 for n, t, h in zip(
-                    self.obstacles.names, self.obstacles.world_T_box, self.obstacles.half_extents
+                    self.obstacles.names,
+                    self.obstacles.world_T_box,
+                    self.obstacles.half_extents,
+                    strict=True,
                 )
             ],
             "target": [
@@ -162,7 +165,10 @@ class Scene:
         """The scene in the YAML format (round-trips through :func:`scene_from_dict`)."""
         obstacles = []
         for name, world_T_box, half in zip(
-            self.obstacles.names, self.obstacles.world_T_box, self.obstacles.half_extents
+            self.obstacles.names,
+            self.obstacles.world_T_box,
+            self.obstacles.half_extents,
+            strict=True,
         ):
             obstacles.append(
                 {
@@ -229,7 +235,9 @@ class _Reader:
             raise self.error(f"{path}.{key}" if path else key, "missing")
         return data[key]
 
-    def number(self, value: object, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    def number(
+        self, value: object, key: str, *, positive: bool = False, nonneg: bool = False
+    ) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"must be a number, got {type(value).__name__}")
         out = float(value)
@@ -356,15 +364,18 @@ def scene_from_dict(
         raise reader.error("start_configuration", "outside joint limits: " + "; ".join(bad))
 
     tol = reader.get(data, "tolerances", "")
-    pos_tol = reader.number(reader.get(tol, "position", "tolerances"), "tolerances.position",
-                            positive=True)
-    ori_tol = reader.number(reader.get(tol, "orientation", "tolerances"),
-                            "tolerances.orientation", positive=True)
+    pos_tol = reader.number(
+        reader.get(tol, "position", "tolerances"), "tolerances.position", positive=True
+    )
+    ori_tol = reader.number(
+        reader.get(tol, "orientation", "tolerances"), "tolerances.orientation", positive=True
+    )
     max_steps = data.get("max_steps", DEFAULT_MAX_STEPS)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0:
         raise reader.error("max_steps", "must be a positive integer")
-    max_joint_step = reader.number(data.get("max_joint_step", 0.05), "max_joint_step",
-                                   positive=True)
+    max_joint_step = reader.number(
+        data.get("max_joint_step", 0.05), "max_joint_step", positive=True
+    )
     scene_name = name or str(data.get("name") or (source.stem if source else "scene"))
     return Scene(
         name=scene_name,
@@ -424,7 +435,8 @@ def scene_with_obstacles(scene: Scene, obstacles: Boxes, name: str | None = None
             "size": (2 * h).tolist(),
             "orientation": matrix_to_quat_xyzw(t[:3, :3]).tolist(),
         }
-        for n, t, h in zip(obstacles.names, obstacles.world_T_box, obstacles.half_extents)
+        for n, t, h in zip(
+            obstacles.names, obstacles.world_T_box, obstacles.half_extents, strict=True
+        )
     ]
     return scene_from_dict(data, scene.source, name=name or scene.name)
-
