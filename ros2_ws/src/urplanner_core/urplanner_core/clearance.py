@@ -1,0 +1,385 @@
+"""Exact robot-obstacle clearance with pinocchio + coal, the ground truth for the planner.
+
+The planner itself works in the parameterized space of Sec. III-A (segments inside expanded
+boxes); this module checks what it plans against the real geometry: the URDF collision
+geometry (meshes or primitives), or exact capsules, against the real (unexpanded) boxes.
+
+Semantics:
+
+* Distances are coal's signed distances: the gap (m) for separated pairs and, for
+  penetrating pairs, minus the penetration depth (coal's EPA). Collision <=> distance <= 0.
+* Only robot x obstacle pairs are checked; robot self-collision is out of scope (the
+  planner's joint limits keep the arm clear of itself for the robots in ``models/robots``).
+* Collision meshes are replaced by their convex hull (qhull, ``convex_meshes=True``). For
+  the Panda's collision meshes the hull holds more than 99.9 % of their volume, so the
+  hull is exact to well below a millimetre; for a non-convex mesh it is conservative (the
+  hull contains the mesh, so reported distances can only be smaller). The hull is also
+  about 20x faster than coal's BVH and, unlike a BVH (a triangle surface), it detects a
+  box that lies wholly inside a link. ``convex_meshes=False`` keeps the BVH: the mesh-box
+  distance is then exact for separated pairs, and <= 0 when the surfaces intersect.
+* A bounding sphere per robot geometry gives the lower bound
+  ``sd(geometry, box) >= sd(centre, box) - radius``, computed for all configurations at
+  once with numpy; coal runs only on pairs whose bound can still beat the best pair.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+
+class BoxesLike(Protocol):
+    """Anything with the fields of ``urplanner_core.geometry.boxes.Boxes``."""
+
+    names: tuple[str, ...]
+    world_T_box: np.ndarray
+    half_extents: np.ndarray
+
+
+@dataclass(frozen=True)
+class ClearanceResult:
+    """Clearance of a path of ``T`` waypoints, densified for checking.
+
+    A configuration checked strictly between waypoints ``i`` and ``i + 1`` is attributed
+    to waypoint ``i + 1``: the motion that reaches waypoint ``i + 1`` passes through it.
+
+    min_distance: smallest signed distance (m) over every checked configuration; <= 0 means
+        collision (minus the penetration depth, as coal reports it). ``inf`` without boxes.
+    waypoint: waypoint index the minimum is attributed to (see above).
+    first_collision: smallest ``k`` such that moving from waypoint 0 to waypoint ``k``
+        collides (distance <= 0), or None. ``q_path[:first_collision]`` is the longest
+        collision-free prefix.
+    per_waypoint: (T,) minimum signed distance at the original waypoints.
+    link: robot link (capsule frame in capsule mode) of the closest pair.
+    obstacle: box name of the closest pair.
+    """
+
+    min_distance: float
+    waypoint: int
+    first_collision: int | None
+    per_waypoint: np.ndarray
+    link: str
+    obstacle: str
+
+
+def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Insert configurations so that no joint moves more than ``max_step`` between them.
+
+    q_path: (T, dof). Returns ``(q_dense (N, dof), owner (N,), is_waypoint (N,))``:
+    ``owner`` is the waypoint each configuration is attributed to (``i + 1`` between
+    waypoints ``i`` and ``i + 1``), ``is_waypoint`` marks the original waypoints.
+    """
+    if not max_step > 0.0:
+        raise ValueError(f"max_step must be > 0, got {max_step}")
+    q_path = np.asarray(q_path, dtype=float)
+    steps = np.abs(np.diff(q_path, axis=0)).max(axis=1, initial=0.0)
+    n_sub = np.maximum(np.ceil(steps / max_step - 1e-12), 1).astype(int)
+    chunks = [q_path[:1]]
+    owners = [np.zeros(1, dtype=int)]
+    for i, n in enumerate(n_sub):
+        s = np.arange(1, n + 1)[:, None] / n
+        chunks.append(q_path[i] + s * (q_path[i + 1] - q_path[i]))
+        owners.append(np.full(n, i + 1))
+    is_waypoint = np.zeros(int(n_sub.sum()) + 1, dtype=bool)
+    is_waypoint[np.concatenate([[0], np.cumsum(n_sub)])] = True
+    return np.concatenate(chunks), np.concatenate(owners), is_waypoint
+
+
+def _box_signed_distance(p_box: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance of points to centred boxes. p_box: (..., G, 3), half: (G, 3)."""
+    excess = np.abs(p_box) - half
+    outside = np.linalg.norm(np.maximum(excess, 0.0), axis=-1)
+    inside = np.minimum(excess.max(axis=-1), 0.0)
+    return outside + inside
+
+
+def _capsule_geometry(
+    p_from: np.ndarray, p_to: np.ndarray, radius: float
+) -> tuple[coal.ShapeBase, pin.SE3]:
+    """coal capsule (or sphere) and its placement in the frame of its two end points."""
+    axis = p_to - p_from
+    length = float(np.linalg.norm(axis))
+    centre = 0.5 * (p_from + p_to)
+    if length < 1e-9:
+        return coal.Sphere(radius), pin.SE3(np.eye(3), centre)
+    rot = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), axis / length).matrix()
+    return coal.Capsule(radius, length), pin.SE3(rot, centre)
+
+
+class ExactClearance:
+    """Signed distance between a robot and oriented boxes, per configuration and per path.
+
+    The pinocchio model and geometry are built once; the instance keeps its own scratch
+    ``Data`` objects, so it is not thread-safe (build one per thread).
+    """
+
+    def __init__(
+        self,
+        urdf_path: Path | str,
+        package_dirs: Sequence[Path | str],
+        joint_names: Sequence[str],
+        locked_joints: Mapping[str, float],
+        world_T_base: np.ndarray,
+        obstacles: BoxesLike,
+        capsules: Sequence[tuple[str, np.ndarray, np.ndarray, float]] | None = None,
+        ignore_links: Sequence[str] | None = None,
+        convex_meshes: bool = True,
+    ) -> None:
+        """Build the reduced model, robot collision geometry and obstacle boxes.
+
+        urdf_path: the robot URDF; package_dirs: where ``package://`` URIs resolve.
+        joint_names: (dof,) the actuated joints, in the order of the columns of ``q``.
+        locked_joints: every other URDF joint with its fixed value (e.g. Panda fingers).
+        world_T_base: (4, 4) pose of the URDF root link in the world.
+        obstacles: real (unexpanded) boxes in the world frame: ``world_T_box`` (G, 4, 4),
+            ``half_extents`` (G, 3), ``names`` (G,).
+        capsules: ``(frame, p_from (3,), p_to (3,), radius)``, end points in ``frame``;
+            when given they replace the URDF collision geometry (exact capsules).
+        ignore_links: links (capsule frames) excluded from checking; default: the URDF
+            root link, which is bolted to its support, so touching it is not a collision.
+        convex_meshes: check meshes by their convex hull (see the module docstring).
+        """
+        urdf_path = str(urdf_path)
+        dirs = [str(p) for p in package_dirs]
+        full = pin.buildModelFromUrdf(urdf_path)
+        full_geom = (
+            pin.GeometryModel()
+            if capsules is not None
+            else pin.buildGeomFromUrdf(
+                full, urdf_path, pin.GeometryType.COLLISION, package_dirs=dirs
+            )
+        )
+        model, geom = self._reduce(full, full_geom, joint_names, locked_joints)
+        self.model: pin.Model = model
+        self.joint_names: tuple[str, ...] = tuple(joint_names)
+        self.dof: int = len(joint_names)
+        self._q_index = np.array(
+            [model.joints[model.getJointId(n)].idx_q for n in joint_names], dtype=int
+        )
+        root_link = full.frames[1].name if len(full.frames) > 1 else ""
+        ignored = {root_link} if ignore_links is None else set(ignore_links)
+
+        if capsules is not None:
+            for k, (frame, p_from, p_to, radius) in enumerate(capsules):
+                if not model.existFrame(frame):
+                    raise ValueError(f"capsule {k}: unknown frame '{frame}'")
+                if not radius > 0.0:
+                    raise ValueError(f"capsule {k}: radius must be > 0, got {radius}")
+                shape, frame_T_shape = _capsule_geometry(
+                    np.asarray(p_from, float), np.asarray(p_to, float), float(radius)
+                )
+                fid = model.getFrameId(frame)
+                f = model.frames[fid]
+                obj = pin.GeometryObject(
+                    f"{frame}_capsule_{k}", f.parentJoint, fid, f.placement * frame_T_shape, shape
+                )
+                geom.addGeometryObject(obj)
+
+        # Robot geometries: (name of link, geometry object index); ignored ones dropped.
+        self._robot_ids: list[int] = []
+        self._robot_links: list[str] = []
+        for gid, obj in enumerate(geom.geometryObjects):
+            link = model.frames[obj.parentFrame].name
+            if link in ignored:
+                continue
+            if convex_meshes and isinstance(obj.geometry, coal.BVHModelBase):
+                obj.geometry.buildConvexHull(True, "Qt")
+                obj.geometry = obj.geometry.convex
+            self._robot_ids.append(gid)
+            self._robot_links.append(link)
+
+        # Obstacles, expressed in the base (universe) frame.
+        world_T_box = np.asarray(obstacles.world_T_box, dtype=float).reshape(-1, 4, 4)
+        half = np.asarray(obstacles.half_extents, dtype=float).reshape(-1, 3)
+        names = tuple(str(n) for n in obstacles.names)
+        if len(names) != len(world_T_box) or len(names) != len(half):
+            raise ValueError("obstacles: names, world_T_box and half_extents disagree in length")
+        if np.any(half <= 0.0):
+            raise ValueError("obstacles: half extents must be > 0")
+        world_T_base = np.asarray(world_T_base, dtype=float)
+        if world_T_base.shape != (4, 4):
+            raise ValueError(f"world_T_base must be (4, 4), got {world_T_base.shape}")
+        base_T_box = np.linalg.inv(world_T_base) @ world_T_box
+        self.obstacle_names: tuple[str, ...] = names
+        self._box_T_base = np.linalg.inv(base_T_box)
+        self._half = half
+        box_ids = []
+        for g, name in enumerate(names):
+            se3 = pin.SE3(base_T_box[g][:3, :3], base_T_box[g][:3, 3])
+            obj = pin.GeometryObject(f"obstacle/{name}", 0, 0, se3, coal.Box(*(2.0 * half[g])))
+            box_ids.append(geom.addGeometryObject(obj))
+
+        # pair_index[r, b]: collision pair of robot geometry r and box b.
+        self._pair_index = np.zeros((len(self._robot_ids), len(names)), dtype=int)
+        for r, gid in enumerate(self._robot_ids):
+            for b, bid in enumerate(box_ids):
+                self._pair_index[r, b] = len(geom.collisionPairs)
+                geom.addCollisionPair(pin.CollisionPair(gid, bid))
+        self.geometry_model: pin.GeometryModel = geom
+
+        # Bounding spheres (centre in the geometry frame, radius) for the lower bound.
+        self._sphere_centre = np.zeros((len(self._robot_ids), 3))
+        self._sphere_radius = np.zeros(len(self._robot_ids))
+        for r, gid in enumerate(self._robot_ids):
+            shape = geom.geometryObjects[gid].geometry
+            shape.computeLocalAABB()
+            self._sphere_centre[r] = shape.aabb_center
+            self._sphere_radius[r] = shape.aabb_radius
+
+        self._data = model.createData()
+        self._geom_data = geom.createData()
+        for req in self._geom_data.distanceRequests:
+            req.enable_signed_distance = True
+        self._q_full = pin.neutral(model)
+
+    @staticmethod
+    def _reduce(
+        full: pin.Model,
+        geom: pin.GeometryModel,
+        joint_names: Sequence[str],
+        locked_joints: Mapping[str, float],
+    ) -> tuple[pin.Model, pin.GeometryModel]:
+        names = set(full.names[1:])
+        for n in (*joint_names, *locked_joints):
+            if n not in names:
+                raise ValueError(f"joint '{n}' is not in the URDF")
+        overlap = set(joint_names) & set(locked_joints)
+        if overlap:
+            raise ValueError(f"joints both actuated and locked: {sorted(overlap)}")
+        free = names - set(joint_names) - set(locked_joints)
+        if free:
+            raise ValueError(f"URDF joints neither actuated nor locked: {sorted(free)}")
+        q_ref = pin.neutral(full)
+        lock_ids = []
+        for n, value in locked_joints.items():
+            jid = full.getJointId(n)
+            if full.joints[jid].nq != 1:
+                raise ValueError(f"locked joint '{n}' must have one coordinate")
+            q_ref[full.joints[jid].idx_q] = value
+            lock_ids.append(jid)
+        model, geom = pin.buildReducedModel(full, geom, lock_ids, q_ref)
+        if model.nq != len(joint_names) or model.nv != len(joint_names):
+            raise ValueError("every actuated joint must have exactly one coordinate")
+        return model, geom
+
+    @property
+    def robot_links(self) -> tuple[str, ...]:
+        """Link (or capsule frame) of each checked robot geometry, (R,)."""
+        return tuple(self._robot_links)
+
+    def _to_model_q(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.dof:
+            raise ValueError(f"q must be (T, {self.dof}), got {q.shape}")
+        q_model = np.empty_like(q)
+        q_model[:, self._q_index] = q
+        return q_model
+
+    def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
+        """Sphere lower bounds on the signed distance, (N, R, G)."""
+        n, n_geom = len(q_model), len(self._robot_ids)
+        centres = np.empty((n, n_geom, 3))
+        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        for k in range(n):
+            pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
+            for r, gid in enumerate(self._robot_ids):
+                centres[k, r] = gdata.oMg[gid].act(self._sphere_centre[r])
+        # Box-frame coordinates of every centre in every box: (N, R, G, 3).
+        p_box = (
+            np.einsum("gij,nrj->nrgi", self._box_T_base[:, :3, :3], centres)
+            + self._box_T_base[:, :3, 3]
+        )
+        return _box_signed_distance(p_box, self._half) - self._sphere_radius[None, :, None]
+
+    def _exact(
+        self, q_model: np.ndarray, stop_below: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Exact minimum per configuration, (N,), and the closest pair's flat index (N,).
+
+        With ``stop_below``, configurations after the first one with distance <= it are
+        skipped (left at ``nan``) and each configuration stops at its first pair <= it.
+        """
+        n = len(q_model)
+        dist = np.full(n, np.nan)
+        pair = np.full(n, -1, dtype=int)
+        if self._pair_index.size == 0:
+            dist[:] = math.inf
+            return dist, pair
+        bounds = self._lower_bounds(q_model).reshape(n, -1)
+        order = np.argsort(bounds, axis=1)
+        flat_pairs = self._pair_index.reshape(-1)
+        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        for k in range(n):
+            best, best_pair = math.inf, -1
+            row = bounds[k]
+            if stop_below is not None and row[order[k, 0]] > stop_below:
+                dist[k] = row[order[k, 0]]  # a bound above the threshold is enough here
+                pair[k] = order[k, 0]
+                continue
+            pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
+            for j in order[k]:
+                if row[j] >= best:
+                    break
+                d = pin.computeDistance(geom, gdata, int(flat_pairs[j])).min_distance
+                if d < best:
+                    best, best_pair = d, int(j)
+                    if stop_below is not None and best <= stop_below:
+                        break
+            dist[k], pair[k] = best, best_pair
+            if stop_below is not None and best <= stop_below:
+                break
+        return dist, pair
+
+    def _pair_names(self, flat: int) -> tuple[str, str]:
+        if flat < 0:
+            return "", ""
+        r, b = divmod(flat, len(self.obstacle_names))
+        return self._robot_links[r], self.obstacle_names[b]
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Minimum signed robot-obstacle distance (m) per configuration.
+
+        q: (T, dof) in the order of ``joint_names``. Returns (T,); ``inf`` without boxes.
+        """
+        dist, _ = self._exact(self._to_model_q(q))
+        return dist
+
+    def check_path(self, q_path: np.ndarray, max_step: float = 0.02) -> ClearanceResult:
+        """Clearance of a path, densified so no joint moves more than ``max_step`` (rad).
+
+        q_path: (T, dof). See :class:`ClearanceResult` for what is reported.
+        """
+        q_model = self._to_model_q(q_path)
+        if len(q_model) == 0:
+            raise ValueError("q_path must have at least one waypoint")
+        q_dense, owner, is_waypoint = densify(q_model, max_step)
+        dist, pair = self._exact(q_dense)
+        k = int(np.argmin(dist))
+        colliding = np.flatnonzero(dist <= 0.0)
+        link, obstacle = self._pair_names(int(pair[k]))
+        return ClearanceResult(
+            min_distance=float(dist[k]),
+            waypoint=int(owner[k]),
+            first_collision=int(owner[colliding[0]]) if colliding.size else None,
+            per_waypoint=dist[is_waypoint],
+            link=link,
+            obstacle=obstacle,
+        )
+
+    def is_collision_free(
+        self, q_path: np.ndarray, max_step: float = 0.02, margin: float = 0.0
+    ) -> bool:
+        """True if every densified configuration keeps a signed distance > ``margin`` (m).
+
+        q_path: (T, dof). Stops at the first configuration closer than the margin.
+        """
+        q_dense, _, _ = densify(self._to_model_q(q_path), max_step)
+        dist, _ = self._exact(q_dense, stop_below=margin)
+        return not bool(np.any(dist <= margin))
