@@ -89,6 +89,31 @@ def axis_rotations(chain: KinematicChain, angles: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * chain._axis_k + (1.0 - c) * chain._axis_kk
 
 
+def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations and origins of every joint frame (after its rotation) in the base frame.
+
+    Args:
+        chain: the kinematic chain.
+        q: ``(B, dof)`` joint angles (rad).
+
+    Returns:
+        ``base_R_joint (B, dof, 3, 3)`` and ``base_p_joint (B, dof, 3)``.
+    """
+    if q.shape[-1] != chain.dof:
+        raise ValueError(f"q has {q.shape[-1]} joints, the chain has {chain.dof}")
+    batch = q.shape[0]
+    # parent_R_joint @ Rot(axis, q) for every joint at once; the loop then chains them.
+    local = chain.parent_T_joint[:, :3, :3] @ axis_rotations(chain, q)
+    rot = np.empty((batch, chain.dof, 3, 3))
+    pos = np.empty((batch, chain.dof, 3))
+    rot[:, 0] = local[:, 0]
+    pos[:, 0] = chain.parent_T_joint[0, :3, 3]
+    for j in range(1, chain.dof):
+        pos[:, j] = pos[:, j - 1] + rot[:, j - 1] @ chain.parent_T_joint[j, :3, 3]
+        rot[:, j] = rot[:, j - 1] @ local[:, j]
+    return rot, pos
+
+
 def joint_poses(chain: KinematicChain, q: np.ndarray) -> np.ndarray:
     """Poses of every joint frame (after its rotation) in the base frame.
 
@@ -102,23 +127,11 @@ def joint_poses(chain: KinematicChain, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     single = q.ndim == 1
     qb = q[None] if single else q
-    if qb.shape[-1] != chain.dof:
-        raise ValueError(f"q has {qb.shape[-1]} joints, the chain has {chain.dof}")
-    batch = qb.shape[0]
-    # parent_R_joint @ Rot(axis, q) for every joint at once; the loop then chains them.
-    local = chain.parent_T_joint[:, :3, :3] @ axis_rotations(chain, qb)
-    out = np.empty((batch, chain.dof, 4, 4))
-    r_prev = local[:, 0]
-    p_prev = np.broadcast_to(chain.parent_T_joint[0, :3, 3], (batch, 3))
-    out[:, 0, :3, :3] = r_prev
-    out[:, 0, :3, 3] = p_prev
-    for j in range(1, chain.dof):
-        p_prev = p_prev + r_prev @ chain.parent_T_joint[j, :3, 3]
-        r_prev = r_prev @ local[:, j]
-        out[:, j, :3, :3] = r_prev
-        out[:, j, :3, 3] = p_prev
-    out[:, :, 3, :3] = 0.0
-    out[:, :, 3, 3] = 1.0
+    rot, pos = joint_frames(chain, qb)
+    out = np.zeros((qb.shape[0], chain.dof, 4, 4))
+    out[..., :3, :3] = rot
+    out[..., :3, 3] = pos
+    out[..., 3, 3] = 1.0
     return out[0] if single else out
 
 

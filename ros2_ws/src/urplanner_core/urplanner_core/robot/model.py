@@ -24,6 +24,7 @@ from urplanner_core.robot.chain import (
     chain_from_dh,
     chain_from_pinocchio,
     frame_poses,
+    joint_frames,
     joint_poses,
 )
 
@@ -87,8 +88,8 @@ class RobotModel:
     package_dirs: tuple[Path, ...] = ()
     locked_joints: Mapping[str, float] = field(default_factory=dict)
     collision: str = "capsules"
-    _seg_frames: np.ndarray = field(init=False, repr=False)
-    _seg_points: np.ndarray = field(init=False, repr=False)
+    _seg_joint: np.ndarray = field(init=False, repr=False)
+    _seg_local: np.ndarray = field(init=False, repr=False)
     _tcp_index: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -104,8 +105,13 @@ class RobotModel:
             for frame, xyz in ((seg.from_frame, seg.from_xyz), (seg.to_frame, seg.to_xyz)):
                 frames.append(self.chain.frame_index(frame))
                 points.append((*xyz, 1.0))
-        object.__setattr__(self, "_seg_frames", np.array(frames, dtype=int))
-        object.__setattr__(self, "_seg_points", np.array(points).reshape(-1, 4))
+        # Segment end points are constant in their joint's frame: p_joint = joint_T_frame @ p.
+        frames_arr = np.array(frames, dtype=int)
+        local = np.einsum(
+            "kij,kj->ki", self.chain.joint_T_frame[frames_arr], np.array(points).reshape(-1, 4)
+        )[:, :3]
+        object.__setattr__(self, "_seg_joint", self.chain.frame_joint[frames_arr] + 1)
+        object.__setattr__(self, "_seg_local", local)
         object.__setattr__(self, "_tcp_index", self.chain.frame_index(self.tcp_frame))
 
     @property
@@ -154,11 +160,24 @@ class RobotModel:
             (without the batch axis for a single ``q``).
         """
         q = np.asarray(q, dtype=float)
-        frames = np.concatenate([self._seg_frames, [self._tcp_index]])
-        poses = frame_poses(self.chain, q, frames)
-        pts = np.einsum("...kij,kj->...ki", poses[..., :-1, :3, :], self._seg_points)
-        pts = pts.reshape(pts.shape[:-2] + (self.n_segments, 2, 3))
-        return pts[..., 0, :], pts[..., 1, :], poses[..., -1, :, :]
+        single = q.ndim == 1
+        qb = q[None] if single else q
+        batch = qb.shape[0]
+        rot, pos = joint_frames(self.chain, qb)
+        # Index 0 is the base frame (identity), joint j is at index j + 1.
+        rot = np.concatenate([np.broadcast_to(np.eye(3), (batch, 1, 3, 3)), rot], axis=1)
+        pos = np.concatenate([np.zeros((batch, 1, 3)), pos], axis=1)
+        pts = np.einsum("bkij,kj->bki", rot[:, self._seg_joint], self._seg_local)
+        pts = (pts + pos[:, self._seg_joint]).reshape(batch, self.n_segments, 2, 3)
+        tcp_joint = self.chain.frame_joint[self._tcp_index] + 1
+        joint_T_tcp = self.chain.joint_T_frame[self._tcp_index]
+        tcp = np.zeros((batch, 4, 4))
+        tcp[:, :3, :3] = rot[:, tcp_joint] @ joint_T_tcp[:3, :3]
+        tcp[:, :3, 3] = rot[:, tcp_joint] @ joint_T_tcp[:3, 3] + pos[:, tcp_joint]
+        tcp[:, 3, 3] = 1.0
+        if single:
+            return pts[0, :, 0], pts[0, :, 1], tcp[0]
+        return pts[:, :, 0], pts[:, :, 1], tcp
 
     def segment_lengths(self, q: np.ndarray) -> np.ndarray:
         """``(B, S)`` segment lengths ``L_j`` (constant for rigid links)."""
