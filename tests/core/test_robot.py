@@ -169,3 +169,25 @@ def test_bad_joint_list_is_named():
     path = models_dir() / "robots/panda_description/urdf/panda.urdf"
     with pytest.raises(RobotModelError, match="not in the URDF: nope"):
         robot_from_urdf(path.read_text(), joint_names=["panda_joint1", "nope"])
+
+
+@pytest.mark.parametrize(
+    "name,flange_frame", [("iiwa14", "iiwa_link_ee"), ("panda", "panda_link8")]
+)
+def test_spec_dh_table_matches_urdf(name, flange_frame):
+    from urplanner_core.robot import load_robot_dh
+
+    urdf = load_robot(name)
+    dh = load_robot_dh(name)
+    assert dh.joint_names == urdf.joint_names and dh.collision == "capsules"
+    flange = robot_from_urdf(
+        urdf.urdf_xml,
+        joint_names=urdf.joint_names,
+        tcp_frame=flange_frame,
+        locked_joints=urdf.locked_joints,
+    )
+    q = np.random.default_rng(7).uniform(urdf.lower, urdf.upper, (20, urdf.dof))
+    last = "dh_flange" if "dh_flange" in dh.chain.frame_names else dh.tcp_frame
+    np.testing.assert_allclose(
+        dh.frame_pose(q, last)[:, :3, 3], flange.tcp_pose(q)[:, :3, 3], atol=1e-9
+    )

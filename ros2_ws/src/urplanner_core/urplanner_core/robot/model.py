@@ -512,3 +512,64 @@ def robot_from_dh(
         chain=chain,
         collision="capsules",
     )
+
+
+def load_robot_dh(
+    name_or_spec: str | os.PathLike[str], link_radius: float | None = None
+) -> RobotModel:
+    """The paper's form of a shipped robot: its spec's ``dh`` table with the spec's limits.
+
+    The ``dh`` block has ``convention`` (``standard`` | ``modified``), ``a``, ``d`` (m),
+    ``alpha_deg``, ``theta_offset_deg`` per joint and an optional ``flange`` row (the last
+    frame is the TCP). Segments join consecutive distinct DH origins (Sec. III-A); the
+    model has no URDF, so its exact collision geometry is the capsules.
+    """
+    ref = Path(str(name_or_spec))
+    spec = (
+        ref
+        if ref.suffix in (".yaml", ".yml")
+        else models_dir() / "robots" / str(ref) / "robot.yaml"
+    )
+    urdf_model = load_robot_spec(spec)
+    data = yaml.safe_load(spec.read_text())
+    dh = data.get("dh") if isinstance(data, dict) else None
+    if not isinstance(dh, dict):
+        raise _spec_error(spec, "dh", "missing: this robot has no DH table")
+    n = urdf_model.dof
+    try:
+        cols = {k: [float(v) for v in dh[k]] for k in ("a", "d", "alpha_deg")}
+        offsets = [float(v) for v in dh.get("theta_offset_deg", [0.0] * n)]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _spec_error(spec, "dh", f"needs a, d, alpha_deg lists of numbers ({exc})") from None
+    if any(len(v) != n for v in (*cols.values(), offsets)):
+        raise _spec_error(spec, "dh", f"every column needs {n} values")
+    rows = [
+        DHRow(
+            cols["a"][i],
+            math.radians(cols["alpha_deg"][i]),
+            cols["d"][i],
+            math.radians(offsets[i]),
+        )
+        for i in range(n)
+    ]
+    flange = None
+    if isinstance(dh.get("flange"), dict):
+        f = dh["flange"]
+        flange = DHRow(
+            float(f.get("a", 0.0)),
+            math.radians(float(f.get("alpha_deg", 0.0))),
+            float(f.get("d", 0.0)),
+            math.radians(float(f.get("theta_offset_deg", 0.0))),
+        )
+    return robot_from_dh(
+        rows,
+        name=f"{urdf_model.name}_dh",
+        convention=str(dh.get("convention", "modified")),
+        lower=urdf_model.lower,
+        upper=urdf_model.upper,
+        velocity_limits=urdf_model.velocity_limits,
+        acceleration_limits=urdf_model.acceleration_limits,
+        link_radius=link_radius or urdf_model.link_radius,
+        flange=flange,
+        joint_names=urdf_model.joint_names,
+    )
