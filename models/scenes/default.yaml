@@ -1,3 +1,6 @@
+# Default workcell (paper Fig. 7.1): a Panda on a table next to a bin (three walls) behind a
+# divider wall; the start pose is on the far side of the divider, so every straight joint
+# line to the bin collides and the planner has to go over the divider.
 name: default
 frame_id: world
 robot: panda

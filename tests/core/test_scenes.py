@@ -444,17 +444,13 @@ def test_planning_scene_without_world(tmp_path):
         planning_scene_boxes(path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="core bug: non-numeric dimensions raise numpy's bare ValueError (no file, no key)",
-)
 def test_non_numeric_dims_name_key(tmp_path):
     path = tmp_path / "scene.yaml"
     obj = _object(primitives=[{"type": "box", "dimensions": ["a", "b", "c"]}])
     path.write_text(yaml.safe_dump({"world": {"collision_objects": [obj]}}))
-    with pytest.raises(SceneError, match=str(path)):
+    with pytest.raises(SceneError, match=str(path)) as err:
         planning_scene_boxes(path)
+    assert "dimensions" in str(err.value)
 
 
 # --- CLI ------------------------------------------------------------------------------

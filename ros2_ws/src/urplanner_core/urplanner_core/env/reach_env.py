@@ -147,6 +147,30 @@ class ReachEnv:
         self._obs = np.zeros(self.obs_dim)
         self._peeked: tuple[np.ndarray, np.ndarray, Evaluation] | None = None
 
+    def observation_normalization(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fixed ``(offset, scale)`` ``(obs_dim,)`` mapping observations to roughly [−1, 1].
+
+        Joint angles by their limits, positions about the target-region centre over 0.5 m,
+        rotation columns as they are, Δp over 0.25 m, Δo over π/2, D as it is.
+        """
+        centre = (self.scene.base_T_world @ np.append(self.scene.target_region.center, 1.0))[:3]
+        pose_off = np.concatenate([centre, np.zeros(6)])
+        pose_scale = np.concatenate([np.full(3, 0.5), np.ones(6)])
+        offset = np.concatenate(
+            [(self.robot.lower + self.robot.upper) / 2, pose_off, pose_off, np.zeros(7)]
+        )
+        scale = np.concatenate(
+            [
+                (self.robot.upper - self.robot.lower) / 2,
+                pose_scale,
+                pose_scale,
+                np.full(3, 0.25),
+                np.full(3, np.pi / 2),
+                [1.0],
+            ]
+        )
+        return offset, scale
+
     # -- episode control ---------------------------------------------------------------
     def sample_goal(self) -> np.ndarray:
         """A random goal from the target region: ``base_T_goal (4, 4)``."""

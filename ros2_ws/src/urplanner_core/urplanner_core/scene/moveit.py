@@ -91,7 +91,12 @@ def planning_scene_boxes(path: str | os.PathLike[str]) -> list[dict[str, object]
             if not isinstance(prim, Mapping):
                 raise SceneError(f"{source}: key '{pkey}': must be a mapping")
             kind = _primitive_type(prim.get("type"), source, f"{pkey}.type")
-            dims = np.asarray(prim.get("dimensions", []), dtype=float)
+            try:
+                dims = np.asarray(prim.get("dimensions", []), dtype=float)
+            except (TypeError, ValueError):
+                raise SceneError(
+                    f"{source}: key '{pkey}.dimensions': must be a list of numbers"
+                ) from None
             if kind == _BOX and dims.shape == (3,):
                 size = dims
             elif kind == _CYLINDER and dims.shape == (2,):
