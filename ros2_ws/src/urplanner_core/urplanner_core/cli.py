@@ -21,7 +21,8 @@ class UserError(Exception):
 def build_parser() -> argparse.ArgumentParser:
     """The full ``urplanner`` argument parser."""
     from urplanner_core import demo
-    from urplanner_core.bench import env_bench
+    from urplanner_core.agents import cli as train_cli
+    from urplanner_core.bench import env_bench, planner_bench
     from urplanner_core.scene import cli as scene_cli
 
     parser = argparse.ArgumentParser(
@@ -32,9 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     demo.add_parser(sub)
     scene_cli.add_parser(sub)
+    train_cli.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
+    planner_bench.add_parser(bench_sub)
     return parser
 
 

@@ -1,0 +1,21 @@
+"""DRL agents: one actor-critic core (DDPG, TD3, E3AC, APE2), replay memories, trainer."""
+
+from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.buffer import Batch, ReplayBuffer, expert_count, sample_mixed
+from urplanner_core.agents.config import ALGORITHMS, AgentConfig, algorithm_config
+from urplanner_core.agents.policy import Policy, PolicyError, load_policy, save_policy
+
+__all__ = [
+    "ALGORITHMS",
+    "ActorCriticAgent",
+    "AgentConfig",
+    "Batch",
+    "Policy",
+    "PolicyError",
+    "ReplayBuffer",
+    "algorithm_config",
+    "expert_count",
+    "load_policy",
+    "sample_mixed",
+    "save_policy",
+]

@@ -1,0 +1,179 @@
+"""Policy files: a trained actor (+ critics) with everything needed to use it safely.
+
+A policy file is a ``torch.save`` of plain containers and tensors only, so it loads with
+``torch.load(path, weights_only=True)`` (no pickled code). Keys:
+
+``format`` ("urplanner-policy"), ``version`` (int), ``algorithm`` (e.g. "APE2:5C"),
+``agent_config`` (dict of the AgentConfig fields), ``env_config`` (dict of the EnvConfig
+fields), ``robot`` (name), ``joint_names`` (list), ``scene`` (name), ``scene_hash``
+(``Scene.content_hash``), ``position_tolerance``/``orientation_tolerance`` (m, rad),
+``max_joint_step`` (rad, the action bound), ``obs_dim``/``act_dim``, ``obs_offset``/
+``obs_scale`` (tensors: the observation normalization), ``actor``/``critics`` (state dicts),
+``metadata`` (dict of strings/numbers: episodes, seed, training time, success rates).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.config import AgentConfig
+from urplanner_core.env.reach_env import EnvConfig
+from urplanner_core.scene.scene import Scene
+
+POLICY_FORMAT = "urplanner-policy"
+POLICY_VERSION = 1
+
+
+class PolicyError(ValueError):
+    """A policy file is unreadable, corrupt, or does not belong to the given robot/scene."""
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A loaded policy: the agent (actor + critics) and its provenance."""
+
+    agent: ActorCriticAgent
+    agent_config: AgentConfig
+    env_config: EnvConfig
+    robot: str
+    joint_names: tuple[str, ...]
+    scene_name: str
+    scene_hash: str
+    position_tolerance: float
+    orientation_tolerance: float
+    max_joint_step: float
+    metadata: dict[str, object]
+    path: Path | None = None
+
+    @property
+    def name(self) -> str:
+        """Display name: the file stem, else the algorithm."""
+        return self.path.stem if self.path else self.agent_config.name
+
+    def check_scene(self, scene: Scene) -> None:
+        """Raise :class:`PolicyError` unless the policy was trained for this robot and scene."""
+        if scene.robot.name != self.robot or tuple(scene.robot.joint_names) != self.joint_names:
+            raise PolicyError(
+                f"policy {self.name}: trained for robot '{self.robot}', scene uses "
+                f"'{scene.robot.name}'"
+            )
+        if scene.content_hash != self.scene_hash:
+            raise PolicyError(
+                f"policy {self.name}: trained for scene '{self.scene_name}' "
+                f"(hash {self.scene_hash[:12]}), not '{scene.name}' "
+                f"(hash {scene.content_hash[:12]}); retrain or pick the matching scene"
+            )
+
+
+def _config_dict(cfg: object) -> dict[str, object]:
+    out = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _config_from(cls: type, data: dict[str, object]) -> object:
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(names)
+    if unknown:
+        raise PolicyError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**values)
+
+
+def save_policy(
+    path: str | os.PathLike[str],
+    agent: ActorCriticAgent,
+    scene: Scene,
+    env_config: EnvConfig,
+    max_joint_step: float,
+    metadata: dict[str, object] | None = None,
+) -> Path:
+    """Write a policy file atomically (temp file + rename); returns the path."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": POLICY_FORMAT,
+        "version": POLICY_VERSION,
+        "algorithm": agent.config.name,
+        "agent_config": _config_dict(agent.config),
+        "env_config": _config_dict(env_config),
+        "robot": scene.robot.name,
+        "joint_names": list(scene.robot.joint_names),
+        "scene": scene.name,
+        "scene_hash": scene.content_hash,
+        "position_tolerance": float(scene.position_tolerance),
+        "orientation_tolerance": float(scene.orientation_tolerance),
+        "max_joint_step": float(max_joint_step),
+        "obs_dim": agent.obs_dim,
+        "act_dim": agent.act_dim,
+        "obs_offset": agent.normalizer.offset.clone(),
+        "obs_scale": agent.normalizer.scale.clone(),
+        "actor": agent.actor.state_dict(),
+        "critics": agent.critics.state_dict(),
+        "metadata": dict(metadata or {}),
+    }
+    tmp = target.with_name(target.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, target)
+    return target
+
+
+def load_policy(path: str | os.PathLike[str], scene: Scene | None = None) -> Policy:
+    """Load and validate a policy file; with ``scene``, also check it matches.
+
+    Raises :class:`PolicyError` naming the file for a missing, truncated or corrupt file,
+    a wrong format/version, or a robot/scene mismatch.
+    """
+    source = Path(path)
+    try:
+        data = torch.load(source, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise PolicyError(f"{source}: policy file not found") from None
+    except Exception as exc:  # torch raises many types for truncated/corrupt archives
+        raise PolicyError(f"{source}: not a readable policy file ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+        raise PolicyError(f"{source}: not a URPlanner policy file")
+    if data.get("version") != POLICY_VERSION:
+        raise PolicyError(f"{source}: policy version {data.get('version')} is not supported")
+    try:
+        agent_cfg = _config_from(AgentConfig, data["agent_config"])
+        env_cfg = _config_from(EnvConfig, data["env_config"])
+        agent = ActorCriticAgent(
+            int(data["obs_dim"]),
+            int(data["act_dim"]),
+            agent_cfg,
+            obs_offset=np.asarray(data["obs_offset"]),
+            obs_scale=np.asarray(data["obs_scale"]),
+        )
+        agent.actor.load_state_dict(data["actor"])
+        agent.critics.load_state_dict(data["critics"])
+        policy = Policy(
+            agent=agent,
+            agent_config=agent_cfg,
+            env_config=env_cfg,
+            robot=str(data["robot"]),
+            joint_names=tuple(data["joint_names"]),
+            scene_name=str(data["scene"]),
+            scene_hash=str(data["scene_hash"]),
+            position_tolerance=float(data["position_tolerance"]),
+            orientation_tolerance=float(data["orientation_tolerance"]),
+            max_joint_step=float(data["max_joint_step"]),
+            metadata=dict(data.get("metadata", {})),
+            path=source,
+        )
+    except PolicyError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise PolicyError(f"{source}: malformed policy file ({exc})") from None
+    if scene is not None:
+        policy.check_scene(scene)
+    return policy

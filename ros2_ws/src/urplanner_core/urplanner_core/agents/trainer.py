@@ -1,0 +1,323 @@
+"""Training loop (Algorithm 2): episodes in the parameterized space, metrics, checkpoints.
+
+Outputs in ``out``: ``metrics.jsonl`` (one JSON object per episode), ``checkpoint.pt``
+(agent, optimizers, replay memory, every RNG state; written atomically every
+``checkpoint_every`` episodes), ``policy.pt`` (see :mod:`urplanner_core.agents.policy`),
+``training.png`` and ``summary.json``. ``resume=True`` continues from the checkpoint,
+dropping metrics rows written after it, so a run killed at any point (even SIGKILL)
+resumes to exactly the metrics of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixed
+from urplanner_core.agents.config import AgentConfig, algorithm_config
+from urplanner_core.agents.policy import save_policy
+from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.scene.scene import Scene
+
+CHECKPOINT_FORMAT = "urplanner-checkpoint"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run.
+
+    Attributes:
+        algo: ``ddpg`` | ``td3`` | ``e3ac`` | ``ape2``.
+        critics: K (``None`` = the algorithm's default; for APE2 it also picks the base).
+        episodes: number of episodes to train.
+        seed: seeds the networks, exploration, goals and replay sampling.
+        out: output directory.
+        checkpoint_every: episodes between checkpoints.
+        env: environment settings.
+        agent_overrides: AgentConfig fields to override (e.g. ``{"batch_size": 32}``).
+        stop_success: stop early once the rolling success rate reaches this (``None``: never).
+        rolling_window: episodes in the rolling success rate.
+        expert_period: T_B of Eq. 5.6 (interaction steps per extra expert row).
+        expert_max: B_EM_max of Eq. 5.6.
+    """
+
+    algo: str = "ape2"
+    critics: int | None = None
+    episodes: int = 300
+    seed: int = 0
+    out: Path = Path("runs/train")
+    checkpoint_every: int = 25
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent_overrides: dict[str, object] = field(default_factory=dict)
+    stop_success: float | None = None
+    rolling_window: int = 100
+    expert_period: float = 2e3
+    expert_max: int = 32
+
+    def agent_config(self) -> AgentConfig:
+        """The AgentConfig this run trains."""
+        return algorithm_config(self.algo, self.critics, **self.agent_overrides)
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, object]:
+    return rng.bit_generator.state
+
+
+def _set_rng_state(rng: np.random.Generator, state: dict[str, object]) -> None:
+    rng.bit_generator.state = state
+
+
+class Trainer:
+    """Trains one agent on one scene; ``run()`` returns the per-episode metrics."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        config: TrainConfig,
+        expert: ReplayBuffer | None = None,
+        on_episode: Callable[[dict[str, object]], None] | None = None,
+    ) -> None:
+        torch.set_num_threads(1)
+        self.scene = scene
+        self.config = config
+        self.out = Path(config.out)
+        self.env = ReachEnv(scene, config.env, np.random.default_rng(config.seed + 1))
+        self.rng = np.random.default_rng(config.seed)
+        offset, scale = self.env.observation_normalization()
+        self.agent = ActorCriticAgent(
+            self.env.obs_dim,
+            self.env.action_dim,
+            config.agent_config(),
+            config.seed,
+            offset,
+            scale,
+        )
+        self.memory = ReplayBuffer(
+            self.agent.config.memory_capacity, self.env.obs_dim, self.env.action_dim
+        )
+        self.expert = expert
+        self.on_episode = on_episode
+        self.episode = 0
+        self.total_steps = 0
+        self.elapsed = 0.0
+        self.metrics: list[dict[str, object]] = []
+
+    # -- checkpoints -------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        """``out/checkpoint.pt``."""
+        return self.out / "checkpoint.pt"
+
+    @property
+    def metrics_path(self) -> Path:
+        """``out/metrics.jsonl``."""
+        return self.out / "metrics.jsonl"
+
+    def save_checkpoint(self) -> None:
+        """Write the full training state atomically."""
+        memory = {
+            k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v
+            for k, v in self.memory.state_dict().items()
+        }
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "scene_hash": self.scene.content_hash,
+            "algorithm": self.agent.config.name,
+            "episode": self.episode,
+            "total_steps": self.total_steps,
+            "elapsed": self.elapsed,
+            "agent": self.agent.state_dict(),
+            "memory": memory,
+            "rng": _rng_state(self.rng),
+            "env_rng": _rng_state(self.env.rng),
+        }
+        tmp = self.checkpoint_path.with_name("checkpoint.pt.tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.checkpoint_path)
+
+    def load_checkpoint(self) -> None:
+        """Restore :meth:`save_checkpoint` output and the metrics rows it covers."""
+        try:
+            state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise ValueError(f"{self.checkpoint_path}: no checkpoint to resume from") from None
+        except Exception as exc:
+            raise ValueError(f"{self.checkpoint_path}: unreadable checkpoint ({exc})") from None
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{self.checkpoint_path}: not a URPlanner checkpoint")
+        if state["scene_hash"] != self.scene.content_hash:
+            raise ValueError(f"{self.checkpoint_path}: checkpoint is for another scene")
+        if state["algorithm"] != self.agent.config.name:
+            raise ValueError(
+                f"{self.checkpoint_path}: checkpoint trains {state['algorithm']}, not "
+                f"{self.agent.config.name}"
+            )
+        self.agent.load_state_dict(state["agent"])
+        self.memory.load_state_dict(
+            {
+                k: v.numpy() if isinstance(v, torch.Tensor) else v
+                for k, v in state["memory"].items()
+            }
+        )
+        _set_rng_state(self.rng, state["rng"])
+        _set_rng_state(self.env.rng, state["env_rng"])
+        self.episode = int(state["episode"])
+        self.total_steps = int(state["total_steps"])
+        self.elapsed = float(state["elapsed"])
+        rows = []
+        if self.metrics_path.exists():
+            for line in self.metrics_path.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    break  # a line cut short by the kill
+                if row["episode"] <= self.episode:
+                    rows.append(row)
+        self.metrics = rows[: self.episode]
+        self._rewrite_metrics()
+
+    def _rewrite_metrics(self) -> None:
+        tmp = self.metrics_path.with_name("metrics.jsonl.tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in self.metrics))
+        os.replace(tmp, self.metrics_path)
+
+    # -- training ----------------------------------------------------------------------
+    def _batch_expert_rows(self) -> int:
+        if self.expert is None:
+            return 0
+        cfg = self.config
+        return expert_count(
+            self.total_steps, self.agent.config.batch_size, cfg.expert_period, cfg.expert_max
+        )
+
+    def run_episode(self) -> dict[str, object]:
+        """One episode of Algorithm 2; returns its metrics row."""
+        env, agent, cfg = self.env, self.agent, self.agent.config
+        start = time.perf_counter()
+        obs = env.reset()
+        total, collisions = 0.0, 0
+        critic_losses, actor_losses = [], []
+        while True:
+            action = agent.act(obs, self.rng, explore=True, peek=env.peek)
+            result = env.step(action)
+            self.memory.add(obs, action, result.reward, result.obs, result.terminated)
+            obs = result.obs
+            total += result.reward
+            collisions += int(result.collided)
+            self.total_steps += 1
+            if self.memory.size() >= cfg.warmup_steps:
+                for _ in range(cfg.updates_per_step):
+                    batch = sample_mixed(
+                        self.memory,
+                        self.expert,
+                        self.rng,
+                        cfg.batch_size,
+                        self._batch_expert_rows(),
+                    )
+                    info = agent.update(batch)
+                    critic_losses.append(info["critic_loss"])
+                    if "actor_loss" in info:
+                        actor_losses.append(info["actor_loss"])
+            if result.terminated or result.truncated:
+                break
+        self.elapsed += time.perf_counter() - start
+        self.episode += 1
+        window = [r["success"] for r in self.metrics[-(self.config.rolling_window - 1) :]]
+        window.append(env.episode_success)
+        return {
+            "episode": self.episode,
+            "reward": total,
+            "success": bool(env.episode_success),
+            "steps": env.steps,
+            "collisions": collisions,
+            "position_error": result.position_error,
+            "orientation_error": result.orientation_error,
+            "wall_time": self.elapsed,
+            "critic_loss": float(np.mean(critic_losses)) if critic_losses else None,
+            "actor_loss": float(np.mean(actor_losses)) if actor_losses else None,
+            "eta": agent.eta,
+            "rolling_success": float(np.mean(window)),
+            "total_steps": self.total_steps,
+        }
+
+    def run(self, resume: bool = False, progress: bool = True) -> list[dict[str, object]]:
+        """Train ``config.episodes`` episodes (continuing a checkpoint with ``resume``)."""
+        from tqdm import tqdm
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            self.load_checkpoint()
+        else:
+            self.metrics = []
+            self._rewrite_metrics()
+        bar = tqdm(
+            total=self.config.episodes,
+            initial=self.episode,
+            disable=not progress,
+            desc=self.agent.config.name,
+            unit="ep",
+            dynamic_ncols=True,
+        )
+        with self.metrics_path.open("a") as log:
+            while self.episode < self.config.episodes:
+                row = self.run_episode()
+                self.metrics.append(row)
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                if self.on_episode is not None:
+                    self.on_episode(row)
+                bar.update(1)
+                bar.set_postfix(
+                    success=f"{row['rolling_success']:.2f}",
+                    reward=f"{row['reward']:.1f}",
+                    elapsed=f"{self.elapsed:.0f}s",
+                )
+                if self.episode % self.config.checkpoint_every == 0:
+                    self.save_checkpoint()
+                stop = self.config.stop_success
+                if (
+                    stop is not None
+                    and row["rolling_success"] >= stop
+                    and (self.episode >= self.config.rolling_window)
+                ):
+                    break
+        bar.close()
+        self.save_checkpoint()
+        self.finish()
+        return self.metrics
+
+    def finish(self) -> None:
+        """Write the policy, the summary and the training plots."""
+        from urplanner_core.agents.plots import plot_training
+
+        save_policy(
+            self.out / "policy.pt",
+            self.agent,
+            self.scene,
+            self.config.env,
+            self.env.max_joint_step,
+            metadata={
+                "episodes": self.episode,
+                "seed": self.config.seed,
+                "training_time_s": self.elapsed,
+                "total_steps": self.total_steps,
+            },
+        )
+        summary = {
+            "algorithm": self.agent.config.name,
+            "scene": self.scene.name,
+            "episodes": self.episode,
+            "total_steps": self.total_steps,
+            "training_time_s": self.elapsed,
+            "final_rolling_success": self.metrics[-1]["rolling_success"] if self.metrics else 0,
+        }
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_training(self.metrics, self.out / "training.png", title=summary["algorithm"])
