@@ -20,13 +20,13 @@ def test_state_layout(scene):
     env = ReachEnv(scene, rng=np.random.default_rng(0))
     obs = env.reset()
     dof = scene.robot.dof
-    assert obs.shape == (env.obs_dim,) == (dof + 9 + 9 + 3 + 3 + 1,)
+    assert obs.shape == (env.obs_dim,) == (dof + 9 + 9 + 3 + 3 + 2,)
     np.testing.assert_allclose(obs[:dof], scene.start_configuration)
     tcp = scene.robot.tcp_pose(scene.start_configuration)
     np.testing.assert_allclose(obs[dof : dof + 3], tcp[:3, 3])
     np.testing.assert_allclose(obs[dof + 9 : dof + 12], env.base_T_goal[:3, 3])
     np.testing.assert_allclose(obs[dof + 18 : dof + 21], env.base_T_goal[:3, 3] - tcp[:3, 3])
-    assert obs[-1] == 0.0
+    assert obs[-2] == 0.0 and obs[-1] == 0.0
 
 
 def test_reset_goals_come_from_the_region_and_are_seeded(scene):
@@ -84,7 +84,7 @@ def test_actions_are_bounded_and_limits_respected(scene):
 
 
 def test_reward_is_integrative_uoar(scene):
-    env = ReachEnv(scene, rng=np.random.default_rng(0))
+    env = ReachEnv(scene, EnvConfig(collision_voids_goal=False), rng=np.random.default_rng(0))
     env.reset()
     q = np.random.default_rng(3).uniform(scene.robot.lower, scene.robot.upper, (16, 7))
     ev = env.evaluate(q)
@@ -93,7 +93,9 @@ def test_reward_is_integrative_uoar(scene):
         segment_box_overlap(start, end, scene.expanded_obstacles),
         np.linalg.norm(end - start, axis=-1),
     )
-    no_obstacles = ReachEnv(scene, EnvConfig(), rng=np.random.default_rng(0))
+    no_obstacles = ReachEnv(
+        scene, EnvConfig(collision_voids_goal=False), rng=np.random.default_rng(0)
+    )
     no_obstacles.boxes = scene.expanded_obstacles.__class__.empty()
     no_obstacles.reset(base_T_goal=env.base_T_goal)
     pose_only = no_obstacles.evaluate(q).reward
@@ -109,14 +111,37 @@ def test_success_needs_reaching_without_collision(scene):
                   in_collision=lambda q: in_collision(scene, q))
     q_goal = ik.best_free
     assert q_goal is not None
-    env = ReachEnv(scene, rng=rng)
+    env = ReachEnv(scene, EnvConfig(hold_steps=3), rng=rng)
     env.reset(base_T_goal=goal, q_start=q_goal)
-    result = env.step(np.zeros(scene.robot.dof))
-    assert result.success and result.terminated and result.reward > 0.5
+    results = [env.step(np.zeros(scene.robot.dof)) for _ in range(3)]
+    assert all(r.success and r.reward > 0.5 for r in results)
+    # Reaching is not terminal; holding the goal for hold_steps ends the episode (truncated).
+    assert [r.truncated for r in results] == [False, False, True]
+    assert not any(r.terminated for r in results) and env.episode_success
     # The same goal after passing through an obstacle is not a success.
     env.reset(base_T_goal=goal, q_start=q_goal)
     env.collided = True
     assert not env.step(np.zeros(scene.robot.dof)).success
+    assert not env.episode_success
+
+
+def test_collision_voids_goal_bonus_and_sets_flag(scene):
+    from urplanner_core.geometry.rewards import aux_reward
+
+    env = ReachEnv(scene, rng=np.random.default_rng(0))
+    plain = ReachEnv(scene, EnvConfig(collision_voids_goal=False), rng=np.random.default_rng(0))
+    env.reset()
+    plain.reset(base_T_goal=env.base_T_goal)
+    q = np.random.default_rng(3).uniform(scene.robot.lower, scene.robot.upper, (16, 7))
+    clean = env.evaluate(q, collided_before=False)
+    dirty = env.evaluate(q, collided_before=True)
+    ref = plain.evaluate(q)
+    bonus = aux_reward(ref.position_error, ref.orientation_error, env.reward_config)
+    np.testing.assert_allclose(dirty.reward, ref.reward - bonus, atol=1e-12)
+    expected_clean = np.where(ref.collided, ref.reward - bonus, ref.reward)
+    np.testing.assert_allclose(clean.reward, expected_clean, atol=1e-12)
+    np.testing.assert_array_equal(clean.obs[:, -1], ref.collided.astype(float))
+    assert np.all(dirty.obs[:, -1] == 1.0)
 
 
 def test_step_cap_truncates(scene):

@@ -4,7 +4,8 @@ State (Eq. 2.2): ``s = [q, p_T, p_G, Δp, Δo, D]`` where poses are position + t
 columns of the rotation matrix (the continuous 6-D rotation representation; quaternions
 have a sign ambiguity a network would have to learn) in the robot base frame,
 ``Δp = p_G − p_T`` (m), ``Δo`` the roll/pitch/yaw of the TCP relative to the goal (rad)
-and ``D`` the within-tolerance flag. Actions (Eq. 2.3) are
+and ``D`` the within-tolerance flag, plus ``C``, whether the episode has collided so far
+(see ``EnvConfig.collision_voids_goal``). Actions (Eq. 2.3) are
 joint increments ``a ∈ [−1, 1]^dof`` scaled by ``max_joint_step`` (rad per step); the
 result is clipped into the joint limits. The reward is Eq. 3.10 with the chosen obstacle
 term (UOAR by default; PLR / CAR / COR for the Sec. VII-B1 comparison).
@@ -20,6 +21,7 @@ from urplanner_core.geometry.pose import euler_delta, rotation_angle
 from urplanner_core.geometry.rewards import (
     CapsuleBoxDistance,
     RewardConfig,
+    aux_reward,
     box_surface_points,
     car_reward,
     cor_reward,
@@ -50,6 +52,15 @@ class EnvConfig:
         max_steps: step cap per episode (``None`` = the scene's).
         max_joint_step: action bound, rad per step per joint (``None`` = the scene's).
         position_scale: normalizes e_p in Eq. 3.9 (m).
+        zeta: ζ of Eq. 3.10, the weight of the obstacle term.
+        hold_steps: the episode ends (truncated, so values still bootstrap) once the TCP has
+            stayed within tolerance, collision-free, for this many consecutive steps. Reaching
+            is not a terminal state: as in Sec. V-B the agent learns to stay at the goal
+            without a termination signal, and a terminal goal would make hovering just
+            outside the tolerance (collecting φ_aux) pay more than arriving.
+        collision_voids_goal: once the episode has collided, φ_aux and φ_G are withheld
+            (and the state's collision flag C is set), so the reward agrees with success,
+            which needs a collision-free way to the goal. Off = the paper's Eq. 3.10 as is.
         terminate_on_collision: end the episode at the first overlap (default: keep going
             and let UOAR's dense penalty teach avoidance; the episode can no longer succeed).
         d_safe: distance (m) below which PLR/CAR/COR penalize; default a_r + a_o.
@@ -60,6 +71,9 @@ class EnvConfig:
     max_steps: int | None = None
     max_joint_step: float | None = None
     position_scale: float = 1.0
+    zeta: float = 1.0
+    hold_steps: int = 5
+    collision_voids_goal: bool = True
     terminate_on_collision: bool = False
     d_safe: float | None = None
     plr_spacing: float = 0.04
@@ -72,6 +86,8 @@ class EnvConfig:
             )
         if self.max_steps is not None and self.max_steps <= 0:
             raise ValueError("max_steps must be > 0")
+        if self.hold_steps < 1:
+            raise ValueError("hold_steps must be >= 1")
         if self.max_joint_step is not None and self.max_joint_step <= 0:
             raise ValueError("max_joint_step must be > 0")
 
@@ -123,6 +139,7 @@ class ReachEnv:
         self.max_joint_step = self.config.max_joint_step or scene.max_joint_step
         self.reward_config = RewardConfig(
             position_scale=self.config.position_scale,
+            zeta=self.config.zeta,
             position_tolerance=scene.position_tolerance,
             orientation_tolerance=scene.orientation_tolerance,
         )
@@ -138,12 +155,14 @@ class ReachEnv:
             self._distance = CapsuleBoxDistance(
                 scene.obstacles.transformed(scene.base_T_world), self.robot.link_radius
             )
-        self.obs_dim = self.robot.dof + 9 + 9 + 3 + 3 + 1
+        self.obs_dim = self.robot.dof + 9 + 9 + 3 + 3 + 2
         self.action_dim = self.robot.dof
         self.q = scene.start_configuration.copy()
         self.base_T_goal = np.eye(4)
         self.steps = 0
         self.collided = False
+        self.hold = 0
+        self.episode_success = False
         self._obs = np.zeros(self.obs_dim)
         self._peeked: tuple[np.ndarray, np.ndarray, Evaluation] | None = None
 
@@ -151,13 +170,13 @@ class ReachEnv:
         """Fixed ``(offset, scale)`` ``(obs_dim,)`` mapping observations to roughly [−1, 1].
 
         Joint angles by their limits, positions about the target-region centre over 0.5 m,
-        rotation columns as they are, Δp over 0.25 m, Δo over π/2, D as it is.
+        rotation columns as they are, Δp over 0.25 m, Δo over π/2, D and C as they are.
         """
         centre = (self.scene.base_T_world @ np.append(self.scene.target_region.center, 1.0))[:3]
         pose_off = np.concatenate([centre, np.zeros(6)])
         pose_scale = np.concatenate([np.full(3, 0.5), np.ones(6)])
         offset = np.concatenate(
-            [(self.robot.lower + self.robot.upper) / 2, pose_off, pose_off, np.zeros(7)]
+            [(self.robot.lower + self.robot.upper) / 2, pose_off, pose_off, np.zeros(8)]
         )
         scale = np.concatenate(
             [
@@ -166,7 +185,7 @@ class ReachEnv:
                 pose_scale,
                 np.full(3, 0.25),
                 np.full(3, np.pi / 2),
-                [1.0],
+                [1.0, 1.0],
             ]
         )
         return offset, scale
@@ -189,6 +208,8 @@ class ReachEnv:
             raise ValueError(f"q_start must have {self.robot.dof} joints")
         self.q = self.robot.clip(start.astype(float))
         self.steps = 0
+        self.hold = 0
+        self.episode_success = False
         self._peeked = None
         ev = self.evaluate(self.q[None])
         self.collided = bool(ev.collided[0])
@@ -206,8 +227,17 @@ class ReachEnv:
         a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
         return self.robot.clip(q + a * self.max_joint_step)
 
-    def evaluate(self, q: np.ndarray, base_T_goal: np.ndarray | None = None) -> Evaluation:
-        """Observations, rewards and flags of configurations ``q (B, dof)``."""
+    def evaluate(
+        self,
+        q: np.ndarray,
+        base_T_goal: np.ndarray | None = None,
+        collided_before: bool | np.ndarray = False,
+    ) -> Evaluation:
+        """Observations, rewards and flags of configurations ``q (B, dof)``.
+
+        ``collided_before`` (scalar or ``(B,)``) says whether the episode already collided
+        on the way to ``q``; with ``collision_voids_goal`` such states earn no φ_aux/φ_G.
+        """
         goal = self.base_T_goal if base_T_goal is None else base_T_goal
         q = np.asarray(q, dtype=float)
         p_start, p_end, tcp = self.robot.segment_points(q)
@@ -221,6 +251,11 @@ class ReachEnv:
         angle = rotation_angle(tcp[:, :3, :3], goal[:3, :3])
         done = reached(e_p, angle, self.reward_config)
         r_pose = pose_reward(e_p, e_o, angle, self.reward_config)
+        dirty = np.logical_or(collided_before, collided)
+        if self.config.collision_voids_goal:
+            bonus = aux_reward(e_p, e_o, self.reward_config)
+            bonus = bonus + np.where(done, self.reward_config.goal_bonus, 0.0)
+            r_pose = r_pose - dirty * bonus
         reward = integrative_reward(r_pose, r_obstacle, self.reward_config)
         batch = q.shape[0]
         goal_vec = pose_features(goal[None])[0]
@@ -232,6 +267,7 @@ class ReachEnv:
                 delta_p,
                 delta_o,
                 done[:, None].astype(float),
+                dirty[:, None].astype(float),
             ],
             axis=1,
         )
@@ -266,13 +302,16 @@ class ReachEnv:
             raise ValueError("horizon must be >= 1")
         actions = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
         q = self.next_q(self.q, actions)
-        ev = self.evaluate(q)
+        ev = self.evaluate(q, collided_before=self.collided)
         # The chosen candidate is usually stepped next: keep its evaluation for step().
         self._peeked = (self.q.copy(), actions, ev)
         first_obs, total = ev.obs, ev.reward.copy()
+        dirty = ev.collided | self.collided
         for _ in range(horizon - 1):
             q = self.next_q(q, actions)
-            total += self.evaluate(q).reward
+            later = self.evaluate(q, collided_before=dirty)
+            total += later.reward
+            dirty = dirty | later.collided
         return first_obs, total
 
     def _from_peek(self, action: np.ndarray) -> Evaluation | None:
@@ -299,19 +338,27 @@ class ReachEnv:
         )
 
     def step(self, action: np.ndarray) -> StepResult:
-        """Apply one action ``(dof,)``; success = reached with no collision in the episode."""
+        """Apply one action ``(dof,)``.
+
+        ``success`` is True at a step where the TCP is within tolerance and no step of the
+        episode so far collided; :attr:`episode_success` remembers whether that happened.
+        """
         action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
         ev = self._from_peek(action)
         if ev is None:
-            ev = self.evaluate(self.next_q(self.q, action[None]))
+            ev = self.evaluate(self.next_q(self.q, action[None]), collided_before=self.collided)
         self._peeked = None
         self.q = ev.q[0]
         self.steps += 1
         self._obs = ev.obs[0]
         self.collided = self.collided or bool(ev.collided[0])
         success = bool(ev.reached[0]) and not self.collided
-        terminated = success or (self.config.terminate_on_collision and self.collided)
-        truncated = not terminated and self.steps >= self.max_steps
+        self.hold = self.hold + 1 if success else 0
+        self.episode_success = self.episode_success or success
+        terminated = self.config.terminate_on_collision and self.collided
+        truncated = not terminated and (
+            self.steps >= self.max_steps or self.hold >= self.config.hold_steps
+        )
         return StepResult(
             obs=self._obs.copy(),
             reward=float(ev.reward[0]),
