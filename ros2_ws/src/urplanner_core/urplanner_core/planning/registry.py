@@ -1,0 +1,57 @@
+"""Planner specs (``rrt``, ``rrtstar``, ``rrtconnect``, ``urplanner:POLICY``) → planners.
+
+A new planner family is one entry in :data:`FACTORIES`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from urplanner_core.planning.interface import Planner
+
+
+def _ompl(algorithm: str) -> Callable[[str, float | None], Planner]:
+    def make(arg: str, time_limit: float | None) -> Planner:
+        from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
+
+        if arg:
+            raise ValueError(f"planner '{algorithm}' takes no argument (got '{arg}')")
+        if time_limit is None:
+            return OmplPlanner(OmplConfig(algorithm=algorithm))
+        return OmplPlanner(OmplConfig(algorithm=algorithm, time_limit=time_limit))
+
+    return make
+
+
+def _urplanner(arg: str, time_limit: float | None) -> Planner:
+    raise ValueError(f"urplanner:{arg}: the learned planner is not available yet")
+
+
+#: Family name → ``factory(argument after ':', time_limit or None)``.
+FACTORIES: dict[str, Callable[[str, float | None], Planner]] = {
+    "rrt": _ompl("rrt"),
+    "rrtstar": _ompl("rrtstar"),
+    "rrtconnect": _ompl("rrtconnect"),
+    "urplanner": _urplanner,
+}
+
+
+def make_planner(spec: str, time_limit: float | None = None) -> Planner:
+    """The planner named by ``spec``, e.g. ``rrtconnect`` or ``urplanner:POLICY``.
+
+    Args:
+        spec: family, optionally followed by ``:`` and its argument.
+        time_limit: search budget (s) for planners that have one; ``None`` = their default.
+    """
+    family, _, arg = spec.strip().partition(":")
+    if family not in FACTORIES:
+        raise ValueError(f"unknown planner '{spec}'; known: {', '.join(FACTORIES)}")
+    return FACTORIES[family](arg, time_limit)
+
+
+def make_planners(specs: str, time_limit: float | None = None) -> list[Planner]:
+    """Planners for a comma-separated list of specs, in order."""
+    planners = [make_planner(s, time_limit) for s in specs.split(",") if s.strip()]
+    if not planners:
+        raise ValueError("no planner given")
+    return planners
