@@ -192,7 +192,7 @@ class ActorCriticAgent:
             self.critics.requires_grad_(True)
             soft_update(self.actor_target, self.actor, self.config.tau)
             soft_update(self.critics_target, self.critics, self.config.tau)
-            info["actor_loss"] = float(actor_loss)
+            info["actor_loss"] = float(actor_loss.detach())
         info["eta"] = self.eta
         return info
 

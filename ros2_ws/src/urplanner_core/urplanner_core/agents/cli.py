@@ -24,6 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from out/checkpoint.pt")
     parser.add_argument("--checkpoint-every", type=int, default=25)
     parser.add_argument("--reward", choices=OBSTACLE_REWARDS, default="uoar")
+    parser.add_argument("--max-steps", type=int, help="steps per episode (default: the scene's)")
     parser.add_argument("--zeta", type=float, default=EnvConfig.zeta, help="ζ of Eq. 3.10")
     parser.add_argument(
         "--stop-success",
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         out=args.out,
         checkpoint_every=args.checkpoint_every,
-        env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta),
+        env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta, max_steps=args.max_steps),
         agent_overrides=_overrides(args.set),
         stop_success=args.stop_success,
     )

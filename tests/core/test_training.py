@@ -1,0 +1,171 @@
+"""Trainer: reproducibility, resume after SIGKILL, policy files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from urplanner_core.agents import PolicyError, load_policy
+from urplanner_core.agents.trainer import TrainConfig, Trainer
+from urplanner_core.env import EnvConfig
+from urplanner_core.scene import load_scene
+
+TINY = {"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16}
+CORE = Path(__file__).resolve().parents[2] / "ros2_ws" / "src" / "urplanner_core"
+
+
+def _rows(path: Path) -> list[dict]:
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    for row in rows:
+        row.pop("wall_time")
+    return rows
+
+
+def _train_args(out: Path, episodes: int) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "urplanner_core.cli",
+        "train",
+        "--algo",
+        "ape2",
+        "--critics",
+        "2",
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+        "--max-steps",
+        "25",
+        "--checkpoint-every",
+        "2",
+        "--no-progress",
+        *[f"--set={k}={json.dumps(v)}" for k, v in TINY.items()],
+    ]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("default")
+
+
+def _config(out: Path, episodes: int = 4, seed: int = 0) -> TrainConfig:
+    return TrainConfig(
+        algo="ape2",
+        critics=2,
+        episodes=episodes,
+        seed=seed,
+        out=out,
+        checkpoint_every=2,
+        env=EnvConfig(max_steps=20),
+        agent_overrides=TINY,
+    )
+
+
+def test_same_seed_same_metrics(scene, tmp_path):
+    a = Trainer(scene, _config(tmp_path / "a")).run(progress=False)
+    b = Trainer(scene, _config(tmp_path / "b")).run(progress=False)
+    c = Trainer(scene, _config(tmp_path / "c", seed=1)).run(progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
+    assert strip(a) == strip(b)
+    assert strip(a) != strip(c)
+    out = tmp_path / "a"
+    for name in ("metrics.jsonl", "checkpoint.pt", "policy.pt", "training.png", "summary.json"):
+        assert (out / name).stat().st_size > 0
+    assert len(_rows(out / "metrics.jsonl")) == 4
+    assert set(a[0]) >= {
+        "reward",
+        "success",
+        "steps",
+        "collisions",
+        "position_error",
+        "orientation_error",
+        "wall_time",
+        "critic_loss",
+        "actor_loss",
+        "eta",
+    }
+
+
+def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(CORE)}
+    full = tmp_path / "full"
+    subprocess.run(_train_args(full, 6), env=env, check=True, capture_output=True, timeout=300)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        _train_args(killed, 6), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        metrics = killed / "metrics.jsonl"
+        if (
+            (killed / "checkpoint.pt").exists()
+            and metrics.exists()
+            and len(metrics.read_text().splitlines()) >= 3
+        ):
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(_rows(killed / "metrics.jsonl")) < 6, "the run finished before it was killed"
+    subprocess.run(
+        [*_train_args(killed, 6), "--resume"],
+        env=env,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    assert _rows(killed / "metrics.jsonl") == _rows(full / "metrics.jsonl")
+    pa = torch.load(full / "policy.pt", weights_only=True)
+    pb = torch.load(killed / "policy.pt", weights_only=True)
+    for key in pa["actor"]:
+        torch.testing.assert_close(pa["actor"][key], pb["actor"][key])
+
+
+def test_policy_roundtrip_and_errors(scene, tmp_path):
+    trainer = Trainer(scene, _config(tmp_path / "run", episodes=2))
+    trainer.run(progress=False)
+    path = tmp_path / "run" / "policy.pt"
+    raw = torch.load(path, weights_only=True)  # plain containers and tensors only
+    assert raw["format"] == "urplanner-policy" and raw["robot"] == "panda"
+    assert raw["scene_hash"] == scene.content_hash and raw["algorithm"] == "APE2:2C"
+    policy = load_policy(path, scene)
+    obs = trainer.env.reset()
+    np.testing.assert_allclose(policy.agent.policy(obs), trainer.agent.policy(obs), atol=1e-6)
+    other = load_scene("scenario2_panda_simple")
+    with pytest.raises(PolicyError, match="trained for scene 'default'"):
+        load_policy(path, other)
+    with pytest.raises(PolicyError, match="trained for robot 'panda'"):
+        load_policy(path, load_scene("scenario1_kuka"))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(PolicyError, match="truncated.pt"):
+        load_policy(truncated)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a policy")
+    with pytest.raises(PolicyError, match="not a readable policy"):
+        load_policy(garbage)
+    wrong = tmp_path / "wrong.pt"
+    torch.save({"format": "something-else"}, wrong)
+    with pytest.raises(PolicyError, match="not a URPlanner policy"):
+        load_policy(wrong)
+    with pytest.raises(PolicyError, match="not found"):
+        load_policy(tmp_path / "missing.pt")
+
+
+def test_resume_rejects_another_scene(scene, tmp_path):
+    Trainer(scene, _config(tmp_path / "run", episodes=2)).run(progress=False)
+    other = Trainer(load_scene("scenario2_panda_simple"), _config(tmp_path / "run", episodes=3))
+    with pytest.raises(ValueError, match="another scene"):
+        other.run(resume=True, progress=False)
