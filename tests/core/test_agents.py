@@ -193,7 +193,7 @@ def test_expert_mixing_follows_eq_5_6():
     ]
     assert expert_count(10**6, 16, 2000, 32) == 16
     im, em = ReplayBuffer(100, 2, 1), ReplayBuffer(100, 2, 1)
-    for i in range(50):
+    for _ in range(50):
         im.add(np.zeros(2), np.zeros(1), 0.0, np.zeros(2), False)
         em.add(np.ones(2), np.ones(1), 1.0, np.ones(2), False)
     rng = np.random.default_rng(0)
