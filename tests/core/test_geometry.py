@@ -366,3 +366,26 @@ def test_capsule_box_distance_batch_and_penetration() -> None:
     # a sphere (zero-length capsule) 0.2 inside the x face: -(0.2 + 0.1).
     np.testing.assert_allclose(dist.min_distances(p_start, p_end), [1.4, -0.6, -0.3], atol=1e-6)
     assert CapsuleBoxDistance(Boxes.empty(), 0.1).min_distance(p_start[0], p_end[0]) == math.inf
+
+
+def test_broad_phase_matches_per_box_results() -> None:
+    rng = np.random.default_rng(11)
+    count = 40
+    quats = rng.normal(size=(count, 4))
+    boxes = Boxes.from_center_size(
+        [f"b{g}" for g in range(count)],
+        rng.uniform(-3.0, 3.0, (count, 3)),
+        rng.uniform(0.1, 0.8, (count, 3)),
+        quats / np.linalg.norm(quats, axis=1, keepdims=True),
+    )
+    p_start = rng.uniform(-0.8, 0.8, (6, 5, 3))
+    p_end = p_start + rng.normal(scale=0.5, size=(6, 5, 3))
+    got = segment_box_overlap(p_start, p_end, boxes)
+    for g in range(count):
+        single = Boxes(
+            boxes.names[g : g + 1], boxes.world_T_box[g : g + 1], boxes.half_extents[g : g + 1]
+        )
+        np.testing.assert_allclose(
+            got[..., g], segment_box_overlap(p_start, p_end, single)[..., 0]
+        )
+    assert (got > 0).any() and (got == 0).all(axis=(0, 1)).any()  # some near, some culled

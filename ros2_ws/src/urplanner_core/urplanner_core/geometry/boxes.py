@@ -123,6 +123,8 @@ class Boxes:
     _slab_rot: np.ndarray = field(init=False, repr=False)
     _slab_trans: np.ndarray = field(init=False, repr=False)
     _slab_half: np.ndarray = field(init=False, repr=False)
+    _aabb_lo: np.ndarray = field(init=False, repr=False)
+    _aabb_hi: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         names = tuple(str(n) for n in self.names)
@@ -149,6 +151,11 @@ class Boxes:
         object.__setattr__(self, "_slab_rot", _readonly(slab_rot))
         object.__setattr__(self, "_slab_trans", _readonly(slab_trans))
         object.__setattr__(self, "_slab_half", _readonly(half.T))
+        # World-frame AABB of each box, for the slab test's broad phase.
+        reach = np.abs(world_T_box[:, :3, :3]) @ half[:, :, None]
+        centre = world_T_box[:, :3, 3]
+        object.__setattr__(self, "_aabb_lo", _readonly(centre - reach[:, :, 0]))
+        object.__setattr__(self, "_aabb_hi", _readonly(centre + reach[:, :, 0]))
 
     @property
     def box_T_world(self) -> np.ndarray:

@@ -41,14 +41,34 @@ def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) ->
     count = boxes.count
     if count == 0:
         return np.zeros(batch[:-1] + (0,))
+    # Broad phase: only boxes whose AABB meets the AABB of all segments can overlap them.
+    points = np.concatenate([p_start.reshape(-1, 3), p_end.reshape(-1, 3)])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    near = np.all((boxes._aabb_lo <= hi) & (boxes._aabb_hi >= lo), axis=1)
+    if near.all():
+        return _overlap(p_start, p_end, boxes._slab_rot, boxes._slab_trans, boxes._slab_half)
+    out = np.zeros(batch[:-1] + (count,))
+    idx = np.flatnonzero(near)
+    if idx.size:
+        rot = boxes._slab_rot.reshape(3, 3, count)[:, :, idx].reshape(3, 3 * idx.size)
+        trans = boxes._slab_trans.reshape(3, count)[:, idx].reshape(3 * idx.size)
+        out[..., idx] = _overlap(p_start, p_end, rot, trans, boxes._slab_half[:, idx])
+    return out
+
+
+def _overlap(
+    p_start: np.ndarray, p_end: np.ndarray, rot: np.ndarray, trans: np.ndarray, half: np.ndarray
+) -> np.ndarray:
+    """Narrow phase of :func:`segment_box_overlap` on boxes in the slab layout (g boxes)."""
+    count = half.shape[1]
+    batch = np.broadcast_shapes(p_start.shape, p_end.shape)
     delta = p_end - p_start
     length = np.sqrt(np.einsum("...i,...i->...", delta, delta))
     grid = batch[:-1] + (3, count)
-    start = (p_start @ boxes._slab_rot + boxes._slab_trans).reshape(grid)
-    direction = (delta @ boxes._slab_rot).reshape(grid)
+    start = (p_start @ rot + trans).reshape(grid)
+    direction = (delta @ rot).reshape(grid)
     parallel = np.abs(direction) < PARALLEL_EPS
     inv = 1.0 / np.where(parallel, _TINY, direction)
-    half = boxes._slab_half
     lam_lo = (-half - start) * inv
     lam_hi = (half - start) * inv
     near = np.minimum(lam_lo, lam_hi)
