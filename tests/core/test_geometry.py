@@ -374,8 +374,8 @@ def test_broad_phase_matches_per_box_results() -> None:
     quats = rng.normal(size=(count, 4))
     boxes = Boxes.from_center_size(
         [f"b{g}" for g in range(count)],
-        rng.uniform(-3.0, 3.0, (count, 3)),
-        rng.uniform(0.1, 0.8, (count, 3)),
+        rng.uniform(-2.5, 2.5, (count, 3)),
+        rng.uniform(0.3, 1.2, (count, 3)),
         quats / np.linalg.norm(quats, axis=1, keepdims=True),
     )
     p_start = rng.uniform(-0.8, 0.8, (6, 5, 3))
