@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core import demo
     from urplanner_core.agents import cli as train_cli
     from urplanner_core.bench import env_bench, planner_bench
+    from urplanner_core.evaluation import policy_eval
     from urplanner_core.scene import cli as scene_cli
 
     parser = argparse.ArgumentParser(
@@ -34,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     scene_cli.add_parser(sub)
     train_cli.add_parser(sub)
+    policy_eval.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
@@ -43,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``urplanner`` console script."""
+    from urplanner_core.agents.policy import PolicyError
     from urplanner_core.robot.model import RobotModelError
     from urplanner_core.scene.scene import SceneError
 
@@ -50,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UserError, SceneError, RobotModelError, FileNotFoundError) as exc:
+    except (UserError, SceneError, RobotModelError, PolicyError, FileNotFoundError) as exc:
         print(f"urplanner: error: {exc}", file=sys.stderr)
         return 2
 

@@ -309,6 +309,7 @@ class Trainer:
                 "seed": self.config.seed,
                 "training_time_s": self.elapsed,
                 "total_steps": self.total_steps,
+                "eta": self.agent.eta,
             },
         )
         summary = {

@@ -1,0 +1,103 @@
+"""The learned planner: roll a trained policy out in the parameterized space (IK-free).
+
+Closed loop: observe, act, step — the same environment the policy was trained in — until
+the TCP is within tolerance with no overlap on the way, or the step cap. ``select="ape2"``
+scores the M×N+1 candidates of Eq. 4.2 by V_HPE at every step instead of executing μ(s)
+alone (the rollouts the planner service retries with).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from urplanner_core.agents.policy import Policy, load_policy
+from urplanner_core.env.reach_env import ReachEnv
+from urplanner_core.env.space import in_collision
+from urplanner_core.planning.interface import (
+    PLANNING_FAILED,
+    START_INVALID,
+    TIMED_OUT,
+    PlanResult,
+)
+from urplanner_core.planning.path import JointPath
+from urplanner_core.scene.scene import Scene
+
+SELECTIONS = ("actor", "ape2")
+
+
+class LearnedPlanner:
+    """A :class:`~urplanner_core.planning.interface.Planner` over a trained policy."""
+
+    ik_free = True
+    platform_agnostic = True
+
+    def __init__(
+        self, policy: Policy, select: str = "actor", max_steps: int | None = None
+    ) -> None:
+        if select not in SELECTIONS:
+            raise ValueError(f"select must be one of {SELECTIONS}, got '{select}'")
+        self.policy = policy
+        self.select = select
+        self.max_steps = max_steps
+        self.name = f"urplanner:{policy.name}" + ("" if select == "actor" else f"+{select}")
+        self.training_cost_s = policy.metadata.get("training_time_s")
+
+    @classmethod
+    def from_file(cls, path: str, select: str = "actor") -> LearnedPlanner:
+        """Load ``path`` (a policy file) into a planner."""
+        return cls(load_policy(path), select)
+
+    def plan(
+        self,
+        scene: Scene,
+        base_T_goal: np.ndarray,
+        q_start: np.ndarray,
+        rng: np.random.Generator,
+        timeout: float | None = None,
+    ) -> PlanResult:
+        """Roll the policy out from ``q_start (dof,)`` towards ``base_T_goal (4, 4)``."""
+        start_time = time.perf_counter()
+        self.policy.check_scene(scene)
+        q_start = np.asarray(q_start, dtype=float)
+
+        def fail(status: str, message: str) -> PlanResult:
+            return PlanResult(None, message, time.perf_counter() - start_time, status)
+
+        if q_start.shape != (scene.robot.dof,) or not scene.robot.within_limits(q_start):
+            return fail(START_INVALID, "start configuration is outside the joint limits")
+        if in_collision(scene, q_start[None])[0]:
+            return fail(START_INVALID, "start configuration overlaps an expanded obstacle")
+        env = ReachEnv(scene, self.policy.env_config, rng)
+        max_steps = self.max_steps or env.max_steps
+        obs = env.reset(base_T_goal=base_T_goal, q_start=q_start)
+        agent = self.policy.agent
+        eta = float(self.policy.metadata.get("eta", 1.0))
+        waypoints = [env.q.copy()]
+        for _ in range(max_steps):
+            if timeout is not None and time.perf_counter() - start_time > timeout:
+                return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
+            raw = agent.policy(obs)
+            if self.select == "ape2":
+                actions = agent.candidates(raw, rng)
+                best, _ = agent.select(obs, actions, env.peek, eta=eta)
+                raw = actions[best]
+            result = env.step(raw)
+            waypoints.append(env.q.copy())
+            obs = result.obs
+            if result.collided:
+                return fail(PLANNING_FAILED, f"rollout overlapped an obstacle at step {env.steps}")
+            if result.success:
+                path = JointPath(
+                    scene.robot.joint_names,
+                    np.array(waypoints),
+                    self.name,
+                    time.perf_counter() - start_time,
+                )
+                return PlanResult(path, "", path.planning_time)
+        return fail(
+            PLANNING_FAILED,
+            f"goal not reached in {max_steps} steps (position error "
+            f"{env.evaluate(env.q[None]).position_error[0]:.3f} m)",
+        )
