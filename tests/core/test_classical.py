@@ -176,8 +176,10 @@ def test_registry():
         "rrtconnect",
     ]
     assert make_planner("rrtstar", time_limit=1.5).config.time_limit == 1.5
-    with pytest.raises(ValueError, match="the learned planner is not available yet"):
-        make_planner("urplanner:ed2")
+    with pytest.raises(ValueError, match="policy 'no_such_policy' not found"):
+        make_planner("urplanner:no_such_policy")
+    with pytest.raises(ValueError, match="needs a policy"):
+        make_planner("urplanner")
     with pytest.raises(ValueError, match="unknown planner"):
         make_planner("prm")
 
@@ -318,8 +320,8 @@ def test_bench_planners_cli_writes_docs(tmp_path, capsys):
     assert "Command: `urplanner bench planners --scene default --planners rrtconnect,rrt" in text
     assert "| rrtconnect | 0 |" in text and "| Score |" in text
     assert (tmp_path / "docs" / "img" / "planners_default_fixed.png").stat().st_size > 10_000
-    assert cli_main(["bench", "planners", "--planners", "urplanner:ed2"]) == 2
-    assert "the learned planner is not available yet" in capsys.readouterr().err
+    assert cli_main(["bench", "planners", "--planners", "urplanner:no_such_policy"]) == 2
+    assert "policy 'no_such_policy' not found" in capsys.readouterr().err
 
 
 # --- acceptance ---------------------------------------------------------------------------

@@ -9,10 +9,11 @@ alone (the rollouts the planner service retries with).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
-from urplanner_core.agents.policy import Policy, load_policy
+from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.env.reach_env import ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.planning.interface import (
@@ -22,9 +23,21 @@ from urplanner_core.planning.interface import (
     PlanResult,
 )
 from urplanner_core.planning.path import JointPath
+from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene
 
 SELECTIONS = ("actor", "ape2")
+
+
+def resolve_policy_path(ref: str) -> Path:
+    """A policy file: ``ref`` itself if it exists, else ``models/policies/<ref>.pt``."""
+    path = Path(ref)
+    if path.exists():
+        return path
+    shipped = models_dir() / "policies" / (ref if ref.endswith(".pt") else f"{ref}.pt")
+    if shipped.exists():
+        return shipped
+    raise PolicyError(f"policy '{ref}' not found (neither a file nor {shipped})")
 
 
 class LearnedPlanner:

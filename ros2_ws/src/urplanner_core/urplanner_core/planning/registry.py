@@ -24,7 +24,12 @@ def _ompl(algorithm: str) -> Callable[[str, float | None], Planner]:
 
 
 def _urplanner(arg: str, time_limit: float | None) -> Planner:
-    raise ValueError(f"urplanner:{arg}: the learned planner is not available yet")
+    """``urplanner:POLICY``: a policy file path, or a name under ``models/policies``."""
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    if not arg:
+        raise ValueError("planner 'urplanner' needs a policy: urplanner:PATH_OR_NAME")
+    return LearnedPlanner.from_file(str(resolve_policy_path(arg)))
 
 
 #: Family name → ``factory(argument after ':', time_limit or None)``.
