@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.env.reach_env import ReachEnv
@@ -51,6 +52,9 @@ class LearnedPlanner:
     ) -> None:
         if select not in SELECTIONS:
             raise ValueError(f"select must be one of {SELECTIONS}, got '{select}'")
+        # The networks are tiny: intra-op threads only add synchronization (~3 ms per layer
+        # on a busy 2-core machine instead of ~20 µs).
+        torch.set_num_threads(1)
         self.policy = policy
         self.select = select
         self.max_steps = max_steps
