@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     step = max(1, len(report["q"]) // 10)
     for i in range(0, len(report["q"]), step):
         print(
-            f"{i:>8} {str(bool(report['collides'][i])):>9} {report['uoar'][i]:>9.4f} "
+            f"{i:>8} {str(bool(report['collides'][i])):>9} {report['uoar'][i] + 0.0:>9.4f} "
             f"{100 * report['clearance'][i]:>13.2f}"
         )
     print(

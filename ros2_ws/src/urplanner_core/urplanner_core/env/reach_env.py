@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from urplanner_core.geometry.pose import euler_delta, rotation_angle
+from urplanner_core.geometry.pose import angle_of, euler_of, relative_rotation
 from urplanner_core.geometry.rewards import (
     CapsuleBoxDistance,
     RewardConfig,
@@ -246,9 +246,10 @@ class ReachEnv:
         r_obstacle = self._obstacle_reward(p_start, p_end, overlap)
         delta_p = goal[:3, 3] - tcp[:, :3, 3]
         e_p = np.linalg.norm(delta_p, axis=-1)
-        delta_o = euler_delta(tcp[:, :3, :3], goal[:3, :3])
+        rel = relative_rotation(tcp[:, :3, :3], goal[:3, :3])
+        delta_o = euler_of(rel)
         e_o = np.abs(delta_o).sum(-1)
-        angle = rotation_angle(tcp[:, :3, :3], goal[:3, :3])
+        angle = angle_of(rel)
         done = reached(e_p, angle, self.reward_config)
         r_pose = pose_reward(e_p, e_o, angle, self.reward_config)
         dirty = np.logical_or(collided_before, collided)

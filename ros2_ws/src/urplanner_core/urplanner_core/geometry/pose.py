@@ -30,7 +30,11 @@ def euler_delta(R_tcp: np.ndarray, R_goal: np.ndarray) -> np.ndarray:
 
     R_tcp, R_goal: (..., 3, 3). Returns (..., 3) in rad; zero when the poses coincide.
     """
-    rel = relative_rotation(R_tcp, R_goal)
+    return euler_of(relative_rotation(R_tcp, R_goal))
+
+
+def euler_of(rel: np.ndarray) -> np.ndarray:
+    """Roll-pitch-yaw (module convention) of rotations ``rel (..., 3, 3)``: ``(..., 3)``."""
     r00, r10, r20 = rel[..., 0, 0], rel[..., 1, 0], rel[..., 2, 0]
     r21, r22 = rel[..., 2, 1], rel[..., 2, 2]
     r01, r11 = rel[..., 0, 1], rel[..., 1, 1]
@@ -56,7 +60,11 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     R_a, R_b: (..., 3, 3). Returns (...,) in [0, pi]. Evaluated as atan2(|axis part|, cos),
     which equals the clipped arccos but stays accurate for angles near 0 and pi.
     """
-    rel = relative_rotation(R_b, R_a)
+    return angle_of(relative_rotation(R_b, R_a))
+
+
+def angle_of(rel: np.ndarray) -> np.ndarray:
+    """Rotation angle of ``rel (..., 3, 3)`` in [0, π] (see :func:`rotation_angle`)."""
     cos = 0.5 * (rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2] - 1.0)
     sx = rel[..., 2, 1] - rel[..., 1, 2]
     sy = rel[..., 0, 2] - rel[..., 2, 0]
