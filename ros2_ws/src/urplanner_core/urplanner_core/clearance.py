@@ -34,6 +34,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from urplanner_core.env.space import densify as space_densify
+
 
 class BoxesLike(Protocol):
     """Anything with the fields of ``urplanner_core.geometry.boxes.Boxes``."""
@@ -76,20 +78,10 @@ def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray
     ``owner`` is the waypoint each configuration is attributed to (``i + 1`` between
     waypoints ``i`` and ``i + 1``), ``is_waypoint`` marks the original waypoints.
     """
-    if not max_step > 0.0:
-        raise ValueError(f"max_step must be > 0, got {max_step}")
-    q_path = np.asarray(q_path, dtype=float)
-    steps = np.abs(np.diff(q_path, axis=0)).max(axis=1, initial=0.0)
-    n_sub = np.maximum(np.ceil(steps / max_step - 1e-12), 1).astype(int)
-    chunks = [q_path[:1]]
-    owners = [np.zeros(1, dtype=int)]
-    for i, n in enumerate(n_sub):
-        s = np.arange(1, n + 1)[:, None] / n
-        chunks.append(q_path[i] + s * (q_path[i + 1] - q_path[i]))
-        owners.append(np.full(n, i + 1))
-    is_waypoint = np.zeros(int(n_sub.sum()) + 1, dtype=bool)
-    is_waypoint[np.concatenate([[0], np.cumsum(n_sub)])] = True
-    return np.concatenate(chunks), np.concatenate(owners), is_waypoint
+    dense, owner = space_densify(q_path, max_step)
+    is_waypoint = np.ones(len(owner), dtype=bool)
+    is_waypoint[:-1] = owner[1:] != owner[:-1]  # the last configuration of each waypoint's run
+    return dense, owner, is_waypoint
 
 
 def _box_signed_distance(p_box: np.ndarray, half: np.ndarray) -> np.ndarray:

@@ -60,7 +60,7 @@ def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray
     owner = [np.zeros(1, dtype=int)]
     for i in range(1, len(q_path)):
         delta = q_path[i] - q_path[i - 1]
-        n = max(1, int(np.ceil(np.max(np.abs(delta)) / max_step)))
+        n = max(1, int(np.ceil(np.max(np.abs(delta)) / max_step - 1e-12)))
         t = np.arange(1, n + 1)[:, None] / n
         out.append(q_path[i - 1] + t * delta)
         owner.append(np.full(n, i, dtype=int))
