@@ -9,6 +9,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", ["config/planner_server.yaml"]),
     ],
     install_requires=["setuptools"],
     python_requires=">=3.11",
@@ -20,6 +21,7 @@ setup(
     entry_points={
         "console_scripts": [
             "urplanner_ping = urplanner_ros.ping:main",
+            "planner_server = urplanner_ros.planner_server:main",
         ],
     },
 )

@@ -19,8 +19,8 @@ def exact_clearance(scene: Scene) -> ExactClearance:
     return _cached(scene)
 
 
-@lru_cache(maxsize=16)
-def _cached(scene: Scene) -> ExactClearance:
+def new_exact_clearance(scene: Scene) -> ExactClearance:
+    """A fresh, uncached checker of a scene: for threads, since one keeps scratch data."""
     robot = scene.robot
     if robot.urdf_path is None:
         raise ValueError(f"robot '{robot.name}' has no URDF: exact clearance needs one")
@@ -46,6 +46,9 @@ def _cached(scene: Scene) -> ExactClearance:
         capsules=capsules,
         ignore_links=[robot.base_frame],
     )
+
+
+_cached = lru_cache(maxsize=16)(new_exact_clearance)
 
 
 def check_path(scene: Scene, q_path: np.ndarray, max_step: float = 0.02) -> ClearanceResult:

@@ -1,0 +1,550 @@
+"""The planner service's pipeline: validate → learned rollout → verify → retry → fallback.
+
+One request goes through these stages, each with the MoveIt error code it can end in:
+
+1. validation of the request (goal pose, scaling, tolerances, timeout, start state) and of
+   the goal against the scene (reach, inside an obstacle) — no planning yet;
+2. the policy's closed-loop rollout in the parameterized space (``select="actor"``), then
+   up to ``retries`` seeded APE2 rollouts (``select="ape2"``);
+3. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
+4. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
+   within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
+   *timed samples* — the spline the controller will follow, not only the planner's
+   waypoints. The first candidate that passes is the answer.
+
+The pipeline never returns a trajectory that the exact check finds in contact or that
+leaves the joint limits. It is safe to call from several threads at once: rollouts and
+timing keep their state per call, each thread borrows its own exact checker from a pool
+(``ExactClearance`` keeps scratch data), and the OMPL fallback runs under a lock (OMPL
+seeds one process-wide generator).
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from urplanner_core.agents.policy import Policy, PolicyError, load_policy
+from urplanner_core.clearance import ExactClearance
+from urplanner_core.env.space import densify, in_collision
+from urplanner_core.geometry.pose import rotation_angle
+from urplanner_core.planning import errors, interface
+from urplanner_core.planning.learned import LearnedPlanner
+from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
+from urplanner_core.planning.path import JointPath
+from urplanner_core.planning.timing import (
+    TimedTrajectory,
+    TimingConfig,
+    TimingError,
+    time_parameterize,
+)
+from urplanner_core.scene.scene import Scene
+from urplanner_core.verify import new_exact_clearance
+
+FALLBACK_NAME = "rrtconnect"
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :class:`PlanningPipeline` (the ROS parameters build the same dataclass).
+
+    Attributes:
+        velocity_scaling: default fraction of the URDF velocity limits (MoveIt's 0.25).
+        acceleration_scaling: default fraction of the spec's acceleration limits (0.25).
+        min_scaling: smallest scaling a request may ask for; below it a trajectory takes
+            more than 100× its full-speed time, which is nearly always a unit mistake.
+        timeout: default wall-clock budget of one request (s).
+        retries: seeded APE2 rollouts after the actor's rollout fails verification.
+        seed: seeds the retries (``seed + i``) when the caller passes no generator.
+        fallback: use IK + OMPL RRTConnect when every rollout fails.
+        fallback_time_limit: RRTConnect's search budget (s), within the request's timeout.
+        exact_step: largest joint step (rad) between configurations of the exact check.
+        max_joint_step: waypoints are densified to this joint step (rad) before the spline
+            of the time parameterization, keeping it near the checked straight lines.
+        sample_period: spacing of the trajectory points (s).
+        tcp_step: densification (rad) of the TCP path length.
+    """
+
+    velocity_scaling: float = 0.25
+    acceleration_scaling: float = 0.25
+    min_scaling: float = 0.01
+    timeout: float = 5.0
+    retries: int = 3
+    seed: int = 0
+    fallback: bool = True
+    fallback_time_limit: float = 2.0
+    exact_step: float = 0.02
+    max_joint_step: float = 0.05
+    sample_period: float = 0.02
+    tcp_step: float = 0.01
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_scaling <= 1.0:
+            raise ValueError("PipelineConfig: min_scaling must be in (0, 1]")
+        for label in ("velocity_scaling", "acceleration_scaling"):
+            if not self.min_scaling <= getattr(self, label) <= 1.0:
+                raise ValueError(f"PipelineConfig: {label} must be in [min_scaling, 1]")
+        if self.timeout <= 0 or self.fallback_time_limit <= 0:
+            raise ValueError("PipelineConfig: timeout and fallback_time_limit must be > 0")
+        if self.retries < 0:
+            raise ValueError("PipelineConfig: retries must be >= 0")
+        if min(self.exact_step, self.max_joint_step, self.sample_period, self.tcp_step) <= 0:
+            raise ValueError("PipelineConfig: steps and sample_period must be > 0")
+
+    @property
+    def timing(self) -> TimingConfig:
+        """The time parameterization settings these fields imply."""
+        return TimingConfig(sample_period=self.sample_period, densify_step=self.max_joint_step)
+
+
+@dataclass(frozen=True)
+class PlanningRequest:
+    """One planning query, already in the robot base frame and joint order.
+
+    Attributes:
+        base_T_goal: ``(4, 4)`` goal TCP pose in the robot base frame.
+        q_start: ``(dof,)`` start configuration (rad).
+        policy: policy name ("" = the one trained for the scene).
+        velocity_scaling, acceleration_scaling: fractions of the limits (0 = default).
+        position_tolerance: allowed final TCP position error (m; 0 = the scene's).
+        orientation_tolerance: allowed final rotation angle to the goal (rad; 0 = scene's).
+        timeout: wall-clock budget (s; 0 = default).
+    """
+
+    base_T_goal: np.ndarray
+    q_start: np.ndarray
+    policy: str = ""
+    velocity_scaling: float = 0.0
+    acceleration_scaling: float = 0.0
+    position_tolerance: float = 0.0
+    orientation_tolerance: float = 0.0
+    timeout: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanningResponse:
+    """The answer to a :class:`PlanningRequest`.
+
+    Attributes:
+        error_code: a MoveIt error code (:mod:`urplanner_core.planning.errors`).
+        message: why it failed, or notes on success (e.g. the fallback's reason).
+        trajectory: the timed trajectory, ``None`` on failure.
+        path: the planner's geometric path, ``None`` on failure.
+        planning_time: wall time of the request (s).
+        path_length: TCP path length of the trajectory (m).
+        min_clearance: exact minimum robot-obstacle distance along the trajectory (m).
+        position_error, orientation_error: at the last point (m, rad).
+        policy_used: policy of the learned rollout, or ``rrtconnect`` for the fallback.
+        used_fallback: the classical fallback produced the trajectory.
+        attempts: one line per candidate tried, with its outcome.
+    """
+
+    error_code: int
+    message: str
+    trajectory: TimedTrajectory | None = None
+    path: JointPath | None = None
+    planning_time: float = 0.0
+    path_length: float = math.nan
+    min_clearance: float = math.nan
+    position_error: float = math.nan
+    orientation_error: float = math.nan
+    policy_used: str = ""
+    used_fallback: bool = False
+    attempts: tuple[str, ...] = ()
+
+    @property
+    def success(self) -> bool:
+        """A verified trajectory was produced."""
+        return self.error_code == errors.SUCCESS
+
+
+class _Rejected(Exception):
+    """A request is answered with ``code`` before any planning."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class _Resolved:
+    """A validated request with its defaults filled in."""
+
+    base_T_goal: np.ndarray
+    q_start: np.ndarray
+    velocity_scaling: float
+    acceleration_scaling: float
+    position_tolerance: float
+    orientation_tolerance: float
+    timeout: float
+
+
+@dataclass(frozen=True)
+class _Clearance:
+    """Exact check of a timed trajectory: minimum distance (m), its time (s), the pair."""
+
+    min_distance: float
+    time: float
+    link: str
+    obstacle: str
+
+
+def load_policy_library(source: str | Path) -> tuple[dict[str, Policy], dict[str, str]]:
+    """Policies of a ``.pt`` file or of every ``*.pt`` in a folder, by file stem.
+
+    Returns the loaded policies and, for files that failed to load, the reason.
+    """
+    source = Path(source)
+    files = sorted(source.glob("*.pt")) if source.is_dir() else [source]
+    loaded: dict[str, Policy] = {}
+    skipped: dict[str, str] = {}
+    for path in files:
+        try:
+            loaded[path.stem] = load_policy(path)
+        except PolicyError as exc:
+            skipped[path.stem] = str(exc)
+    return loaded, skipped
+
+
+class PlanningPipeline:
+    """Plans verified, timed trajectories in one scene (see the module docstring).
+
+    Args:
+        scene: the workcell.
+        policies: policies by name, a policy file or library folder, or ``None`` (the
+            fallback alone).
+        config: settings.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        policies: Mapping[str, Policy] | str | Path | None = None,
+        config: PipelineConfig | None = None,
+    ) -> None:
+        self.scene = scene
+        self.config = config or PipelineConfig()
+        self.skipped: dict[str, str] = {}
+        if policies is None:
+            self.policies: dict[str, Policy] = {}
+        elif isinstance(policies, str | Path):
+            self.policies, self.skipped = load_policy_library(policies)
+        else:
+            self.policies = dict(policies)
+        self._planners: dict[str, tuple[LearnedPlanner, LearnedPlanner]] = {}
+        for name, policy in self.policies.items():
+            try:
+                policy.check_scene(scene)
+            except PolicyError as exc:
+                self.skipped[name] = str(exc)
+                continue
+            self._planners[name] = (
+                LearnedPlanner(policy, select="actor"),
+                LearnedPlanner(policy, select="ape2"),
+            )
+        self.default_policy = self._pick_default()
+        self._fallback = OmplPlanner(
+            OmplConfig(algorithm="rrtconnect", time_limit=self.config.fallback_time_limit)
+        )
+        self._fallback_lock = threading.Lock()
+        self._checkers: queue.SimpleQueue[ExactClearance] = queue.SimpleQueue()
+        self._checkers.put(new_exact_clearance(scene))
+        origins = scene.robot.joint_origins(scene.robot.clip(np.zeros(scene.robot.dof)))
+        tcp = scene.robot.tcp_pose(scene.robot.clip(np.zeros(scene.robot.dof)))[:3, 3]
+        chain = np.vstack([origins[1:], tcp])
+        #: Joint 1's origin (on its axis, so fixed) and an upper bound of its TCP distance.
+        self.shoulder = origins[1]
+        self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
+
+    def _pick_default(self) -> str | None:
+        """The policy trained for this scene: ``default`` if it is one, else the first."""
+        usable = sorted(self._planners)
+        if "default" in usable:
+            return "default"
+        return usable[0] if usable else None
+
+    @contextmanager
+    def _checker(self) -> Iterator[ExactClearance]:
+        """Borrow an exact checker for this thread (a new one when all are in use)."""
+        try:
+            checker = self._checkers.get_nowait()
+        except queue.Empty:
+            checker = new_exact_clearance(self.scene)
+        try:
+            yield checker
+        finally:
+            self._checkers.put(checker)
+
+    # -- validation ----------------------------------------------------------------------
+
+    def _resolve(self, request: PlanningRequest) -> _Resolved:
+        cfg, scene, robot = self.config, self.scene, self.scene.robot
+        goal = np.asarray(request.base_T_goal, dtype=float)
+        if goal.shape != (4, 4):
+            raise _Rejected(
+                errors.INVALID_GOAL_CONSTRAINTS, f"goal pose must be 4x4, not {goal.shape}"
+            )
+        if not np.all(np.isfinite(goal)):
+            raise _Rejected(errors.INVALID_GOAL_CONSTRAINTS, "goal pose has NaN or inf entries")
+        rot = goal[:3, :3]
+        if (
+            np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6
+            or np.linalg.det(rot) < 0
+            or np.abs(goal[3] - [0, 0, 0, 1]).max() > 1e-12
+        ):
+            raise _Rejected(
+                errors.INVALID_GOAL_CONSTRAINTS, "goal orientation is not a proper rotation"
+            )
+
+        def scaling(value: float, default: float, label: str) -> float:
+            if value == 0.0:
+                return default
+            if not cfg.min_scaling <= value <= 1.0:
+                raise _Rejected(
+                    errors.INVALID_GOAL_CONSTRAINTS,
+                    f"{label} {value:g} is outside [{cfg.min_scaling:g}, 1] (a fraction of the "
+                    "limits; 0 selects the default)",
+                )
+            return float(value)
+
+        def nonnegative(value: float, default: float, label: str, unit: str) -> float:
+            if not (math.isfinite(value) and value >= 0.0):
+                raise _Rejected(
+                    errors.INVALID_GOAL_CONSTRAINTS, f"{label} must be >= 0 {unit}, got {value}"
+                )
+            return float(value) if value > 0.0 else default
+
+        vel = scaling(
+            request.velocity_scaling, cfg.velocity_scaling, "max_velocity_scaling_factor"
+        )
+        acc = scaling(
+            request.acceleration_scaling,
+            cfg.acceleration_scaling,
+            "max_acceleration_scaling_factor",
+        )
+        pos_tol = nonnegative(
+            request.position_tolerance, scene.position_tolerance, "position_tolerance", "m"
+        )
+        rot_tol = nonnegative(
+            request.orientation_tolerance,
+            scene.orientation_tolerance,
+            "orientation_tolerance",
+            "rad",
+        )
+        timeout = nonnegative(request.timeout, cfg.timeout, "timeout", "s")
+
+        q = np.asarray(request.q_start, dtype=float)
+        if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
+            raise _Rejected(
+                errors.INVALID_ROBOT_STATE,
+                f"start state must be {robot.dof} finite joint positions, got shape {q.shape}",
+            )
+        outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+        if outside.size:
+            j = int(outside[0])
+            raise _Rejected(
+                errors.START_STATE_INVALID,
+                f"start state: {robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
+                f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
+            )
+        if in_collision(scene, q[None])[0]:
+            with self._checker() as checker:
+                dist = float(checker.distances(q[None]).min())
+            raise _Rejected(
+                errors.START_STATE_IN_COLLISION,
+                "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
+                f"(exact clearance {dist:.4f} m)",
+            )
+        with self._checker() as checker:
+            dist = float(checker.distances(q[None]).min())
+        if dist <= 0.0:
+            raise _Rejected(
+                errors.START_STATE_IN_COLLISION,
+                f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
+            )
+
+        p_goal = goal[:3, 3]
+        span = float(np.linalg.norm(p_goal - self.shoulder))
+        if span > self.reach + pos_tol:
+            raise _Rejected(
+                errors.NO_IK_SOLUTION,
+                f"goal is {span:.3f} m from the shoulder, beyond the arm's reach of "
+                f"{self.reach:.3f} m: no joint configuration reaches it",
+            )
+        for boxes, kind in (
+            (scene.obstacles.transformed(scene.base_T_world), "inside obstacle"),
+            (scene.expanded_obstacles, "within the safety margin a_r + a_o of obstacle"),
+        ):
+            box_T_base = np.linalg.inv(boxes.world_T_box)
+            p_box = box_T_base[:, :3, :3] @ p_goal + box_T_base[:, :3, 3]
+            inside = np.flatnonzero(np.all(np.abs(p_box) < boxes.half_extents, axis=1))
+            if inside.size:
+                raise _Rejected(
+                    errors.GOAL_IN_COLLISION,
+                    f"goal position lies {kind} '{boxes.names[int(inside[0])]}': the TCP "
+                    "cannot be there without collision",
+                )
+        return _Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)
+
+    # -- planning ------------------------------------------------------------------------
+
+    def plan(
+        self, request: PlanningRequest, rng: np.random.Generator | None = None
+    ) -> PlanningResponse:
+        """Answer one request (see the module docstring for the stages).
+
+        ``rng`` drives the first rollout and the fallback; the retries use
+        ``config.seed + i`` so a failing goal is retried the same way every time.
+        """
+        t0 = time.perf_counter()
+        rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+
+        def answer(code: int, message: str, attempts: tuple[str, ...] = ()) -> PlanningResponse:
+            return PlanningResponse(
+                code, message, planning_time=time.perf_counter() - t0, attempts=attempts
+            )
+
+        try:
+            req = self._resolve(request)
+        except _Rejected as exc:
+            return answer(exc.code, str(exc))
+
+        if request.policy:
+            if request.policy not in self.policies:
+                known = ", ".join(sorted(self._planners)) or "none"
+                return answer(
+                    errors.PLANNING_FAILED,
+                    f"unknown policy '{request.policy}' (policies for this scene: {known})",
+                )
+            if request.policy not in self._planners:
+                return answer(errors.PLANNING_FAILED, self.skipped[request.policy])
+        policy = request.policy or self.default_policy
+        deadline = t0 + req.timeout
+        attempts: list[str] = []
+        if policy is None:
+            attempts.append("learned: no policy trained for this scene")
+        else:
+            actor, ape2 = self._planners[policy]
+            rollouts = [(actor, rng)] + [
+                (ape2, np.random.default_rng(self.config.seed + i))
+                for i in range(self.config.retries)
+            ]
+            for planner, planner_rng in rollouts:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                result = planner.plan(self.scene, req.base_T_goal, req.q_start, planner_rng, left)
+                done = self._finish(result, req, planner.name, attempts, t0, policy, False)
+                if done is not None:
+                    return done
+
+        last_status = interface.PLANNING_FAILED
+        if self.config.fallback and time.perf_counter() < deadline:
+            with self._fallback_lock:
+                left = deadline - time.perf_counter()
+                result = self._fallback.plan(self.scene, req.base_T_goal, req.q_start, rng, left)
+            last_status = result.status
+            done = self._finish(result, req, FALLBACK_NAME, attempts, t0, FALLBACK_NAME, True)
+            if done is not None:
+                return done
+        elif not self.config.fallback:
+            attempts.append("fallback: disabled")
+
+        summary = "; ".join(attempts)
+        if time.perf_counter() >= deadline:
+            return answer(
+                errors.TIMED_OUT,
+                f"no verified trajectory within {req.timeout:g} s: {summary}",
+                tuple(attempts),
+            )
+        code = (
+            errors.NO_IK_SOLUTION
+            if last_status == interface.NO_IK_SOLUTION
+            else (errors.PLANNING_FAILED)
+        )
+        return answer(code, f"no verified trajectory: {summary}", tuple(attempts))
+
+    def _finish(
+        self,
+        result: interface.PlanResult,
+        req: _Resolved,
+        label: str,
+        attempts: list[str],
+        t0: float,
+        policy_used: str,
+        used_fallback: bool,
+    ) -> PlanningResponse | None:
+        """Verify and time one candidate: the response if it passes, else ``None``."""
+        if result.path is None:
+            attempts.append(f"{label}: {result.message}")
+            return None
+        path = result.path
+        base_T_tcp = self.scene.robot.tcp_pose(path.end)
+        pos_err = float(np.linalg.norm(base_T_tcp[:3, 3] - req.base_T_goal[:3, 3]))
+        rot_err = float(rotation_angle(base_T_tcp[:3, :3], req.base_T_goal[:3, :3]))
+        if pos_err > req.position_tolerance or rot_err > req.orientation_tolerance:
+            attempts.append(
+                f"{label}: final pose off by {pos_err:.4f} m / {rot_err:.4f} rad (tolerance "
+                f"{req.position_tolerance:g} m / {req.orientation_tolerance:g} rad)"
+            )
+            return None
+        try:
+            trajectory = time_parameterize(
+                self.scene.robot,
+                path.positions,
+                req.velocity_scaling,
+                req.acceleration_scaling,
+                self.config.timing,
+            )
+        except TimingError as exc:
+            attempts.append(f"{label}: time parameterization failed: {exc}")
+            return None
+        check = self._check(trajectory)
+        if check.min_distance <= 0.0:
+            at = check.time
+            attempts.append(
+                f"{label}: exact check: {check.link} touches {check.obstacle} at t = {at:.2f} s"
+            )
+            return None
+        tcp = self.scene.robot.tcp_pose(densify(trajectory.positions, self.config.tcp_step)[0])
+        attempts.append(f"{label}: verified")
+        notes = [a for a in attempts[:-1]]
+        return PlanningResponse(
+            errors.SUCCESS,
+            "; ".join(notes),
+            trajectory=trajectory,
+            path=path,
+            planning_time=time.perf_counter() - t0,
+            path_length=float(np.linalg.norm(np.diff(tcp[:, :3, 3], axis=0), axis=1).sum()),
+            min_clearance=float(check.min_distance),
+            position_error=pos_err,
+            orientation_error=rot_err,
+            policy_used=policy_used,
+            used_fallback=used_fallback,
+            attempts=tuple(attempts),
+        )
+
+    def _check(self, trajectory: TimedTrajectory) -> _Clearance:
+        """Exact clearance of the timed samples, densified to ``exact_step``.
+
+        Samples closer together than ``exact_step`` are thinned first (a slow trajectory
+        has many): the check then densifies the kept ones back to ``exact_step``, so the
+        resolution along the curve is the same at a fraction of the cost.
+        """
+        q = trajectory.positions
+        travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(q, axis=0)).max(axis=1))])
+        bucket = np.floor(travel / self.config.exact_step)
+        keep = np.concatenate([[True], bucket[1:] != bucket[:-1]])
+        keep[-1] = True
+        with self._checker() as checker:
+            result = checker.check_path(q[keep], self.config.exact_step)
+        at = float(trajectory.times[np.flatnonzero(keep)[result.waypoint]])
+        return _Clearance(result.min_distance, at, result.link, result.obstacle)

@@ -1,0 +1,19 @@
+# Parameters of planner_server (node `urplanner`). Start it with
+#   planner_server --ros-args --params-file <this file>
+# Every value here is also the built-in default; edit a copy for another workcell.
+urplanner:
+  ros__parameters:
+    scene: default                  # models/scenes/<name>.yaml or a scene YAML path
+    robot: ""                       # robot spec replacing the scene's ("" = the scene's)
+    robot_description: ""           # URDF text replacing the scene's robot
+    policy: ""                      # policy file or folder ("" = models/policies)
+    base_frame: ""                  # "" = the robot's base frame (panda_link0)
+    default_velocity_scaling: 0.25  # as MoveIt's default set-up in the paper
+    default_acceleration_scaling: 0.25
+    timeout: 5.0                    # s, when a request says 0
+    retries: 3                      # seeded APE2 rollouts after the policy's own
+    fallback: true                  # IK + OMPL RRTConnect when every rollout fails
+    fallback_time_limit: 2.0        # s
+    joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
+    static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
+    threads: 8                      # executor threads

@@ -1,0 +1,271 @@
+"""``planner_server``: the URPlanner service node (``urplanner``, ``/urplanner/plan``).
+
+A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the core's
+:class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The service has its
+own reentrant callback group on a multi-threaded executor, so concurrent requests run in
+parallel and a slow one blocks neither the others nor the /joint_states subscription.
+With no arguments it serves ``models/scenes/default.yaml`` with the policies of
+``models/policies`` (the one trained for the scene is chosen automatically).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import threading
+import traceback
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from urplanner_core.env.space import densify
+from urplanner_core.planning import errors
+from urplanner_core.planning.pipeline import (
+    PipelineConfig,
+    PlanningPipeline,
+    PlanningRequest,
+    PlanningResponse,
+)
+from urplanner_core.robot.model import models_dir, robot_from_urdf
+from urplanner_core.scene.scene import Scene, load_scene, scene_from_dict
+from urplanner_msgs_py.srv import PlanToPose
+from urplanner_ros import conversions
+
+#: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
+SERVICE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+#: name → (default, description) of every parameter.
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "scene": ("default", "Scene name under models/scenes or a scene YAML path."),
+    "robot": ("", "Robot spec name under models/robots (or a spec path) replacing the scene's."),
+    "robot_description": (
+        "",
+        "URDF text replacing the scene's robot (segments from the joint origins; meshes "
+        "resolve against the scene robot's package folders). Policies must match it.",
+    ),
+    "policy": (
+        "",
+        "Policy file or folder of *.pt policies (empty = models/policies). Requests name a "
+        "policy by file stem; an empty request policy picks the one trained for the scene.",
+    ),
+    "base_frame": ("", "Planning frame of goals and trajectories (empty = the robot's base)."),
+    "default_velocity_scaling": (0.25, "Velocity scaling when a request says 0, in (0, 1]."),
+    "default_acceleration_scaling": (
+        0.25,
+        "Acceleration scaling when a request says 0, in (0, 1].",
+    ),
+    "timeout": (5.0, "Planning budget (s) when a request says 0."),
+    "retries": (3, "Seeded APE2 rollouts after the policy's own rollout fails verification."),
+    "fallback": (True, "Fall back to IK + OMPL RRTConnect when every rollout fails."),
+    "fallback_time_limit": (2.0, "RRTConnect search budget (s)."),
+    "joint_name_map": (
+        [""],
+        "Entries 'external:internal' mapping joint names of messages to the robot's joints.",
+    ),
+    "static_transforms": (
+        [""],
+        "Entries 'FRAME x y z qx qy qz qw': FRAME's pose in the base frame, so goals may be "
+        "given in FRAME. The scene's world frame is always known.",
+    ),
+    "threads": (8, "Threads of the multi-threaded executor (main() only)."),
+}
+
+
+def _scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
+    """The scene with its robot replaced by a spec name or by URDF text."""
+    if robot:
+        data = dict(scene.raw)
+        data["robot"] = robot
+        scene = scene_from_dict(data, scene.source, name=scene.name)
+    if robot_description:
+        with tempfile.NamedTemporaryFile(
+            "w", suffix=".urdf", prefix="robot_description_", delete=False
+        ) as f:
+            f.write(robot_description)
+        model = robot_from_urdf(
+            robot_description,
+            urdf_path=os.path.abspath(f.name),
+            package_dirs=scene.robot.package_dirs,
+        )
+        scene = dataclasses.replace(scene, robot=model, robot_ref=f.name)
+    return scene
+
+
+class PlannerServer(Node):
+    """Serves PlanToPose on ``~/plan``; publishes plans and markers (see module docs)."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("urplanner", **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+
+        scene = _scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
+        self.scene = scene
+        self.base_frame = p["base_frame"] or scene.robot.base_frame
+        self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
+        self.reverse_map = {v: k for k, v in self.joint_map.items()}
+        self.frames = conversions.parse_static_transforms([e for e in p["static_transforms"] if e])
+        self.frames.setdefault(scene.frame_id, scene.base_T_world)
+        config = PipelineConfig(
+            velocity_scaling=p["default_velocity_scaling"],
+            acceleration_scaling=p["default_acceleration_scaling"],
+            timeout=p["timeout"],
+            retries=p["retries"],
+            fallback=p["fallback"],
+            fallback_time_limit=p["fallback_time_limit"],
+        )
+        library = p["policy"] or str(models_dir() / "policies")
+        policies = library if os.path.exists(library) else None
+        self.pipeline = PlanningPipeline(scene, policies, config)
+        for name, why in self.pipeline.skipped.items():
+            self.get_logger().warning(f"policy {name} not used: {why}")
+        if self.pipeline.default_policy is None:
+            self.get_logger().warning(
+                f"no policy for scene '{scene.name}' in {library}: planning with the fallback"
+            )
+
+        self._state_lock = threading.Lock()
+        self._latest_state: JointState | None = None
+        self._publish_lock = threading.Lock()
+        self._plan_group = ReentrantCallbackGroup()
+        self._io_group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(
+            JointState,
+            "/joint_states",
+            self._on_joint_state,
+            qos_profile_sensor_data,
+            callback_group=self._io_group,
+        )
+        self.trajectory_pub = self.create_publisher(JointTrajectory, "~/planned_trajectory", 10)
+        latched = QoSProfile(
+            depth=1,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            reliability=ReliabilityPolicy.RELIABLE,
+        )
+        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", latched)
+        # Deeper than the default 10, so a burst of concurrent clients queues, not drops.
+        self.service = self.create_service(
+            PlanToPose,
+            "~/plan",
+            self._on_plan,
+            qos_profile=SERVICE_QOS,
+            callback_group=self._plan_group,
+        )
+        self.marker_pub.publish(conversions.scene_markers(scene, self.base_frame))
+        self.get_logger().info(
+            f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
+            f"base frame {self.base_frame}) on {self.service.srv_name}"
+        )
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        with self._state_lock:
+            self._latest_state = msg
+
+    def _start_q(self, msg: JointState) -> np.ndarray:
+        """The request's start state, else the latest /joint_states, else the scene's."""
+        robot = self.scene.robot
+        ignored = tuple(robot.locked_joints)
+        if msg.name or msg.position:
+            return conversions.joint_state_to_q(msg, robot.joint_names, self.joint_map, ignored)
+        with self._state_lock:
+            latest = self._latest_state
+        if latest is None:
+            return self.scene.start_configuration.copy()
+        return conversions.joint_state_to_q(latest, robot.joint_names, self.joint_map, ignored)
+
+    def _on_plan(
+        self, request: PlanToPose.Request, response: PlanToPose.Response
+    ) -> PlanToPose.Response:
+        try:
+            result = self._plan(request)
+        except conversions.ConversionError as exc:
+            result = PlanningResponse(exc.code, str(exc))
+        except Exception as exc:  # the node must answer every request and keep serving
+            self.get_logger().error(f"request failed: {traceback.format_exc()}")
+            result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+        self._fill(result, response)
+        if not result.success:
+            self.get_logger().info(
+                f"request answered {errors.name(result.error_code)}: {result.message}"
+            )
+        return response
+
+    def _plan(self, request: PlanToPose.Request) -> PlanningResponse:
+        base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
+        q_start = self._start_q(request.start_state)
+        result = self.pipeline.plan(
+            PlanningRequest(
+                base_T_goal=base_T_goal,
+                q_start=q_start,
+                policy=request.policy,
+                velocity_scaling=request.max_velocity_scaling_factor,
+                acceleration_scaling=request.max_acceleration_scaling_factor,
+                position_tolerance=request.position_tolerance,
+                orientation_tolerance=request.orientation_tolerance,
+                timeout=request.timeout,
+            )
+        )
+        if result.success:
+            self._publish(result, base_T_goal)
+        return result
+
+    def _joint_names_out(self) -> list[str]:
+        return [self.reverse_map.get(n, n) for n in self.scene.robot.joint_names]
+
+    def _fill(self, result: PlanningResponse, response: PlanToPose.Response) -> None:
+        response.error_code = int(result.error_code)
+        response.message = result.message
+        response.planning_time = float(result.planning_time)
+        response.policy_used = result.policy_used
+        response.used_fallback = bool(result.used_fallback)
+        if result.trajectory is not None:
+            response.trajectory = conversions.trajectory_to_msg(
+                result.trajectory, self.base_frame, self._joint_names_out()
+            )
+            response.path_length = float(result.path_length)
+            response.min_clearance = float(result.min_clearance)
+            response.position_error = float(result.position_error)
+            response.orientation_error = float(result.orientation_error)
+
+    def _publish(self, result: PlanningResponse, base_T_goal: np.ndarray) -> None:
+        trajectory = result.trajectory
+        tcp = self.scene.robot.tcp_pose(densify(trajectory.positions, 0.02)[0])[:, :3, 3]
+        markers = conversions.scene_markers(self.scene, self.base_frame, tcp, base_T_goal)
+        msg = conversions.trajectory_to_msg(trajectory, self.base_frame, self._joint_names_out())
+        with self._publish_lock:
+            self.trajectory_pub.publish(msg)
+            self.marker_pub.publish(markers)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``planner_server``."""
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    try:
+        node = PlannerServer()
+        executor = MultiThreadedExecutor(num_threads=int(node.get_parameter("threads").value))
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,332 @@
+"""The planner service pipeline: timing, validation codes, retries/fallback, verification."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.config import algorithm_config
+from urplanner_core.agents.policy import save_policy
+from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.planning import errors, interface
+from urplanner_core.planning.ompl_planner import OmplPlanner
+from urplanner_core.planning.pipeline import (
+    PipelineConfig,
+    PlanningPipeline,
+    PlanningRequest,
+)
+from urplanner_core.planning.timing import TimingError, time_parameterize
+from urplanner_core.scene.scene import load_scene
+from urplanner_core.verify import check_path
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("default")
+
+
+@pytest.fixture(scope="module")
+def goal(scene):
+    region = scene.target_region
+    return scene.goal_in_base(region.center, region.rotation)
+
+
+@pytest.fixture(scope="module")
+def untrained_policy(scene, tmp_path_factory):
+    """A policy file with random weights: its rollouts fail, so the fallback must answer."""
+    env = ReachEnv(scene, EnvConfig(), np.random.default_rng(0))
+    offset, scale = env.observation_normalization()
+    agent = ActorCriticAgent(
+        env.obs_dim, env.action_dim, algorithm_config("ape2", 1, hidden=(16,)), 0, offset, scale
+    )
+    path = tmp_path_factory.mktemp("policies") / "untrained.pt"
+    return save_policy(path, agent, scene, EnvConfig(), env.max_joint_step)
+
+
+@pytest.fixture(scope="module")
+def pipeline(scene, untrained_policy):
+    return PlanningPipeline(scene, untrained_policy.parent, PipelineConfig(retries=1))
+
+
+@pytest.fixture(scope="module")
+def rrt_path(scene, goal):
+    result = OmplPlanner().plan(scene, goal, scene.start_configuration, np.random.default_rng(3))
+    assert result.success, result.message
+    return result.path.positions
+
+
+# -- timing --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("vel, acc", [(0.25, 0.25), (1.0, 1.0), (0.1, 0.5)])
+def test_timing_respects_limits_and_boundary_conditions(scene, rrt_path, vel, acc):
+    robot = scene.robot
+    traj = time_parameterize(robot, rrt_path, vel, acc)
+    assert traj.times[0] == 0.0 and np.all(np.diff(traj.times) > 0)
+    np.testing.assert_array_equal(traj.positions[0], rrt_path[0])
+    np.testing.assert_allclose(traj.positions[-1], rrt_path[-1], atol=1e-12)
+    np.testing.assert_array_equal(traj.velocities[0], 0.0)
+    np.testing.assert_array_equal(traj.velocities[-1], 0.0)
+    assert np.all(np.abs(traj.velocities) <= robot.velocity_limits * vel + 1e-6)
+    assert np.all(np.abs(traj.accelerations) <= robot.acceleration_limits * acc + 1e-6)
+    assert np.all(robot.within_limits(traj.positions))
+    # The velocities are those of the positions: finite differences agree with the mean
+    # velocity of each interval up to the acceleration's second-order term.
+    dt = np.diff(traj.times)
+    fd = np.diff(traj.positions, axis=0) / dt[:, None]
+    mid = 0.5 * (traj.velocities[1:] + traj.velocities[:-1])
+    assert np.abs(fd - mid).max() <= 0.5 * robot.acceleration_limits.max() * acc * dt.max()
+
+
+def test_slower_scaling_takes_longer(scene, rrt_path):
+    fast = time_parameterize(scene.robot, rrt_path, 1.0, 1.0)
+    slow = time_parameterize(scene.robot, rrt_path, 0.25, 0.25)
+    assert slow.duration > 2.0 * fast.duration
+
+
+def test_timing_rejects_bad_input(scene, rrt_path):
+    with pytest.raises(ValueError, match="scaling"):
+        time_parameterize(scene.robot, rrt_path, 0.0, 0.5)
+    with pytest.raises(ValueError, match="finite"):
+        time_parameterize(scene.robot, np.full((3, scene.robot.dof), np.nan), 0.5, 0.5)
+    assert issubclass(TimingError, ValueError)
+
+
+def test_timing_of_a_single_configuration(scene):
+    q = scene.start_configuration
+    traj = time_parameterize(scene.robot, np.stack([q, q]), 0.5, 0.5)
+    assert len(traj) == 1 and traj.duration == 0.0
+
+
+# -- error codes ---------------------------------------------------------------------------
+
+
+def test_error_codes_follow_moveit():
+    assert (errors.SUCCESS, errors.PLANNING_FAILED, errors.TIMED_OUT) == (1, -1, -6)
+    assert errors.START_STATE_IN_COLLISION == -10 and errors.GOAL_IN_COLLISION == -12
+    assert errors.INVALID_GOAL_CONSTRAINTS == -16 and errors.INVALID_ROBOT_STATE == -17
+    assert errors.FRAME_TRANSFORM_FAILURE == -21 and errors.START_STATE_INVALID == -26
+    assert errors.NO_IK_SOLUTION == -31
+    for status in interface.STATUSES:
+        assert errors.from_status(status) in errors.NAMES
+    assert errors.from_status(interface.NO_IK_SOLUTION) == errors.NO_IK_SOLUTION
+
+
+def _with(goal, position=None, rotation=None):
+    out = goal.copy()
+    if position is not None:
+        out[:3, 3] = position
+    if rotation is not None:
+        out[:3, :3] = rotation
+    return out
+
+
+def bad_requests(scene, goal):
+    q0 = scene.start_configuration
+    robot = scene.robot
+    out_of_limits = q0.copy()
+    out_of_limits[3] = robot.upper[3] + 0.2
+    in_table = q0.copy()
+    in_table[1] = 1.7  # shoulder forward and down: the arm goes through the table
+    in_table[3] = -0.3
+    nan_goal = goal.copy()
+    nan_goal[0, 3] = np.nan
+    return {
+        "nan pose": (PlanningRequest(nan_goal, q0), errors.INVALID_GOAL_CONSTRAINTS),
+        "scaled rotation": (
+            PlanningRequest(_with(goal, rotation=1.1 * goal[:3, :3]), q0),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "reflection": (
+            PlanningRequest(_with(goal, rotation=-goal[:3, :3]), q0),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "out of reach": (PlanningRequest(_with(goal, [3.0, 0.0, 0.5]), q0), errors.NO_IK_SOLUTION),
+        "inside the table": (
+            PlanningRequest(_with(goal, [0.35, 0.2, -0.03]), q0),
+            errors.GOAL_IN_COLLISION,
+        ),
+        "inside a bin wall": (
+            PlanningRequest(_with(goal, [0.80, 0.0, 0.12]), q0),
+            errors.GOAL_IN_COLLISION,
+        ),
+        "start out of limits": (
+            PlanningRequest(goal, out_of_limits),
+            errors.START_STATE_INVALID,
+        ),
+        "start in collision": (PlanningRequest(goal, in_table), errors.START_STATE_IN_COLLISION),
+        "start wrong size": (PlanningRequest(goal, q0[:6]), errors.INVALID_ROBOT_STATE),
+        "start nan": (PlanningRequest(goal, np.full(7, np.nan)), errors.INVALID_ROBOT_STATE),
+        "velocity scaling 7": (
+            PlanningRequest(goal, q0, velocity_scaling=7.0),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "velocity scaling 1e-4": (
+            PlanningRequest(goal, q0, velocity_scaling=1e-4),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "acceleration scaling -1": (
+            PlanningRequest(goal, q0, acceleration_scaling=-1.0),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "negative tolerance": (
+            PlanningRequest(goal, q0, position_tolerance=-0.01),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "nan timeout": (
+            PlanningRequest(goal, q0, timeout=float("nan")),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "unknown policy": (PlanningRequest(goal, q0, policy="nope"), errors.PLANNING_FAILED),
+    }
+
+
+BAD = [
+    "nan pose",
+    "scaled rotation",
+    "reflection",
+    "out of reach",
+    "inside the table",
+    "inside a bin wall",
+    "start out of limits",
+    "start in collision",
+    "start wrong size",
+    "start nan",
+    "velocity scaling 7",
+    "velocity scaling 1e-4",
+    "acceleration scaling -1",
+    "negative tolerance",
+    "nan timeout",
+    "unknown policy",
+]
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_request_answered_with_its_code(scene, goal, pipeline, case):
+    request, code = bad_requests(scene, goal)[case]
+    response = pipeline.plan(request)
+    assert response.error_code == code, response.message
+    assert response.message
+    assert response.trajectory is None
+
+
+def test_start_in_collision_case_really_collides(scene):
+    in_table = bad_requests(scene, scene.goal_in_base(np.zeros(3), np.eye(3)))[
+        "start in collision"
+    ]
+    assert check_path(scene, in_table[0].q_start[None]).min_distance <= 0.0
+
+
+def test_tiny_timeout_is_timed_out(scene, goal, pipeline):
+    response = pipeline.plan(PlanningRequest(goal, scene.start_configuration, timeout=1e-6))
+    assert response.error_code == errors.TIMED_OUT, response.message
+
+
+# -- planning ------------------------------------------------------------------------------
+
+
+def assert_verified(scene, response, request, vel=0.25, acc=0.25):
+    traj = response.trajectory
+    robot = scene.robot
+    assert response.error_code == errors.SUCCESS, response.message
+    np.testing.assert_array_equal(traj.positions[0], request.q_start)
+    assert traj.times[0] == 0.0 and np.all(np.diff(traj.times) > 0)
+    np.testing.assert_array_equal(traj.velocities[-1], 0.0)
+    assert np.all(np.abs(traj.velocities) <= robot.velocity_limits * vel + 1e-6)
+    assert np.all(np.abs(traj.accelerations) <= robot.acceleration_limits * acc + 1e-6)
+    assert np.all(robot.within_limits(traj.positions))
+    exact = check_path(scene, traj.positions, 0.01)
+    assert exact.min_distance > 0.0
+    assert response.min_clearance == pytest.approx(exact.min_distance, abs=5e-3)
+    tcp = robot.tcp_pose(traj.positions[-1])
+    assert np.linalg.norm(tcp[:3, 3] - request.base_T_goal[:3, 3]) <= scene.position_tolerance
+    assert response.path_length > np.linalg.norm(
+        tcp[:3, 3] - robot.tcp_pose(request.q_start)[:3, 3]
+    )
+
+
+def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert_verified(scene, response, request)
+    assert response.used_fallback and response.policy_used == "rrtconnect"
+    assert pipeline.default_policy == "untrained"
+    # The actor's rollout and one APE2 retry were tried first, each with its reason.
+    assert len(response.attempts) == 3
+    assert response.attempts[0].startswith("urplanner:untrained:")
+    assert "+ape2" in response.attempts[1]
+
+
+def test_explicit_policy_and_scaling(scene, goal, pipeline):
+    request = PlanningRequest(
+        goal,
+        scene.start_configuration,
+        policy="untrained",
+        velocity_scaling=0.5,
+        acceleration_scaling=1.0,
+    )
+    response = pipeline.plan(request)
+    assert_verified(scene, response, request, 0.5, 1.0)
+
+
+def test_fallback_off_answers_planning_failed(scene, goal, untrained_policy):
+    pipe = PlanningPipeline(scene, untrained_policy, PipelineConfig(retries=0, fallback=False))
+    response = pipe.plan(PlanningRequest(goal, scene.start_configuration))
+    assert response.error_code == errors.PLANNING_FAILED
+    assert "disabled" in response.message and "untrained" in response.message
+
+
+def test_no_policy_plans_with_the_fallback(scene, goal):
+    pipe = PlanningPipeline(scene, None)
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipe.plan(request)
+    assert_verified(scene, response, request)
+    assert response.used_fallback
+
+
+def test_policy_of_another_scene_is_skipped(goal, untrained_policy):
+    other = load_scene("scaling_4")
+    pipe = PlanningPipeline(other, untrained_policy)
+    assert pipe.default_policy is None and "untrained" in pipe.skipped
+    response = pipe.plan(PlanningRequest(goal, other.start_configuration, policy="untrained"))
+    assert response.error_code == errors.PLANNING_FAILED and "trained for" in response.message
+
+
+def test_never_returns_a_colliding_trajectory(scene, pipeline):
+    """Random goals in and around the bin: every success passes the exact check."""
+    rng = np.random.default_rng(7)
+    positions, rotations = scene.target_region.sample(rng, 4)
+    for p, r in zip(positions, rotations, strict=True):
+        goal = scene.goal_in_base(p + rng.uniform(-0.05, 0.05, 3), r)
+        request = PlanningRequest(goal, scene.start_configuration, timeout=3.0)
+        response = pipeline.plan(request, np.random.default_rng(1))
+        if response.success:
+            assert check_path(scene, response.trajectory.positions, 0.01).min_distance > 0.0
+        else:
+            assert response.trajectory is None and response.message
+
+
+def test_concurrent_requests(scene, goal, pipeline):
+    request = PlanningRequest(goal, scene.start_configuration)
+    results = [None] * 3
+
+    def worker(i):
+        results[i] = pipeline.plan(request, np.random.default_rng(i))
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for response in results:
+        assert_verified(scene, response, request)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="velocity_scaling"):
+        PipelineConfig(velocity_scaling=2.0)
+    with pytest.raises(ValueError, match="retries"):
+        PipelineConfig(retries=-1)

@@ -1,0 +1,292 @@
+"""planner_server in-process: service round trips, every bad request, concurrency, topics.
+
+The node runs on a MultiThreadedExecutor in a background thread; the test's client node
+spins in the test thread. The node plans with a deliberately untrained policy, so valid
+requests succeed through the fallback (the tests do not depend on a trained policy).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing")
+pytest.importorskip(
+    "urplanner_msgs_py.srv",
+    reason="urplanner_msgs_py not importable: source ros2_ws/install/setup.bash first",
+)
+pytest.importorskip("urplanner_ros.planner_server", reason="urplanner_ros not built")
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from urplanner_core.agents.agent import ActorCriticAgent  # noqa: E402
+from urplanner_core.agents.config import algorithm_config  # noqa: E402
+from urplanner_core.agents.policy import save_policy  # noqa: E402
+from urplanner_core.env.reach_env import EnvConfig, ReachEnv  # noqa: E402
+from urplanner_core.scene.scene import load_scene  # noqa: E402
+from urplanner_core.verify import check_path  # noqa: E402
+from urplanner_msgs_py.srv import PlanToPose  # noqa: E402
+from urplanner_ros.conversions import from_duration, matrix_to_pose  # noqa: E402
+from urplanner_ros.planner_server import SERVICE_QOS, PlannerServer  # noqa: E402
+
+R = PlanToPose.Response
+SCENE = load_scene("default")
+JOINTS = list(SCENE.robot.joint_names)
+BASE = SCENE.robot.base_frame
+CALL_TIMEOUT = 20.0
+
+
+@pytest.fixture(scope="module")
+def ros():
+    """Context, the server on a background executor, and a client node."""
+    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 80 + 12)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = ReachEnv(SCENE, EnvConfig(), np.random.default_rng(0))
+    offset, scale = env.observation_normalization()
+    agent = ActorCriticAgent(
+        env.obs_dim, env.action_dim, algorithm_config("ape2", 1, hidden=(16,)), 0, offset, scale
+    )
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="urplanner_test_policies_")
+    save_policy(f"{folder}/untrained.pt", agent, SCENE, EnvConfig(), env.max_joint_step)
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    server = PlannerServer(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("policy", value=folder),
+            Parameter("retries", value=1),
+            Parameter("static_transforms", value=["table_corner 0.5 0.5 0 0 0 0 1"]),
+        ],
+    )
+    server_exec = MultiThreadedExecutor(num_threads=4, context=ctx)
+    server_exec.add_node(server)
+    spinner = threading.Thread(target=server_exec.spin, daemon=True)
+    spinner.start()
+    client_node = rclpy.create_node("test_planner_client", context=ctx)
+    client_exec = SingleThreadedExecutor(context=ctx)
+    client_exec.add_node(client_node)
+    client = client_node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
+    assert client.wait_for_service(timeout_sec=10.0), "/urplanner/plan never appeared"
+    yield {"ctx": ctx, "node": client_node, "exec": client_exec, "client": client}
+    client_exec.shutdown()
+    server_exec.shutdown()
+    client_node.destroy_node()
+    server.destroy_node()
+    ctx.try_shutdown()
+    spinner.join(timeout=5.0)
+
+
+def goal_msg(position=None, quat=(1.0, 0.0, 0.0, 0.0), frame=BASE) -> PoseStamped:
+    region = SCENE.target_region
+    base_T_goal = SCENE.goal_in_base(region.center, region.rotation)
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose = matrix_to_pose(base_T_goal)
+    if position is not None:
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
+    if quat is not None:
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = quat
+    return msg
+
+
+def start_msg(q=None, names=None) -> JointState:
+    q = SCENE.start_configuration if q is None else q
+    return JointState(name=list(names or JOINTS), position=[float(v) for v in q])
+
+
+def request(**fields) -> PlanToPose.Request:
+    fields.setdefault("goal", goal_msg())
+    fields.setdefault("start_state", start_msg())
+    return PlanToPose.Request(**fields)
+
+
+def call(ros, *requests: PlanToPose.Request) -> list[PlanToPose.Response]:
+    futures = [ros["client"].call_async(r) for r in requests]
+    deadline = time.monotonic() + CALL_TIMEOUT
+    while not all(f.done() for f in futures) and time.monotonic() < deadline:
+        ros["exec"].spin_once(timeout_sec=0.05)
+    assert all(f.done() for f in futures), "a request was not answered"
+    return [f.result() for f in futures]
+
+
+def assert_valid_trajectory(response, q_start, vel=0.25):
+    assert response.error_code == R.SUCCESS, response.message
+    traj = response.trajectory
+    assert traj.header.frame_id == BASE
+    assert list(traj.joint_names) == JOINTS
+    times = np.array([from_duration(p.time_from_start) for p in traj.points])
+    assert times[0] == 0.0 and np.all(np.diff(times) > 0)
+    q = np.array([p.positions for p in traj.points])
+    v = np.array([p.velocities for p in traj.points])
+    a = np.array([p.accelerations for p in traj.points])
+    np.testing.assert_allclose(q[0], q_start, atol=1e-12)
+    np.testing.assert_array_equal(v[-1], 0.0)
+    assert np.all(np.abs(v) <= SCENE.robot.velocity_limits * vel + 1e-6)
+    assert a.shape == q.shape
+    assert np.all(SCENE.robot.within_limits(q))
+    exact = check_path(SCENE, q, 0.01)
+    assert exact.min_distance > 0.0, f"{exact.link} hits {exact.obstacle}"
+    assert response.min_clearance == pytest.approx(exact.min_distance, abs=5e-3)
+    tcp = SCENE.robot.tcp_pose(q[-1])[:3, 3]
+    region = SCENE.target_region
+    assert np.linalg.norm(tcp - SCENE.goal_in_base(region.center, region.rotation)[:3, 3]) < 0.02
+    assert response.path_length > 0.0 and response.planning_time > 0.0
+    assert response.policy_used
+
+
+def test_round_trip(ros):
+    (response,) = call(ros, request())
+    assert_valid_trajectory(response, SCENE.start_configuration)
+    assert response.used_fallback  # the untrained policy cannot reach the bin
+
+
+def test_goal_in_the_scene_frame_and_faster_scaling(ros):
+    (response,) = call(
+        ros, request(goal=goal_msg(frame=SCENE.frame_id), max_velocity_scaling_factor=0.5)
+    )
+    assert_valid_trajectory(response, SCENE.start_configuration, vel=0.5)
+
+
+def _in_collision_start():
+    q = SCENE.start_configuration.copy()
+    q[1], q[3] = 1.7, -0.3
+    return q
+
+
+def _out_of_limits_start():
+    q = SCENE.start_configuration.copy()
+    q[0] = 3.5
+    return q
+
+
+BAD_REQUESTS = {
+    "nan in pose": (lambda: request(goal=goal_msg(position=(np.nan, 0.0, 0.3))), -16),
+    "non-unit quaternion": (lambda: request(goal=goal_msg(quat=(1.0, 1.0, 0.0, 0.0))), -16),
+    "zero quaternion": (lambda: request(goal=goal_msg(quat=(0.0, 0.0, 0.0, 0.0))), -16),
+    "far out of reach": (lambda: request(goal=goal_msg(position=(3.0, 0.0, 0.5))), -31),
+    "inside an obstacle": (lambda: request(goal=goal_msg(position=(0.8, 0.0, 0.1))), -12),
+    "wrong frame": (lambda: request(goal=goal_msg(frame="camera_link")), -21),
+    "start in collision": (lambda: request(start_state=start_msg(_in_collision_start())), -10),
+    "start out of limits": (lambda: request(start_state=start_msg(_out_of_limits_start())), -26),
+    "unknown joint name": (
+        lambda: request(start_state=start_msg(names=JOINTS[:6] + ["elbow_joint"])),
+        -17,
+    ),
+    "missing joint names": (
+        lambda: request(
+            start_state=JointState(name=JOINTS[:5], position=[0.0] * 5),
+        ),
+        -17,
+    ),
+    "names without positions": (
+        lambda: request(start_state=JointState(name=JOINTS, position=[])),
+        -17,
+    ),
+    "velocity scaling 0.0001": (lambda: request(max_velocity_scaling_factor=0.0001), -16),
+    "velocity scaling 7": (lambda: request(max_velocity_scaling_factor=7.0), -16),
+    "acceleration scaling 7": (lambda: request(max_acceleration_scaling_factor=7.0), -16),
+    "unknown policy": (lambda: request(policy="no_such_policy"), -1),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_REQUESTS))
+def test_bad_request(ros, case):
+    make, code = BAD_REQUESTS[case]
+    (response,) = call(ros, make())
+    assert response.error_code == code, f"{case}: {response.error_code} {response.message}"
+    assert response.message
+    assert len(response.trajectory.points) == 0
+
+
+def test_still_serving_after_bad_requests(ros):
+    bad = [make() for make, _ in BAD_REQUESTS.values()]
+    responses = call(ros, *bad, request())
+    assert [r.error_code for r in responses[:-1]] == [c for _, c in BAD_REQUESTS.values()]
+    assert_valid_trajectory(responses[-1], SCENE.start_configuration)
+
+
+def test_static_transform_frame(ros):
+    # table_corner sits at (0.5, 0.5, 0) in the base frame: shift the goal into it.
+    region = SCENE.target_region
+    p = SCENE.goal_in_base(region.center, region.rotation)[:3, 3] - [0.5, 0.5, 0.0]
+    (response,) = call(ros, request(goal=goal_msg(position=tuple(p), frame="table_corner")))
+    assert_valid_trajectory(response, SCENE.start_configuration)
+
+
+def test_two_concurrent_requests(ros):
+    t0 = time.monotonic()
+    responses = call(ros, request(), request(max_acceleration_scaling_factor=0.5))
+    assert time.monotonic() - t0 < CALL_TIMEOUT
+    for r in responses:
+        assert_valid_trajectory(r, SCENE.start_configuration)
+
+
+def test_empty_start_uses_the_latest_joint_states(ros):
+    node = ros["node"]
+    q = SCENE.start_configuration + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.05])
+    pub = node.create_publisher(JointState, "/joint_states", 10)
+    state = start_msg(q, JOINTS)
+    state.name.append("panda_finger_joint1")  # locked in the model: ignored, not unknown
+    state.position.append(0.02)
+    try:
+        deadline = time.monotonic() + 5.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            ros["exec"].spin_once(timeout_sec=0.05)
+        for _ in range(5):
+            pub.publish(state)
+            ros["exec"].spin_once(timeout_sec=0.05)
+        (response,) = call(ros, request(start_state=JointState()))
+        assert_valid_trajectory(response, q)
+    finally:
+        node.destroy_publisher(pub)
+
+
+def test_plan_and_markers_are_published(ros):
+    node = ros["node"]
+    latched = QoSProfile(
+        depth=1,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        reliability=ReliabilityPolicy.RELIABLE,
+    )
+    got: dict[str, object] = {}
+    subs = [
+        node.create_subscription(
+            JointTrajectory,
+            "/urplanner/planned_trajectory",
+            lambda m: got.setdefault("traj", m),
+            10,
+        ),
+        node.create_subscription(
+            MarkerArray, "/urplanner/markers", lambda m: got.__setitem__("markers", m), latched
+        ),
+    ]
+    try:
+        deadline = time.monotonic() + 5.0
+        while "markers" not in got and time.monotonic() < deadline:
+            ros["exec"].spin_once(timeout_sec=0.05)
+        assert "markers" in got, "no latched scene markers"
+        (response,) = call(ros, request())
+        deadline = time.monotonic() + 5.0
+        while "traj" not in got and time.monotonic() < deadline:
+            ros["exec"].spin_once(timeout_sec=0.05)
+        assert len(got["traj"].points) == len(response.trajectory.points)
+        namespaces = {m.ns for m in got["markers"].markers}
+        assert {"obstacles", "target_region"} <= namespaces
+        assert sum(m.ns == "obstacles" for m in got["markers"].markers) == SCENE.obstacles.count
+    finally:
+        for sub in subs:
+            node.destroy_subscription(sub)
