@@ -57,10 +57,9 @@ def _overrides(items: list[str]) -> dict[str, object]:
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    """Train and print where the outputs are."""
-    scene = load_scene(args.scene)
-    config = TrainConfig(
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig that ``urplanner train``'s options describe."""
+    return TrainConfig(
         algo=args.algo,
         critics=args.critics,
         episodes=args.episodes,
@@ -71,7 +70,12 @@ def run(args: argparse.Namespace) -> int:
         agent_overrides=_overrides(args.set),
         stop_success=args.stop_success,
     )
-    trainer = Trainer(scene, config)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train and print where the outputs are."""
+    scene = load_scene(args.scene)
+    trainer = Trainer(scene, train_config(args))
     metrics = trainer.run(resume=args.resume, progress=not args.no_progress)
     last = metrics[-1] if metrics else {}
     print(

@@ -1,0 +1,451 @@
+"""``urplanner bag analyze PATH``: trajectories and training curves from a rosbag2 MCAP bag.
+
+Reads any rosbag2 MCAP bag (ours, or one from ``ros2 bag record``; a bag whose writer was
+killed is recovered, see :mod:`urplanner_core.bags.reader`) and reports:
+
+* per planned trajectory (``trajectory_msgs/msg/JointTrajectory``): points, duration, TCP
+  path length, the exact minimum clearance (pinocchio + coal against the real boxes), the
+  peak joint velocity and acceleration as a fraction of the robot's limits, the reached
+  pose against the goal in force when it was sent, and success (collision-free, within the
+  limits and, where a goal is known, within the scene's tolerances);
+* training curves from ``urplanner_msgs_py/msg/TrainingStatus``.
+
+Trajectory topics: those named ``*planned_trajectory`` or ``*episode_trajectory`` if the bag
+has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides.
+The goal of a trajectory is the latest ``geometry_msgs/msg/PoseStamped`` (on ``--goal-topic``,
+default any) recorded before it. Outputs: the table on stdout, ``trajectories.csv``,
+``training.csv``, ``trajectories.png`` and ``training.png`` in ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from urplanner_core.bags.reader import open_bag
+from urplanner_core.bags.types import TRAINING_STATUS
+from urplanner_core.geometry.pose import rotation_angle
+from urplanner_core.planning.path import JointPath
+from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.verify import check_path
+
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PLAN_SUFFIXES = ("planned_trajectory", "episode_trajectory")
+#: Relative excess over a joint limit that still counts as within it.
+LIMIT_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class TrajectoryReport:
+    """The measurements of one recorded trajectory (SI units; NaN = not available)."""
+
+    topic: str
+    index: int
+    time: float
+    points: int
+    duration: float
+    tcp_length: float
+    min_clearance: float
+    peak_velocity_ratio: float
+    peak_acceleration_ratio: float
+    position_error: float
+    orientation_error: float
+    within_limits: bool
+    collision_free: bool
+    success: bool
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class BagAnalysis:
+    """All of a bag's reports: trajectories, training rows and the topic inventory."""
+
+    trajectories: list[TrajectoryReport]
+    training: list[dict[str, object]]
+    topics: dict[str, tuple[str, int]]
+    start_time: float
+
+
+def _pose_matrix(pose: object) -> np.ndarray:
+    p, o = pose.position, pose.orientation
+    x, y, z, w = o.x, o.y, o.z, o.w
+    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
+    x, y, z, w = x / n, y / n, z / n, w / n
+    T = np.eye(4)
+    T[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    T[:3, 3] = [p.x, p.y, p.z]
+    return T
+
+
+def goal_in_base(scene: Scene, msg: object) -> np.ndarray | None:
+    """``base_T_goal`` of a PoseStamped in the base frame (empty), or the scene's world frame."""
+    frame = msg.header.frame_id
+    T = _pose_matrix(msg.pose)
+    if frame in ("", scene.robot.base_frame):
+        return T
+    if frame == scene.frame_id:
+        return scene.base_T_world @ T
+    return None
+
+
+def trajectory_arrays(
+    scene: Scene, msg: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``times (N,), positions (N, dof)`` and velocities/accelerations if every point has them.
+
+    Columns follow the robot's joint order; raises ``ValueError`` for missing joints.
+    """
+    names = list(msg.joint_names)
+    robot = scene.robot
+    missing = [j for j in robot.joint_names if j not in names]
+    if missing:
+        raise ValueError(f"joints {missing} missing")
+    cols = [names.index(j) for j in robot.joint_names]
+    pts = msg.points
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts])
+    positions = np.array([np.asarray(p.positions, dtype=float)[cols] for p in pts])
+
+    def field(name: str) -> np.ndarray | None:
+        rows = [np.asarray(getattr(p, name), dtype=float) for p in pts]
+        if all(len(r) == len(names) for r in rows):
+            return np.array([r[cols] for r in rows])
+        return None
+
+    return times, positions, field("velocities"), field("accelerations")
+
+
+def analyze_trajectory(
+    scene: Scene,
+    topic: str,
+    index: int,
+    time: float,
+    msg: object,
+    base_T_goal: np.ndarray | None,
+) -> TrajectoryReport:
+    """Measure one JointTrajectory message (see the module docstring)."""
+    nan = float("nan")
+    try:
+        times, q, qd, qdd = trajectory_arrays(scene, msg)
+    except ValueError as exc:
+        return TrajectoryReport(
+            topic,
+            index,
+            time,
+            len(msg.points),
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            False,
+            False,
+            False,
+            str(exc),
+        )
+    robot = scene.robot
+    n = len(times)
+    if n == 0:
+        return TrajectoryReport(
+            topic, index, time, 0, 0.0, 0.0, nan, nan, nan, nan, nan, True, True, False, "empty"
+        )
+    if n >= 2 and np.all(np.diff(times) > 0):
+        fd_v = np.gradient(q, times, axis=0)
+        qd = fd_v if qd is None else qd
+        qdd = np.gradient(qd, times, axis=0) if qdd is None else qdd
+    v_ratio = float(np.max(np.abs(qd) / robot.velocity_limits)) if qd is not None else nan
+    a_ratio = float(np.max(np.abs(qdd) / robot.acceleration_limits)) if qdd is not None else nan
+    within = bool(
+        np.all(robot.within_limits(q))
+        and not (v_ratio > 1 + LIMIT_TOLERANCE)
+        and not (a_ratio > 1 + LIMIT_TOLERANCE)
+    )
+    path = JointPath(robot.joint_names, q, planner=topic, planning_time=0.0)
+    clearance = float(check_path(scene, q).min_distance)
+    pos_err = ori_err = nan
+    if base_T_goal is not None:
+        tcp = robot.tcp_pose(q[-1])
+        pos_err = float(np.linalg.norm(tcp[:3, 3] - base_T_goal[:3, 3]))
+        ori_err = float(rotation_angle(tcp[:3, :3], base_T_goal[:3, :3]))
+    reached = base_T_goal is None or (
+        pos_err <= scene.position_tolerance and ori_err <= scene.orientation_tolerance
+    )
+    free = clearance > 0.0
+    return TrajectoryReport(
+        topic=topic,
+        index=index,
+        time=time,
+        points=n,
+        duration=float(times[-1]),
+        tcp_length=path.tcp_length(scene),
+        min_clearance=clearance,
+        peak_velocity_ratio=v_ratio,
+        peak_acceleration_ratio=a_ratio,
+        position_error=pos_err,
+        orientation_error=ori_err,
+        within_limits=within,
+        collision_free=free,
+        success=bool(free and within and reached),
+        note="" if base_T_goal is not None else "no goal",
+    )
+
+
+def _training_row(msg: object, time: float) -> dict[str, object]:
+    return {
+        "time": time,
+        "run_id": msg.run_id,
+        "algorithm": msg.algorithm,
+        "scene": msg.scene,
+        "episode": int(msg.episode),
+        "total_episodes": int(msg.total_episodes),
+        "steps": int(msg.steps),
+        "reward": float(msg.episode_reward),
+        "success": bool(msg.success),
+        "rolling_success_rate": float(msg.rolling_success_rate),
+        "position_error": float(msg.position_error),
+        "orientation_error": float(msg.orientation_error),
+        "collisions": int(msg.collisions),
+        "critic_loss": float(msg.critic_loss),
+        "actor_loss": float(msg.actor_loss),
+        "elapsed": float(msg.elapsed),
+    }
+
+
+def analyze_bag(
+    path: str | Path,
+    scene: Scene,
+    topics: list[str] | None = None,
+    goal_topics: list[str] | None = None,
+) -> BagAnalysis:
+    """Read the bag once and measure every trajectory and training status in it."""
+    with open_bag(path) as reader:
+        inventory: dict[str, tuple[str, int]] = {}
+        for conn in reader.connections:
+            old = inventory.get(conn.topic, (conn.msgtype, 0))
+            inventory[conn.topic] = (conn.msgtype, old[1] + conn.msgcount)
+        trajectory_topics = [t for t, (m, _) in inventory.items() if m == JOINT_TRAJECTORY]
+        if topics:
+            chosen = set(topics)
+        else:
+            planned = [t for t in trajectory_topics if t.endswith(PLAN_SUFFIXES)]
+            chosen = set(planned or trajectory_topics)
+        wanted = [
+            c
+            for c in reader.connections
+            if c.topic in chosen
+            or c.msgtype == TRAINING_STATUS
+            or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
+        ]
+        start = reader.start_time if reader.message_count else 0
+        goal: np.ndarray | None = None
+        counters: dict[str, int] = {}
+        reports: list[TrajectoryReport] = []
+        training: list[dict[str, object]] = []
+        for conn, stamp, raw in reader.messages(connections=wanted):
+            t = (stamp - start) * 1e-9
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.msgtype == POSE_STAMPED:
+                goal = goal_in_base(scene, msg)
+            elif conn.msgtype == TRAINING_STATUS:
+                training.append(_training_row(msg, t))
+            else:
+                index = counters.get(conn.topic, 0)
+                counters[conn.topic] = index + 1
+                reports.append(analyze_trajectory(scene, conn.topic, index, t, msg, goal))
+    return BagAnalysis(reports, training, inventory, start * 1e-9)
+
+
+# -- output --------------------------------------------------------------------------------
+def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value * scale:.{digits}f}"
+
+
+def format_table(analysis: BagAnalysis) -> str:
+    """The per-trajectory table and the training summary as text."""
+    lines = []
+    head = (
+        f"{'#':>3} {'topic':<36} {'t_s':>7} {'pts':>5} {'dur_s':>6} {'tcp_m':>6} "
+        f"{'clear_cm':>8} {'v/vmax':>6} {'a/amax':>6} {'pos_cm':>6} {'ori_deg':>7} ok"
+    )
+    lines.append(head)
+    for i, r in enumerate(analysis.trajectories):
+        topic = r.topic if len(r.topic) <= 36 else "…" + r.topic[-35:]
+        lines.append(
+            f"{i:>3} {topic:<36} {r.time:>7.2f} {r.points:>5} {_fmt(r.duration):>6} "
+            f"{_fmt(r.tcp_length):>6} {_fmt(r.min_clearance, 100):>8} "
+            f"{_fmt(r.peak_velocity_ratio):>6} {_fmt(r.peak_acceleration_ratio):>6} "
+            f"{_fmt(r.position_error, 100):>6} {_fmt(r.orientation_error, 180 / math.pi, 1):>7} "
+            f"{'yes' if r.success else 'no'}{'  ' + r.note if r.note else ''}"
+        )
+    n = len(analysis.trajectories)
+    ok = sum(r.success for r in analysis.trajectories)
+    lines.append(f"trajectories: {n}, successful: {ok}")
+    if analysis.training:
+        last = analysis.training[-1]
+        lines.append(
+            f"training: {len(analysis.training)} status messages, run {last['run_id']} "
+            f"({last['algorithm']} on {last['scene']}), episode {last['episode'] + 1}/"
+            f"{last['total_episodes']}, rolling success {last['rolling_success_rate']:.2f}"
+        )
+    return "\n".join(lines)
+
+
+def write_csv(rows: list[dict[str, object]], path: Path) -> Path:
+    """Write dict rows (same keys) as CSV; an empty list writes an empty file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        if rows:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    return path
+
+
+def plot_trajectories(scene: Scene, analysis: BagAnalysis, bag: str | Path, out: Path) -> Path:
+    """Clearance and peak v/a ratios per trajectory, and their TCP paths (top view)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
+    from urplanner_core.evaluation.plots import box_outlines
+
+    reports = analysis.trajectories
+    fig = Figure(figsize=(12, 8))
+    FigureCanvasAgg(fig)
+    (ax_xy, ax_xz), (ax_c, ax_r) = fig.subplots(2, 2)
+    for ax, axes, view in ((ax_xy, (0, 1), "top (x-y)"), (ax_xz, (0, 2), "side (x-z)")):
+        for outline in box_outlines(scene, axes):
+            ax.add_patch(Polygon(outline, closed=True, fc="0.6", ec="0.3", lw=0.8, alpha=0.35))
+        ax.set_title(f"TCP paths, {view}, world frame")
+        ax.set_aspect("equal", adjustable="datalim")
+    wanted = {(r.topic, r.index) for r in reports if math.isfinite(r.duration)}
+    world_T_base = scene.world_T_base
+    counters: dict[str, int] = {}
+    with open_bag(bag) as reader:
+        conns = [c for c in reader.connections if c.topic in {r.topic for r in reports}]
+        for conn, _, raw in reader.messages(connections=conns):
+            index = counters.get(conn.topic, 0)
+            counters[conn.topic] = index + 1
+            if (conn.topic, index) not in wanted:
+                continue
+            _, q, _, _ = trajectory_arrays(scene, reader.deserialize(raw, conn.msgtype))
+            path = JointPath(scene.robot.joint_names, q, planner=conn.topic, planning_time=0.0)
+            tcp = path.tcp_path(scene) @ world_T_base[:3, :3].T + world_T_base[:3, 3]
+            ax_xy.plot(tcp[:, 0], tcp[:, 1], lw=0.8)
+            ax_xz.plot(tcp[:, 0], tcp[:, 2], lw=0.8)
+    idx = np.arange(len(reports))
+    ax_c.bar(
+        idx,
+        [100 * r.min_clearance for r in reports],
+        color=["tab:green" if r.success else "tab:red" for r in reports],
+    )
+    ax_c.set_xlabel("trajectory")
+    ax_c.set_ylabel("min clearance (cm)")
+    ax_c.set_title("exact minimum clearance (green: success)")
+    ax_r.plot(idx, [r.peak_velocity_ratio for r in reports], "o-", label="peak |v| / v_max")
+    ax_r.plot(idx, [r.peak_acceleration_ratio for r in reports], "s-", label="peak |a| / a_max")
+    ax_r.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax_r.set_xlabel("trajectory")
+    ax_r.set_title("peak joint velocity / acceleration vs limits")
+    ax_r.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    return out
+
+
+def plot_training_curves(rows: list[dict[str, object]], out: Path) -> Path:
+    """Episode reward and rolling success rate per run."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    ax_r, ax_s = fig.subplots(1, 2)
+    for run in dict.fromkeys(r["run_id"] for r in rows):
+        sel = [r for r in rows if r["run_id"] == run]
+        ep = [r["episode"] for r in sel]
+        ax_r.plot(ep, [r["reward"] for r in sel], lw=0.8, label=str(run))
+        ax_s.plot(ep, [r["rolling_success_rate"] for r in sel], lw=1.0, label=str(run))
+    ax_r.set_xlabel("episode")
+    ax_r.set_ylabel("episode reward")
+    ax_s.set_xlabel("episode")
+    ax_s.set_ylabel("rolling success rate")
+    ax_s.set_ylim(-0.05, 1.05)
+    ax_s.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    return out
+
+
+def write_outputs(
+    scene: Scene, analysis: BagAnalysis, bag: str | Path, out: Path
+) -> dict[str, Path]:
+    """CSV files and PNG plots of an analysis; returns name → path of what was written."""
+    paths = {
+        "trajectories.csv": write_csv(
+            [asdict(r) for r in analysis.trajectories], out / "trajectories.csv"
+        )
+    }
+    if analysis.trajectories:
+        paths["trajectories.png"] = plot_trajectories(
+            scene, analysis, bag, out / "trajectories.png"
+        )
+    if analysis.training:
+        paths["training.csv"] = write_csv(analysis.training, out / "training.csv")
+        paths["training.png"] = plot_training_curves(analysis.training, out / "training.png")
+    return paths
+
+
+def default_out(bag: Path) -> Path:
+    """``<bag>_analysis`` next to the bag (directory or file)."""
+    bag = bag.resolve()
+    return bag.with_name(f"{bag.stem if bag.is_file() else bag.name}_analysis")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``urplanner bag analyze``."""
+    bag = sub.add_parser("bag", help="rosbag2 MCAP bags: analysis of recorded runs")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    parser = bag_sub.add_parser(
+        "analyze", help="per-trajectory metrics and training curves of a rosbag2 MCAP bag"
+    )
+    parser.add_argument("path", type=Path, help="bag directory or .mcap file")
+    parser.add_argument("--scene", default="default", help="scene name or YAML path")
+    parser.add_argument(
+        "--topic", action="append", default=[], help="JointTrajectory topic (repeatable)"
+    )
+    parser.add_argument(
+        "--goal-topic", action="append", default=[], help="PoseStamped goal topic (repeatable)"
+    )
+    parser.add_argument("--out", type=Path, help="output folder (default: <bag>_analysis)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Analyse, print the table and the output paths."""
+    scene = load_scene(args.scene)
+    analysis = analyze_bag(args.path, scene, args.topic or None, args.goal_topic or None)
+    print(
+        f"bag {args.path}: "
+        + ", ".join(
+            f"{t} ({m.rsplit('/', 1)[-1]}, {n})" for t, (m, n) in sorted(analysis.topics.items())
+        )
+    )
+    print(format_table(analysis))
+    out = args.out if args.out is not None else default_out(args.path)
+    for name, path in write_outputs(scene, analysis, args.path, out).items():
+        print(f"{name}: {path}")
+    return 0

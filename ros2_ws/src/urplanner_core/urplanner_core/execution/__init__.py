@@ -1,0 +1,1 @@
+"""Executing and re-planning joint trajectories: the pure logic of the fake arm and replanner."""
