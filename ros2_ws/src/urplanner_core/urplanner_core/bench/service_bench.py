@@ -1,0 +1,234 @@
+"""``urplanner bench service``: round-trip latency of ``/urplanner/plan`` vs planning time.
+
+In one run, on the same goals (seeded samples of the scene's target region, from the
+scene's start configuration):
+
+1. the in-process :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (what the
+   node runs per request: rollout, verification, timing, exact check);
+2. the classical baseline, IK + OMPL RRTConnect, with its TCP length and exact clearance;
+3. the service: ``planner_server`` as a subprocess, then a load generator
+   (``urplanner_ros.bench_client``) with 1 client and with C concurrent clients.
+
+The core imports no ROS, so the ROS half runs in subprocesses of the sourced workspace's
+Python (``python -m urplanner_ros.…``), with this process's own ``ROS_DOMAIN_ID`` and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from urplanner_core.bench.env_bench import write_section
+from urplanner_core.cli import UserError
+from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
+from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.verify import check_path
+
+
+def sample_goals(scene: Scene, n: int, seed: int) -> np.ndarray:
+    """``(n, 4, 4)`` goals in the base frame from the scene's target region."""
+    positions, rotations = scene.target_region.sample(np.random.default_rng(seed), n)
+    return scene.goal_in_base(positions, rotations)
+
+
+def percentiles(values: list[float]) -> tuple[float, float, float]:
+    """p50, p95, p99 of ``values`` (ms); NaN for none."""
+    if not values:
+        return (float("nan"),) * 3
+    p = np.percentile(np.asarray(values) * 1e3, [50, 95, 99])
+    return float(p[0]), float(p[1]), float(p[2])
+
+
+def run_in_process(scene: Scene, policy: str, goals: np.ndarray) -> dict[str, object]:
+    """The pipeline on every goal: planning times, successes, TCP lengths, clearances."""
+    pipe = PlanningPipeline(scene, policy)
+    times, lengths, clearances, fallback, ok = [], [], [], 0, 0
+    for goal in goals:
+        res = pipe.plan(PlanningRequest(goal, scene.start_configuration))
+        times.append(res.planning_time)
+        if res.success:
+            ok += 1
+            fallback += res.used_fallback
+            lengths.append(res.path_length)
+            clearances.append(res.min_clearance)
+    return {
+        "policy": pipe.default_policy or "none",
+        "times": times,
+        "success": ok,
+        "fallback": fallback,
+        "tcp": lengths,
+        "clearance": clearances,
+    }
+
+
+def run_rrtconnect(scene: Scene, goals: np.ndarray, seed: int) -> dict[str, object]:
+    """IK + RRTConnect on every goal (GC includes IK), TCP length and exact clearance."""
+    planner = OmplPlanner(OmplConfig(algorithm="rrtconnect"))
+    rng = np.random.default_rng(seed)
+    times, lengths, clearances, ok = [], [], [], 0
+    for goal in goals:
+        res = planner.plan(scene, goal, scene.start_configuration, rng)
+        times.append(res.planning_time)
+        if res.success:
+            exact = check_path(scene, res.path.positions, 0.02)
+            if exact.min_distance > 0:
+                ok += 1
+                lengths.append(res.path.tcp_length(scene))
+                clearances.append(exact.min_distance)
+    return {"times": times, "success": ok, "tcp": lengths, "clearance": clearances}
+
+
+def run_service(
+    scene_name: str,
+    policy: str,
+    goals: np.ndarray,
+    scene: Scene,
+    requests: int,
+    clients: list[int],
+) -> dict[int, dict[str, object]]:
+    """Start planner_server, run the load generator per client count, stop the server."""
+    if importlib.util.find_spec("urplanner_msgs_py") is None:
+        raise UserError("the ROS workspace is not sourced: source ros2_ws/install/setup.bash")
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 80 + 12))
+    tmp = Path(tempfile.mkdtemp(prefix="urplanner_bench_service_"))
+    (tmp / "goals.json").write_text(
+        json.dumps(
+            {
+                "frame": scene.robot.base_frame,
+                "joint_names": list(scene.robot.joint_names),
+                "start": scene.start_configuration.tolist(),
+                "goals": goals.tolist(),
+            }
+        )
+    )
+    server_cmd = [sys.executable, "-m", "urplanner_ros.planner_server", "--ros-args"]
+    server_cmd += ["-p", f"scene:={scene_name}", "-p", f"policy:={policy}"]
+    server_cmd += ["--log-level", "warn"]
+    server = subprocess.Popen(server_cmd, env=env)
+    out: dict[int, dict[str, object]] = {}
+    try:
+        for c in clients:
+            result_path = tmp / f"clients_{c}.json"
+            cmd = [sys.executable, "-m", "urplanner_ros.bench_client", str(tmp / "goals.json")]
+            cmd += [str(result_path), "--clients", str(c), "--requests", str(requests)]
+            subprocess.run(cmd, env=env, check=True, timeout=1800)
+            out[c] = json.loads(result_path.read_text())
+            if server.poll() is not None:
+                raise RuntimeError(f"planner_server exited with {server.returncode}")
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
+    return out
+
+
+def _stat(values: list[float], scale: float = 1.0, digits: int = 3) -> str:
+    if not values:
+        return "-"
+    v = np.asarray(values) * scale
+    return f"{v.mean():.{digits}f} [{v.min():.{digits}f}, {v.max():.{digits}f}]"
+
+
+def format_report(
+    n_goals: int,
+    requests: int,
+    service: dict[int, dict[str, object]],
+    pipe: dict[str, object],
+    rrt: dict[str, object],
+) -> str:
+    """Markdown: service latency table, then planners side by side on the same goals."""
+    lines = [
+        f"{requests} requests per row over {n_goals} goals sampled from the default scene's "
+        "target region, from its start configuration; round trip = `call_async` to response "
+        "in a separate client process (each client its own node and thread).",
+        "",
+        "| Clients | p50 (ms) | p95 (ms) | p99 (ms) | dropped | errors | throughput (req/s) "
+        "| server planning p50 (ms) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c, data in service.items():
+        rows = data["rows"]
+        answered = [r for r in rows if not r["dropped"]]
+        dropped = len(rows) - len(answered) + (requests - len(rows))
+        errors = sum(r["error_code"] != 1 for r in answered)
+        p50, p95, p99 = percentiles([r["latency"] for r in answered])
+        plan50 = percentiles([r["planning_time"] for r in answered])[0]
+        lines.append(
+            f"| {c} | {p50:.1f} | {p95:.1f} | {p99:.1f} | {dropped} | {errors} "
+            f"| {len(answered) / data['wall']:.1f} | {plan50:.1f} |"
+        )
+    p50, p95, p99 = percentiles(pipe["times"])
+    r50, r95, r99 = percentiles(rrt["times"])
+    ratio = r50 / p50 if p50 > 0 else float("nan")
+    lines += [
+        "",
+        "Same goals, in process (planning time = the whole request: validation, rollout, "
+        "verification, TOPP-RA timing, exact check; RRTConnect's = IK + search + "
+        "simplification, untimed). TCP length and exact clearance over successes.",
+        "",
+        "| Planner | success | fallback used | p50 (ms) | p95 (ms) | p99 (ms) | TCP length (m) "
+        "| exact clearance (cm) |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| pipeline ({pipe['policy']}) | {pipe['success']}/{n_goals} | {pipe['fallback']} "
+        f"| {p50:.1f} | {p95:.1f} | {p99:.1f} | {_stat(pipe['tcp'])} "
+        f"| {_stat(pipe['clearance'], 100, 2)} |",
+        f"| IK + RRTConnect | {rrt['success']}/{n_goals} | - | {r50:.1f} | {r95:.1f} "
+        f"| {r99:.1f} | {_stat(rrt['tcp'])} | {_stat(rrt['clearance'], 100, 2)} |",
+        "",
+        f"Median speed-up of the pipeline over IK + RRTConnect: {ratio:.1f}x.",
+    ]
+    return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``urplanner bench service``."""
+    parser = sub.add_parser("service", help="planner service round trips vs RRTConnect")
+    parser.add_argument("--scene", default="default")
+    parser.add_argument("--policy", default="", help="file or folder (default models/policies)")
+    parser.add_argument("--goals", type=int, default=50, help="distinct goals, reused in order")
+    parser.add_argument("--requests", type=int, default=200)
+    parser.add_argument("--clients", default="1,8", help="comma-separated client counts")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, help="Markdown file to write the report into")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the three parts, print the report and optionally write it."""
+    scene = load_scene(args.scene)
+    policy = args.policy or str(models_dir() / "policies")
+    goals = sample_goals(scene, args.goals, args.seed)
+    clients = [int(c) for c in args.clients.split(",")]
+    t0 = time.perf_counter()
+    pipe = run_in_process(scene, policy, goals)
+    rrt = run_rrtconnect(scene, goals, args.seed)
+    service = run_service(args.scene, policy, goals, scene, args.requests, clients)
+    report = format_report(len(goals), args.requests, service, pipe, rrt)
+    print(report)
+    print(f"({time.perf_counter() - t0:.0f} s)")
+    if args.out:
+        command = (
+            f"urplanner bench service --scene {args.scene} --goals {args.goals} "
+            f"--requests {args.requests} --clients {args.clients} --seed {args.seed}"
+        )
+        write_section(args.out, "bench service", command, report)
+        print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,116 @@
+"""Load generator for ``urplanner bench service``: PlanToPose round trips from C clients.
+
+Run by the benchmark as ``python -m urplanner_ros.bench_client GOALS.json OUT.json`` with the
+workspace sourced. Each client is its own node and executor in its own thread and sends its
+share of the requests back to back; the round trip is timed from ``call_async`` to the
+response. A request without a response within ``--timeout`` counts as dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+
+from urplanner_msgs_py.srv import PlanToPose
+from urplanner_ros.conversions import matrix_to_pose
+from urplanner_ros.planner_server import SERVICE_QOS
+
+
+def _requests(data: dict) -> list[PlanToPose.Request]:
+    out = []
+    for base_T_goal in data["goals"]:
+        goal = PoseStamped()
+        goal.header.frame_id = data["frame"]
+        goal.pose = matrix_to_pose(np.array(base_T_goal))
+        req = PlanToPose.Request(goal=goal)
+        req.start_state.name = list(data["joint_names"])
+        req.start_state.position = [float(v) for v in data["start"]]
+        out.append(req)
+    return out
+
+
+def _client(
+    context: rclpy.Context,
+    index: int,
+    requests: list[PlanToPose.Request],
+    timeout: float,
+    rows: list[dict],
+) -> None:
+    name = f"bench_client_{index}" if index >= 0 else "bench_client_warmup"
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    client = node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
+    try:
+        if not client.wait_for_service(timeout_sec=30.0):
+            raise RuntimeError("/urplanner/plan did not appear within 30 s")
+        for k, req in enumerate(requests):
+            t0 = time.perf_counter()
+            future = client.call_async(req)
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            latency = time.perf_counter() - t0
+            if not future.done():
+                client.remove_pending_request(future)
+                rows.append({"client": index, "k": k, "dropped": True, "latency": latency})
+                continue
+            res = future.result()
+            rows.append(
+                {
+                    "client": index,
+                    "k": k,
+                    "dropped": False,
+                    "latency": latency,
+                    "error_code": res.error_code,
+                    "planning_time": res.planning_time,
+                    "used_fallback": res.used_fallback,
+                    "points": len(res.trajectory.points),
+                }
+            )
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the clients and write their per-request rows as JSON."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("goals", type=Path)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--clients", type=int, default=1)
+    parser.add_argument("--requests", type=int, default=200)
+    parser.add_argument("--timeout", type=float, default=30.0)
+    args = parser.parse_args(argv)
+    requests = _requests(json.loads(args.goals.read_text()))
+    plan = [requests[i % len(requests)] for i in range(args.requests)]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    rows: list[dict] = []
+    try:
+        # Warm-up (discovery, first-call costs) outside the timed requests.
+        _client(context, -1, plan[:2], args.timeout, [])
+        shares = [plan[c :: args.clients] for c in range(args.clients)]
+        threads = [
+            threading.Thread(target=_client, args=(context, c, share, args.timeout, rows))
+            for c, share in enumerate(shares)
+        ]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        wall = time.perf_counter() - t0
+    finally:
+        context.try_shutdown()
+    args.out.write_text(json.dumps({"rows": rows, "wall": wall, "clients": args.clients}))
+
+
+if __name__ == "__main__":
+    main()
