@@ -254,10 +254,11 @@ def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
     assert_verified(scene, response, request)
     assert response.used_fallback and response.policy_used == "rrtconnect"
     assert pipeline.default_policy == "untrained"
-    # The actor's rollout and one APE2 retry were tried first, each with its reason.
-    assert len(response.attempts) == 3
-    assert response.attempts[0].startswith("urplanner:untrained:")
-    assert "+ape2" in response.attempts[1]
+    # APE2's rollout, the actor's and one APE2 retry were tried first, each with its reason.
+    assert len(response.attempts) == 4
+    assert "+ape2" in response.attempts[0]
+    assert response.attempts[1].startswith("urplanner:untrained:")
+    assert "+ape2" in response.attempts[2]
 
 
 def test_explicit_policy_and_scaling(scene, goal, pipeline):

@@ -4,8 +4,9 @@ One request goes through these stages, each with the MoveIt error code it can en
 
 1. validation of the request (goal pose, scaling, tolerances, timeout, start state) and of
    the goal against the scene (reach, inside an obstacle) — no planning yet;
-2. the policy's closed-loop rollout in the parameterized space (``select="actor"``), then
-   up to ``retries`` seeded APE2 rollouts (``select="ape2"``);
+2. the policy's closed-loop rollout in the parameterized space with APE2's hybrid action
+   selection (``select="ape2"``), then μ(s) alone (``select="actor"``), then up to
+   ``retries`` seeded APE2 rollouts;
 3. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
 4. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
    within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
@@ -62,7 +63,7 @@ class PipelineConfig:
         min_scaling: smallest scaling a request may ask for; below it a trajectory takes
             more than 100× its full-speed time, which is nearly always a unit mistake.
         timeout: default wall-clock budget of one request (s).
-        retries: seeded APE2 rollouts after the actor's rollout fails verification.
+        retries: extra seeded APE2 rollouts after the first APE2 and the μ(s) rollouts fail.
         seed: seeds the retries (``seed + i``) when the caller passes no generator.
         fallback: use IK + OMPL RRTConnect when every rollout fails.
         fallback_time_limit: RRTConnect's search budget (s), within the request's timeout.
@@ -433,7 +434,9 @@ class PlanningPipeline:
             attempts.append("learned: no policy trained for this scene")
         else:
             actor, ape2 = self._planners[policy]
-            rollouts = [(actor, rng)] + [
+            # APE2's hybrid evaluation first (it is part of the method and reaches far more
+            # goals than mu(s) alone), then mu(s), then the seeded APE2 retries.
+            rollouts = [(ape2, rng), (actor, rng)] + [
                 (ape2, np.random.default_rng(self.config.seed + i))
                 for i in range(self.config.retries)
             ]
