@@ -79,8 +79,13 @@ test: setup lint
 	if [ "$$rc" -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit "$$rc"
 
+# The ROS demo (planner_server, fake_arm, task executive, basket + replanner, recorder, bag
+# analysis); `.venv/bin/urplanner demo` is the ROS-free core demo. DEMO_ARGS go to
+# urplanner_demo (e.g. DEMO_ARGS="--goals 3 --basket-seconds 5").
+DEMO_ARGS ?=
 demo: setup
-	$(VENV)/bin/urplanner demo
+	$(ROS_ENV); export ROS_DOMAIN_ID="$${ROS_DOMAIN_ID:-$$(( $$$$ % 90 + 10 ))}"; \
+	"$(WS)/install/urplanner_ros/lib/urplanner_ros/urplanner_demo" $(DEMO_ARGS)
 
 # Regenerate constraints.txt from the current venv after changing requirements.txt.
 freeze: $(STAMP_REQ)

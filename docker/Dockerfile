@@ -43,5 +43,7 @@ RUN . /opt/ros/jazzy/setup.sh \
     && echo 'source /opt/ros/jazzy/setup.bash' >> /root/.bashrc \
     && echo 'source /urplanner/ros2_ws/install/setup.bash' >> /root/.bashrc
 
-# Equivalent of `make demo`.
-CMD ["bash", "-c", "source /opt/ros/jazzy/setup.bash && source ros2_ws/install/setup.bash && urplanner demo"]
+# Equivalent of `make demo`: the ROS demo (urplanner_demo starts the executables itself;
+# `ros2 launch urplanner_ros demo.launch.py` is the launch-file variant). `urplanner demo`
+# is the ROS-free core demo.
+CMD ["bash", "-c", "source /opt/ros/jazzy/setup.bash && source ros2_ws/install/setup.bash && ros2 run urplanner_ros urplanner_demo"]

@@ -9,6 +9,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/launch", ["launch/demo.launch.py"]),
         (f"share/{package_name}/config", ["config/planner_server.yaml"]),
     ],
     install_requires=["setuptools"],
@@ -21,6 +22,13 @@ setup(
     entry_points={
         "console_scripts": [
             "urplanner_ping = urplanner_ros.ping:main",
+            "replanner = urplanner_ros.replanner:main",
+            "trainer = urplanner_ros.trainer_node:main",
+            "fake_arm = urplanner_ros.fake_arm:main",
+            "basket = urplanner_ros.basket:main",
+            "task_executive = urplanner_ros.task_executive:main",
+            "recorder = urplanner_ros.recorder:main",
+            "urplanner_demo = urplanner_ros.demo:main",
             "planner_server = urplanner_ros.planner_server:main",
         ],
     },

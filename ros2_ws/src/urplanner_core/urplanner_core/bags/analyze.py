@@ -13,13 +13,16 @@ killed is recovered, see :mod:`urplanner_core.bags.reader`) and reports:
 Trajectory topics: those named ``*planned_trajectory`` or ``*episode_trajectory`` if the bag
 has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides.
 The goal of a trajectory is the latest ``geometry_msgs/msg/PoseStamped`` (on ``--goal-topic``,
-default any) recorded before it. Outputs: the table on stdout, ``trajectories.csv``,
+default any) not newer than it, comparing header stamps (the recording time where a stamp is
+zero): the replanner stamps each plan with its goal's stamp, the planner service's plans
+(stamp zero) follow their request. Outputs: the table on stdout, ``trajectories.csv``,
 ``training.csv``, ``trajectories.png`` and ``training.png`` in ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import math
 from dataclasses import asdict, dataclass
@@ -28,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bags.reader import open_bag
-from urplanner_core.bags.types import TRAINING_STATUS
+from urplanner_core.bags.types import TRAINING_STATUS, deserialize_cdr
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning.path import JointPath
 from urplanner_core.scene.scene import Scene, load_scene
@@ -222,6 +225,12 @@ def _training_row(msg: object, time: float) -> dict[str, object]:
     }
 
 
+def _stamp(msg: object, recorded: int) -> int:
+    """Header stamp (ns), or the recording time when the stamp is zero."""
+    ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    return ns if ns else recorded
+
+
 def analyze_bag(
     path: str | Path,
     scene: Scene,
@@ -248,20 +257,25 @@ def analyze_bag(
             or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
         ]
         start = reader.start_time if reader.message_count else 0
-        goal: np.ndarray | None = None
+        goal_times: list[int] = []
+        goals: list[np.ndarray | None] = []
         counters: dict[str, int] = {}
         reports: list[TrajectoryReport] = []
         training: list[dict[str, object]] = []
         for conn, stamp, raw in reader.messages(connections=wanted):
             t = (stamp - start) * 1e-9
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg = deserialize_cdr(reader.typestore, conn.msgtype, raw)
             if conn.msgtype == POSE_STAMPED:
-                goal = goal_in_base(scene, msg)
+                at = bisect.bisect_right(goal_times, _stamp(msg, stamp))
+                goal_times.insert(at, _stamp(msg, stamp))
+                goals.insert(at, goal_in_base(scene, msg))
             elif conn.msgtype == TRAINING_STATUS:
                 training.append(_training_row(msg, t))
             else:
                 index = counters.get(conn.topic, 0)
                 counters[conn.topic] = index + 1
+                at = bisect.bisect_right(goal_times, _stamp(msg, stamp))
+                goal = goals[at - 1] if at else None
                 reports.append(analyze_trajectory(scene, conn.topic, index, t, msg, goal))
     return BagAnalysis(reports, training, inventory, start * 1e-9)
 
@@ -287,6 +301,14 @@ def format_table(analysis: BagAnalysis) -> str:
             f"{_fmt(r.peak_velocity_ratio):>6} {_fmt(r.peak_acceleration_ratio):>6} "
             f"{_fmt(r.position_error, 100):>6} {_fmt(r.orientation_error, 180 / math.pi, 1):>7} "
             f"{'yes' if r.success else 'no'}{'  ' + r.note if r.note else ''}"
+        )
+    for topic in dict.fromkeys(r.topic for r in analysis.trajectories):
+        rs = [r for r in analysis.trajectories if r.topic == topic]
+        lines.append(
+            f"{topic}: {len(rs)} trajectories, {sum(r.success for r in rs)} successful, "
+            f"min clearance {_fmt(min(r.min_clearance for r in rs), 100)} cm, peak v/vmax "
+            f"{_fmt(max(r.peak_velocity_ratio for r in rs))}, a/amax "
+            f"{_fmt(max(r.peak_acceleration_ratio for r in rs))}"
         )
     n = len(analysis.trajectories)
     ok = sum(r.success for r in analysis.trajectories)
@@ -339,7 +361,8 @@ def plot_trajectories(scene: Scene, analysis: BagAnalysis, bag: str | Path, out:
             counters[conn.topic] = index + 1
             if (conn.topic, index) not in wanted:
                 continue
-            _, q, _, _ = trajectory_arrays(scene, reader.deserialize(raw, conn.msgtype))
+            msg = deserialize_cdr(reader.typestore, conn.msgtype, raw)
+            _, q, _, _ = trajectory_arrays(scene, msg)
             path = JointPath(scene.robot.joint_names, q, planner=conn.topic, planning_time=0.0)
             tcp = path.tcp_path(scene) @ world_T_base[:3, :3].T + world_T_base[:3, 3]
             ax_xy.plot(tcp[:, 0], tcp[:, 1], lw=0.8)

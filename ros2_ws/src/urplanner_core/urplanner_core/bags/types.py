@@ -80,3 +80,28 @@ def qos(
         liveliness_lease_duration=infinite,
         avoid_ros_namespace_conventions=False,
     )
+
+
+def cdr_length(store: Typestore, msgtype: str, data: bytes | memoryview) -> int:
+    """Bytes that the CDR message ``data`` of ``msgtype`` really uses (header included).
+
+    ``rclpy.serialization.serialize_message`` with the rmw_fastrtps of the pip wheels
+    returns a buffer some bytes longer than the message (uninitialized tail); messages
+    taken from the network are exact. rosbags refuses more than 3 trailing bytes.
+    """
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    _, pos = func(bytes(data[4:]), 0, msgdef.cls, store)
+    return 4 + pos
+
+
+def exact_cdr(store: Typestore, msgtype: str, data: bytes | memoryview) -> bytes:
+    """``data`` cut to :func:`cdr_length` (what strict readers such as rosbags accept)."""
+    return bytes(data[: cdr_length(store, msgtype, data)])
+
+
+def deserialize_cdr(store: Typestore, msgtype: str, data: bytes | memoryview) -> object:
+    """Deserialize like ``store.deserialize_cdr`` but ignoring trailing bytes."""
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    return func(bytes(data[4:]), 0, msgdef.cls, store)[0]

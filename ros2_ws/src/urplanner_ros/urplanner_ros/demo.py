@@ -1,0 +1,251 @@
+"""``urplanner_demo``: the whole ROS demo as subprocesses, then the bag analysis.
+
+1. ``recorder`` (every demo topic → a rosbag2 MCAP bag), ``planner_server`` and
+   ``fake_arm`` start;
+2. ``task_executive`` plans (``/urplanner/plan``) and executes ``--goals`` goals from the
+   scene's target region;
+3. ``basket`` moves a goal around the region and ``replanner`` tracks it for
+   ``--basket-seconds``;
+4. everything stops cleanly: SIGINT, then SIGTERM after a timeout, SIGKILL as the last
+   resort, newest process first, the recorder last; no process outlives the demo;
+5. ``urplanner bag analyze`` runs on the bag: the table and the plot paths are printed.
+
+Every child gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and one ``ROS_DOMAIN_ID``
+(``--domain-id``, else the inherited one, else one derived from the PID). Executables are
+found like ``ros2 run`` finds them: ``<prefix>/lib/urplanner_ros/<name>`` on
+``AMENT_PREFIX_PATH``. Node output goes to ``OUT/logs/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+PACKAGE = "urplanner_ros"
+PLANNED = "/urplanner/planned_trajectory"
+#: Topics the demo records.
+TOPICS = (
+    "/joint_states",
+    "/joint_trajectory_controller/joint_trajectory",
+    PLANNED,
+    "/urplanner/markers",
+    "/urplanner/goal",
+    "/task_executive/goal",
+    "/replanner/planned_trajectory",
+    "/replanner/status",
+)
+
+
+def find_executable(name: str) -> Path:
+    """``<prefix>/lib/urplanner_ros/<name>`` of the first prefix on AMENT_PREFIX_PATH."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        path = Path(prefix) / "lib" / PACKAGE / name
+        if prefix and path.is_file() and os.access(path, os.X_OK):
+            return path
+    raise FileNotFoundError(
+        f"executable {name} of {PACKAGE} not found on AMENT_PREFIX_PATH: build the workspace "
+        "and source ros2_ws/install/setup.bash"
+    )
+
+
+def ros_args(params: dict[str, object]) -> list[str]:
+    """``--ros-args -p name:=value ...`` for scalar and list parameters."""
+    out = ["--ros-args"]
+    for name, value in params.items():
+        if isinstance(value, list | tuple):
+            value = "[" + ",".join(f"'{v}'" if isinstance(v, str) else str(v) for v in value) + "]"
+        elif isinstance(value, bool):
+            value = str(value).lower()
+        out += ["-p", f"{name}:={value}"]
+    return out
+
+
+@dataclass
+class Processes:
+    """The demo's child processes, started with one ROS environment and stopped in order."""
+
+    env: dict[str, str]
+    logs: Path
+    children: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
+
+    def start(self, name: str, args: list[str], console: bool = False) -> subprocess.Popen:
+        """Start executable ``name``; output to its log file (and the console if asked)."""
+        self.logs.mkdir(parents=True, exist_ok=True)
+        log = (self.logs / f"{name}.log").open("w")
+        proc = subprocess.Popen(
+            [str(find_executable(name)), *args],
+            env=self.env,
+            stdout=None if console else log,
+            stderr=subprocess.STDOUT if not console else None,
+            start_new_session=True,  # our signals only: a terminal Ctrl-C reaches the demo
+        )
+        self.children.append((name, proc))
+        return proc
+
+    def wait_for_log(self, name: str, texts: tuple[str, ...], timeout: float) -> bool:
+        """Wait until every one of ``texts`` appears in the log of ``name`` (or it exits)."""
+        path = self.logs / f"{name}.log"
+        proc = dict(self.children)[name]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and proc.poll() is None:
+            text = path.read_text() if path.exists() else ""
+            if all(t in text for t in texts):
+                return True
+            time.sleep(0.1)
+        return False
+
+    def stop(self, name: str, sigint_timeout: float = 10.0, sigterm_timeout: float = 5.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL the named child; returns its exit status."""
+        for i, (child, proc) in enumerate(self.children):
+            if child == name:
+                del self.children[i]
+                return _stop(proc, sigint_timeout, sigterm_timeout)
+        raise KeyError(name)
+
+    def stop_all(self) -> None:
+        """Stop every child, newest first."""
+        while self.children:
+            self.stop(self.children[-1][0])
+
+
+def _stop(proc: subprocess.Popen, sigint_timeout: float, sigterm_timeout: float) -> int:
+    for sig, timeout in ((signal.SIGINT, sigint_timeout), (signal.SIGTERM, sigterm_timeout)):
+        if proc.poll() is not None:
+            return proc.returncode
+        proc.send_signal(sig)
+        try:
+            return proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            continue
+    proc.kill()
+    return proc.wait()
+
+
+def demo_env(domain_id: int | None) -> dict[str, str]:
+    """This process's environment with the demo's ROS discovery settings."""
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = int(env.get("ROS_DOMAIN_ID") or (os.getpid() % 90 + 10))
+    if not 0 <= domain_id <= 101:
+        raise ValueError(f"ROS_DOMAIN_ID {domain_id} is outside 0-101")
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the phases (module docstring); returns the process exit status."""
+    from urplanner_core.bags.analyze import analyze_bag, format_table, write_outputs
+    from urplanner_core.scene.scene import load_scene
+
+    t0 = time.monotonic()
+    out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
+    bag = out / "bag"
+    env = demo_env(args.domain_id)
+    procs = Processes(env, out / "logs")
+    print(f"urplanner_demo: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, output in {out}")
+
+    def stop_on_sigterm(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop_on_sigterm)
+    status = 0
+    try:
+        procs.start("recorder", ros_args({"topics": list(TOPICS), "output": str(bag)}))
+        procs.start("planner_server", ros_args({"scene": args.scene}))
+        procs.start("fake_arm", ros_args({"scene": args.scene}))
+        # Idle without a goal; started now so that its start-up overlaps the first phase.
+        procs.start("replanner", ros_args({"scene": args.scene, "rate_hz": args.replan_rate}))
+        recording = tuple(f"recording {t} " for t in ("/joint_states", PLANNED))
+        if not procs.wait_for_log("recorder", recording, args.startup_timeout):
+            raise RuntimeError(f"planner_server / fake_arm / recorder not up: see {procs.logs}")
+        print(f"[{time.monotonic() - t0:5.1f} s] planner_server, fake_arm and recorder up")
+        executive = procs.start(
+            "task_executive",
+            ros_args(
+                {
+                    "scene": args.scene,
+                    "goal_count": args.goals,
+                    "seed": args.seed,
+                    "goal_subscribers": 1,  # the recorder
+                }
+            ),
+            console=True,
+        )
+        try:
+            code = executive.wait(timeout=args.executive_timeout)
+        except subprocess.TimeoutExpired:
+            print("urplanner_demo: task_executive timed out", file=sys.stderr)
+            code = 1
+        procs.stop("task_executive")
+        status = max(status, int(code != 0))
+        print(f"[{time.monotonic() - t0:5.1f} s] task executive done (exit {code})")
+
+        if args.basket_seconds > 0:
+            if not procs.wait_for_log("replanner", ("replanner: ",), args.startup_timeout):
+                raise RuntimeError(f"replanner not up: see {procs.logs}/replanner.log")
+            procs.start("basket", ros_args({"scene": args.scene, "start_delay": 1.0}))
+            if not procs.wait_for_log("basket", ("basket on ",), args.startup_timeout):
+                raise RuntimeError(f"basket not up: see {procs.logs}/basket.log")
+            print(
+                f"[{time.monotonic() - t0:5.1f} s] basket moving, replanner tracking for "
+                f"{args.basket_seconds:g} s"
+            )
+            time.sleep(args.basket_seconds)
+            procs.stop("basket")
+        procs.stop("replanner")
+        procs.stop("fake_arm")
+        procs.stop("planner_server")
+        recorder_code = procs.stop("recorder")
+        print(
+            f"[{time.monotonic() - t0:5.1f} s] all nodes stopped (recorder exit "
+            f"{recorder_code}); analysing {bag}"
+        )
+    except BaseException:
+        procs.stop_all()
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+    scene = load_scene(args.scene)
+    analysis = analyze_bag(bag, scene)
+    print(format_table(analysis))
+    for name, path in write_outputs(scene, analysis, bag, out / "analysis").items():
+        print(f"{name}: {path}")
+    print(f"urplanner_demo: finished in {time.monotonic() - t0:.1f} s")
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line options of ``urplanner_demo``."""
+    parser = argparse.ArgumentParser(prog="urplanner_demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--scene", default="default", help="scene name or YAML path")
+    parser.add_argument("--goals", type=int, default=10, help="task executive goals")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the goal draw")
+    parser.add_argument("--basket-seconds", type=float, default=20.0, help="tracking phase (s)")
+    parser.add_argument("--replan-rate", type=float, default=20.0, help="replanner rate (Hz)")
+    parser.add_argument("--executive-timeout", type=float, default=120.0, help="(s)")
+    parser.add_argument("--startup-timeout", type=float, default=60.0, help="(s)")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    return parser
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``urplanner_demo``."""
+    try:
+        sys.exit(run_demo(build_parser().parse_args(args)))
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""``fake_arm``: an ideal arm that executes JointTrajectory commands (like mock hardware).
+
+Subscribes ``~command`` (default ``/joint_trajectory_controller/joint_trajectory``, the
+topic interface of ros2_control's joint_trajectory_controller): each message replaces the
+trajectory in progress; a zero stamp starts it now, a later stamp at that time. Publishes
+``/joint_states`` at ``rate_hz`` (default 100) with the positions and velocities the
+trajectory prescribes (:class:`urplanner_core.execution.follower.TrajectoryFollower`), as
+ros2_control's mock hardware with joint_state_broadcaster does.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from urplanner_core.execution.follower import TrajectoryFollower
+from urplanner_core.scene.scene import load_scene
+from urplanner_ros import conversions, shutdown
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "scene": ("default", "Scene name or YAML path: the robot's joints and start pose."),
+    "rate_hz": (100.0, "Joint state publishing rate (Hz)."),
+    "command_topic": (
+        "/joint_trajectory_controller/joint_trajectory",
+        "JointTrajectory topic to execute.",
+    ),
+    "initial_positions": (
+        [0.0],
+        "Joint positions before any command (rad); a one-element list = the scene's start.",
+    ),
+}
+
+
+class FakeArm(Node):
+    """Executes trajectories and publishes the resulting joint states."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("fake_arm", **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        scene = load_scene(p["scene"])
+        robot = scene.robot
+        initial = np.asarray(p["initial_positions"], dtype=float)
+        if len(initial) != robot.dof:
+            initial = scene.start_configuration
+        if p["rate_hz"] <= 0:
+            raise ValueError("fake_arm: rate_hz must be > 0")
+        self.joint_names = robot.joint_names
+        self.follower = TrajectoryFollower(robot.joint_names, robot.clip(initial))
+        self.state_pub = self.create_publisher(
+            JointState,
+            "/joint_states",
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self.create_subscription(
+            JointTrajectory,
+            p["command_topic"],
+            self._on_command,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self.timer = self.create_timer(1.0 / p["rate_hz"], self._publish)
+        self.get_logger().info(
+            f"fake arm {robot.name}: executing {p['command_topic']}, /joint_states at "
+            f"{p['rate_hz']:g} Hz"
+        )
+
+    def _on_command(self, msg: JointTrajectory) -> None:
+        now = time.monotonic()
+        if not msg.points:
+            self.follower.command(
+                self.joint_names, np.zeros(1), self.follower.state(now)[0][None], None, now, now
+            )
+            return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        start = now
+        if stamp > 0:
+            start = now + (stamp - self.get_clock().now().nanoseconds * 1e-9)
+        pts = msg.points
+        times = np.array([conversions.from_duration(pt.time_from_start) for pt in pts])
+        positions = np.array([pt.positions for pt in pts], dtype=float)
+        has_vel = all(len(pt.velocities) == len(msg.joint_names) for pt in pts)
+        velocities = np.array([pt.velocities for pt in pts], dtype=float) if has_vel else None
+        try:
+            self.follower.command(list(msg.joint_names), times, positions, velocities, start, now)
+        except ValueError as exc:
+            self.get_logger().error(f"rejected trajectory: {exc}")
+
+    def _publish(self) -> None:
+        q, qd = self.follower.state(time.monotonic())
+        msg = JointState(name=list(self.joint_names), position=q.tolist(), velocity=qd.tolist())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.state_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``fake_arm``."""
+    shutdown.init(args)
+    node = None
+    try:
+        node = FakeArm()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

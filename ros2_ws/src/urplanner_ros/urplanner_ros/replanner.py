@@ -1,0 +1,244 @@
+"""``replanner``: tracks a moving goal by re-planning from the measured joint state.
+
+Subscribes ``/joint_states`` (sensor-data QoS) and ``goal_topic`` (``/urplanner/goal``,
+PoseStamped in the base frame or the scene's world frame). At ``rate_hz`` (default 20) it
+publishes on ``command_topic`` (default ``/joint_trajectory_controller/joint_trajectory``)
+the not-yet-executed trajectory: stamp 0 ("start now"), first point = the measured state.
+It re-plans with :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (no service
+round trip) when the goal moved or the arm deviated from the plan. The pipeline runs in a
+worker process (:class:`~urplanner_core.execution.planner_process.PlannerProcess`): in a
+thread of this process it would hold the GIL for most of each plan and starve the rate
+loop. Each new plan is also published whole on ``~/planned_trajectory``, stamped with the
+stamp of the goal message it was planned for (so a recording pairs plan and goal exactly).
+
+Joint states older than ``state_timeout`` (by receive time) → publishing stops with a
+warning until they resume; a goal that cannot be planned for → the arm is held where it
+was, the reason is logged and published on ``~/status`` (std_msgs/String, latched:
+``<status>: <message>``); it is retried when the goal moves or after ``retry_period``.
+Decisions are :class:`urplanner_core.execution.replanner.Replanner`'s.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from concurrent.futures import Future
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from urplanner_core.execution.planner_process import PlannerProcess
+from urplanner_core.execution.replanner import (
+    HOLD,
+    STALE,
+    TRACKING,
+    Replanner,
+    ReplannerConfig,
+    ReplanRequest,
+)
+from urplanner_core.planning import errors
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest, PlanningResponse
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import load_scene
+from urplanner_ros import conversions, shutdown
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "scene": ("default", "Scene name or YAML path."),
+    "policy": ("", "Policy file or folder of *.pt policies (empty = models/policies)."),
+    "rate_hz": (20.0, "Publishing (and re-planning decision) rate (Hz)."),
+    "state_timeout": (0.5, "Joint states older than this (s, by receive time) are stale."),
+    "goal_position_tolerance": (0.01, "Re-plan when the goal moved farther than this (m)."),
+    "goal_orientation_tolerance": (0.05, "Re-plan when the goal turned more than this (rad)."),
+    "deviation_tolerance": (
+        0.1,
+        "Re-plan when a joint is farther than this from the plan at the same time (rad).",
+    ),
+    "retry_period": (1.0, "Retry a goal that failed after this long (s)."),
+    "velocity_scaling": (0.25, "Fraction of the joint velocity limits, in (0, 1]."),
+    "acceleration_scaling": (0.25, "Fraction of the joint acceleration limits, in (0, 1]."),
+    "planning_timeout": (2.0, "Wall-clock budget of one re-plan (s)."),
+    "fallback": (True, "Fall back to IK + OMPL RRTConnect when the policy's rollouts fail."),
+    "fallback_time_limit": (0.5, "RRTConnect search budget (s)."),
+    "goal_topic": ("/urplanner/goal", "PoseStamped topic of the goal to track."),
+    "command_topic": (
+        "/joint_trajectory_controller/joint_trajectory",
+        "JointTrajectory topic the arm's controller executes.",
+    ),
+}
+
+
+class ReplannerNode(Node):
+    """msg → :class:`Replanner` → msg, with planning in a worker process."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("replanner", **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.scene = scene = load_scene(p["scene"])
+        self.joint_names = scene.robot.joint_names
+        self.base_frame = scene.robot.base_frame
+        self.frames = {scene.frame_id: scene.base_T_world}
+        self.core = Replanner(
+            self.joint_names,
+            ReplannerConfig(
+                rate_hz=p["rate_hz"],
+                state_timeout=p["state_timeout"],
+                goal_position_tolerance=p["goal_position_tolerance"],
+                goal_orientation_tolerance=p["goal_orientation_tolerance"],
+                deviation_tolerance=p["deviation_tolerance"],
+                retry_period=p["retry_period"],
+            ),
+        )
+        library = p["policy"] or str(models_dir() / "policies")
+        self.planner = PlannerProcess(
+            p["scene"],
+            library if os.path.exists(library) else None,
+            PipelineConfig(
+                velocity_scaling=p["velocity_scaling"],
+                acceleration_scaling=p["acceleration_scaling"],
+                timeout=p["planning_timeout"],
+                retries=1,
+                fallback=p["fallback"],
+                fallback_time_limit=min(p["fallback_time_limit"], p["planning_timeout"]),
+            ),
+        )
+        self._lock = threading.Lock()
+        self._status = ""
+        self._goal_stamp = None
+        self.published = 0
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(
+            JointState, "/joint_states", self._on_state, qos_profile_sensor_data
+        )
+        self.create_subscription(PoseStamped, p["goal_topic"], self._on_goal, reliable)
+        self.command_pub = self.create_publisher(JointTrajectory, p["command_topic"], reliable)
+        self.plan_pub = self.create_publisher(JointTrajectory, "~/planned_trajectory", reliable)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.status_pub = self.create_publisher(String, "~/status", latched)
+        self.timer = self.create_timer(1.0 / p["rate_hz"], self._step)
+        self.get_logger().info(
+            f"replanner: {p['goal_topic']} → {p['command_topic']} at {p['rate_hz']:g} Hz "
+            f"(policy {self.planner.default_policy or 'none'})"
+        )
+
+    # -- inputs ----------------------------------------------------------------------
+    def _on_state(self, msg: JointState) -> None:
+        try:
+            q = conversions.joint_state_to_q(msg, self.joint_names)
+        except conversions.ConversionError as exc:
+            self.get_logger().warning(f"joint state ignored: {exc}", throttle_duration_sec=5.0)
+            return
+        qd = None
+        if len(msg.velocity) == len(msg.name):
+            index = {n: i for i, n in enumerate(msg.name)}
+            qd = np.array([msg.velocity[index[j]] for j in self.joint_names])
+        with self._lock:
+            self.core.on_state(q, qd, time.monotonic())
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        try:
+            base_T_goal = conversions.goal_to_base(msg, self.base_frame, self.frames)
+        except conversions.ConversionError as exc:
+            self.get_logger().warning(f"goal ignored: {exc}", throttle_duration_sec=5.0)
+            return
+        with self._lock:
+            self.core.on_goal(base_T_goal, time.monotonic())
+            self._goal_stamp = msg.header.stamp
+
+    # -- rate loop and planning --------------------------------------------------------
+    def _step(self) -> None:
+        with self._lock:
+            step = self.core.step(time.monotonic())
+            goal_stamp = self._goal_stamp
+        if step.request is not None:
+            self._start_plan(step.request, goal_stamp)
+        if step.command is not None:
+            self.command_pub.publish(conversions.trajectory_to_msg(step.command, self.base_frame))
+            self.published += 1
+        self._report(step.status, step.message)
+
+    def _report(self, status: str, message: str) -> None:
+        if status == self._status:
+            if status == STALE:
+                self.get_logger().warning(
+                    f"stale joint states, not publishing: {message}", throttle_duration_sec=2.0
+                )
+            return
+        self._status = status
+        text = f"{status}: {message}" if message else status
+        if status == STALE:
+            self.get_logger().warning(f"stale joint states, not publishing: {message}")
+        elif status == HOLD:
+            self.get_logger().warning(f"goal unreachable, holding the arm: {message}")
+        elif status == TRACKING:
+            self.get_logger().info("tracking the goal")
+        else:
+            self.get_logger().info(text)
+        self.status_pub.publish(String(data=text))
+
+    def _start_plan(self, request: ReplanRequest, goal_stamp: object) -> None:
+        stamp = goal_stamp
+        if stamp is None or (stamp.sec == 0 and stamp.nanosec == 0):
+            stamp = self.get_clock().now().to_msg()
+        future = self.planner.submit(PlanningRequest(request.base_T_goal, request.q_start))
+        future.add_done_callback(lambda f: self._on_planned(request, stamp, f))
+
+    def _on_planned(
+        self, request: ReplanRequest, stamp: object, future: Future[PlanningResponse]
+    ) -> None:
+        """Runs in the worker pool's thread when a plan is done (or was cancelled)."""
+        if future.cancelled():
+            return
+        error = future.exception()
+        if error is not None:
+            trajectory, message = None, f"planner process failed: {error!r}"
+        else:
+            response = future.result()
+            trajectory = response.trajectory if response.success else None
+            code = errors.NAMES.get(response.error_code, str(response.error_code))
+            message = f"{code}: {response.message}"
+        with self._lock:
+            self.core.on_plan(request, trajectory, message, time.monotonic())
+        if trajectory is not None and self.context.ok():
+            msg = conversions.trajectory_to_msg(trajectory, self.base_frame)
+            msg.header.stamp = stamp
+            self.plan_pub.publish(msg)
+
+    def close(self) -> None:
+        """Stop the planner process."""
+        self.planner.close()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``replanner``."""
+    shutdown.init(args)
+    node = None
+    try:
+        node = ReplannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
