@@ -1,15 +1,21 @@
-"""``urplanner train``: train DDPG / TD3 / E3AC / APE2 on a scene."""
+"""``urplanner train``: train DDPG / TD3 / E3AC / APE2 on a scene.
+
+With ``--expert ed2|rl`` an expert memory is built first (and cached in ``OUT/expert``):
+``--use dc`` mixes it into the batches (Eq. 5.6), ``--use bc`` trains a BC network on it and
+runs the hybrid policy of Eq. 5.5.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
 from urplanner_core.agents.trainer import TrainConfig, Trainer
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
-from urplanner_core.scene.scene import load_scene
+from urplanner_core.scene.scene import Scene, load_scene
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +45,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="override an AgentConfig field, e.g. --set batch_size=32",
     )
     parser.add_argument("--no-progress", action="store_true")
+    expert = parser.add_argument_group("expert data (Sec. V)")
+    expert.add_argument(
+        "--expert",
+        choices=("ed2", "rl"),
+        help="fill an expert memory: ED2-diffused trajectories or rollouts of --expert-policy",
+    )
+    expert.add_argument(
+        "--use", choices=("dc", "bc"), default="dc", help="data compensation or BC hybrid"
+    )
+    expert.add_argument(
+        "--demos-per-area",
+        type=int,
+        help="k demonstrations per sub-area (ed2, default 1) / rollouts (rl, default 32)",
+    )
+    expert.add_argument(
+        "--expert-samples", type=int, default=800, help="trajectories ED2 generates"
+    )
+    expert.add_argument("--expert-policy", default="default", help="policy rolled out for rl")
+    expert.add_argument(
+        "--expert-period", type=float, default=TrainConfig.expert_period, help="T_B of Eq. 5.6"
+    )
+    expert.add_argument(
+        "--expert-max", type=int, default=TrainConfig.expert_max, help="B_EM_max of Eq. 5.6"
+    )
+    expert.add_argument("--bc-phi", type=float, default=0.1, help="φ of Eq. 5.5 (Table I)")
+    expert.add_argument(
+        "--bc-steps", type=int, help="steps with the BC base action (default: --n-d)"
+    )
+    expert.add_argument("--bc-train-steps", type=int, default=3000, help="BC gradient steps")
+    from urplanner_core.diffusion.cli import add_ed2_options
+
+    add_ed2_options(expert)
     parser.set_defaults(func=run)
 
 
@@ -69,13 +107,65 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta, max_steps=args.max_steps),
         agent_overrides=_overrides(args.set),
         stop_success=args.stop_success,
+        expert_period=getattr(args, "expert_period", TrainConfig.expert_period),
+        expert_max=getattr(args, "expert_max", TrainConfig.expert_max),
+        expert=getattr(args, "expert", None),
+        use=getattr(args, "use", "dc"),
+        demos_per_area=getattr(args, "demos_per_area", None) or 1,
     )
+
+
+def build_trainer(
+    args: argparse.Namespace,
+    scene: Scene,
+    on_episode: Callable[[dict[str, object]], None] | None = None,
+) -> Trainer:
+    """The Trainer of ``urplanner train``'s options, with its expert memory / BC hybrid.
+
+    Without ``--expert`` this is ``Trainer(scene, train_config(args))``.
+    """
+    config = train_config(args)
+    if config.expert is None:
+        return Trainer(scene, config, on_episode=on_episode)
+    from dataclasses import replace
+
+    from urplanner_core.agents.bc import HybridPolicy, train_bc
+    from urplanner_core.diffusion.build import ExpertSetup, build_expert
+    from urplanner_core.diffusion.cli import ed2_config
+    from urplanner_core.env.reach_env import ReachEnv
+
+    progress = not args.no_progress
+    setup = ExpertSetup(
+        source=config.expert,
+        demos_per_area=args.demos_per_area,
+        samples=args.expert_samples,
+        policy=args.expert_policy,
+        ed2=ed2_config(args, args.seed),
+        seed=args.seed,
+    )
+    memory, report = build_expert(scene, setup, config.env, Path(args.out) / "expert", progress)
+    info = {k: v for k, v in report.items() if isinstance(v, int | float | str)}
+    config = replace(config, demos_per_area=setup.k, expert_info=info)
+    if config.use == "dc":
+        return Trainer(scene, config, expert=memory, on_episode=on_episode)
+    offset, scale = ReachEnv(scene, config.env).observation_normalization()
+    bc, _ = train_bc(
+        memory,
+        offset,
+        scale,
+        config.agent_config().hidden,
+        steps=args.bc_train_steps,
+        seed=args.seed,
+        progress=progress,
+    )
+    hybrid = HybridPolicy(bc, args.bc_phi, args.bc_steps or args.n_d)
+    return Trainer(scene, config, on_episode=on_episode, hybrid=hybrid)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train and print where the outputs are."""
     scene = load_scene(args.scene)
-    trainer = Trainer(scene, train_config(args))
+    trainer = build_trainer(args, scene)
     metrics = trainer.run(resume=args.resume, progress=not args.no_progress)
     last = metrics[-1] if metrics else {}
     print(

@@ -9,7 +9,10 @@ fields), ``robot`` (name), ``joint_names`` (list), ``scene`` (name), ``scene_has
 (``Scene.content_hash``), ``position_tolerance``/``orientation_tolerance`` (m, rad),
 ``max_joint_step`` (rad, the action bound), ``obs_dim``/``act_dim``, ``obs_offset``/
 ``obs_scale`` (tensors: the observation normalization), ``actor``/``critics`` (state dicts),
-``metadata`` (dict of strings/numbers: episodes, seed, training time, success rates).
+``metadata`` (dict of strings/numbers: episodes, seed, training time, success rates);
+optional ``hybrid`` (policies trained with the BC hybrid of Eq. 5.5: ``bc`` (μ_BC state
+dict), ``hidden``, ``phi``, ``n_d``; see :class:`~urplanner_core.agents.bc.HybridPolicy`,
+which the learned planner applies at rollout as the trainer did).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 import torch
 
 from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.config import AgentConfig
 from urplanner_core.env.reach_env import EnvConfig
 from urplanner_core.scene.scene import Scene
@@ -51,6 +55,7 @@ class Policy:
     max_joint_step: float
     metadata: dict[str, object]
     path: Path | None = None
+    hybrid: HybridPolicy | None = None
 
     @property
     def name(self) -> str:
@@ -96,8 +101,12 @@ def save_policy(
     env_config: EnvConfig,
     max_joint_step: float,
     metadata: dict[str, object] | None = None,
+    hybrid: HybridPolicy | None = None,
 ) -> Path:
-    """Write a policy file atomically (temp file + rename); returns the path."""
+    """Write a policy file atomically (temp file + rename); returns the path.
+
+    ``hybrid``: the BC hybrid the agent was trained under (stored under ``hybrid``).
+    """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -121,6 +130,8 @@ def save_policy(
         "critics": agent.critics.state_dict(),
         "metadata": dict(metadata or {}),
     }
+    if hybrid is not None:
+        payload["hybrid"] = hybrid.state()
     tmp = target.with_name(target.name + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, target)
@@ -169,6 +180,7 @@ def load_policy(path: str | os.PathLike[str], scene: Scene | None = None) -> Pol
             max_joint_step=float(data["max_joint_step"]),
             metadata=dict(data.get("metadata", {})),
             path=source,
+            hybrid=HybridPolicy.from_state(data["hybrid"]) if "hybrid" in data else None,
         )
     except PolicyError:
         raise

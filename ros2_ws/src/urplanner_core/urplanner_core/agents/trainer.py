@@ -3,7 +3,11 @@
 Outputs in ``out``: ``metrics.jsonl`` (one JSON object per episode), ``checkpoint.pt``
 (agent, optimizers, replay memory, every RNG state; written atomically every
 ``checkpoint_every`` episodes), ``policy.pt`` (see :mod:`urplanner_core.agents.policy`),
-``training.png`` and ``summary.json``. ``resume=True`` continues from the checkpoint,
+``training.png`` and ``summary.json``. With an expert memory (EM), batches mix in
+B_EM = clip(⌊t/T_B⌋, 0, B_EM_max) expert rows (data compensation, Eq. 5.6); with a
+:class:`~urplanner_core.agents.bc.HybridPolicy` the executed action is Eq. 5.5's
+μ_BC(s) + φ ā (then φ ā after N_D steps) while IM stores the agent's ā (Algorithm 2), and
+the policy file carries the hybrid. ``resume=True`` continues from the checkpoint,
 dropping metrics rows written after it, so a run killed at any point (even SIGKILL)
 resumes to exactly the metrics of an uninterrupted run.
 """
@@ -21,6 +25,7 @@ import numpy as np
 import torch
 
 from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixed
 from urplanner_core.agents.config import AgentConfig, algorithm_config
 from urplanner_core.agents.policy import save_policy
@@ -47,6 +52,13 @@ class TrainConfig:
         rolling_window: episodes in the rolling success rate.
         expert_period: T_B of Eq. 5.6 (interaction steps per extra expert row).
         expert_max: B_EM_max of Eq. 5.6.
+        expert: where the EM came from, recorded in the policy's metadata: ``None`` (no
+            expert data), ``ed2`` (trajectories diffused by ED2) or ``rl`` (rollouts of a
+            trained policy, DC-RL). The caller builds the EM / BC network and passes them
+            to :class:`Trainer` (``urplanner train --expert`` does).
+        use: ``dc`` (data compensation, Eq. 5.6) or ``bc`` (BC hybrid policy, Eq. 5.5).
+        demos_per_area: k, demonstrations per sub-area behind the EM (provenance).
+        expert_info: further provenance (ED2 settings, yield, …) for metadata and summary.
     """
 
     algo: str = "ape2"
@@ -61,6 +73,20 @@ class TrainConfig:
     rolling_window: int = 100
     expert_period: float = 2e3
     expert_max: int = 32
+    expert: str | None = None
+    use: str = "dc"
+    demos_per_area: int = 1
+    expert_info: dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.expert not in (None, "ed2", "rl"):
+            raise ValueError(f"TrainConfig.expert must be None, 'ed2' or 'rl': {self.expert!r}")
+        if self.use not in ("dc", "bc"):
+            raise ValueError(f"TrainConfig.use must be 'dc' or 'bc', got {self.use!r}")
+        if self.expert_period <= 0 or self.expert_max < 0 or self.demos_per_area < 1:
+            raise ValueError(
+                "TrainConfig: expert_period must be > 0, expert_max >= 0, demos_per_area >= 1"
+            )
 
     def agent_config(self) -> AgentConfig:
         """The AgentConfig this run trains."""
@@ -84,6 +110,7 @@ class Trainer:
         config: TrainConfig,
         expert: ReplayBuffer | None = None,
         on_episode: Callable[[dict[str, object]], None] | None = None,
+        hybrid: HybridPolicy | None = None,
     ) -> None:
         torch.set_num_threads(1)
         self.scene = scene
@@ -104,6 +131,7 @@ class Trainer:
             self.agent.config.memory_capacity, self.env.obs_dim, self.env.action_dim
         )
         self.expert = expert
+        self.hybrid = hybrid
         self.on_episode = on_episode
         self.episode = 0
         self.total_steps = 0
@@ -206,8 +234,15 @@ class Trainer:
         total, collisions = 0.0, 0
         critic_losses, actor_losses = [], []
         while True:
-            action = agent.act(obs, self.rng, explore=True, peek=env.peek)
-            result = env.step(action)
+            peek = env.peek
+            if self.hybrid is not None:
+                peek = self.hybrid.peek(env.peek, obs, env.steps)
+            action = agent.act(obs, self.rng, explore=True, peek=peek)
+            executed = action
+            if self.hybrid is not None:
+                executed = self.hybrid.action(obs, action, env.steps)
+            result = env.step(executed)
+            # Algorithm 2 stores the agent's ā_t, also under the hybrid policy.
             self.memory.add(obs, action, result.reward, result.obs, result.terminated)
             obs = result.obs
             total += result.reward
@@ -232,7 +267,7 @@ class Trainer:
         self.episode += 1
         window = [r["success"] for r in self.metrics[-(self.config.rolling_window - 1) :]]
         window.append(env.episode_success)
-        return {
+        row = {
             "episode": self.episode,
             "reward": total,
             "success": bool(env.episode_success),
@@ -247,6 +282,9 @@ class Trainer:
             "rolling_success": float(np.mean(window)),
             "total_steps": self.total_steps,
         }
+        if self.expert is not None:
+            row["expert_rows"] = self._batch_expert_rows()
+        return row
 
     def run(self, resume: bool = False, progress: bool = True) -> list[dict[str, object]]:
         """Train ``config.episodes`` episodes (continuing a checkpoint with ``resume``)."""
@@ -310,7 +348,9 @@ class Trainer:
                 "training_time_s": self.elapsed,
                 "total_steps": self.total_steps,
                 "eta": self.agent.eta,
+                **self._expert_metadata(),
             },
+            hybrid=self.hybrid,
         )
         summary = {
             "algorithm": self.agent.config.name,
@@ -319,6 +359,26 @@ class Trainer:
             "total_steps": self.total_steps,
             "training_time_s": self.elapsed,
             "final_rolling_success": self.metrics[-1]["rolling_success"] if self.metrics else 0,
+            **self._expert_metadata(),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         plot_training(self.metrics, self.out / "training.png", title=summary["algorithm"])
+
+    def _expert_metadata(self) -> dict[str, object]:
+        """Where the expert data came from and how it was used (empty without any)."""
+        if self.expert is None and self.hybrid is None:
+            return {}
+        cfg = self.config
+        out: dict[str, object] = {
+            "expert": cfg.expert or "",
+            "expert_use": "bc" if self.hybrid is not None else "dc",
+            "demos_per_area": cfg.demos_per_area,
+            "expert_transitions": self.expert.size() if self.expert is not None else 0,
+            "expert_period": cfg.expert_period,
+            "expert_max": cfg.expert_max,
+            "bc_hybrid": self.hybrid is not None,
+        }
+        if self.hybrid is not None:
+            out.update(bc_phi=self.hybrid.phi, bc_n_d=self.hybrid.n_d)
+        out.update({f"expert_{k}": v for k, v in cfg.expert_info.items()})
+        return out

@@ -96,10 +96,15 @@ class LearnedPlanner:
             if timeout is not None and time.perf_counter() - start_time > timeout:
                 return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
             raw = agent.policy(obs)
+            # A policy trained with the BC hybrid (Eq. 5.5) executes and scores through it.
+            hybrid = self.policy.hybrid
             if self.select == "ape2":
                 actions = agent.candidates(raw, rng)
-                best, _ = agent.select(obs, actions, env.peek, eta=eta)
+                peek = env.peek if hybrid is None else hybrid.peek(env.peek, obs, env.steps)
+                best, _ = agent.select(obs, actions, peek, eta=eta)
                 raw = actions[best]
+            if hybrid is not None:
+                raw = hybrid.action(obs, raw, env.steps)
             result = env.step(raw)
             waypoints.append(env.q.copy())
             obs = result.obs

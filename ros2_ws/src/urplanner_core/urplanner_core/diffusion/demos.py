@@ -1,0 +1,253 @@
+"""Demonstrations for ED2: k collision-free trajectories per sub-area of the target region.
+
+Two sources: the classical expert (IK + OMPL RRTConnect in the parameterized space with
+shortcutting: valid but non-optimal, like a human demonstration) or rollouts of a trained
+policy (the paper's DC-RL condition). The target region is tiled into ``per_axis²``
+sub-areas (25 as in Fig. 8.7); each demonstration aims at a uniform goal inside its
+sub-area, is resampled to N_D waypoints and kept only if both the slab test and the exact
+clearance check pass on the resampled path.
+
+File format (``.npz``, ``np.savez``, loads with ``allow_pickle=False``):
+
+``trajectories`` float64 ``(n, N_D, dof)`` joint angles (rad), start first;
+``goals`` float64 ``(n, 3)`` goal positions (world frame, m); ``goal_rotations`` float64
+``(n, 3, 3)`` goal orientations (world frame); ``sub_area`` int64 ``(n,)`` index
+``ix * per_axis + iy`` of the sub-area (as :meth:`TargetRegion.sub_area_centres` orders
+them); and 0-d metadata arrays ``format`` ("urplanner-demos"), ``version`` (1),
+``scene`` (name), ``scene_hash`` (``Scene.content_hash``), ``source`` ("rrtconnect" or
+the policy file), ``k`` (demonstrations per sub-area), ``per_axis``, ``seed``, and
+``joint_names`` (``(dof,)`` strings).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from urplanner_core.env.space import path_is_free
+from urplanner_core.scene.scene import Scene, TargetRegion
+
+DEMOS_FORMAT = "urplanner-demos"
+DEMOS_VERSION = 1
+RRTCONNECT = "rrtconnect"
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """``n`` demonstrations of one scene (see the module docstring for the file keys)."""
+
+    trajectories: np.ndarray
+    goals: np.ndarray
+    goal_rotations: np.ndarray
+    sub_area: np.ndarray
+    source: str
+    k: int
+    per_axis: int
+    seed: int
+    scene_name: str
+    scene_hash: str
+    joint_names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.trajectories)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the ``.npz`` file (atomically); returns its path."""
+        target = Path(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(target.name + ".tmp.npz")
+        np.savez(
+            tmp,
+            format=np.array(DEMOS_FORMAT),
+            version=np.array(DEMOS_VERSION),
+            trajectories=np.asarray(self.trajectories, dtype=np.float64),
+            goals=np.asarray(self.goals, dtype=np.float64),
+            goal_rotations=np.asarray(self.goal_rotations, dtype=np.float64),
+            sub_area=np.asarray(self.sub_area, dtype=np.int64),
+            source=np.array(self.source),
+            k=np.array(self.k),
+            per_axis=np.array(self.per_axis),
+            seed=np.array(self.seed),
+            scene=np.array(self.scene_name),
+            scene_hash=np.array(self.scene_hash),
+            joint_names=np.array(self.joint_names),
+        )
+        os.replace(tmp, target)
+        return target
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], scene: Scene | None = None) -> Demonstrations:
+        """Read a demonstrations file; with ``scene``, check it was made for that scene."""
+        source = Path(path)
+        try:
+            with np.load(source, allow_pickle=False) as data:
+                if str(data["format"]) != DEMOS_FORMAT:
+                    raise ValueError(f"{source}: not a URPlanner demonstrations file")
+                if int(data["version"]) != DEMOS_VERSION:
+                    raise ValueError(f"{source}: demonstrations version {data['version']}")
+                demos = cls(
+                    trajectories=data["trajectories"],
+                    goals=data["goals"],
+                    goal_rotations=data["goal_rotations"],
+                    sub_area=data["sub_area"],
+                    source=str(data["source"]),
+                    k=int(data["k"]),
+                    per_axis=int(data["per_axis"]),
+                    seed=int(data["seed"]),
+                    scene_name=str(data["scene"]),
+                    scene_hash=str(data["scene_hash"]),
+                    joint_names=tuple(str(n) for n in data["joint_names"]),
+                )
+        except FileNotFoundError:
+            raise ValueError(f"{source}: demonstrations file not found") from None
+        except KeyError as exc:
+            raise ValueError(f"{source}: demonstrations file lacks {exc}") from None
+        if scene is not None and scene.content_hash != demos.scene_hash:
+            raise ValueError(
+                f"{source}: demonstrations are for scene '{demos.scene_name}', not '{scene.name}'"
+            )
+        return demos
+
+
+def sub_area_of(
+    region: TargetRegion, positions: np.ndarray, per_axis: int = 5, margin: float = 0.0
+) -> np.ndarray:
+    """Sub-area index ``ix * per_axis + iy`` of world positions ``(n, 3)``; −1 outside.
+
+    A position counts as inside when it lies in the region's box grown by ``margin`` (m)
+    on every side; points in the margin belong to the nearest border cell.
+    """
+    rel = (np.asarray(positions, dtype=float) - region.center) / np.maximum(region.size, 1e-12)
+    half = 0.5 + margin / np.maximum(region.size, 1e-12)
+    flat = region.size <= 1e-12
+    inside_xy = np.all(np.abs(rel[:, :2]) <= half[:2], axis=1)
+    dz = np.abs(np.asarray(positions)[:, 2] - region.center[2])
+    inside_z = np.where(flat[2], dz <= margin, np.abs(rel[:, 2]) <= half[2])
+    cell = np.clip(np.floor((rel[:, :2] + 0.5) * per_axis).astype(int), 0, per_axis - 1)
+    index = cell[:, 0] * per_axis + cell[:, 1]
+    return np.where(inside_xy & inside_z, index, -1)
+
+
+def resample(path: np.ndarray, n: int) -> np.ndarray:
+    """A joint path ``(T, dof)`` as ``(n, dof)`` waypoints along the same polyline.
+
+    With ``T ≤ n`` every original waypoint is kept and the ``n − 1`` intervals are shared
+    out so that the largest per-joint step is as small as possible (no corner is cut, so
+    the polyline and its collision status are unchanged). Longer paths are resampled
+    uniformly by their max-joint arc length (corners may be cut: verify afterwards).
+    """
+    path = np.asarray(path, dtype=float)
+    keep = np.concatenate([[True], np.any(np.abs(np.diff(path, axis=0)) > 1e-12, axis=1)])
+    path = path[keep]
+    if n < 2:
+        raise ValueError("resample: n must be >= 2")
+    if len(path) == 1:
+        return np.repeat(path, n, axis=0)
+    lengths = np.abs(np.diff(path, axis=0)).max(axis=1)
+    if len(path) <= n:
+        alloc = np.ones(len(lengths), dtype=int)
+        for _ in range(n - 1 - len(lengths)):
+            alloc[np.argmax(lengths / alloc)] += 1
+        parts = [path[:1]]
+        for i, m in enumerate(alloc):
+            s = np.arange(1, m + 1)[:, None] / m
+            parts.append(path[i] + s * (path[i + 1] - path[i]))
+        return np.concatenate(parts)
+    arc = np.concatenate([[0.0], np.cumsum(lengths)])
+    s = np.linspace(0.0, arc[-1], n)
+    return np.stack([np.interp(s, arc, path[:, j]) for j in range(path.shape[1])], axis=1)
+
+
+def _planner(scene: Scene, source: str):
+    if source == RRTCONNECT:
+        from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
+
+        return OmplPlanner(OmplConfig(algorithm="rrtconnect"))
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    return LearnedPlanner(load_policy(resolve_policy_path(source), scene), select="ape2")
+
+
+def is_verified(scene: Scene, q_path: np.ndarray) -> bool:
+    """Slab test on the expanded boxes and the exact clearance check on the real ones."""
+    from urplanner_core.verify import check_path
+
+    return path_is_free(scene, q_path) and check_path(scene, q_path).min_distance > 0.0
+
+
+def make_demonstrations(
+    scene: Scene,
+    k: int,
+    source: str = RRTCONNECT,
+    seed: int = 0,
+    n_d: int = 80,
+    per_axis: int = 5,
+    attempts: int = 20,
+    timeout: float = 10.0,
+    progress: bool = False,
+) -> Demonstrations:
+    """``k`` verified demonstrations per sub-area, ``(per_axis² · k, n_d, dof)`` in all.
+
+    Args:
+        scene: the workcell (demonstrations start at its start configuration).
+        k: demonstrations per sub-area (the paper: 1, 5, 10, 20).
+        source: ``"rrtconnect"`` or a policy (file or shipped name) rolled out with APE2
+            selection.
+        seed: seeds goals and planners.
+        n_d: waypoints per demonstration (Table I: 80).
+        per_axis: sub-areas per axis of the target region.
+        attempts: goals tried per demonstration before giving up (``ValueError``).
+        timeout: per-query planning timeout (s).
+    """
+    from tqdm import tqdm
+
+    if k < 1 or per_axis < 1:
+        raise ValueError("make_demonstrations: k and per_axis must be >= 1")
+    region = scene.target_region
+    rng = np.random.default_rng(seed)
+    planner = _planner(scene, source)
+    centres = region.sub_area_centres(per_axis)
+    cell = region.size / np.array([per_axis, per_axis, 1.0])
+    trajs, goals, rots, areas = [], [], [], []
+    bar = tqdm(total=len(centres) * k, desc=f"demos ({source})", disable=not progress)
+    for area, centre in enumerate(centres):
+        for _ in range(k):
+            for _ in range(attempts):
+                pos = centre + (rng.random(3) - 0.5) * cell
+                _, rot = region.sample(rng, 1)
+                base_T_goal = scene.goal_in_base(pos, rot[0])
+                result = planner.plan(scene, base_T_goal, scene.start_configuration, rng, timeout)
+                if result.path is None:
+                    continue
+                traj = resample(result.path.positions, n_d)
+                if is_verified(scene, traj):
+                    break
+            else:
+                raise ValueError(
+                    f"make_demonstrations: no verified demonstration for sub-area {area} in "
+                    f"{attempts} attempts ({source})"
+                )
+            trajs.append(traj)
+            goals.append(pos)
+            rots.append(rot[0])
+            areas.append(area)
+            bar.update(1)
+    bar.close()
+    return Demonstrations(
+        trajectories=np.array(trajs),
+        goals=np.array(goals),
+        goal_rotations=np.array(rots),
+        sub_area=np.array(areas, dtype=np.int64),
+        source=source,
+        k=k,
+        per_axis=per_axis,
+        seed=seed,
+        scene_name=scene.name,
+        scene_hash=scene.content_hash,
+        joint_names=tuple(scene.robot.joint_names),
+    )
+
