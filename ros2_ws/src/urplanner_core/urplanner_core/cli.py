@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core import demo
     from urplanner_core.agents import cli as train_cli
     from urplanner_core.bench import env_bench, planner_bench, service_bench, train_bench
+    from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
     from urplanner_core.scene import cli as scene_cli
 
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     scene_cli.add_parser(sub)
     train_cli.add_parser(sub)
     policy_eval.add_parser(sub)
+    ed2_cli.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
