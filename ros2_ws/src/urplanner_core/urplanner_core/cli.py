@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The full ``urplanner`` argument parser."""
     from urplanner_core import demo
     from urplanner_core.agents import cli as train_cli
+    from urplanner_core.bags import analyze as bag_analyze
     from urplanner_core.bench import env_bench, planner_bench, service_bench, train_bench
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     train_cli.add_parser(sub)
     policy_eval.add_parser(sub)
     ed2_cli.add_parser(sub)
+    bag_analyze.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
