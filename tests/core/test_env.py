@@ -107,8 +107,13 @@ def test_success_needs_reaching_without_collision(scene):
     rng = np.random.default_rng(0)
     region = scene.target_region
     goal = scene.goal_in_base(region.center, region.rotation)
-    ik = solve_ik(scene.robot, goal, rng, scene.start_configuration,
-                  in_collision=lambda q: in_collision(scene, q))
+    ik = solve_ik(
+        scene.robot,
+        goal,
+        rng,
+        scene.start_configuration,
+        in_collision=lambda q: in_collision(scene, q),
+    )
     q_goal = ik.best_free
     assert q_goal is not None
     env = ReachEnv(scene, EnvConfig(hold_steps=3), rng=rng)
@@ -176,3 +181,24 @@ def test_densify_and_first_collision(scene):
     hits = in_collision(scene, dense)
     expected = None if not hits.any() else int(owner[np.flatnonzero(hits)[0]])
     assert first_collision(scene, np.stack([q0, q1])) == expected
+
+
+def test_reward_matches_eq_3_9_and_3_10_from_geometry(scene):
+    from urplanner_core.geometry.rewards import integrative_reward, pose_reward
+
+    env = ReachEnv(
+        scene, EnvConfig(collision_voids_goal=False, zeta=5.0), rng=np.random.default_rng(0)
+    )
+    env.reset()
+    q = np.random.default_rng(8).uniform(scene.robot.lower, scene.robot.upper, (16, 7))
+    ev = env.evaluate(q)
+    start, end, _ = scene.robot.segment_points(q)
+    r_uoar = uoar(
+        segment_box_overlap(start, end, scene.expanded_obstacles),
+        np.linalg.norm(end - start, axis=-1),
+    )
+    r_pose = pose_reward(
+        ev.position_error, ev.orientation_error, ev.angle_error, env.reward_config
+    )
+    np.testing.assert_allclose(ev.reward, integrative_reward(r_pose, r_uoar, env.reward_config))
+    assert env.reward_config.zeta == 5.0

@@ -27,7 +27,6 @@ from urplanner_core.geometry.rewards import (
     cor_reward,
     integrative_reward,
     plr_reward,
-    pose_reward,
     reached,
 )
 from urplanner_core.geometry.slab import segment_box_overlap, uoar
@@ -250,14 +249,16 @@ class ReachEnv:
         delta_o = euler_of(rel)
         e_o = np.abs(delta_o).sum(-1)
         angle = angle_of(rel)
-        done = reached(e_p, angle, self.reward_config)
-        r_pose = pose_reward(e_p, e_o, angle, self.reward_config)
+        cfg = self.reward_config
+        done = reached(e_p, angle, cfg)
         dirty = np.logical_or(collided_before, collided)
+        # Eq. 3.9, r_pose = -(e_p + e_o) + φ_aux + φ_G (as pose_reward), with the bonuses
+        # withheld after a collision when collision_voids_goal is set.
+        bonus = aux_reward(e_p, e_o, cfg) + np.where(done, cfg.goal_bonus, 0.0)
         if self.config.collision_voids_goal:
-            bonus = aux_reward(e_p, e_o, self.reward_config)
-            bonus = bonus + np.where(done, self.reward_config.goal_bonus, 0.0)
-            r_pose = r_pose - dirty * bonus
-        reward = integrative_reward(r_pose, r_obstacle, self.reward_config)
+            bonus = np.where(dirty, 0.0, bonus)
+        r_pose = -(e_p / cfg.position_scale + e_o / cfg.orientation_scale) + bonus
+        reward = integrative_reward(r_pose, r_obstacle, cfg)
         batch = q.shape[0]
         goal_vec = pose_features(goal[None])[0]
         obs = np.concatenate(
