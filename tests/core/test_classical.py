@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from pin_reference import pin_reduced
 
 from urplanner_core.cli import main as cli_main
 from urplanner_core.env.space import in_collision, path_is_free
@@ -39,25 +40,13 @@ def _goals(scene, idx):
     return scene.goal_in_base(centres, scene.target_region.rotation)
 
 
-def _pin_reduced(robot):
-    full = pin.buildModelFromUrdf(str(robot.urdf_path))
-    q_ref = pin.neutral(full)
-    lock = []
-    for j in range(1, full.njoints):
-        name = full.names[j]
-        if name not in robot.joint_names:
-            lock.append(j)
-            q_ref[full.idx_qs[j]] = robot.locked_joints.get(name, 0.0)
-    return pin.buildReducedModel(full, lock, q_ref) if lock else full
-
-
 # --- IK ---------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("name", ["panda", "iiwa14"])
 def test_ik_reaches_random_reachable_poses_by_pinocchio_fk(name):
     robot = load_robot(name)
-    model = _pin_reduced(robot)
+    model = pin_reduced(robot)
     data = model.createData()
     base_id, tcp_id = model.getFrameId(robot.base_frame), model.getFrameId(robot.tcp_frame)
     rng = np.random.default_rng(7)

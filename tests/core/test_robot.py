@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from pin_reference import pin_reduced
 
 from urplanner_core.robot import (
     DHRow,
@@ -19,22 +20,10 @@ from urplanner_core.robot import (
 )
 
 
-def _pin_reduced(robot):
-    full = pin.buildModelFromUrdf(str(robot.urdf_path))
-    q_ref = pin.neutral(full)
-    lock = []
-    for j in range(1, full.njoints):
-        name = full.names[j]
-        if name not in robot.joint_names:
-            lock.append(j)
-            q_ref[full.idx_qs[j]] = robot.locked_joints.get(name, 0.0)
-    return pin.buildReducedModel(full, lock, q_ref) if lock else full
-
-
 @pytest.mark.parametrize("name", ["panda", "iiwa14"])
 def test_batched_fk_matches_pinocchio(name):
     robot = load_robot(name)
-    model = _pin_reduced(robot)
+    model = pin_reduced(robot)
     data = model.createData()
     rng = np.random.default_rng(1)
     q = rng.uniform(robot.lower, robot.upper, (64, robot.dof))
