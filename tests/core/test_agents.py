@@ -161,6 +161,43 @@ def test_candidates_and_hybrid_selection():
     assert agent.eta == pytest.approx(0.5)
 
 
+def test_frozen_numpy_nets_match_the_torch_modules():
+    """The planner's NumPy forward passes give the agent's numbers and selections."""
+    from urplanner_core.agents.inference import FrozenNets
+
+    rng = np.random.default_rng(8)
+    agent = ActorCriticAgent(
+        6,
+        3,
+        algorithm_config("ape2", 5),
+        seed=2,
+        obs_offset=rng.normal(size=6),
+        obs_scale=rng.uniform(0.5, 2.0, 6),
+    )
+    nets = FrozenNets(agent)
+    obs = rng.normal(size=(4, 6))
+    np.testing.assert_allclose(nets.policy(obs), agent.policy(obs), atol=1e-5)
+    np.testing.assert_allclose(nets.policy(obs[0]), agent.policy(obs[0]), atol=1e-5)
+    cands = agent.candidates(agent.policy(obs[0]), rng)
+    with torch.no_grad():
+        o = agent.normalizer(torch.as_tensor(obs[0], dtype=torch.float32).expand(7, -1))
+        q_all = agent.critics(o, torch.as_tensor(cands, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(nets.q_values(obs[0], cands), q_all, atol=1e-4)
+    np.testing.assert_allclose(nets.q_ltr(obs[0], cands), agent.q_ltr(obs[0], cands), atol=1e-4)
+    immediate = rng.normal(size=7)
+    peek = lambda actions, horizon: (None, immediate)  # noqa: E731
+    for eta in (0.0, 0.3, 1.0):
+        best, value = nets.select(obs[0], cands, peek, eta)
+        ref_best, ref_value = agent.select(obs[0], cands, peek, eta=eta)
+        np.testing.assert_allclose(value, ref_value, atol=1e-4)
+        assert best == ref_best
+    # A snapshot: training the agent further does not change the copy.
+    before = nets.policy(obs)
+    with torch.no_grad():
+        agent.actor.net[0].weight.add_(1.0)
+    np.testing.assert_array_equal(nets.policy(obs), before)
+
+
 def test_update_counts_and_delays():
     rng = np.random.default_rng(5)
     agent = ActorCriticAgent(6, 3, algorithm_config("td3", hidden=(8,)), seed=6)

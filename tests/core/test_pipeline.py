@@ -81,6 +81,61 @@ def test_timing_respects_limits_and_boundary_conditions(scene, rrt_path, vel, ac
     assert np.abs(fd - mid).max() <= 0.5 * robot.acceleration_limits.max() * acc * dt.max()
 
 
+def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
+    """The vectorized evaluation reproduces toppra's ParametrizeConstAccel output."""
+    import toppra
+    from toppra import algorithm, constraint
+
+    from urplanner_core.planning.timing import _gridpoints, _Parameterization, _spline_path
+
+    robot = scene.robot
+    path = _spline_path(rrt_path, 0.05)
+    instance = algorithm.TOPPRA(
+        [
+            constraint.JointVelocityConstraint(robot.velocity_limits * 0.5),
+            constraint.JointAccelerationConstraint(robot.acceleration_limits * 0.5),
+        ],
+        path,
+        gridpoints=_gridpoints(path, 4),
+        parametrizer="ParametrizeConstAccel",
+    )
+    trajectory = instance.compute_trajectory(0.0, 0.0)
+    param = _Parameterization(trajectory, path)
+    times = np.linspace(0.0, trajectory.duration, 301)
+    for order, ours in enumerate(param(times)):
+        np.testing.assert_allclose(ours, trajectory(times, order), atol=1e-9)
+    assert isinstance(path, toppra.SplineInterpolator)
+
+
+def test_time_scaling_keeps_the_path_and_stays_near_optimal(scene, rrt_path):
+    """Uniform time scaling t -> k t: same path, within limits, close to TOPP-RA's time."""
+    import toppra
+    from toppra import algorithm, constraint
+
+    from urplanner_core.planning.timing import _spline_path
+
+    robot = scene.robot
+    traj = time_parameterize(robot, rrt_path, 0.25, 0.25)
+    v_max, a_max = robot.velocity_limits * 0.25, robot.acceleration_limits * 0.25
+    assert np.all(np.abs(traj.velocities) <= v_max * (1 + 1e-9))
+    assert np.all(np.abs(traj.accelerations) <= a_max * (1 + 1e-9))
+    # The time-optimal duration on toppra's own dense grid, with the full limits (its
+    # constraints hold at grid points only, so this is a lower bound up to its gridding).
+    path = _spline_path(rrt_path, 0.05)
+    optimal = algorithm.TOPPRA(
+        [constraint.JointVelocityConstraint(v_max), constraint.JointAccelerationConstraint(a_max)],
+        path,
+        gridpoints=toppra.interpolator.propose_gridpoints(path, max_err_threshold=1e-4),
+        parametrizer="ParametrizeConstAccel",
+    ).compute_trajectory(0.0, 0.0)
+    assert optimal.duration <= traj.duration <= 1.25 * optimal.duration
+    # Every sample lies on the spline through the waypoints (the checked path).
+    s = np.linspace(0.0, path.duration, 2001)
+    on_path = path(s)
+    gaps = np.linalg.norm(traj.positions[:, None, :] - on_path[None], axis=2).min(axis=1)
+    assert gaps.max() < 0.01
+
+
 def test_slower_scaling_takes_longer(scene, rrt_path):
     fast = time_parameterize(scene.robot, rrt_path, 1.0, 1.0)
     slow = time_parameterize(scene.robot, rrt_path, 0.25, 0.25)

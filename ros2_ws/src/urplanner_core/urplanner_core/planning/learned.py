@@ -3,7 +3,9 @@
 Closed loop: observe, act, step — the same environment the policy was trained in — until
 the TCP is within tolerance with no overlap on the way, or the step cap. ``select="ape2"``
 scores the M×N+1 candidates of Eq. 4.2 by V_HPE at every step instead of executing μ(s)
-alone (the rollouts the planner service retries with).
+alone (the rollouts the planner service retries with). The networks run as NumPy copies
+(:class:`~urplanner_core.agents.inference.FrozenNets`): a rollout makes two small forward
+passes per step, where torch's per-call cost would dominate.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from urplanner_core.agents.inference import FrozenNets
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.env.reach_env import ReachEnv
 from urplanner_core.env.space import in_collision
@@ -56,6 +59,7 @@ class LearnedPlanner:
         # on a busy 2-core machine instead of ~20 µs).
         torch.set_num_threads(1)
         self.policy = policy
+        self.nets = FrozenNets(policy.agent)
         self.select = select
         self.max_steps = max_steps
         self.name = f"urplanner:{policy.name}" + ("" if select == "actor" else f"+{select}")
@@ -89,19 +93,19 @@ class LearnedPlanner:
         env = ReachEnv(scene, self.policy.env_config, rng)
         max_steps = self.max_steps or env.max_steps
         obs = env.reset(base_T_goal=base_T_goal, q_start=q_start)
-        agent = self.policy.agent
+        agent, nets = self.policy.agent, self.nets
         eta = float(self.policy.metadata.get("eta", 1.0))
         waypoints = [env.q.copy()]
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
                 return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
-            raw = agent.policy(obs)
+            raw = nets.policy(obs)
             # A policy trained with the BC hybrid (Eq. 5.5) executes and scores through it.
             hybrid = self.policy.hybrid
             if self.select == "ape2":
                 actions = agent.candidates(raw, rng)
                 peek = env.peek if hybrid is None else hybrid.peek(env.peek, obs, env.steps)
-                best, _ = agent.select(obs, actions, peek, eta=eta)
+                best, _ = nets.select(obs, actions, peek, eta)
                 raw = actions[best]
             if hybrid is not None:
                 raw = hybrid.action(obs, raw, env.steps)

@@ -261,6 +261,10 @@ class PlanningPipeline:
         origins = scene.robot.joint_origins(scene.robot.clip(np.zeros(scene.robot.dof)))
         tcp = scene.robot.tcp_pose(scene.robot.clip(np.zeros(scene.robot.dof)))[:3, 3]
         chain = np.vstack([origins[1:], tcp])
+        # The obstacles in the base frame, real and expanded, with their inverse poses.
+        self._real_boxes = scene.obstacles.transformed(scene.base_T_world)
+        self._real_box_T_base = np.linalg.inv(self._real_boxes.world_T_box)
+        self._expanded_box_T_base = np.linalg.inv(scene.expanded_obstacles.world_T_box)
         #: Joint 1's origin (on its axis, so fixed) and an upper bound of its TCP distance.
         self.shoulder = origins[1]
         self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
@@ -380,11 +384,14 @@ class PlanningPipeline:
                 f"goal is {span:.3f} m from the shoulder, beyond the arm's reach of "
                 f"{self.reach:.3f} m: no joint configuration reaches it",
             )
-        for boxes, kind in (
-            (scene.obstacles.transformed(scene.base_T_world), "inside obstacle"),
-            (scene.expanded_obstacles, "within the safety margin a_r + a_o of obstacle"),
+        for boxes, box_T_base, kind in (
+            (self._real_boxes, self._real_box_T_base, "inside obstacle"),
+            (
+                scene.expanded_obstacles,
+                self._expanded_box_T_base,
+                "within the safety margin a_r + a_o of obstacle",
+            ),
         ):
-            box_T_base = np.linalg.inv(boxes.world_T_box)
             p_box = box_T_base[:, :3, :3] @ p_goal + box_T_base[:, :3, 3]
             inside = np.flatnonzero(np.all(np.abs(p_box) < boxes.half_extents, axis=1))
             if inside.size:

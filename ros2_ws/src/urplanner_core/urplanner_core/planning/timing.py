@@ -3,18 +3,24 @@
 The waypoints are densified (straight joint lines, at most ``densify_step`` rad per joint)
 and joined by a cubic spline over the joint-space arc length, so the spline stays close to
 the polyline the planner checked; TOPP-RA then finds the time-optimal speed along it under
-``|q̇| ≤ v_max · s_v`` and ``|q̈| ≤ a_max · s_a``, at rest at both ends.
+``|q̇| ≤ v_max · s_v`` and ``|q̈| ≤ a_max · s_a``, at rest at both ends, on a grid of
+``grid_per_knot`` points per spline segment.
 
 TOPP-RA enforces the limits at its grid points only; between them the spline's curvature
-can exceed them by about a percent. The sampled trajectory is therefore checked on a grid
-four times finer than the output, and TOPP-RA is re-run with limits tightened by the
-observed ratio until it complies (no hand-written timing law, no silent fallback).
+can exceed them (the acceleration by up to ~20 %). The parameterization is therefore
+evaluated on a grid four times finer than the output and, where it exceeds a limit, slowed
+down by the uniform time scaling ``t → k·t`` with ``k = max(v_excess, √a_excess)``: the
+path and the rest-to-rest ends stay the same, velocities scale by 1/k and accelerations by
+1/k², so the result complies exactly (no hand-written timing law, no second solve).
+TOPP-RA's own ``ParametrizeConstAccel`` law (constant path acceleration between grid
+points) is evaluated vectorized rather than with its per-sample Python loop.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import toppra
@@ -39,17 +45,17 @@ class TimingConfig:
             spacing instead of an oversized message.
         densify_step: largest joint step (rad) between the waypoints the spline passes
             through; smaller keeps the spline closer to the checked straight lines.
-        max_tightenings: re-runs of TOPP-RA with tightened limits when the sampled
-            trajectory exceeds them between grid points.
-        acceleration_margin: fraction of the acceleration limit TOPP-RA gets first, so one
-            run usually complies (its grid-point-only constraint overshoots in between).
+        grid_per_knot: TOPP-RA grid points per segment of the spline (between two densified
+            waypoints); more gives a faster trajectory at a higher cost.
+        acceleration_margin: fraction of the acceleration limit TOPP-RA gets, so that the
+            overshoot between its grid points needs little time scaling.
         limit_tolerance: relative excess over a limit that still counts as within it.
     """
 
     sample_period: float = 0.02
     max_points: int = 2000
     densify_step: float = 0.05
-    max_tightenings: int = 4
+    grid_per_knot: int = 4
     acceleration_margin: float = 0.9
     limit_tolerance: float = 1e-9
 
@@ -58,8 +64,8 @@ class TimingConfig:
             raise ValueError("TimingConfig: sample_period and densify_step must be > 0")
         if not 0.0 < self.acceleration_margin <= 1.0:
             raise ValueError("TimingConfig: acceleration_margin must be in (0, 1]")
-        if self.max_points < 2 or self.max_tightenings < 0 or self.limit_tolerance < 0:
-            raise ValueError("TimingConfig: max_points >= 2, max_tightenings >= 0, tolerance >= 0")
+        if self.max_points < 2 or self.grid_per_knot < 1 or self.limit_tolerance < 0:
+            raise ValueError("TimingConfig: max_points >= 2, grid_per_knot >= 1, tolerance >= 0")
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,62 @@ def _spline_path(q_path: np.ndarray, step: float) -> toppra.SplineInterpolator:
     return toppra.SplineInterpolator(ss, dense)
 
 
+@lru_cache(maxsize=64)
+def _constraints(v_max: tuple[float, ...], a_max: tuple[float, ...]) -> tuple[object, object]:
+    """TOPP-RA's joint velocity and acceleration constraints, built once per limit set.
+
+    They hold only the limits (read, never written, by a solve), and building one formats
+    its arrays into messages, which costs more than the rest of a short solve.
+    """
+    return (
+        toppra_constraint.JointVelocityConstraint(np.array(v_max)),
+        toppra_constraint.JointAccelerationConstraint(np.array(a_max)),
+    )
+
+
+def _gridpoints(path: toppra.SplineInterpolator, per_knot: int) -> np.ndarray:
+    """``per_knot`` evenly spaced grid points per spline segment, both ends included."""
+    knots = np.asarray(path.ss_waypoints, dtype=float)
+    frac = np.arange(per_knot) / per_knot
+    inner = knots[:-1, None] + np.diff(knots)[:, None] * frac[None, :]
+    return np.concatenate([inner.ravel(), knots[-1:]])
+
+
+class _Parameterization:
+    """TOPP-RA's ``ParametrizeConstAccel`` output, evaluated vectorized, time-scaled by k.
+
+    Between grid times ``t_i`` the path parameter moves with constant acceleration
+    ``u_i``: ``s(t) = s_i + ṡ_i (t − t_i) + u_i (t − t_i)² / 2`` (toppra's own law). The
+    time scaling ``t → k·t`` evaluates that at ``t / k`` with ``ṡ / k`` and ``s̈ / k²``.
+    """
+
+    def __init__(self, trajectory: object, path: toppra.SplineInterpolator) -> None:
+        self.path = path
+        # The arrays toppra's parametrizer evaluates per sample in a Python loop.
+        self.t = np.asarray(trajectory._ts, dtype=float)
+        self.s = np.asarray(trajectory._ss, dtype=float)
+        self.sd = np.asarray(trajectory._velocities, dtype=float)
+        self.u = np.asarray(trajectory._us, dtype=float)
+        self.duration = float(self.t[-1] - self.t[0])
+        self.scale = 1.0
+
+    def __call__(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and accelerations ``(N, dof)`` at ``times`` (scaled)."""
+        k = self.scale
+        tau = np.asarray(times, dtype=float) / k + self.t[0]
+        i = np.clip(np.searchsorted(self.t, tau, side="right") - 1, 0, len(self.u) - 1)
+        dt = tau - self.t[i]
+        s = np.clip(self.s[i] + dt * self.sd[i] + 0.5 * dt**2 * self.u[i], 0.0, self.s[-1])
+        sd = (self.sd[i] + dt * self.u[i]) / k
+        sdd = self.u[i] / k**2
+        dq = self.path(s, 1)
+        return (
+            self.path(s),
+            dq * sd[:, None],
+            self.path(s, 2) * (sd**2)[:, None] + dq * sdd[:, None],
+        )
+
+
 def _ratio(values: np.ndarray, limits: np.ndarray) -> float:
     return float(np.max(np.abs(values) / limits))
 
@@ -129,8 +191,8 @@ def time_parameterize(
         config: sampling and spline settings.
 
     Raises:
-        TimingError: TOPP-RA found no parameterization, the limits could not be met, or the
-            spline leaves the joint position limits.
+        TimingError: TOPP-RA found no parameterization or the spline leaves the joint
+            position limits.
     """
     cfg = config or TimingConfig()
     q_path = np.asarray(q_path, dtype=float)
@@ -150,51 +212,42 @@ def time_parameterize(
     v_max = robot.velocity_limits * velocity_scaling
     a_max = robot.acceleration_limits * acceleration_scaling
     path = _spline_path(q_path, cfg.densify_step)
-    gridpoints = toppra.interpolator.propose_gridpoints(path, max_err_threshold=1e-3)
-    # Velocity and acceleration limits are tightened separately: between grid points the
-    # velocity exceeds its limit by well under 1 %, the acceleration by up to ~20 %.
-    factor_v, factor_a = 1.0, cfg.acceleration_margin
-    excess_v = excess_a = math.inf
-    for _ in range(cfg.max_tightenings + 1):
-        instance = toppra_algorithm.TOPPRA(
-            [
-                toppra_constraint.JointVelocityConstraint(v_max * factor_v),
-                toppra_constraint.JointAccelerationConstraint(a_max * factor_a),
-            ],
-            path,
-            gridpoints=gridpoints,
-            parametrizer="ParametrizeConstAccel",
-        )
-        trajectory = instance.compute_trajectory(0.0, 0.0)
-        if trajectory is None:
-            raise TimingError(
-                "TOPP-RA found no feasible time parameterization of the path "
-                f"({len(q_path)} waypoints) within the scaled limits"
-            )
-        duration = float(trajectory.duration)
-        if not (math.isfinite(duration) and duration > 0.0):
-            raise TimingError(f"TOPP-RA returned an invalid duration {duration}")
-        n = min(cfg.max_points, max(2, math.ceil(duration / cfg.sample_period) + 1))
-        fine = np.linspace(0.0, duration, 4 * (n - 1) + 1)
-        excess_v = _ratio(trajectory(fine, 1), v_max)
-        excess_a = _ratio(trajectory(fine, 2), a_max)
-        if max(excess_v, excess_a) <= 1.0 + cfg.limit_tolerance:
-            break
-        if excess_v > 1.0:
-            factor_v *= 0.999 / excess_v
-        if excess_a > 1.0:
-            factor_a *= 0.99 / excess_a
-    else:
-        excess = max(excess_v, excess_a)
+    constraints = _constraints(
+        tuple(v_max.tolist()), tuple((a_max * cfg.acceleration_margin).tolist())
+    )
+    instance = toppra_algorithm.TOPPRA(
+        list(constraints),
+        path,
+        gridpoints=_gridpoints(path, cfg.grid_per_knot),
+        parametrizer="ParametrizeConstAccel",
+    )
+    trajectory = instance.compute_trajectory(0.0, 0.0)
+    if trajectory is None:
         raise TimingError(
-            f"TOPP-RA's trajectory still exceeds the scaled limits by {100 * (excess - 1):.2f} % "
-            f"after {cfg.max_tightenings} tightenings"
+            "TOPP-RA found no feasible time parameterization of the path "
+            f"({len(q_path)} waypoints) within the scaled limits"
         )
-
-    times = np.linspace(0.0, duration, n)
-    positions = np.asarray(trajectory(times), dtype=float)
-    velocities = np.asarray(trajectory(times, 1), dtype=float)
-    accelerations = np.asarray(trajectory(times, 2), dtype=float)
+    param = _Parameterization(trajectory, path)
+    if not (math.isfinite(param.duration) and param.duration > 0.0):
+        raise TimingError(f"TOPP-RA returned an invalid duration {param.duration}")
+    # Check on a grid 4x finer than the output (which is every 4th point of it); uniform
+    # time scaling removes the overshoot between TOPP-RA's grid points exactly, and the
+    # next pass confirms it on the grid of the scaled duration.
+    for _ in range(4):
+        duration = param.duration * param.scale
+        n = min(cfg.max_points, max(2, math.ceil(duration / cfg.sample_period) + 1))
+        times = np.linspace(0.0, duration, 4 * (n - 1) + 1)
+        fine = param(times)
+        excess = max(_ratio(fine[1], v_max), math.sqrt(_ratio(fine[2], a_max)))
+        if excess <= 1.0 + cfg.limit_tolerance:
+            break
+        param.scale *= excess * 1.001
+    else:
+        raise TimingError(
+            f"the timed trajectory still exceeds the scaled limits by {100 * (excess - 1):.2f} %"
+        )
+    times = times[::4]
+    positions, velocities, accelerations = (a[::4].copy() for a in fine)
     positions[0], positions[-1] = q_path[0], q_path[-1]
     velocities[0] = velocities[-1] = 0.0
     low = positions < robot.lower - cfg.limit_tolerance
