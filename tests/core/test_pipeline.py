@@ -309,11 +309,22 @@ def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
     assert_verified(scene, response, request)
     assert response.used_fallback and response.policy_used == "rrtconnect"
     assert pipeline.default_policy == "untrained"
-    # APE2's rollout, the actor's and one APE2 retry were tried first, each with its reason.
+    # The actor's rollout, APE2's and one APE2 retry were tried first, each with its reason.
     assert len(response.attempts) == 4
-    assert "+ape2" in response.attempts[0]
-    assert response.attempts[1].startswith("urplanner:untrained:")
+    assert response.attempts[0].startswith("urplanner:untrained:")
+    assert "+ape2" in response.attempts[1]
     assert "+ape2" in response.attempts[2]
+
+
+def test_rollout_order_is_configurable(scene, goal, untrained_policy):
+    config = PipelineConfig(rollout_order=("ape2",), retries=0)
+    response = PlanningPipeline(scene, untrained_policy.parent, config).plan(
+        PlanningRequest(goal, scene.start_configuration)
+    )
+    assert response.success and response.used_fallback
+    assert len(response.attempts) == 2 and "+ape2" in response.attempts[0]
+    with pytest.raises(ValueError, match="rollout_order"):
+        PipelineConfig(rollout_order=("mu",))
 
 
 def test_explicit_policy_and_scaling(scene, goal, pipeline):

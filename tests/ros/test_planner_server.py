@@ -1,6 +1,6 @@
 """planner_server in-process: service round trips, every bad request, concurrency, topics.
 
-The node runs on a MultiThreadedExecutor in a background thread; the test's client node
+The node runs on its PooledExecutor in a background thread; the test's client node
 spins in the test thread. The node plans with a deliberately untrained policy, so valid
 requests succeed through the fallback (the tests do not depend on a trained policy).
 """
@@ -22,7 +22,7 @@ pytest.importorskip(
 pytest.importorskip("urplanner_ros.planner_server", reason="urplanner_ros not built")
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -37,6 +37,7 @@ from urplanner_core.scene.scene import load_scene  # noqa: E402
 from urplanner_core.verify import check_path  # noqa: E402
 from urplanner_msgs_py.srv import PlanToPose  # noqa: E402
 from urplanner_ros.conversions import from_duration, matrix_to_pose  # noqa: E402
+from urplanner_ros.executors import PooledExecutor  # noqa: E402
 from urplanner_ros.planner_server import SERVICE_QOS, PlannerServer  # noqa: E402
 
 R = PlanToPose.Response
@@ -71,7 +72,7 @@ def ros():
             Parameter("static_transforms", value=["table_corner 0.5 0.5 0 0 0 0 1"]),
         ],
     )
-    server_exec = MultiThreadedExecutor(num_threads=4, context=ctx)
+    server_exec = PooledExecutor(4, context=ctx)
     server_exec.add_node(server)
     spinner = threading.Thread(target=server_exec.spin, daemon=True)
     spinner.start()

@@ -11,9 +11,10 @@ urplanner:
     default_velocity_scaling: 0.25  # as MoveIt's default set-up in the paper
     default_acceleration_scaling: 0.25
     timeout: 5.0                    # s, when a request says 0
+    rollout_order: [actor, ape2]    # mu(s) first, then APE2's V_HPE selection
     retries: 3                      # seeded APE2 rollouts after the policy's own
     fallback: true                  # IK + OMPL RRTConnect when every rollout fails
     fallback_time_limit: 2.0        # s
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
-    threads: 8                      # executor threads
+    threads: 4                      # executor threads

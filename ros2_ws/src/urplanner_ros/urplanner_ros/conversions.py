@@ -257,13 +257,22 @@ def scene_markers(
     target.scale.z = max(float(region.size[2]), 0.002)
     target.color = _color(0.2, 0.8, 0.2, 0.3)
     markers.append(target)
+    markers += plan_markers(frame_id, tcp_path, base_T_goal)
+    return MarkerArray(markers=markers)
+
+
+def plan_markers(
+    frame_id: str, tcp_path: np.ndarray | None = None, base_T_goal: np.ndarray | None = None
+) -> list[Marker]:
+    """A plan's markers: its TCP path ``(N, 3)`` as a line strip and the goal as an arrow."""
+    markers = []
     if tcp_path is not None and len(tcp_path):
         line = Marker(ns="tcp_path", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
         line.header.frame_id = frame_id
         line.pose.orientation.w = 1.0
         line.scale.x = 0.005
         line.color = _color(0.1, 0.4, 1.0, 1.0)
-        line.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in tcp_path]
+        line.points = [Point(x=p[0], y=p[1], z=p[2]) for p in np.asarray(tcp_path).tolist()]
         markers.append(line)
     if base_T_goal is not None:
         goal = Marker(ns="goal", id=0, type=Marker.ARROW, action=Marker.ADD)
@@ -275,4 +284,4 @@ def scene_markers(
         goal.scale.x, goal.scale.y, goal.scale.z = 0.08, 0.01, 0.01
         goal.color = _color(1.0, 0.3, 0.1, 1.0)
         markers.append(goal)
-    return MarkerArray(markers=markers)
+    return markers

@@ -2,8 +2,11 @@
 
 A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the core's
 :class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The service has its
-own reentrant callback group on a multi-threaded executor, so concurrent requests run in
-parallel and a slow one blocks neither the others nor the /joint_states subscription.
+own reentrant callback group on a multi-threaded executor
+(:class:`~urplanner_ros.executors.PooledExecutor`), so concurrent requests run side by side
+and a slow one blocks neither the others nor the /joint_states subscription. The
+trajectory message is built once for the response and the ``~/planned_trajectory``
+topic; the scene's markers are built once and each plan adds its TCP path and goal.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 """
@@ -20,14 +23,13 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from urplanner_core.env.space import densify
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
@@ -39,6 +41,7 @@ from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene, scene_from_dict
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions
+from urplanner_ros.executors import PooledExecutor
 
 #: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
 SERVICE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -64,7 +67,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
         "Acceleration scaling when a request says 0, in (0, 1].",
     ),
     "timeout": (5.0, "Planning budget (s) when a request says 0."),
-    "retries": (3, "Seeded APE2 rollouts after the policy's own rollout fails verification."),
+    "rollout_order": (
+        ["actor", "ape2"],
+        "First rollouts, in order: 'actor' (mu(s)) and/or 'ape2' (V_HPE candidate selection).",
+    ),
+    "retries": (3, "Seeded APE2 rollouts after the rollout_order ones fail verification."),
     "fallback": (True, "Fall back to IK + OMPL RRTConnect when every rollout fails."),
     "fallback_time_limit": (2.0, "RRTConnect search budget (s)."),
     "joint_name_map": (
@@ -76,7 +83,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
         "Entries 'FRAME x y z qx qy qz qw': FRAME's pose in the base frame, so goals may be "
         "given in FRAME. The scene's world frame is always known.",
     ),
-    "threads": (8, "Threads of the multi-threaded executor (main() only)."),
+    "threads": (4, "Threads of the executor that runs the callbacks (main() only)."),
 }
 
 
@@ -120,6 +127,7 @@ class PlannerServer(Node):
             velocity_scaling=p["default_velocity_scaling"],
             acceleration_scaling=p["default_acceleration_scaling"],
             timeout=p["timeout"],
+            rollout_order=tuple(p["rollout_order"]),
             retries=p["retries"],
             fallback=p["fallback"],
             fallback_time_limit=p["fallback_time_limit"],
@@ -161,7 +169,8 @@ class PlannerServer(Node):
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
         )
-        self.marker_pub.publish(conversions.scene_markers(scene, self.base_frame))
+        self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
+        self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
         self.get_logger().info(
             f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
             f"base frame {self.base_frame}) on {self.service.srv_name}"
@@ -186,21 +195,24 @@ class PlannerServer(Node):
     def _on_plan(
         self, request: PlanToPose.Request, response: PlanToPose.Response
     ) -> PlanToPose.Response:
+        base_T_goal = None
         try:
-            result = self._plan(request)
+            base_T_goal, result = self._plan(request)
         except conversions.ConversionError as exc:
             result = PlanningResponse(exc.code, str(exc))
         except Exception as exc:  # the node must answer every request and keep serving
             self.get_logger().error(f"request failed: {traceback.format_exc()}")
             result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
         self._fill(result, response)
-        if not result.success:
+        if result.success:
+            self._publish(result, response.trajectory, base_T_goal)
+        else:
             self.get_logger().info(
                 f"request answered {errors.name(result.error_code)}: {result.message}"
             )
         return response
 
-    def _plan(self, request: PlanToPose.Request) -> PlanningResponse:
+    def _plan(self, request: PlanToPose.Request) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
         q_start = self._start_q(request.start_state)
         result = self.pipeline.plan(
@@ -215,9 +227,7 @@ class PlannerServer(Node):
                 timeout=request.timeout,
             )
         )
-        if result.success:
-            self._publish(result, base_T_goal)
-        return result
+        return base_T_goal, result
 
     def _joint_names_out(self) -> list[str]:
         return [self.reverse_map.get(n, n) for n in self.scene.robot.joint_names]
@@ -237,14 +247,14 @@ class PlannerServer(Node):
             response.position_error = float(result.position_error)
             response.orientation_error = float(result.orientation_error)
 
-    def _publish(self, result: PlanningResponse, base_T_goal: np.ndarray) -> None:
-        trajectory = result.trajectory
-        tcp = self.scene.robot.tcp_pose(densify(trajectory.positions, 0.02)[0])[:, :3, 3]
-        markers = conversions.scene_markers(self.scene, self.base_frame, tcp, base_T_goal)
-        msg = conversions.trajectory_to_msg(trajectory, self.base_frame, self._joint_names_out())
+    def _publish(
+        self, result: PlanningResponse, trajectory: JointTrajectory, base_T_goal: np.ndarray
+    ) -> None:
+        """The plan on ``~/planned_trajectory`` and the scene with its TCP path and goal."""
+        plan = conversions.plan_markers(self.base_frame, result.tcp_path, base_T_goal)
         with self._publish_lock:
-            self.trajectory_pub.publish(msg)
-            self.marker_pub.publish(markers)
+            self.trajectory_pub.publish(trajectory)
+            self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
 
 
 def main(args: list[str] | None = None) -> None:
@@ -254,7 +264,7 @@ def main(args: list[str] | None = None) -> None:
     executor = None
     try:
         node = PlannerServer()
-        executor = MultiThreadedExecutor(num_threads=int(node.get_parameter("threads").value))
+        executor = PooledExecutor(int(node.get_parameter("threads").value))
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

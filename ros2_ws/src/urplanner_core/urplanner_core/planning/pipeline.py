@@ -4,9 +4,11 @@ One request goes through these stages, each with the MoveIt error code it can en
 
 1. validation of the request (goal pose, scaling, tolerances, timeout, start state) and of
    the goal against the scene (reach, inside an obstacle) — no planning yet;
-2. the policy's closed-loop rollout in the parameterized space with APE2's hybrid action
-   selection (``select="ape2"``), then μ(s) alone (``select="actor"``), then up to
-   ``retries`` seeded APE2 rollouts;
+2. the policy's closed-loop rollouts in the parameterized space, in ``rollout_order``:
+   by default μ(s) alone (``select="actor"``, what the paper's planner executes and the
+   cheapest, ~0.3 ms a step), then APE2's hybrid action selection (``select="ape2"``,
+   the best of the M×N+1 candidates by V_HPE, which reaches more goals at ~2× the cost),
+   then up to ``retries`` seeded APE2 rollouts;
 3. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
 4. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
    within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
@@ -63,7 +65,9 @@ class PipelineConfig:
         min_scaling: smallest scaling a request may ask for; below it a trajectory takes
             more than 100× its full-speed time, which is nearly always a unit mistake.
         timeout: default wall-clock budget of one request (s).
-        retries: extra seeded APE2 rollouts after the first APE2 and the μ(s) rollouts fail.
+        rollout_order: the first rollouts, ``"actor"`` (μ(s)) and/or ``"ape2"`` (V_HPE
+            selection), in the order tried.
+        retries: extra seeded APE2 rollouts after the ``rollout_order`` ones fail.
         seed: seeds the retries (``seed + i``) when the caller passes no generator.
         fallback: use IK + OMPL RRTConnect when every rollout fails.
         fallback_time_limit: RRTConnect's search budget (s), within the request's timeout.
@@ -78,6 +82,7 @@ class PipelineConfig:
     acceleration_scaling: float = 0.25
     min_scaling: float = 0.01
     timeout: float = 5.0
+    rollout_order: tuple[str, ...] = ("actor", "ape2")
     retries: int = 3
     seed: int = 0
     fallback: bool = True
@@ -95,6 +100,8 @@ class PipelineConfig:
                 raise ValueError(f"PipelineConfig: {label} must be in [min_scaling, 1]")
         if self.timeout <= 0 or self.fallback_time_limit <= 0:
             raise ValueError("PipelineConfig: timeout and fallback_time_limit must be > 0")
+        if not self.rollout_order or not set(self.rollout_order) <= {"actor", "ape2"}:
+            raise ValueError("PipelineConfig: rollout_order must list 'actor' and/or 'ape2'")
         if self.retries < 0:
             raise ValueError("PipelineConfig: retries must be >= 0")
         if min(self.exact_step, self.max_joint_step, self.sample_period, self.tcp_step) <= 0:
@@ -146,6 +153,8 @@ class PlanningResponse:
         policy_used: policy of the learned rollout, or ``rrtconnect`` for the fallback.
         used_fallback: the classical fallback produced the trajectory.
         attempts: one line per candidate tried, with its outcome.
+        tcp_path: ``(N, 3)`` TCP positions along the trajectory (base frame, m), the
+            polyline ``path_length`` measures; ``None`` on failure.
     """
 
     error_code: int
@@ -160,6 +169,7 @@ class PlanningResponse:
     policy_used: str = ""
     used_fallback: bool = False
     attempts: tuple[str, ...] = ()
+    tcp_path: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -441,9 +451,8 @@ class PlanningPipeline:
             attempts.append("learned: no policy trained for this scene")
         else:
             actor, ape2 = self._planners[policy]
-            # APE2's hybrid evaluation first (it is part of the method and reaches far more
-            # goals than mu(s) alone), then mu(s), then the seeded APE2 retries.
-            rollouts = [(ape2, rng), (actor, rng)] + [
+            by_name = {"actor": actor, "ape2": ape2}
+            rollouts = [(by_name[name], rng) for name in self.config.rollout_order] + [
                 (ape2, np.random.default_rng(self.config.seed + i))
                 for i in range(self.config.retries)
             ]
@@ -540,6 +549,7 @@ class PlanningPipeline:
             policy_used=policy_used,
             used_fallback=used_fallback,
             attempts=tuple(attempts),
+            tcp_path=tcp[:, :3, 3],
         )
 
     def _check(self, trajectory: TimedTrajectory) -> _Clearance:
