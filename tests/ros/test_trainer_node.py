@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import time
 
@@ -72,3 +73,27 @@ def test_bag_readable_after_sigkill(tmp_path):
     analysis = analyze_bag(bag, load_scene("default"))
     assert len(analysis.training) == len(statuses)
     assert len(analysis.trajectories) == paths
+
+
+def test_trainer_node_takes_the_expert_options(tmp_path):
+    """--expert rl --use dc: the node builds the expert memory like `urplanner train`."""
+    exes = Executables(module_domain(__name__), tmp_path)
+    out = tmp_path / "run_dc"
+    proc = exes.start(
+        "trainer",
+        "--episodes", "2", "--max-steps", "15", "--set", "warmup_steps=8",
+        "--expert", "rl", "--use", "dc", "--demos-per-area", "1", "--expert-policy", "default",
+        "--expert-period", "5", "--out", str(out), "--no-progress",
+    )  # fmt: skip
+    try:
+        assert proc.wait(180) == 0, exes.log("trainer")
+    finally:
+        exes.stop_all()
+    report = json.loads((out / "expert" / "expert.json").read_text())
+    assert report["key"]["setup"]["source"] == "rl"
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2
+    # Eq. 5.6: expert rows enter the batches once t >= T_B.
+    assert rows[-1]["expert_rows"] > 0
+    with Reader(out / "bag") as reader:
+        assert sum(c.msgcount for c in reader.connections if c.msgtype == TRAINING_STATUS) == 2

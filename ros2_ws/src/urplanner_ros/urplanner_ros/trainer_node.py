@@ -31,7 +31,6 @@ from visualization_msgs.msg import MarkerArray
 
 from urplanner_core.agents import cli as train_cli
 from urplanner_core.agents.episodes import EpisodeTap
-from urplanner_core.agents.trainer import Trainer
 from urplanner_core.bags.types import TRAINING_STATUS, exact_cdr
 from urplanner_core.bags.types import qos as bag_qos
 from urplanner_core.bags.writer import BagWriter
@@ -79,9 +78,8 @@ class TrainerNode(Node):
             raise ValueError("trainer: --sample-every must be >= 1")
         self.args = args
         self.scene = load_scene(args.scene)
-        self.trainer = Trainer(
-            self.scene, train_cli.train_config(args), on_episode=self._on_episode
-        )
+        # The same Trainer as `urplanner train`, with --expert's memory or BC hybrid.
+        self.trainer = train_cli.build_trainer(args, self.scene, on_episode=self._on_episode)
         self.tap = EpisodeTap(self.trainer.env)
         self.run_id = args.run_id or Path(args.out).resolve().name
         self.frame = self.scene.robot.base_frame
