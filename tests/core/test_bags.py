@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -38,7 +39,7 @@ def _status(i: int) -> object:
     )  # fmt: skip
 
 
-def _trajectory(q: np.ndarray, times: np.ndarray) -> object:
+def _trajectory(q: np.ndarray, times: np.ndarray, sec: int = 0) -> object:
     P = T["trajectory_msgs/msg/JointTrajectoryPoint"]
     D = T["builtin_interfaces/msg/Duration"]
     points = [
@@ -48,7 +49,7 @@ def _trajectory(q: np.ndarray, times: np.ndarray) -> object:
     ]  # fmt: skip
     scene = load_scene("default")
     return T["trajectory_msgs/msg/JointTrajectory"](
-        header=_header(), joint_names=list(scene.robot.joint_names), points=points
+        header=_header(sec), joint_names=list(scene.robot.joint_names), points=points
     )
 
 
@@ -169,3 +170,47 @@ def test_analysis_of_a_synthetic_bag(tmp_path):
     assert "successful: 1" in format_table(analysis)
     paths = write_outputs(scene, analysis, tmp_path / "a", tmp_path / "out")
     assert set(paths) == {"trajectories.csv", "trajectories.png", "training.csv", "training.png"}
+
+
+def test_stamped_plans_take_the_goal_with_their_stamp(tmp_path):
+    """Replanner convention: a plan carries its goal's stamp; a goal missing from the bag
+    (sent before the recorder subscribed) leaves the plan's goal unknown, not the last one
+    of another topic."""
+    scene = load_scene("default")
+    q0 = scene.start_configuration
+    times = np.linspace(0.0, 1.0, 11)
+    q = q0 + (times / times[-1])[:, None] * np.array([0.0, -0.1, 0.0, 0.1, 0.0, 0.0, 0.0])
+    tcp = scene.robot.tcp_pose(q[-1])
+
+    def pose_msg(sec: int, offset: float) -> object:
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(tcp[:3, :3]).as_quat()
+        msg = T["geometry_msgs/msg/PoseStamped"](
+            header=_header(sec),
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](
+                    x=tcp[0, 3] + offset, y=tcp[1, 3], z=tcp[2, 3]
+                ),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+            ),
+        )
+        msg.header.frame_id = scene.robot.base_frame
+        return msg
+
+    with BagWriter(tmp_path / "b") as bag:
+        bag.add_topic("/task/goal", "geometry_msgs/msg/PoseStamped")
+        bag.add_topic("/goal", "geometry_msgs/msg/PoseStamped")
+        bag.add_topic("/r/planned_trajectory", "trajectory_msgs/msg/JointTrajectory")
+        # Another topic's goal, 10 cm off, before everything.
+        bag.write_message("/task/goal", 5, pose_msg(1, 0.10))
+        # Plan for goal stamp 2 s, whose goal the bag never received ...
+        bag.write_message("/r/planned_trajectory", 10, _trajectory(q, times, sec=2))
+        # ... then goal 3 s (exact) and its plan.
+        bag.write_message("/goal", 20, pose_msg(3, 0.0))
+        bag.write_message("/r/planned_trajectory", 30, _trajectory(q, times, sec=3))
+    first, second = analyze_bag(tmp_path / "b", scene).trajectories
+    assert first.note == "goal not in bag" and math.isnan(first.position_error)
+    assert first.success  # judged collision-free and within limits, without a goal
+    assert second.note == "" and second.position_error == pytest.approx(0.0, abs=1e-6)
+    assert second.success

@@ -1,7 +1,9 @@
 """``basket``: publishes a goal pose moving around the scene's target region.
 
 A basket on a conveyor-like circle (:func:`urplanner_core.execution.goals.basket_goal`):
-``/urplanner/goal`` (geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``.
+``/urplanner/goal`` (geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``. With
+``min_subscribers`` it waits (up to ``subscriber_timeout``) until that many subscriptions
+have matched before the basket starts moving, so a recorder misses none of its goals.
 """
 
 from __future__ import annotations
@@ -29,6 +31,14 @@ PARAMETERS: dict[str, tuple[object, str]] = {
         0.0,
         "Seconds between creating the publisher and the first goal (lets recorders subscribe).",
     ),
+    "min_subscribers": (
+        0,
+        "Matched subscriptions (e.g. replanner + recorder) to wait for before the first goal.",
+    ),
+    "subscriber_timeout": (
+        10.0,
+        "Seconds to wait for min_subscribers; then the basket starts anyway, with a warning.",
+    ),
 }
 
 
@@ -52,14 +62,28 @@ class Basket(Node):
             p["goal_topic"],
             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
         )
-        self.t0 = time.monotonic() + float(p["start_delay"])
+        self.start_delay = float(p["start_delay"])
+        self.min_subscribers = int(p["min_subscribers"])
+        self.wait_until = time.monotonic() + float(p["subscriber_timeout"])
+        self.t0: float | None = None
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._publish)
         self.get_logger().info(
             f"basket on {p['goal_topic']}: {self.period:g} s laps in scene '{self.scene.name}'"
         )
 
     def _publish(self) -> None:
-        t = time.monotonic() - self.t0
+        now = time.monotonic()
+        if self.t0 is None:
+            matched = self.pub.get_subscription_count()
+            if matched < self.min_subscribers and now < self.wait_until:
+                return
+            if matched < self.min_subscribers:
+                self.get_logger().warning(
+                    f"only {matched} of {self.min_subscribers} subscribers matched: "
+                    "starting anyway"
+                )
+            self.t0 = now + self.start_delay
+        t = now - self.t0
         if t < 0:
             return
         base_T_goal = basket_goal(self.scene, t, self.period, self.fraction)

@@ -192,7 +192,9 @@ def run_demo(args: argparse.Namespace) -> int:
         if args.basket_seconds > 0:
             if not procs.wait_for_log("replanner", ("replanner: ",), args.startup_timeout):
                 raise RuntimeError(f"replanner not up: see {procs.logs}/replanner.log")
-            procs.start("basket", ros_args({"scene": args.scene, "start_delay": 1.0}))
+            # The replanner and the recorder subscribe to the goal: wait for both.
+            basket = {"scene": args.scene, "start_delay": 0.2, "min_subscribers": 2}
+            procs.start("basket", ros_args(basket))
             if not procs.wait_for_log("basket", ("basket on ",), args.startup_timeout):
                 raise RuntimeError(f"basket not up: see {procs.logs}/basket.log")
             print(

@@ -12,11 +12,15 @@ killed is recovered, see :mod:`urplanner_core.bags.reader`) and reports:
 
 Trajectory topics: those named ``*planned_trajectory`` or ``*episode_trajectory`` if the bag
 has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides.
-The goal of a trajectory is the latest ``geometry_msgs/msg/PoseStamped`` (on ``--goal-topic``,
-default any) not newer than it, comparing header stamps (the recording time where a stamp is
-zero): the replanner stamps each plan with its goal's stamp, the planner service's plans
-(stamp zero) follow their request. Outputs: the table on stdout, ``trajectories.csv``,
-``training.csv``, ``trajectories.png`` and ``training.png`` in ``--out``.
+The goal of a trajectory is found from the ``geometry_msgs/msg/PoseStamped`` messages (on
+``--goal-topic``, default any). On a topic whose trajectories carry their goal's stamp (the
+replanner stamps each plan so; recognised by at least one exact match in the bag) each takes
+the goal with exactly its stamp, and one whose goal is missing (sent before the recorder
+subscribed) has an unknown goal, noted "goal not in bag". Otherwise a trajectory takes the
+latest goal not newer than it, comparing header stamps (the recording time where a stamp is
+zero): the planner service's plans (stamp zero) follow their request. Outputs: the table
+on stdout, ``trajectories.csv``, ``training.csv``, ``trajectories.png`` and ``training.png``
+in ``--out``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import csv
+import dataclasses
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -259,6 +264,8 @@ def analyze_bag(
         start = reader.start_time if reader.message_count else 0
         goal_times: list[int] = []
         goals: list[np.ndarray | None] = []
+        goal_by_stamp: dict[int, np.ndarray | None] = {}
+        pending: list[tuple[str, int, float, object, int]] = []
         counters: dict[str, int] = {}
         reports: list[TrajectoryReport] = []
         training: list[dict[str, object]] = []
@@ -269,14 +276,25 @@ def analyze_bag(
                 at = bisect.bisect_right(goal_times, _stamp(msg, stamp))
                 goal_times.insert(at, _stamp(msg, stamp))
                 goals.insert(at, goal_in_base(scene, msg))
+                goal_by_stamp[_stamp(msg, stamp)] = goals[at]
             elif conn.msgtype == TRAINING_STATUS:
                 training.append(_training_row(msg, t))
             else:
                 index = counters.get(conn.topic, 0)
                 counters[conn.topic] = index + 1
-                at = bisect.bisect_right(goal_times, _stamp(msg, stamp))
-                goal = goals[at - 1] if at else None
-                reports.append(analyze_trajectory(scene, conn.topic, index, t, msg, goal))
+                pending.append((conn.topic, index, t, msg, _stamp(msg, stamp)))
+    # Topics following the goal-stamp convention: some trajectory's stamp is a goal's.
+    exact = {topic for topic, _, _, _, key in pending if key in goal_by_stamp}
+    for topic, index, t, msg, key in pending:
+        note = ""
+        if topic in exact:
+            goal = goal_by_stamp.get(key)
+            note = "" if key in goal_by_stamp else "goal not in bag"
+        else:
+            at = bisect.bisect_right(goal_times, key)
+            goal = goals[at - 1] if at else None
+        report = analyze_trajectory(scene, topic, index, t, msg, goal)
+        reports.append(dataclasses.replace(report, note=note) if note else report)
     return BagAnalysis(reports, training, inventory, start * 1e-9)
 
 
