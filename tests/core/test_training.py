@@ -169,3 +169,40 @@ def test_resume_rejects_another_scene(scene, tmp_path):
     other = Trainer(load_scene("scenario2_panda_simple"), _config(tmp_path / "run", episodes=3))
     with pytest.raises(ValueError, match="another scene"):
         other.run(resume=True, progress=False)
+
+
+def test_periodic_evaluation_keeps_the_best_policy_without_changing_training(scene, tmp_path):
+    from dataclasses import replace
+
+    from urplanner_core.agents.trainer import Trainer as _Trainer
+
+    plain = Trainer(scene, _config(tmp_path / "plain")).run(progress=False)
+    config = replace(_config(tmp_path / "eval"), eval_every=2, eval_goals=3)
+    trainer = _Trainer(scene, config)
+    scores = []
+    original = trainer.evaluate_and_keep_best
+
+    def spy() -> float:
+        scores.append((trainer.episode, original()))
+        return scores[-1][1]
+
+    trainer.evaluate_and_keep_best = spy
+    evaluated = trainer.run(progress=False)
+    strip = lambda rows: [  # noqa: E731
+        {k: v for k, v in r.items() if k not in ("wall_time", "eval_success")} for r in rows
+    ]
+    # Evaluation has its own generators: the training itself is the same run.
+    assert strip(evaluated) == strip(plain)
+    assert [episode for episode, _ in scores] == [2, 4]
+    rows = _rows(tmp_path / "eval" / "metrics.jsonl")
+    assert [r.get("eval_success") for r in rows] == [None, scores[0][1], None, scores[1][1]]
+    best = json.loads((tmp_path / "eval" / "policy_best.json").read_text())
+    # The first evaluation is kept (nothing better yet); a later one only if strictly better.
+    expect = scores[1] if scores[1][1] > scores[0][1] else scores[0]
+    assert (best["episode"], best["success_rate"]) == expect
+    assert best["goals"] == 3 and best["select"] == "ape2"
+    policy = load_policy(tmp_path / "eval" / "policy_best.pt", scene)
+    assert policy.metadata["episodes"] == expect[0]
+    assert not (tmp_path / "eval" / "policy_eval.pt.tmp").exists()
+    with pytest.raises(ValueError, match="eval_every"):
+        TrainConfig(eval_every=-1)

@@ -38,6 +38,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="stop once the rolling-100 success rate reaches this (0–1)",
     )
     parser.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        help="evaluate on seen goals every N episodes and keep the best as policy_best.pt",
+    )
+    parser.add_argument("--eval-goals", type=int, default=20, help="goals per evaluation")
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -107,6 +114,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta, max_steps=args.max_steps),
         agent_overrides=_overrides(args.set),
         stop_success=args.stop_success,
+        eval_every=getattr(args, "eval_every", 0),
+        eval_goals=getattr(args, "eval_goals", 20),
         expert_period=getattr(args, "expert_period", TrainConfig.expert_period),
         expert_max=getattr(args, "expert_max", TrainConfig.expert_max),
         expert=getattr(args, "expert", None),

@@ -59,6 +59,14 @@ class TrainConfig:
         use: ``dc`` (data compensation, Eq. 5.6) or ``bc`` (BC hybrid policy, Eq. 5.5).
         demos_per_area: k, demonstrations per sub-area behind the EM (provenance).
         expert_info: further provenance (ED2 settings, yield, …) for metadata and summary.
+        eval_every: every this many episodes (0 = never) the current policy is evaluated
+            on ``eval_goals`` seen goals (APE2 selection where the algorithm has it, else
+            μ(s); every success verified by the exact check, as ``urplanner eval``), and
+            kept as ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so
+            far. DRL runs are not monotone: a later policy can be worse than an earlier
+            one. The evaluation has its own generators (training is unchanged by it) and
+            its wall time is not counted in the training time.
+        eval_goals: goals of each evaluation.
     """
 
     algo: str = "ape2"
@@ -77,6 +85,8 @@ class TrainConfig:
     use: str = "dc"
     demos_per_area: int = 1
     expert_info: dict[str, object] = field(default_factory=dict)
+    eval_every: int = 0
+    eval_goals: int = 20
 
     def __post_init__(self) -> None:
         if self.expert not in (None, "ed2", "rl"):
@@ -87,6 +97,8 @@ class TrainConfig:
             raise ValueError(
                 "TrainConfig: expert_period must be > 0, expert_max >= 0, demos_per_area >= 1"
             )
+        if self.eval_every < 0 or self.eval_goals < 1:
+            raise ValueError("TrainConfig: eval_every must be >= 0 and eval_goals >= 1")
 
     def agent_config(self) -> AgentConfig:
         """The AgentConfig this run trains."""
@@ -308,6 +320,9 @@ class Trainer:
             while self.episode < self.config.episodes:
                 row = self.run_episode()
                 self.metrics.append(row)
+                every = self.config.eval_every
+                if every and self.episode % every == 0:
+                    self.evaluate_and_keep_best()
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 if self.on_episode is not None:
@@ -332,12 +347,35 @@ class Trainer:
         self.finish()
         return self.metrics
 
-    def finish(self) -> None:
-        """Write the policy, the summary and the training plots."""
-        from urplanner_core.agents.plots import plot_training
+    def evaluate_and_keep_best(self) -> float:
+        """Success of the current policy on seen goals; kept if the best (see ``eval_every``).
 
+        Returns the success rate. ``policy_best.json`` records the episode and the result.
+        """
+        from urplanner_core.agents.policy import load_policy
+        from urplanner_core.evaluation.policy_eval import evaluate_policy
+        from urplanner_core.planning.learned import LearnedPlanner
+
+        best_json = self.out / "policy_best.json"
+        best = json.loads(best_json.read_text())["success_rate"] if best_json.exists() else -1.0
+        tmp = self.out / "policy_eval.pt.tmp"
+        self._save_policy(tmp)
+        select = "ape2" if self.agent.config.ape2 else "actor"
+        planner = LearnedPlanner(load_policy(tmp, self.scene), select)
+        result = evaluate_policy(planner, self.scene, "seen", self.config.eval_goals)
+        success = float(result["success_rate"])
+        if success > best:
+            os.replace(tmp, self.out / "policy_best.pt")
+            record = {"episode": self.episode, "select": select, **result}
+            best_json.write_text(json.dumps(record, indent=2) + "\n")
+        else:
+            tmp.unlink()
+        self.metrics[-1]["eval_success"] = success
+        return success
+
+    def _save_policy(self, path: Path) -> None:
         save_policy(
-            self.out / "policy.pt",
+            path,
             self.agent,
             self.scene,
             self.config.env,
@@ -352,6 +390,12 @@ class Trainer:
             },
             hybrid=self.hybrid,
         )
+
+    def finish(self) -> None:
+        """Write the policy, the summary and the training plots."""
+        from urplanner_core.agents.plots import plot_training
+
+        self._save_policy(self.out / "policy.pt")
         summary = {
             "algorithm": self.agent.config.name,
             "scene": self.scene.name,
