@@ -63,7 +63,9 @@ class TrainConfig:
             on ``eval_goals`` seen goals (APE2 selection where the algorithm has it, else
             μ(s); every success verified by the exact check, as ``urplanner eval``), and
             kept as ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so
-            far. DRL runs are not monotone: a later policy can be worse than an earlier
+            far. These validation goals are drawn with :data:`VALIDATION_SEED`, not the
+            test goals of ``urplanner eval`` (seed 1000), so choosing the best policy does
+            not select on the test set. DRL runs are not monotone: a later policy can be worse than an earlier
             one. The evaluation has its own generators (training is unchanged by it) and
             its wall time is not counted in the training time.
         eval_goals: goals of each evaluation.
@@ -103,6 +105,10 @@ class TrainConfig:
     def agent_config(self) -> AgentConfig:
         """The AgentConfig this run trains."""
         return algorithm_config(self.algo, self.critics, **self.agent_overrides)
+
+
+#: Seed of the goals the periodic evaluation validates on (``urplanner eval`` tests on 1000).
+VALIDATION_SEED = 4242
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, object]:
@@ -362,7 +368,9 @@ class Trainer:
         self._save_policy(tmp)
         select = "ape2" if self.agent.config.ape2 else "actor"
         planner = LearnedPlanner(load_policy(tmp, self.scene), select)
-        result = evaluate_policy(planner, self.scene, "seen", self.config.eval_goals)
+        result = evaluate_policy(
+            planner, self.scene, "seen", self.config.eval_goals, seed=VALIDATION_SEED
+        )
         success = float(result["success_rate"])
         if success > best:
             os.replace(tmp, self.out / "policy_best.pt")
