@@ -15,6 +15,7 @@ urplanner:
     retries: 3                      # seeded APE2 rollouts after the policy's own
     fallback: true                  # IK + OMPL RRTConnect when every rollout fails
     fallback_time_limit: 2.0        # s
+    sample_period: 0.05             # s between trajectory points
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
     threads: 4                      # executor threads

@@ -74,6 +74,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "retries": (3, "Seeded APE2 rollouts after the rollout_order ones fail verification."),
     "fallback": (True, "Fall back to IK + OMPL RRTConnect when every rollout fails."),
     "fallback_time_limit": (2.0, "RRTConnect search budget (s)."),
+    "sample_period": (0.05, "Spacing of the returned trajectory points (s)."),
     "joint_name_map": (
         [""],
         "Entries 'external:internal' mapping joint names of messages to the robot's joints.",
@@ -131,6 +132,7 @@ class PlannerServer(Node):
             retries=p["retries"],
             fallback=p["fallback"],
             fallback_time_limit=p["fallback_time_limit"],
+            sample_period=p["sample_period"],
         )
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None

@@ -65,9 +65,9 @@ class TrainConfig:
             kept as ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so
             far. These validation goals are drawn with :data:`VALIDATION_SEED`, not the
             test goals of ``urplanner eval`` (seed 1000), so choosing the best policy does
-            not select on the test set. DRL runs are not monotone: a later policy can be worse than an earlier
-            one. The evaluation has its own generators (training is unchanged by it) and
-            its wall time is not counted in the training time.
+            not select on the test set. DRL runs are not monotone: a later policy can be
+            worse than an earlier one. The evaluation has its own generators (training is
+            unchanged by it) and its wall time is not counted in the training time.
         eval_goals: goals of each evaluation.
     """
 

@@ -74,7 +74,12 @@ class PipelineConfig:
         exact_step: largest joint step (rad) between configurations of the exact check.
         max_joint_step: waypoints are densified to this joint step (rad) before the spline
             of the time parameterization, keeping it near the checked straight lines.
-        sample_period: spacing of the trajectory points (s).
+        sample_period: spacing of the trajectory points (s). Each point carries TOPP-RA's
+            exact position, velocity and acceleration, which joint_trajectory_controller
+            interpolates with splines; 0.05 s keeps the chord between points within ~1.5 mrad
+            of the timed spline at the default scaling (~1.5 mm at 1 m; the safety offset is
+            5 cm; MoveIt's TOTG resamples at 0.1 s),
+            and the exact check verifies the points densified along those chords.
         tcp_step: densification (rad) of the TCP path length.
     """
 
@@ -89,7 +94,7 @@ class PipelineConfig:
     fallback_time_limit: float = 2.0
     exact_step: float = 0.02
     max_joint_step: float = 0.05
-    sample_period: float = 0.02
+    sample_period: float = 0.05
     tcp_step: float = 0.01
 
     def __post_init__(self) -> None:
