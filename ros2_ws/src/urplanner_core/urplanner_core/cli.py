@@ -23,7 +23,13 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core import demo
     from urplanner_core.agents import cli as train_cli
     from urplanner_core.bags import analyze as bag_analyze
-    from urplanner_core.bench import env_bench, planner_bench, service_bench, train_bench
+    from urplanner_core.bench import (
+        ed2_bench,
+        env_bench,
+        planner_bench,
+        service_bench,
+        train_bench,
+    )
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
     from urplanner_core.scene import cli as scene_cli
@@ -44,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
     train_bench.add_parser(bench_sub)
+    ed2_bench.add_parser(bench_sub)
     planner_bench.add_parser(bench_sub)
     service_bench.add_parser(bench_sub)
     return parser
