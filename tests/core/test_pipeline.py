@@ -358,8 +358,19 @@ def test_policy_of_another_scene_is_skipped(goal, untrained_policy):
     other = load_scene("scaling_4")
     pipe = PlanningPipeline(other, untrained_policy)
     assert pipe.default_policy is None and "untrained" in pipe.skipped
+    assert pipe.for_other_scenes == {"untrained"}
     response = pipe.plan(PlanningRequest(goal, other.start_configuration, policy="untrained"))
     assert response.error_code == errors.PLANNING_FAILED and "trained for" in response.message
+
+
+def test_corrupt_policy_in_a_library_is_skipped_as_unreadable(scene, untrained_policy, tmp_path):
+    import shutil
+
+    shutil.copy(untrained_policy, tmp_path / "good.pt")
+    (tmp_path / "broken.pt").write_bytes(b"not a policy")
+    pipe = PlanningPipeline(scene, tmp_path)
+    assert pipe.default_policy == "good"
+    assert "broken" in pipe.skipped and "broken" not in pipe.for_other_scenes
 
 
 def test_never_returns_a_colliding_trajectory(scene, pipeline):

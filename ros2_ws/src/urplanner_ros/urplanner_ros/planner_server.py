@@ -138,7 +138,10 @@ class PlannerServer(Node):
         policies = library if os.path.exists(library) else None
         self.pipeline = PlanningPipeline(scene, policies, config)
         for name, why in self.pipeline.skipped.items():
-            self.get_logger().warning(f"policy {name} not used: {why}")
+            if name in self.pipeline.for_other_scenes:
+                self.get_logger().info(f"policy {name} is for another workcell: {why}")
+            else:
+                self.get_logger().warning(f"policy {name} not used: {why}")
         if self.pipeline.default_policy is None:
             self.get_logger().warning(
                 f"no policy for scene '{scene.name}' in {library}: planning with the fallback"

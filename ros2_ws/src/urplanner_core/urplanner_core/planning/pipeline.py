@@ -256,11 +256,15 @@ class PlanningPipeline:
         else:
             self.policies = dict(policies)
         self._planners: dict[str, tuple[LearnedPlanner, LearnedPlanner]] = {}
+        #: Policies that loaded fine but belong to another robot or scene (a library
+        #: folder holds one per workcell): skipped, without being an error.
+        self.for_other_scenes: set[str] = set()
         for name, policy in self.policies.items():
             try:
                 policy.check_scene(scene)
             except PolicyError as exc:
                 self.skipped[name] = str(exc)
+                self.for_other_scenes.add(name)
                 continue
             self._planners[name] = (
                 LearnedPlanner(policy, select="actor"),

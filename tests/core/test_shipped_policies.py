@@ -1,0 +1,30 @@
+"""Every shipped policy loads safely, matches its scene, and is documented with its metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from urplanner_core.agents.policy import load_policy
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import load_scene
+
+POLICIES = sorted((models_dir() / "policies").glob("*.pt"))
+
+
+def test_the_default_policy_is_shipped():
+    assert "default.pt" in {p.name for p in POLICIES}
+
+
+@pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.stem)
+def test_shipped_policy_loads_and_is_documented(path: Path):
+    torch.load(path, map_location="cpu", weights_only=True)  # no pickled code
+    policy = load_policy(path)
+    policy.check_scene(load_scene(policy.scene_name))
+    folder = path.with_suffix("")
+    for name in ("metrics.jsonl", "summary.json", "training.png"):
+        assert (folder / name).stat().st_size > 0, f"{folder / name} missing"
+    readme = (path.parent / "README.md").read_text()
+    assert f"`{path.name}`" in readme
