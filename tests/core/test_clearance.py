@@ -429,3 +429,60 @@ def test_iiwa_spec_capsules_contain_urdf_primitives():
     separated = d_exact > 0.0
     assert separated.sum() > 10
     assert np.all(d_exact[separated] - d_caps[separated] <= spec["link_radius"] + 1e-6)
+
+
+def test_min_clearance_branch_and_bound_equals_the_full_check():
+    """min_clearance (branch and bound over configurations) == check_path's minimum, on
+    free and colliding paths of the default scene."""
+    from urplanner_core.planning.ompl_planner import OmplPlanner
+    from urplanner_core.scene.scene import load_scene
+    from urplanner_core.verify import new_exact_clearance
+
+    scene = load_scene("default")
+    checker = new_exact_clearance(scene)
+    rng = np.random.default_rng(11)
+    paths = []
+    pos, rot = scene.target_region.sample(rng, 3)
+    for goal in scene.goal_in_base(pos, rot):
+        result = OmplPlanner().plan(scene, goal, scene.start_configuration, rng)
+        assert result.success, result.message
+        paths.append(result.path.positions)  # collision-free
+    for _ in range(5):  # random straight lines, most of them through the divider
+        a, b = (scene.robot.clip(scene.start_configuration + rng.normal(0, 0.8, 7)) for _ in "ab")
+        paths.append(np.stack([a, b]))
+    colliding = 0
+    for path in paths:
+        full = checker.check_path(path, 0.02)
+        fast = checker.min_clearance(path, 0.02)
+        assert fast.min_distance == pytest.approx(full.min_distance, abs=1e-12)
+        assert (fast.waypoint, fast.link, fast.obstacle) == (
+            full.waypoint,
+            full.link,
+            full.obstacle,
+        )
+        colliding += full.min_distance <= 0.0
+    assert 0 < colliding < len(paths)
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka"])
+def test_batched_fk_sphere_bounds_equal_pinocchio_placements(scene_name):
+    """The robot model's batched FK gives the same sphere centres as pinocchio's
+    placements (Panda meshes, iiwa), so the lower bounds and results are unchanged."""
+    from urplanner_core.scene.scene import load_scene
+    from urplanner_core.verify import new_exact_clearance
+
+    scene = load_scene(scene_name)
+    fast = new_exact_clearance(scene)
+    assert fast._joint_frames is not None
+    slow = new_exact_clearance(scene)
+    slow._joint_frames = None
+    rng = np.random.default_rng(3)
+    q = rng.uniform(scene.robot.lower, scene.robot.upper, (40, scene.robot.dof))
+    q_model = fast._to_model_q(q)
+    np.testing.assert_allclose(
+        fast._sphere_centres(q_model), slow._sphere_centres(q_model), atol=1e-9
+    )
+    path = np.stack([scene.start_configuration, q[0]])
+    a, b = fast.check_path(path), slow.check_path(path)
+    assert a.min_distance == pytest.approx(b.min_distance, abs=1e-12)
+    np.testing.assert_allclose(a.per_waypoint, b.per_waypoint, atol=1e-12)

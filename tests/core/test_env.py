@@ -202,3 +202,28 @@ def test_reward_matches_eq_3_9_and_3_10_from_geometry(scene):
     )
     np.testing.assert_allclose(ev.reward, integrative_reward(r_pose, r_uoar, env.reward_config))
     assert env.reward_config.zeta == 5.0
+
+
+def test_densify_matches_the_per_segment_definition():
+    """Vectorized densify == interpolating each segment in ceil(max|Δq| / step) steps."""
+    from urplanner_core.env.space import densify
+
+    def reference(q_path, max_step):
+        out, owner = [q_path[:1]], [np.zeros(1, dtype=int)]
+        for i in range(1, len(q_path)):
+            d = q_path[i] - q_path[i - 1]
+            n = max(1, int(np.ceil(np.max(np.abs(d)) / max_step - 1e-12)))
+            out.append(q_path[i - 1] + (np.arange(1, n + 1)[:, None] / n) * d)
+            owner.append(np.full(n, i, dtype=int))
+        return np.concatenate(out), np.concatenate(owner)
+
+    rng = np.random.default_rng(0)
+    for length in (1, 2, 3, 10, 50):
+        q = rng.normal(size=(length, 7))
+        q[length // 2] = q[max(length // 2 - 1, 0)]  # a zero-length segment
+        for step in (0.01, 0.05, 0.3, 10.0):
+            dense, owner = densify(q, step)
+            ref_dense, ref_owner = reference(q, step)
+            np.testing.assert_array_equal(owner, ref_owner)
+            np.testing.assert_allclose(dense, ref_dense, atol=1e-15)
+            assert np.abs(np.diff(dense, axis=0)).max(initial=0.0) <= step + 1e-12

@@ -25,7 +25,7 @@ Semantics:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -71,6 +71,22 @@ class ClearanceResult:
     obstacle: str
 
 
+@dataclass(frozen=True)
+class MinimumClearance:
+    """The closest approach along a path (:meth:`ExactClearance.min_clearance`).
+
+    min_distance: smallest signed distance (m) over every checked configuration, as in
+        :class:`ClearanceResult`; ``inf`` without boxes.
+    waypoint: waypoint index it is attributed to (the rule of :class:`ClearanceResult`).
+    link, obstacle: the closest pair.
+    """
+
+    min_distance: float
+    waypoint: int
+    link: str
+    obstacle: str
+
+
 def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Insert configurations so that no joint moves more than ``max_step`` between them.
 
@@ -105,6 +121,12 @@ def _capsule_geometry(
     return coal.Capsule(radius, length), pin.SE3(rot, centre)
 
 
+#: Batched forward kinematics: ``q (N, dof)`` in ``joint_names`` order →
+#: ``base_R_joint (N, dof, 3, 3)`` and ``base_p_joint (N, dof, 3)``, each joint's frame after
+#: its rotation in the URDF root frame (pinocchio's ``oMi`` of the same joints).
+JointFramesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
 class ExactClearance:
     """Signed distance between a robot and oriented boxes, per configuration and per path.
 
@@ -123,6 +145,7 @@ class ExactClearance:
         capsules: Sequence[tuple[str, np.ndarray, np.ndarray, float]] | None = None,
         ignore_links: Sequence[str] | None = None,
         convex_meshes: bool = True,
+        joint_frames: JointFramesFn | None = None,
     ) -> None:
         """Build the reduced model, robot collision geometry and obstacle boxes.
 
@@ -137,6 +160,11 @@ class ExactClearance:
         ignore_links: links (capsule frames) excluded from checking; default: the URDF
             root link, which is bolted to its support, so touching it is not a collision.
         convex_meshes: check meshes by their convex hull (see the module docstring).
+        joint_frames: optional batched forward kinematics of the actuated joints
+            (:data:`JointFramesFn`, e.g. the robot model's own); the sphere lower bounds of
+            many configurations then take one numpy pass instead of a pinocchio placement
+            update per configuration. It must describe the same URDF (tested for the
+            shipped robots).
         """
         urdf_path = str(urdf_path)
         dirs = [str(p) for p in package_dirs]
@@ -225,6 +253,19 @@ class ExactClearance:
             self._sphere_centre[r] = shape.aabb_center
             self._sphere_radius[r] = shape.aabb_radius
 
+        # With a batched FK, the sphere centres of all configurations come from it: each
+        # centre as a point in its parent joint's frame (index into joint_names; -1 for
+        # geometry fixed to the root).
+        self._joint_frames = joint_frames
+        self._geom_joint = np.full(len(self._robot_ids), -1, dtype=int)
+        self._geom_local = np.zeros((len(self._robot_ids), 3))
+        index = {name: i for i, name in enumerate(self.joint_names)}
+        for r, gid in enumerate(self._robot_ids):
+            obj = geom.geometryObjects[gid]
+            if obj.parentJoint > 0:
+                self._geom_joint[r] = index[model.names[obj.parentJoint]]
+            self._geom_local[r] = obj.placement.act(self._sphere_centre[r])
+
         self._data = model.createData()
         self._geom_data = geom.createData()
         for req in self._geom_data.distanceRequests:
@@ -274,20 +315,35 @@ class ExactClearance:
         q_model[:, self._q_index] = q
         return q_model
 
-    def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
-        """Sphere lower bounds on the signed distance, (N, R, G)."""
+    def _sphere_centres(self, q_model: np.ndarray) -> np.ndarray:
+        """Bounding-sphere centres of the robot geometries in the root frame, (N, R, 3)."""
         n, n_geom = len(q_model), len(self._robot_ids)
+        if self._joint_frames is not None:
+            rot, pos = self._joint_frames(q_model[:, self._q_index])
+            centres = np.broadcast_to(self._geom_local, (n, n_geom, 3)).copy()
+            moving = self._geom_joint >= 0
+            j = self._geom_joint[moving]
+            centres[:, moving] = (
+                np.einsum("nrij,rj->nri", rot[:, j], self._geom_local[moving]) + pos[:, j]
+            )
+            return centres
         centres = np.empty((n, n_geom, 3))
         data, gdata, geom = self._data, self._geom_data, self.geometry_model
         for k in range(n):
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
             for r, gid in enumerate(self._robot_ids):
                 centres[k, r] = gdata.oMg[gid].act(self._sphere_centre[r])
+        return centres
+
+    def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
+        """Sphere lower bounds on the signed distance, (N, R, G)."""
+        centres = self._sphere_centres(q_model)
         # Box-frame coordinates of every centre in every box: (N, R, G, 3).
-        p_box = (
-            np.einsum("gij,nrj->nrgi", self._box_T_base[:, :3, :3], centres)
-            + self._box_T_base[:, :3, 3]
-        )
+        # p_box[n, r, g] = box_R_base[g] @ centre[n, r] + box_p_base[g], as one matmul.
+        n, n_geom, n_box = len(centres), centres.shape[1], len(self._half)
+        rot = self._box_T_base[:, :3, :3].transpose(2, 0, 1).reshape(3, 3 * n_box)
+        p_box = (centres.reshape(-1, 3) @ rot).reshape(n, n_geom, n_box, 3)
+        p_box += self._box_T_base[:, :3, 3]
         return _box_signed_distance(p_box, self._half) - self._sphere_radius[None, :, None]
 
     def _exact(
@@ -364,6 +420,41 @@ class ExactClearance:
             link=link,
             obstacle=obstacle,
         )
+
+    def min_clearance(self, q_path: np.ndarray, max_step: float = 0.02) -> MinimumClearance:
+        """The minimum of :meth:`check_path` only, by branch and bound over configurations.
+
+        The sphere lower bounds of every densified configuration come first (one numpy
+        pass); the configurations are then checked exactly in the order of their smallest
+        bound, and the search stops as soon as the next bound cannot beat the best exact
+        distance found. Same result as ``check_path``'s ``min_distance``, ``waypoint``,
+        ``link`` and ``obstacle`` (up to ties), usually at a fraction of its coal calls.
+        """
+        q_model = self._to_model_q(q_path)
+        if len(q_model) == 0:
+            raise ValueError("q_path must have at least one waypoint")
+        q_dense, owner, _ = densify(q_model, max_step)
+        if self._pair_index.size == 0:
+            return MinimumClearance(math.inf, 0, "", "")
+        bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
+        order = np.argsort(bounds, axis=1)
+        config_order = np.argsort(bounds.min(axis=1), kind="stable")
+        flat_pairs = self._pair_index.reshape(-1)
+        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        best, best_pair, best_k = math.inf, -1, int(config_order[0])
+        for k in config_order:
+            row = bounds[k]
+            if row[order[k, 0]] >= best:
+                break  # no later configuration can come closer
+            pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
+            for j in order[k]:
+                if row[j] >= best:
+                    break
+                d = pin.computeDistance(geom, gdata, int(flat_pairs[j])).min_distance
+                if d < best:
+                    best, best_pair, best_k = d, int(j), int(k)
+        link, obstacle = self._pair_names(best_pair)
+        return MinimumClearance(float(best), int(owner[best_k]), link, obstacle)
 
     def is_collision_free(
         self, q_path: np.ndarray, max_step: float = 0.02, margin: float = 0.0

@@ -45,6 +45,7 @@ def new_exact_clearance(scene: Scene) -> ExactClearance:
         obstacles=scene.obstacles,
         capsules=capsules,
         ignore_links=[robot.base_frame],
+        joint_frames=robot.joint_frames,
     )
 
 

@@ -56,15 +56,16 @@ def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray
         raise ValueError("q_path must be (T, dof) with T >= 1")
     if max_step <= 0:
         raise ValueError("max_step must be > 0")
-    out = [q_path[:1]]
-    owner = [np.zeros(1, dtype=int)]
-    for i in range(1, len(q_path)):
-        delta = q_path[i] - q_path[i - 1]
-        n = max(1, int(np.ceil(np.max(np.abs(delta)) / max_step - 1e-12)))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(q_path[i - 1] + t * delta)
-        owner.append(np.full(n, i, dtype=int))
-    return np.concatenate(out), np.concatenate(owner)
+    delta = np.diff(q_path, axis=0)
+    steps = np.abs(delta).max(axis=1, initial=0.0)
+    # Sub-steps per segment, then for every output configuration its segment and fraction.
+    n = np.maximum(1, np.ceil(steps / max_step - 1e-12).astype(int))
+    seg = np.repeat(np.arange(len(delta)), n)
+    first = np.cumsum(n) - n
+    frac = (np.arange(len(seg)) - np.repeat(first, n) + 1) / np.repeat(n, n)
+    dense = q_path[seg] + frac[:, None] * delta[seg]
+    owner = np.concatenate([np.zeros(1, dtype=int), seg + 1])
+    return np.concatenate([q_path[:1], dense]), owner
 
 
 def first_collision(scene: Scene, q_path: np.ndarray, max_step: float = 0.01) -> int | None:

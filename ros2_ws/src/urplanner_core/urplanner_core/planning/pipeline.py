@@ -574,6 +574,6 @@ class PlanningPipeline:
         keep = np.concatenate([[True], bucket[1:] != bucket[:-1]])
         keep[-1] = True
         with self._checker() as checker:
-            result = checker.check_path(q[keep], self.config.exact_step)
+            result = checker.min_clearance(q[keep], self.config.exact_step)
         at = float(trajectory.times[np.flatnonzero(keep)[result.waypoint]])
         return _Clearance(result.min_distance, at, result.link, result.obstacle)

@@ -141,6 +141,14 @@ class RobotModel:
         """``base_T_frame`` of a chain frame: ``(B, 4, 4)`` or ``(4, 4)``."""
         return frame_poses(self.chain, q, [self.chain.frame_index(frame)])[..., 0, :, :]
 
+    def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every joint's frame (after its rotation) in the base frame, batched.
+
+        ``q (B, dof)`` → ``base_R_joint (B, dof, 3, 3)`` and ``base_p_joint (B, dof, 3)``
+        (the exact clearance check's :data:`~urplanner_core.clearance.JointFramesFn`).
+        """
+        return joint_frames(self.chain, np.asarray(q, dtype=float))
+
     def joint_origins(self, q: np.ndarray) -> np.ndarray:
         """Chain of joint origins ``p_0 … p_dof`` (base origin first): ``(B, dof + 1, 3)``."""
         q = np.asarray(q, dtype=float)
