@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         ed2_bench,
         env_bench,
         planner_bench,
+        replanner_bench,
         service_bench,
         train_bench,
     )
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     ed2_bench.add_parser(bench_sub)
     planner_bench.add_parser(bench_sub)
     service_bench.add_parser(bench_sub)
+    replanner_bench.add_parser(bench_sub)
     return parser
 
 
