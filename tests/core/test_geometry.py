@@ -33,6 +33,7 @@ from urplanner_core.geometry import (
     segments_collide,
     uoar,
 )
+from urplanner_core.geometry.slab import BROAD_PHASE_PAIRS
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -378,8 +379,10 @@ def test_broad_phase_matches_per_box_results() -> None:
         rng.uniform(0.3, 1.2, (count, 3)),
         quats / np.linalg.norm(quats, axis=1, keepdims=True),
     )
-    p_start = rng.uniform(-0.8, 0.8, (6, 5, 3))
-    p_end = p_start + rng.normal(scale=0.5, size=(6, 5, 3))
+    p_start = rng.uniform(-0.8, 0.8, (12, 10, 3))
+    p_end = p_start + rng.normal(scale=0.5, size=(12, 10, 3))
+    # 40 boxes x 120 segments take the broad phase; each single box alone does not.
+    assert count * 120 > BROAD_PHASE_PAIRS >= 120
     got = segment_box_overlap(p_start, p_end, boxes)
     for g in range(count):
         single = Boxes(

@@ -18,6 +18,8 @@ PARALLEL_EPS = 1e-12
 # huge number whose sign says whether the start lies inside the slab: no inf, no nan, no
 # warning. Starts on or outside the slab's faces are emptied explicitly.
 _TINY = 1e-200
+# Segment-box pairs above which the AABB broad phase runs first (see segment_box_overlap).
+BROAD_PHASE_PAIRS = 2048
 
 
 def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) -> np.ndarray:
@@ -42,6 +44,10 @@ def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) ->
     if count == 0:
         return np.zeros(batch[:-1] + (0,))
     # Broad phase: only boxes whose AABB meets the AABB of all segments can overlap them.
+    # It pays off only for many segment-box pairs; below that the narrow phase on every box
+    # is cheaper than the test (measured: 5 boxes x 16 segments, 73 vs 130 µs).
+    if count * int(np.prod(batch[:-1])) <= BROAD_PHASE_PAIRS:
+        return _overlap(p_start, p_end, boxes._slab_rot, boxes._slab_trans, boxes._slab_half)
     points = np.concatenate([p_start.reshape(-1, 3), p_end.reshape(-1, 3)])
     lo, hi = points.min(axis=0), points.max(axis=0)
     near = np.all((boxes._aabb_lo <= hi) & (boxes._aabb_hi >= lo), axis=1)
