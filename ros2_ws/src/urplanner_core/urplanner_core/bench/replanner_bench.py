@@ -12,10 +12,7 @@ plans in a worker process, so the rate loop is not starved by planning.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -24,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
-from urplanner_core.cli import UserError
+from urplanner_core.bench.service_bench import ros_env, stop_process
 
 COMMAND_TOPIC = "/joint_trajectory_controller/joint_trajectory"
 PLAN_TOPIC = "/replanner/planned_trajectory"
@@ -49,23 +46,9 @@ def rate_stats(times: list[float], window: float = 1.0) -> dict[str, float]:
     }
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def run_rate(scene: str, rate_hz: float, seconds: float) -> dict[str, object]:
     """One configured rate: start the nodes, probe, stop; the probe's receive times."""
-    if importlib.util.find_spec("urplanner_msgs_py") is None:
-        raise UserError("the ROS workspace is not sourced: source ros2_ws/install/setup.bash")
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 80 + 12))
+    env = ros_env()
     tmp = Path(tempfile.mkdtemp(prefix="urplanner_bench_replanner_"))
     logs = []
 
@@ -90,7 +73,7 @@ def run_rate(scene: str, rate_hz: float, seconds: float) -> dict[str, object]:
                 raise RuntimeError(f"{name} exited with {proc.returncode}: see {tmp}/{name}.log")
     finally:
         for proc in reversed(procs):
-            _stop(proc)
+            stop_process(proc)
         for log in logs:
             log.close()
     data = json.loads(out.read_text())

@@ -38,6 +38,32 @@ from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.verify import check_path
 
 
+def ros_env() -> dict[str, str]:
+    """This process's environment for ROS subprocesses: loopback discovery, own domain.
+
+    Raises :class:`UserError` when the workspace is not sourced (the core imports no ROS;
+    the ROS halves of the benchmarks run as ``python -m urplanner_ros.…``).
+    """
+    if importlib.util.find_spec("urplanner_msgs_py") is None:
+        raise UserError("the ROS workspace is not sourced: source ros2_ws/install/setup.bash")
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 80 + 12))
+    return env
+
+
+def stop_process(proc: subprocess.Popen) -> None:
+    """SIGINT (a node's clean shutdown), then SIGKILL after 10 s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def sample_goals(scene: Scene, n: int, seed: int) -> np.ndarray:
     """``(n, 4, 4)`` goals in the base frame from the scene's target region."""
     positions, rotations = scene.target_region.sample(np.random.default_rng(seed), n)
@@ -100,11 +126,7 @@ def run_service(
     clients: list[int],
 ) -> dict[int, dict[str, object]]:
     """Start planner_server, run the load generator per client count, stop the server."""
-    if importlib.util.find_spec("urplanner_msgs_py") is None:
-        raise UserError("the ROS workspace is not sourced: source ros2_ws/install/setup.bash")
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 80 + 12))
+    env = ros_env()
     tmp = Path(tempfile.mkdtemp(prefix="urplanner_bench_service_"))
     (tmp / "goals.json").write_text(
         json.dumps(
@@ -131,12 +153,7 @@ def run_service(
             if server.poll() is not None:
                 raise RuntimeError(f"planner_server exited with {server.returncode}")
     finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait()
+        stop_process(server)
     return out
 
 
