@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import time
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -96,17 +94,7 @@ class Basket(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``basket``."""
-    shutdown.init(args)
-    node = None
-    try:
-        node = Basket()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    shutdown.spin_node(Basket, args)
 
 
 if __name__ == "__main__":

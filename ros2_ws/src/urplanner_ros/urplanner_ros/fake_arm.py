@@ -13,9 +13,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -103,17 +101,7 @@ class FakeArm(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``fake_arm``."""
-    shutdown.init(args)
-    node = None
-    try:
-        node = FakeArm()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    shutdown.spin_node(FakeArm, args)
 
 
 if __name__ == "__main__":

@@ -16,9 +16,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -120,18 +118,7 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``recorder``."""
-    shutdown.init(args)
-    node = None
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    shutdown.spin_node(Recorder, args)
 
 
 if __name__ == "__main__":

@@ -26,10 +26,8 @@ import time
 from concurrent.futures import Future
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -226,18 +224,7 @@ class ReplannerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``replanner``."""
-    shutdown.init(args)
-    node = None
-    try:
-        node = ReplannerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    shutdown.spin_node(ReplannerNode, args)
 
 
 if __name__ == "__main__":

@@ -14,8 +14,11 @@ Every node that uses it has a timer, so the executor's wait returns often enough
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 
@@ -28,3 +31,25 @@ def init(args: list[str] | None = None) -> None:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+
+
+def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
+    """A node's ``main()``: :func:`init`, build it, spin until SIGINT/SIGTERM, clean up.
+
+    A node with a ``close()`` method (closing a bag, stopping a worker process) has it
+    called before ``destroy_node``, with the context still valid.
+    """
+    init(args)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
