@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
     ],
-    install_requires=["numpy"],
+    install_requires=["numpy", "numba"],
     python_requires=">=3.11",
     zip_safe=True,
     maintainer="URPlanner maintainers",

@@ -7,12 +7,15 @@ own reentrant callback group on a multi-threaded executor
 and a slow one blocks neither the others nor the /joint_states subscription. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
 topic; the scene's markers are built once and each plan adds its TCP path and goal.
+Both are published by a guard-condition callback after the response has been sent, so
+the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 import tempfile
@@ -150,6 +153,8 @@ class PlannerServer(Node):
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
         self._publish_lock = threading.Lock()
+        # Plans to publish once their response has gone out (see _on_plan).
+        self._to_publish: collections.deque = collections.deque()
         self._plan_group = ReentrantCallbackGroup()
         self._io_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
@@ -173,6 +178,9 @@ class PlannerServer(Node):
             self._on_plan,
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
+        )
+        self._publish_trigger = self.create_guard_condition(
+            self._publish_pending, callback_group=self._io_group
         )
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
@@ -210,7 +218,9 @@ class PlannerServer(Node):
             result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
         self._fill(result, response)
         if result.success:
-            self._publish(result, response.trajectory, base_T_goal)
+            # Published by another callback, so the response does not wait for it.
+            self._to_publish.append((result.tcp_path, response.trajectory, base_T_goal))
+            self._publish_trigger.trigger()
         else:
             self.get_logger().info(
                 f"request answered {errors.name(result.error_code)}: {result.message}"
@@ -252,14 +262,14 @@ class PlannerServer(Node):
             response.position_error = float(result.position_error)
             response.orientation_error = float(result.orientation_error)
 
-    def _publish(
-        self, result: PlanningResponse, trajectory: JointTrajectory, base_T_goal: np.ndarray
-    ) -> None:
-        """The plan on ``~/planned_trajectory`` and the scene with its TCP path and goal."""
-        plan = conversions.plan_markers(self.base_frame, result.tcp_path, base_T_goal)
-        with self._publish_lock:
-            self.trajectory_pub.publish(trajectory)
-            self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
+    def _publish_pending(self) -> None:
+        """Each answered plan on ``~/planned_trajectory``, and the scene with its TCP path."""
+        while self._to_publish:
+            tcp_path, trajectory, base_T_goal = self._to_publish.popleft()
+            plan = conversions.plan_markers(self.base_frame, tcp_path, base_T_goal)
+            with self._publish_lock:
+                self.trajectory_pub.publish(trajectory)
+                self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
 
 
 def main(args: list[str] | None = None) -> None:

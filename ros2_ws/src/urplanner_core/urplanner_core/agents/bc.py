@@ -67,7 +67,7 @@ def train_bc(
         raise ValueError("train_bc: the expert memory is empty")
     torch.manual_seed(seed)
     bc = BCPolicy(obs_offset, obs_scale, memory.actions.shape[1], hidden)
-    opt = torch.optim.Adam(bc.actor.parameters(), lr=lr)
+    opt = torch.optim.Adam(bc.actor.parameters(), lr=lr, fused=True)
     rng = np.random.default_rng(seed)
     losses = []
     for _ in tqdm(range(steps), desc="BC", disable=not progress, unit="step"):

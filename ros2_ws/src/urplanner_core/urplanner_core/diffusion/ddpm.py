@@ -235,7 +235,7 @@ def train_ed2(
         )
     x_all = model.normalize(torch.from_numpy(data))
     gen = torch.Generator().manual_seed(config.seed)
-    opt = torch.optim.Adam(model.model.parameters(), lr=config.lr)
+    opt = torch.optim.Adam(model.model.parameters(), lr=config.lr, fused=True)
     losses = []
     model.train()
     bar = tqdm(range(config.train_steps), desc="ED2 train", disable=not progress, unit="step")

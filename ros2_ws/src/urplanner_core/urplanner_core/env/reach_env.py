@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from urplanner_core.env import kernels
 from urplanner_core.geometry.pose import angle_of, euler_of, relative_rotation
 from urplanner_core.geometry.rewards import (
     CapsuleBoxDistance,
@@ -154,6 +155,9 @@ class ReachEnv:
             self._distance = CapsuleBoxDistance(
                 scene.obstacles.transformed(scene.base_T_world), self.robot.link_radius
             )
+        # UOAR evaluations run compiled (kernels.py); the NumPy path is their definition.
+        self._kernel: kernels.KernelData | None = None
+        self._kernel_boxes = None
         self.obs_dim = self.robot.dof + 9 + 9 + 3 + 3 + 2
         self.action_dim = self.robot.dof
         self.q = scene.start_configuration.copy()
@@ -236,7 +240,31 @@ class ReachEnv:
 
         ``collided_before`` (scalar or ``(B,)``) says whether the episode already collided
         on the way to ``q``; with ``collision_voids_goal`` such states earn no φ_aux/φ_G.
+        The UOAR reward runs compiled (:mod:`urplanner_core.env.kernels`), the others
+        through :meth:`evaluate_numpy`, which defines both.
         """
+        goal = self.base_T_goal if base_T_goal is None else base_T_goal
+        q = np.asarray(q, dtype=float)
+        if self.config.obstacle_reward != "uoar":
+            return self.evaluate_numpy(q, goal, collided_before)
+        if self._kernel_boxes is not self.boxes:  # built on first use and if boxes change
+            self._kernel = kernels.KernelData.of(
+                self.robot, self.boxes, self.reward_config, self.config.collision_voids_goal
+            )
+            self._kernel_boxes = self.boxes
+        before = np.broadcast_to(np.asarray(collided_before, dtype=bool), q.shape[:1])
+        obs, reward, e_p, e_o, angle, collided, done, tcp = kernels.evaluate_uoar(
+            self._kernel, q, goal, before
+        )
+        return Evaluation(q, obs, reward, e_p, e_o, angle, collided, done, tcp)
+
+    def evaluate_numpy(
+        self,
+        q: np.ndarray,
+        base_T_goal: np.ndarray | None = None,
+        collided_before: bool | np.ndarray = False,
+    ) -> Evaluation:
+        """:meth:`evaluate` as NumPy array operations, for every obstacle reward."""
         goal = self.base_T_goal if base_T_goal is None else base_T_goal
         q = np.asarray(q, dtype=float)
         p_start, p_end, tcp = self.robot.segment_points(q)

@@ -1,0 +1,326 @@
+"""Compiled (numba) evaluation of configurations in the parameterized space, UOAR reward.
+
+:meth:`ReachEnv.evaluate <urplanner_core.env.reach_env.ReachEnv.evaluate>` runs once per
+environment step and once per APE2 peek, with one or a few configurations. As a chain of
+NumPy calls (FK, segment points, slab test, UOAR, pose errors, observation) it costs about
+300 µs per call at B = 1, almost all of it per-call overhead of ~80 small array operations.
+:func:`evaluate_uoar` computes the same quantities in one compiled loop over the batch (about
+10 µs at B = 1), and it releases the GIL, so the planner service's other threads keep running.
+
+The NumPy functions stay the definition: :mod:`urplanner_core.robot.chain` and
+:meth:`RobotModel.segment_points <urplanner_core.robot.model.RobotModel.segment_points>` (FK),
+:mod:`urplanner_core.geometry.slab` (Eqs. 3.5–3.8), :mod:`urplanner_core.geometry.pose`
+and :mod:`urplanner_core.geometry.rewards` (Eqs. 3.9–3.10). This module repeats their
+arithmetic operation by operation; ``tests/core/test_kernels.py`` checks every output against
+them (to 1e-12) on random and colliding configurations of every shipped robot and scene.
+
+Compiled code is cached next to this file (``cache=True``); the first call in a fresh
+checkout compiles it (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from urplanner_core.geometry.boxes import Boxes
+from urplanner_core.geometry.rewards import RewardConfig
+from urplanner_core.geometry.slab import _TINY, PARALLEL_EPS
+from urplanner_core.robot.model import RobotModel
+
+
+@dataclass(frozen=True)
+class KernelData:
+    """The robot, box and reward constants :func:`evaluate_uoar` needs, as flat arrays."""
+
+    axis_k: np.ndarray
+    axis_kk: np.ndarray
+    parent_rot: np.ndarray
+    parent_pos: np.ndarray
+    seg_joint: np.ndarray
+    seg_local: np.ndarray
+    tcp_joint: int
+    tcp_rot: np.ndarray
+    tcp_pos: np.ndarray
+    box_rot: np.ndarray
+    box_trans: np.ndarray
+    box_half: np.ndarray
+    rewards: np.ndarray
+    voids_goal: bool
+
+    @classmethod
+    def of(
+        cls, robot: RobotModel, boxes: Boxes, reward: RewardConfig, voids_goal: bool
+    ) -> KernelData:
+        """The constants of ``robot``, of (expanded) ``boxes`` and of ``reward``."""
+        chain = robot.chain
+        tcp_index = robot._tcp_index
+        joint_T_tcp = chain.joint_T_frame[tcp_index]
+        rewards = np.array(
+            [
+                reward.zeta,
+                reward.position_scale,
+                reward.orientation_scale,
+                reward.position_tolerance,
+                reward.orientation_tolerance,
+                reward.aux_weight,
+                reward.aux_position_scale,
+                reward.aux_orientation_scale,
+                reward.goal_bonus,
+            ]
+        )
+        f64 = np.float64
+        return cls(
+            axis_k=np.ascontiguousarray(chain._axis_k, dtype=f64),
+            axis_kk=np.ascontiguousarray(chain._axis_kk, dtype=f64),
+            parent_rot=np.ascontiguousarray(chain.parent_T_joint[:, :3, :3], dtype=f64),
+            parent_pos=np.ascontiguousarray(chain.parent_T_joint[:, :3, 3], dtype=f64),
+            seg_joint=np.ascontiguousarray(robot._seg_joint, dtype=np.int64),
+            seg_local=np.ascontiguousarray(robot._seg_local, dtype=f64),
+            tcp_joint=int(chain.frame_joint[tcp_index] + 1),
+            tcp_rot=np.ascontiguousarray(joint_T_tcp[:3, :3], dtype=f64),
+            tcp_pos=np.ascontiguousarray(joint_T_tcp[:3, 3], dtype=f64),
+            box_rot=np.ascontiguousarray(boxes._slab_rot, dtype=f64),
+            box_trans=np.ascontiguousarray(boxes._slab_trans, dtype=f64),
+            box_half=np.ascontiguousarray(boxes._slab_half, dtype=f64),
+            rewards=rewards,
+            voids_goal=bool(voids_goal),
+        )
+
+
+def evaluate_uoar(
+    data: KernelData, q: np.ndarray, goal: np.ndarray, collided_before: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """What ``ReachEnv.evaluate`` returns for the UOAR reward, compiled.
+
+    Args:
+        data: the scene's constants (:meth:`KernelData.of`).
+        q: ``(B, dof)`` configurations (within the limits).
+        goal: ``(4, 4)`` base_T_goal.
+        collided_before: ``(B,)`` bool, the episode collided on the way to ``q``.
+
+    Returns:
+        ``obs (B, obs_dim)``, ``reward``, ``e_p``, ``e_o``, ``angle`` (each ``(B,)``),
+        ``collided``, ``reached`` (``(B,)`` bool) and ``base_T_tcp (B, 4, 4)``.
+    """
+    return _evaluate(
+        np.ascontiguousarray(q, dtype=np.float64),
+        np.ascontiguousarray(goal, dtype=np.float64),
+        np.ascontiguousarray(collided_before, dtype=np.bool_),
+        data.axis_k,
+        data.axis_kk,
+        data.parent_rot,
+        data.parent_pos,
+        data.seg_joint,
+        data.seg_local,
+        data.tcp_joint,
+        data.tcp_rot,
+        data.tcp_pos,
+        data.box_rot,
+        data.box_trans,
+        data.box_half,
+        data.rewards,
+        data.voids_goal,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _matmul3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _evaluate(
+    q: np.ndarray,
+    goal: np.ndarray,
+    collided_before: np.ndarray,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    tcp_joint: int,
+    tcp_rot: np.ndarray,
+    tcp_pos: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    rewards: np.ndarray,
+    voids_goal: bool,
+) -> tuple[np.ndarray, ...]:
+    batch, dof = q.shape
+    n_pts = seg_joint.shape[0]
+    n_seg = n_pts // 2
+    n_box = box_half.shape[1]
+    zeta, pos_scale, ori_scale = rewards[0], rewards[1], rewards[2]
+    pos_tol, ori_tol = rewards[3], rewards[4]
+    aux_w, aux_ps, aux_os, bonus_goal = rewards[5], rewards[6], rewards[7], rewards[8]
+    obs_dim = dof + 26
+    obs = np.empty((batch, obs_dim))
+    reward = np.empty(batch)
+    e_p_out = np.empty(batch)
+    e_o_out = np.empty(batch)
+    angle_out = np.empty(batch)
+    collided = np.zeros(batch, dtype=np.bool_)
+    done_out = np.zeros(batch, dtype=np.bool_)
+    tcp_out = np.zeros((batch, 4, 4))
+    # Frames with the base at index 0 and joint j at j + 1 (RobotModel.segment_points).
+    rot = np.empty((dof + 1, 3, 3))
+    pos = np.empty((dof + 1, 3))
+    axis_rot = np.empty((3, 3))
+    local = np.empty((3, 3))
+    pts = np.empty((n_pts, 3))
+    tcp_r = np.empty((3, 3))
+    tcp_p = np.empty(3)
+    rel = np.empty((3, 3))
+    for b in range(batch):
+        # -- FK: chain.joint_frames -------------------------------------------------------
+        for i in range(3):
+            for j in range(3):
+                rot[0, i, j] = 1.0 if i == j else 0.0
+            pos[0, i] = 0.0
+        for jn in range(dof):
+            c = math.cos(q[b, jn])
+            s = math.sin(q[b, jn])
+            for i in range(3):
+                for j in range(3):
+                    eye = 1.0 if i == j else 0.0
+                    axis_rot[i, j] = eye + s * axis_k[jn, i, j] + (1.0 - c) * axis_kk[jn, i, j]
+            _matmul3(parent_rot[jn], axis_rot, local)
+            if jn == 0:
+                for i in range(3):
+                    pos[1, i] = parent_pos[0, i]
+                    for j in range(3):
+                        rot[1, i, j] = local[i, j]
+            else:
+                for i in range(3):
+                    pos[jn + 1, i] = pos[jn, i] + (
+                        rot[jn, i, 0] * parent_pos[jn, 0]
+                        + rot[jn, i, 1] * parent_pos[jn, 1]
+                        + rot[jn, i, 2] * parent_pos[jn, 2]
+                    )
+                _matmul3(rot[jn], local, rot[jn + 1])
+        # -- segment end points and TCP -------------------------------------------------
+        for k in range(n_pts):
+            f = seg_joint[k]
+            for i in range(3):
+                pts[k, i] = (
+                    rot[f, i, 0] * seg_local[k, 0]
+                    + rot[f, i, 1] * seg_local[k, 1]
+                    + rot[f, i, 2] * seg_local[k, 2]
+                ) + pos[f, i]
+        _matmul3(rot[tcp_joint], tcp_rot, tcp_r)
+        for i in range(3):
+            tcp_p[i] = (
+                rot[tcp_joint, i, 0] * tcp_pos[0]
+                + rot[tcp_joint, i, 1] * tcp_pos[1]
+                + rot[tcp_joint, i, 2] * tcp_pos[2]
+            ) + pos[tcp_joint, i]
+        # -- slab test (slab._overlap) and UOAR (slab.uoar) -----------------------------
+        total_overlap = 0.0
+        total_length = 0.0
+        hit = False
+        for sg in range(n_seg):
+            ps = pts[2 * sg]
+            pe = pts[2 * sg + 1]
+            d0, d1, d2 = pe[0] - ps[0], pe[1] - ps[1], pe[2] - ps[2]
+            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            total_length += length
+            for g in range(n_box):
+                lam_near = -np.inf
+                lam_far = np.inf
+                for ax in range(3):
+                    col = ax * n_box + g
+                    start = (
+                        ps[0] * box_rot[0, col] + ps[1] * box_rot[1, col] + ps[2] * box_rot[2, col]
+                    ) + box_trans[col]
+                    direction = d0 * box_rot[0, col] + d1 * box_rot[1, col] + d2 * box_rot[2, col]
+                    half = box_half[ax, g]
+                    parallel = abs(direction) < PARALLEL_EPS
+                    inv = 1.0 / (_TINY if parallel else direction)
+                    lo = (-half - start) * inv
+                    hi = (half - start) * inv
+                    near = min(lo, hi)
+                    if parallel and abs(start) >= half:
+                        near = np.inf
+                    far = max(lo, hi)
+                    lam_near = max(lam_near, near)
+                    lam_far = min(lam_far, far)
+                lam_near = max(lam_near, 0.0)
+                lam_far = min(lam_far, 1.0)
+                overlap = max(lam_far - lam_near, 0.0) * length
+                if overlap > 0.0:
+                    hit = True
+                total_overlap += overlap
+        r_obstacle = -total_overlap / total_length if total_length > 0.0 else 0.0
+        # -- pose errors (pose.euler_of, pose.angle_of) --------------------------------
+        dp0 = goal[0, 3] - tcp_p[0]
+        dp1 = goal[1, 3] - tcp_p[1]
+        dp2 = goal[2, 3] - tcp_p[2]
+        e_p = math.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2)
+        for i in range(3):
+            for j in range(3):
+                rel[i, j] = (
+                    goal[0, i] * tcp_r[0, j] + goal[1, i] * tcp_r[1, j] + goal[2, i] * tcp_r[2, j]
+                )
+        cos_beta = math.hypot(rel[0, 0], rel[1, 0])
+        beta = math.atan2(-rel[2, 0], cos_beta)
+        if cos_beta < 1e-9:
+            alpha = math.atan2(-rel[2, 0] * rel[0, 1], rel[1, 1])
+            gamma = 0.0
+        else:
+            alpha = math.atan2(rel[2, 1], rel[2, 2])
+            gamma = math.atan2(rel[1, 0], rel[0, 0])
+        e_o = abs(alpha) + abs(beta) + abs(gamma)
+        cos_a = 0.5 * (rel[0, 0] + rel[1, 1] + rel[2, 2] - 1.0)
+        sx = rel[2, 1] - rel[1, 2]
+        sy = rel[0, 2] - rel[2, 0]
+        sz = rel[1, 0] - rel[0, 1]
+        sin_a = 0.5 * math.sqrt(sx * sx + sy * sy + sz * sz)
+        angle = math.atan2(sin_a, min(max(cos_a, -1.0), 1.0))
+        # -- reward (rewards.reached, aux_reward, Eqs. 3.9-3.10) -------------------------
+        done = e_p <= pos_tol and angle <= ori_tol
+        dirty = collided_before[b] or hit
+        bonus = aux_w * 0.5 * (math.exp(-e_p / aux_ps) + math.exp(-e_o / aux_os))
+        if done:
+            bonus = bonus + bonus_goal
+        if voids_goal and dirty:
+            bonus = 0.0
+        r_pose = -(e_p / pos_scale + e_o / ori_scale) + bonus
+        reward[b] = r_pose + zeta * r_obstacle
+        # -- observation (ReachEnv.evaluate's layout) ----------------------------------
+        o = obs[b]
+        for jn in range(dof):
+            o[jn] = q[b, jn]
+        for i in range(3):
+            o[dof + i] = tcp_p[i]
+            o[dof + 3 + i] = tcp_r[i, 0]
+            o[dof + 6 + i] = tcp_r[i, 1]
+            o[dof + 9 + i] = goal[i, 3]
+            o[dof + 12 + i] = goal[i, 0]
+            o[dof + 15 + i] = goal[i, 1]
+        o[dof + 18] = dp0
+        o[dof + 19] = dp1
+        o[dof + 20] = dp2
+        o[dof + 21] = alpha
+        o[dof + 22] = beta
+        o[dof + 23] = gamma
+        o[dof + 24] = 1.0 if done else 0.0
+        o[dof + 25] = 1.0 if dirty else 0.0
+        e_p_out[b] = e_p
+        e_o_out[b] = e_o
+        angle_out[b] = angle
+        collided[b] = hit
+        done_out[b] = done
+        for i in range(3):
+            for j in range(3):
+                tcp_out[b, i, j] = tcp_r[i, j]
+            tcp_out[b, i, 3] = tcp_p[i]
+        tcp_out[b, 3, 3] = 1.0
+    return obs, reward, e_p_out, e_o_out, angle_out, collided, done_out, tcp_out
