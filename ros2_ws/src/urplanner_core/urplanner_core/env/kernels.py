@@ -5,7 +5,9 @@ environment step and once per APE2 peek, with one or a few configurations. As a 
 NumPy calls (FK, segment points, slab test, UOAR, pose errors, observation) it costs about
 300 µs per call at B = 1, almost all of it per-call overhead of ~80 small array operations.
 :func:`evaluate_uoar` computes the same quantities in one compiled loop over the batch (about
-10 µs at B = 1), and it releases the GIL, so the planner service's other threads keep running.
+10 µs at B = 1), and it releases the GIL, so the planner service's other threads keep running. Each
+segment is tested against a box only where their axis-aligned bounding boxes meet (the
+overlap elsewhere is 0), so many far boxes cost little.
 
 The NumPy functions stay the definition: :mod:`urplanner_core.robot.chain` and
 :meth:`RobotModel.segment_points <urplanner_core.robot.model.RobotModel.segment_points>` (FK),
@@ -48,6 +50,8 @@ class KernelData:
     box_rot: np.ndarray
     box_trans: np.ndarray
     box_half: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
     rewards: np.ndarray
     voids_goal: bool
 
@@ -86,6 +90,8 @@ class KernelData:
             box_rot=np.ascontiguousarray(boxes._slab_rot, dtype=f64),
             box_trans=np.ascontiguousarray(boxes._slab_trans, dtype=f64),
             box_half=np.ascontiguousarray(boxes._slab_half, dtype=f64),
+            box_lo=np.ascontiguousarray(boxes._aabb_lo, dtype=f64).reshape(-1, 3),
+            box_hi=np.ascontiguousarray(boxes._aabb_hi, dtype=f64).reshape(-1, 3),
             rewards=rewards,
             voids_goal=bool(voids_goal),
         )
@@ -122,6 +128,8 @@ def evaluate_uoar(
         data.box_rot,
         data.box_trans,
         data.box_half,
+        data.box_lo,
+        data.box_hi,
         data.rewards,
         data.voids_goal,
     )
@@ -151,6 +159,8 @@ def _evaluate(
     box_rot: np.ndarray,
     box_trans: np.ndarray,
     box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
     rewards: np.ndarray,
     voids_goal: bool,
 ) -> tuple[np.ndarray, ...]:
@@ -232,7 +242,20 @@ def _evaluate(
             d0, d1, d2 = pe[0] - ps[0], pe[1] - ps[1], pe[2] - ps[2]
             length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             total_length += length
+            s_lo0, s_hi0 = min(ps[0], pe[0]), max(ps[0], pe[0])
+            s_lo1, s_hi1 = min(ps[1], pe[1]), max(ps[1], pe[1])
+            s_lo2, s_hi2 = min(ps[2], pe[2]), max(ps[2], pe[2])
             for g in range(n_box):
+                # Broad phase: a segment outside the box's AABB does not overlap it.
+                if (
+                    s_hi0 < box_lo[g, 0]
+                    or s_lo0 > box_hi[g, 0]
+                    or s_hi1 < box_lo[g, 1]
+                    or s_lo1 > box_hi[g, 1]
+                    or s_hi2 < box_lo[g, 2]
+                    or s_lo2 > box_hi[g, 2]
+                ):
+                    continue
                 lam_near = -np.inf
                 lam_far = np.inf
                 for ax in range(3):
