@@ -18,6 +18,17 @@ def test_the_default_policy_is_shipped():
     assert "default.pt" in {p.name for p in POLICIES}
 
 
+@pytest.mark.parametrize(
+    "scene", ["default", "scenario1_kuka", "scenario2_panda_simple", "scenario3_panda_complex"]
+)
+def test_every_paper_scene_has_a_policy_the_service_picks(scene):
+    from urplanner_core.planning.pipeline import PlanningPipeline
+
+    pipeline = PlanningPipeline(load_scene(scene), str(models_dir() / "policies"))
+    assert pipeline.default_policy is not None
+    assert load_policy(POLICIES[0].parent / f"{pipeline.default_policy}.pt").scene_name == scene
+
+
 @pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.stem)
 def test_shipped_policy_loads_and_is_documented(path: Path):
     torch.load(path, map_location="cpu", weights_only=True)  # no pickled code
