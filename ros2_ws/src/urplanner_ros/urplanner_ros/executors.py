@@ -43,6 +43,7 @@ class PooledExecutor(MultiThreadedExecutor):
 
     def __init__(self, num_threads: int = 4, *, context: Context | None = None) -> None:
         if num_threads < 1:
+            self._sigint_gc = None  # what rclpy's __del__ reads on this half-built executor
             raise ValueError("PooledExecutor needs at least one thread")
         super().__init__(num_threads=max(2, num_threads), context=context)
         self._pool = ThreadPoolExecutor(num_threads, thread_name_prefix="urplanner_cb")
