@@ -152,7 +152,6 @@ class PlannerServer(Node):
 
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
-        self._publish_lock = threading.Lock()
         # Plans to publish once their response has gone out (see _on_plan).
         self._to_publish: collections.deque = collections.deque()
         self._plan_group = ReentrantCallbackGroup()
@@ -267,9 +266,9 @@ class PlannerServer(Node):
         while self._to_publish:
             tcp_path, trajectory, base_T_goal = self._to_publish.popleft()
             plan = conversions.plan_markers(self.base_frame, tcp_path, base_T_goal)
-            with self._publish_lock:
-                self.trajectory_pub.publish(trajectory)
-                self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
+            # One callback of the mutually exclusive io group at a time: no lock needed.
+            self.trajectory_pub.publish(trajectory)
+            self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -3,11 +3,11 @@
 :meth:`ReachEnv.evaluate <urplanner_core.env.reach_env.ReachEnv.evaluate>` runs once per
 environment step and once per APE2 peek, with one or a few configurations. As a chain of
 NumPy calls (FK, segment points, slab test, UOAR, pose errors, observation) it costs about
-300 µs per call at B = 1, almost all of it per-call overhead of ~80 small array operations.
-:func:`evaluate_uoar` computes the same quantities in one compiled loop over the batch (about
-10 µs at B = 1), and it releases the GIL, so the planner service's other threads keep running. Each
-segment is tested against a box only where their axis-aligned bounding boxes meet (the
-overlap elsewhere is 0), so many far boxes cost little.
+280 µs per call at B = 1, almost all of it per-call overhead of ~80 small array operations.
+:func:`evaluate_uoar` computes the same quantities in one compiled loop over the batch
+(about 12 µs at B = 1), and it releases the GIL, so the planner service's other threads keep
+running. Each segment is tested against a box only where their axis-aligned bounding boxes
+meet (the overlap elsewhere is 0), so many far boxes cost little.
 
 The NumPy functions stay the definition: :mod:`urplanner_core.robot.chain` and
 :meth:`RobotModel.segment_points <urplanner_core.robot.model.RobotModel.segment_points>` (FK),
