@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -206,3 +207,18 @@ def test_periodic_evaluation_keeps_the_best_policy_without_changing_training(sce
     assert not (tmp_path / "eval" / "policy_eval.pt.tmp").exists()
     with pytest.raises(ValueError, match="eval_every"):
         TrainConfig(eval_every=-1)
+
+
+def test_threads_setting_is_applied_and_validated(scene, tmp_path):
+    before = torch.get_num_threads()
+    try:
+        Trainer(scene, replace(_config(tmp_path / "t2"), threads=2))
+        assert torch.get_num_threads() == 2
+        Trainer(scene, replace(_config(tmp_path / "t0"), threads=0))
+        assert torch.get_num_threads() == (os.cpu_count() or 1)
+        Trainer(scene, _config(tmp_path / "t1"))
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="threads"):
+        TrainConfig(threads=-1)

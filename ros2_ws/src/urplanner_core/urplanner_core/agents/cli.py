@@ -51,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="FIELD=VALUE",
         help="override an AgentConfig field, e.g. --set batch_size=32",
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads for training (0: one per core; default 1, so runs can share a "
+        "machine); the expert memory is built with all cores",
+    )
     parser.add_argument("--no-progress", action="store_true")
     expert = parser.add_argument_group("expert data (Sec. V)")
     expert.add_argument(
@@ -121,6 +128,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         expert=getattr(args, "expert", None),
         use=getattr(args, "use", "dc"),
         demos_per_area=getattr(args, "demos_per_area", None) or 1,
+        threads=getattr(args, "threads", 1),
     )
 
 

@@ -69,6 +69,10 @@ class TrainConfig:
             worse than an earlier one. The evaluation has its own generators (training is
             unchanged by it) and its wall time is not counted in the training time.
         eval_goals: goals of each evaluation.
+        threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
+            lets several runs share a machine; on an otherwise idle machine more threads
+            make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
+            can differ in the last bits between thread counts (parallel reductions).
     """
 
     algo: str = "ape2"
@@ -89,8 +93,11 @@ class TrainConfig:
     expert_info: dict[str, object] = field(default_factory=dict)
     eval_every: int = 0
     eval_goals: int = 20
+    threads: int = 1
 
     def __post_init__(self) -> None:
+        if self.threads < 0:
+            raise ValueError(f"TrainConfig.threads must be >= 0 (0: all cores): {self.threads}")
         if self.expert not in (None, "ed2", "rl"):
             raise ValueError(f"TrainConfig.expert must be None, 'ed2' or 'rl': {self.expert!r}")
         if self.use not in ("dc", "bc"):
@@ -130,7 +137,7 @@ class Trainer:
         on_episode: Callable[[dict[str, object]], None] | None = None,
         hybrid: HybridPolicy | None = None,
     ) -> None:
-        torch.set_num_threads(1)
+        torch.set_num_threads(config.threads or os.cpu_count() or 1)
         self.scene = scene
         self.config = config
         self.out = Path(config.out)

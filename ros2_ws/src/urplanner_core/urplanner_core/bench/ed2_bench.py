@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -381,12 +382,16 @@ def run_stable(
     algo: str = "ape2:5",
     test_goals: int = 50,
     log: Log = print,
+    threads: int = 1,
 ) -> str:
-    """Time to the first rolling-100 success ≥ 95 % of APE2:DC-ED2, expert cost included."""
+    """Time to the first rolling-100 success ≥ 95 % of APE2:DC-ED2, expert cost included.
+
+    ``threads``: torch threads of the expert build and of training (0: one per core).
+    """
     from urplanner_core.evaluation.policy_eval import evaluate_policy
     from urplanner_core.planning.learned import LearnedPlanner
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads or os.cpu_count() or 1)
     scene = load_scene(setup.scene)
     experts = Experts(setup, scene)
     variant = Variant.parse(f"{algo}+dc-ed2")
@@ -400,7 +405,7 @@ def run_stable(
     ]
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
-            metrics = _stable_run(experts, variant, seed, k, Path(tmp))
+            metrics = _stable_run(experts, variant, seed, k, Path(tmp), threads)
             reached = [r for r in metrics if r["rolling_success"] >= 0.95 and r["episode"] >= 100]
             label = f"{variant.label} k={k}, seed {seed}"
             if not reached:
@@ -428,7 +433,7 @@ def run_stable(
 
 
 def _stable_run(
-    experts: Experts, variant: Variant, seed: int, k: int, out: Path
+    experts: Experts, variant: Variant, seed: int, k: int, out: Path, threads: int = 1
 ) -> list[dict[str, object]]:
     """Like :func:`train_run` with the 95 % stop, keeping the policy in ``out``."""
     s = experts.setup
@@ -449,6 +454,7 @@ def _stable_run(
         use="dc",
         demos_per_area=k,
         expert_info=info,
+        threads=threads,
     )
     return Trainer(experts.scene, config, expert=memory).run(progress=False)
 
@@ -480,6 +486,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--cache", type=Path, default=BenchSetup.cache)
     parser.add_argument(
         "--fresh", action="store_true", help="train every run, even if cache/runs holds it"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=1, help="stable: torch threads (0: one per core)"
     )
     parser.add_argument("--out", type=Path, help="Markdown file for the result section")
     parser.set_defaults(func=run)
@@ -518,8 +527,11 @@ def run(args: argparse.Namespace) -> int:
             f"--bin {args.bin}"
         )
     else:
-        body = run_stable(setup, seeds, args.k, args.algo)
-        command = f"urplanner bench ed2 stable --algo {args.algo} --k {args.k} {common}"
+        body = run_stable(setup, seeds, args.k, args.algo, threads=args.threads)
+        command = (
+            f"urplanner bench ed2 stable --algo {args.algo} --k {args.k} {common} "
+            f"--threads {args.threads}"
+        )
     print(body)
     if args.out:
         write_section(args.out, f"bench ed2 {args.kind}", command, body)

@@ -41,7 +41,7 @@ def _parse_algo(spec: str) -> tuple[str, int | None]:
 
 
 def _train(args: tuple) -> list[dict[str, object]]:
-    scene_name, algo, critics, seed, episodes, max_steps, zeta, stop = args
+    scene_name, algo, critics, seed, episodes, max_steps, zeta, stop, threads = args
     scene = load_scene(scene_name)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrainConfig(
@@ -53,6 +53,7 @@ def _train(args: tuple) -> list[dict[str, object]]:
             checkpoint_every=10**9,
             env=EnvConfig(max_steps=max_steps, zeta=zeta),
             stop_success=stop,
+            threads=threads,
         )
         trainer = Trainer(scene, cfg)
         metrics = trainer.run(progress=False)
@@ -76,7 +77,9 @@ def run_table(
 ) -> str:
     """Markdown table of success per bin and reward fluctuation, mean [min, max] over seeds."""
     jobs_args = [
-        (scene, *_parse_algo(a), s, episodes, max_steps, zeta, None) for a in algos for s in seeds
+        (scene, *_parse_algo(a), s, episodes, max_steps, zeta, None, 1)
+        for a in algos
+        for s in seeds
     ]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(_train, jobs_args))
@@ -97,11 +100,19 @@ def run_table(
 
 
 def run_stable(
-    scene: str, algo: str, seed: int, max_episodes: int, max_steps: int, zeta: float
+    scene: str,
+    algo: str,
+    seed: int,
+    max_episodes: int,
+    max_steps: int,
+    zeta: float,
+    threads: int = 1,
 ) -> str:
-    """Time to the first rolling-100 success ≥ 95 % and the test success after it."""
+    """Time to the first rolling-100 success ≥ 95 % and the test success after it
+    (``threads``: torch threads of training, 0 = one per core)."""
     name, critics = _parse_algo(algo)
-    metrics = _train((scene, name, critics, seed, max_episodes, max_steps, zeta, 0.95))
+    args = (scene, name, critics, seed, max_episodes, max_steps, zeta, 0.95, threads)
+    metrics = _train(args)
     reached = [r for r in metrics if r["rolling_success"] >= 0.95 and r["episode"] >= 100]
     label = algorithm_config(name, critics).name
     if not reached:
@@ -200,6 +211,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--zeta", type=float, default=5.0)
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--interactions", type=int, default=300)
+    parser.add_argument(
+        "--threads", type=int, default=1, help="stable: torch threads (0: one per core)"
+    )
     parser.add_argument("--out", type=Path, help="Markdown file for the result section")
     parser.set_defaults(func=run)
 
@@ -208,12 +222,18 @@ def run(args: argparse.Namespace) -> int:
     """Run one benchmark, print it and optionally write it into ``--out``."""
     if args.kind == "stable":
         body = run_stable(
-            args.scene, args.algo, args.seed, args.episodes, args.max_steps, args.zeta
+            args.scene,
+            args.algo,
+            args.seed,
+            args.episodes,
+            args.max_steps,
+            args.zeta,
+            args.threads,
         )
         command = (
             f"urplanner bench train stable --scene {args.scene} --algo {args.algo} "
             f"--seed {args.seed} --episodes {args.episodes} --max-steps "
-            f"{args.max_steps} --zeta {args.zeta}"
+            f"{args.max_steps} --zeta {args.zeta} --threads {args.threads}"
         )
     elif args.kind == "table":
         seeds = [int(s) for s in args.seeds.split(",")]
