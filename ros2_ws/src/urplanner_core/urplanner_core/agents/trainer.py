@@ -126,6 +126,11 @@ def _set_rng_state(rng: np.random.Generator, state: dict[str, object]) -> None:
     rng.bit_generator.state = state
 
 
+def set_threads(threads: int) -> None:
+    """Use ``threads`` torch intra-op threads (0: one per CPU core)."""
+    torch.set_num_threads(threads or os.cpu_count() or 1)
+
+
 class Trainer:
     """Trains one agent on one scene; ``run()`` returns the per-episode metrics."""
 
@@ -137,7 +142,7 @@ class Trainer:
         on_episode: Callable[[dict[str, object]], None] | None = None,
         hybrid: HybridPolicy | None = None,
     ) -> None:
-        torch.set_num_threads(config.threads or os.cpu_count() or 1)
+        set_threads(config.threads)
         self.scene = scene
         self.config = config
         self.out = Path(config.out)

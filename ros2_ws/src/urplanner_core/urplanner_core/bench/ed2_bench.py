@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -33,7 +32,7 @@ import torch
 from urplanner_core.agents.bc import BCPolicy, HybridPolicy, train_bc
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.agents.config import algorithm_config
-from urplanner_core.agents.trainer import TrainConfig, Trainer
+from urplanner_core.agents.trainer import TrainConfig, Trainer, set_threads
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.diffusion.build import ExpertSetup, build_expert
 from urplanner_core.diffusion.ddpm import ED2Config
@@ -391,7 +390,7 @@ def run_stable(
     from urplanner_core.evaluation.policy_eval import evaluate_policy
     from urplanner_core.planning.learned import LearnedPlanner
 
-    torch.set_num_threads(threads or os.cpu_count() or 1)
+    set_threads(threads)
     scene = load_scene(setup.scene)
     experts = Experts(setup, scene)
     variant = Variant.parse(f"{algo}+dc-ed2")
