@@ -31,9 +31,12 @@ from urplanner_core.geometry.rewards import (
     reached,
 )
 from urplanner_core.geometry.slab import segment_box_overlap, uoar
+from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 
 OBSTACLE_REWARDS = ("uoar", "plr", "car", "cor")
+#: Draws of :meth:`ReachEnv.sample_goal` before it gives up on a mostly refused region.
+GOAL_DRAWS = 1000
 
 
 def pose_features(base_T: np.ndarray) -> np.ndarray:
@@ -144,6 +147,7 @@ class ReachEnv:
             orientation_tolerance=scene.orientation_tolerance,
         )
         self.boxes = scene.expanded_obstacles
+        self._goal_check = GoalCheck(scene)
         self.d_safe = self.config.d_safe or (self.robot.link_radius + scene.safety_offset)
         self._plr_points = None
         self._distance = None
@@ -195,9 +199,22 @@ class ReachEnv:
 
     # -- episode control ---------------------------------------------------------------
     def sample_goal(self) -> np.ndarray:
-        """A random goal from the target region: ``base_T_goal (4, 4)``."""
-        pos, rot = self.scene.target_region.sample(self.rng, 1)
-        return self.scene.goal_in_base(pos[0], rot[0])
+        """A random goal from the target region that the planner service accepts:
+        ``base_T_goal (4, 4)``.
+
+        Goals the service would refuse (:mod:`urplanner_core.scene.goals`: inside an
+        obstacle or its safety margin, out of reach) are redrawn, so training sees the
+        distribution of goals callers can send.
+        """
+        for _ in range(GOAL_DRAWS):
+            pos, rot = self.scene.target_region.sample(self.rng, 1)
+            base_T_goal = self.scene.goal_in_base(pos[0], rot[0])
+            if self._goal_check.accepts(base_T_goal[None, :3, 3])[0]:
+                return base_T_goal
+        raise ValueError(
+            f"scene '{self.scene.name}': no goal the planner service accepts in "
+            f"{GOAL_DRAWS} draws from the target region (see `urplanner scene check`)"
+        )
 
     def reset(
         self, base_T_goal: np.ndarray | None = None, q_start: np.ndarray | None = None

@@ -24,6 +24,7 @@ from urplanner_core.evaluation.metrics import (
 )
 from urplanner_core.planning.interface import Planner
 from urplanner_core.planning.path import JointPath
+from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 
 GOAL_SETS = ("fixed", "points3", "random50")
@@ -78,19 +79,36 @@ def generalization_goals(scene: Scene, per_class: int, seed: int = 0) -> dict[st
     """Goals inside the region (seen) and outside it along y by 0–5 cm and 5–10 cm.
 
     Unseen goals keep a uniform x inside the region and leave it on a random side in y.
+    Only goals the planner service accepts are kept (the same rule the trainer samples
+    by); with no refusals the goals are those of the plain draws.
     """
     if per_class < 1:
         raise ValueError("per_class must be >= 1")
     region = scene.target_region
     rng = np.random.default_rng(seed)
+    check = GoalCheck(scene)
     out: dict[str, list[Goal]] = {}
     for label, band in GENERALIZATION.items():
-        pos, rot = region.sample(rng, per_class)
-        if band is not None:
-            side = np.where(rng.random(per_class) < 0.5, -1.0, 1.0)
-            beyond = rng.uniform(band[0], band[1], per_class)
-            pos[:, 1] = region.center[1] + side * (0.5 * region.size[1] + beyond)
-        out[label] = [Goal(f"{label} {i}", pos[i], rot[i]) for i in range(per_class)]
+        goals: list[Goal] = []
+        # Goals the planner service refuses before planning (goals.py) are redrawn: they
+        # say nothing about a planner. Draws come in blocks; a mostly refused class fails.
+        for _ in range(100):
+            pos, rot = region.sample(rng, per_class)
+            if band is not None:
+                side = np.where(rng.random(per_class) < 0.5, -1.0, 1.0)
+                beyond = rng.uniform(band[0], band[1], per_class)
+                pos[:, 1] = region.center[1] + side * (0.5 * region.size[1] + beyond)
+            p_base = pos @ scene.base_T_world[:3, :3].T + scene.base_T_world[:3, 3]
+            for i in np.flatnonzero(check.accepts(p_base)):
+                if len(goals) < per_class:
+                    goals.append(Goal(f"{label} {len(goals)}", pos[i], rot[i]))
+            if len(goals) == per_class:
+                break
+        else:
+            raise ValueError(
+                f"scene '{scene.name}': too few '{label}' goals the planner service accepts"
+            )
+        out[label] = goals
     return out
 
 

@@ -74,10 +74,14 @@ class IKResult:
         return self.solutions[idx[0]] if idx.size else None
 
 
-def _pose_residual(
+def pose_residual(
     robot: RobotModel, q: np.ndarray, base_T_goal: np.ndarray, tcp_idx: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Position error (B, 3), rotation-vector error (B, 3) in the base frame, joints."""
+    """Position error (B, 3), rotation-vector error (B, 3) in the base frame, joint poses.
+
+    ``q (B, dof)``; the third result ``(B, dof + 1, 4, 4)`` holds the joint poses and the TCP
+    pose last, the input of :func:`geometric_jacobian`.
+    """
     joints = joint_poses(robot.chain, q)
     tcp = frame_poses(robot.chain, q, [tcp_idx])[:, 0]
     e_pos = base_T_goal[:3, 3] - tcp[:, :3, 3]
@@ -86,7 +90,7 @@ def _pose_residual(
     return e_pos, e_rot, np.concatenate([joints, tcp[:, None]], axis=1)
 
 
-def _jacobian(robot: RobotModel, poses: np.ndarray) -> np.ndarray:
+def geometric_jacobian(robot: RobotModel, poses: np.ndarray) -> np.ndarray:
     """Geometric Jacobian (B, 6, dof) in the base frame from joint poses + TCP (last)."""
     joints = poses[:, :-1]
     p_tcp = poses[:, -1, :3, 3]
@@ -129,13 +133,13 @@ def solve_ik(
     weight = np.array([1.0, 1.0, 1.0] + [cfg.orientation_weight] * 3)
     eye = np.eye(6) * cfg.damping**2
     for _ in range(cfg.max_iters):
-        e_pos, e_rot, poses = _pose_residual(robot, q, base_T_goal, tcp_idx)
+        e_pos, e_rot, poses = pose_residual(robot, q, base_T_goal, tcp_idx)
         pos_err = np.linalg.norm(e_pos, axis=1)
         rot_err = np.linalg.norm(e_rot, axis=1)
         done = (pos_err < cfg.position_tolerance) & (rot_err < cfg.orientation_tolerance)
         if np.all(done):
             break
-        jac = _jacobian(robot, poses) * weight[None, :, None]
+        jac = geometric_jacobian(robot, poses) * weight[None, :, None]
         err = np.concatenate([e_pos, e_rot], axis=1) * weight
         jjt = jac @ np.transpose(jac, (0, 2, 1)) + eye
         dq = np.einsum("bji,bj->bi", jac, np.linalg.solve(jjt, err[..., None])[..., 0])
@@ -143,7 +147,7 @@ def solve_ik(
         dq = dq / scale[:, None]
         dq[done] = 0.0
         q = np.clip(q + dq, lo, hi)
-    e_pos, e_rot, _ = _pose_residual(robot, q, base_T_goal, tcp_idx)
+    e_pos, e_rot, _ = pose_residual(robot, q, base_T_goal, tcp_idx)
     pos_err = np.linalg.norm(e_pos, axis=1)
     rot_err = np.linalg.norm(e_rot, axis=1)
     ok = (pos_err < cfg.position_tolerance * 10) & (rot_err < cfg.orientation_tolerance * 10)

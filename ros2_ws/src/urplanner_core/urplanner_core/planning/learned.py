@@ -51,8 +51,25 @@ class LearnedPlanner:
     platform_agnostic = True
 
     def __init__(
-        self, policy: Policy, select: str = "actor", max_steps: int | None = None
+        self,
+        policy: Policy,
+        select: str = "actor",
+        max_steps: int | None = None,
+        capture_radius: float | None = None,
     ) -> None:
+        """Args:
+        policy: the trained policy.
+        select: ``actor`` (μ(s)) or ``ape2`` (V_HPE selection of the candidates).
+        max_steps: step cap (``None`` = the policy's environment's).
+        capture_radius: ``None``: a rollout succeeds only within the scene's tolerances
+            (the policy's own success, what training measures). A radius (m): a rollout
+            that does not get there still returns its path up to the collision-free state
+            nearest the goal when that state is within the radius, for the planner
+            service's terminal stage to finish (:mod:`urplanner_core.planning.terminal`).
+        """
+        if capture_radius is not None and not capture_radius > 0:
+            raise ValueError("capture_radius must be > 0 or None")
+        self.capture_radius = capture_radius
         if select not in SELECTIONS:
             raise ValueError(f"select must be one of {SELECTIONS}, got '{select}'")
         # The networks are tiny: intra-op threads only add synchronization (~3 ms per layer
@@ -96,6 +113,22 @@ class LearnedPlanner:
         agent, nets = self.policy.agent, self.nets
         eta = float(self.policy.metadata.get("eta", 1.0))
         waypoints = [env.q.copy()]
+        errors = [float(env.evaluate(env.q[None]).position_error[0])]
+
+        def captured(why: str) -> PlanResult:
+            """The path to the free state nearest the goal, if within the capture radius."""
+            best = int(np.argmin(errors))
+            if self.capture_radius is None or errors[best] > self.capture_radius:
+                return fail(PLANNING_FAILED, why)
+            path = JointPath(
+                scene.robot.joint_names,
+                np.array(waypoints[: best + 1]),
+                self.name,
+                time.perf_counter() - start_time,
+            )
+            return PlanResult(path, f"{why}; captured {errors[best]:.3f} m from the goal",
+                              path.planning_time)
+
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
                 return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
@@ -110,10 +143,11 @@ class LearnedPlanner:
             if hybrid is not None:
                 raw = hybrid.action(obs, raw, env.steps)
             result = env.step(raw)
-            waypoints.append(env.q.copy())
             obs = result.obs
             if result.collided:
-                return fail(PLANNING_FAILED, f"rollout overlapped an obstacle at step {env.steps}")
+                return captured(f"rollout overlapped an obstacle at step {env.steps}")
+            waypoints.append(env.q.copy())
+            errors.append(result.position_error)
             if result.success:
                 path = JointPath(
                     scene.robot.joint_names,
@@ -122,8 +156,6 @@ class LearnedPlanner:
                     time.perf_counter() - start_time,
                 )
                 return PlanResult(path, "", path.planning_time)
-        return fail(
-            PLANNING_FAILED,
-            f"goal not reached in {max_steps} steps (position error "
-            f"{env.evaluate(env.q[None]).position_error[0]:.3f} m)",
+        return captured(
+            f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         )

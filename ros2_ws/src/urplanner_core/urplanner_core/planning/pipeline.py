@@ -9,11 +9,22 @@ One request goes through these stages, each with the MoveIt error code it can en
    cheapest, ~0.3 ms a step), then APE2's hybrid action selection (``select="ape2"``,
    the best of the M×N+1 candidates by V_HPE, which reaches more goals at ~2× the cost),
    then up to ``retries`` seeded APE2 rollouts;
-3. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
-4. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
+3. for each rollout, the terminal stage (:mod:`~urplanner_core.planning.terminal`): from
+   where the policy stopped (within its training tolerance, or the capture radius) the TCP
+   is servoed onto the goal to the request's tolerance (default 1 mm / 0.01 rad), each step
+   checked in the parameterized space; then the greedy shortcut
+   (:mod:`~urplanner_core.planning.shortcut`) straightens the path;
+4. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
+5. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
    within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
    *timed samples* — the spline the controller will follow, not only the planner's
-   waypoints. The first candidate that passes is the answer.
+   waypoints. A shortcut path that fails timing or the exact check is replaced by its
+   unshortened path. The first candidate that passes is the answer.
+
+The request tolerances are the service's (``PipelineConfig.position_tolerance``, default
+1 mm, down to ``min_position_tolerance`` 0.1 mm; the same for orientation, 0.01 rad down to
+0.001 rad). The scene's ``tolerances`` are the policy's training target (its reach
+radius), not the service's.
 
 The pipeline never returns a trajectory that the exact check finds in contact or that
 leaves the joint limits. It is safe to call from several threads at once: rollouts and
@@ -30,7 +41,7 @@ import threading
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +54,15 @@ from urplanner_core.planning import errors, interface
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 from urplanner_core.planning.path import JointPath
+from urplanner_core.planning.shortcut import SegmentChecker, ShortcutConfig, shortcut
+from urplanner_core.planning.terminal import TerminalConfig, terminal_stage
 from urplanner_core.planning.timing import (
     TimedTrajectory,
     TimingConfig,
     TimingError,
     time_parameterize,
 )
+from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 from urplanner_core.verify import new_exact_clearance
 
@@ -81,6 +95,18 @@ class PipelineConfig:
             5 cm; MoveIt's TOTG resamples at 0.1 s),
             and the exact check verifies the points densified along those chords.
         tcp_step: densification (rad) of the TCP path length.
+        grid_per_knot: TOPP-RA grid points per spline segment (2: ~3 % longer trajectories
+            than 4 at half the timing cost; the result is scaled into the limits either way).
+        position_tolerance: default final TCP position tolerance of a request (m); MoveIt's
+            default goal tolerance is the same 1 mm.
+        orientation_tolerance: default final rotation tolerance of a request (rad).
+        min_position_tolerance, min_orientation_tolerance: the tightest a request may ask
+            for (m, rad); tighter is INVALID_GOAL_CONSTRAINTS (below the numerical
+            resolution the timing and the controller keep).
+        terminal: the terminal stage after each rollout (its ``capture_radius`` also sets
+            how close a rollout that does not reach must come to be finished by it).
+        shortcut: shortcut the learned paths before timing.
+        shortcut_config: the shortcut's settings.
     """
 
     velocity_scaling: float = 0.25
@@ -96,6 +122,14 @@ class PipelineConfig:
     max_joint_step: float = 0.05
     sample_period: float = 0.05
     tcp_step: float = 0.01
+    grid_per_knot: int = 2
+    position_tolerance: float = 1e-3
+    orientation_tolerance: float = 0.01
+    min_position_tolerance: float = 1e-4
+    min_orientation_tolerance: float = 1e-3
+    terminal: TerminalConfig = field(default_factory=TerminalConfig)
+    shortcut: bool = True
+    shortcut_config: ShortcutConfig = field(default_factory=ShortcutConfig)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_scaling <= 1.0:
@@ -111,11 +145,21 @@ class PipelineConfig:
             raise ValueError("PipelineConfig: retries must be >= 0")
         if min(self.exact_step, self.max_joint_step, self.sample_period, self.tcp_step) <= 0:
             raise ValueError("PipelineConfig: steps and sample_period must be > 0")
+        for label in ("position", "orientation"):
+            low = getattr(self, f"min_{label}_tolerance")
+            if not 0.0 < low <= getattr(self, f"{label}_tolerance"):
+                raise ValueError(
+                    f"PipelineConfig: 0 < min_{label}_tolerance <= {label}_tolerance needed"
+                )
 
     @property
     def timing(self) -> TimingConfig:
         """The time parameterization settings these fields imply."""
-        return TimingConfig(sample_period=self.sample_period, densify_step=self.max_joint_step)
+        return TimingConfig(
+            sample_period=self.sample_period,
+            densify_step=self.max_joint_step,
+            grid_per_knot=self.grid_per_knot,
+        )
 
 
 @dataclass(frozen=True)
@@ -127,8 +171,10 @@ class PlanningRequest:
         q_start: ``(dof,)`` start configuration (rad).
         policy: policy name ("" = the one trained for the scene).
         velocity_scaling, acceleration_scaling: fractions of the limits (0 = default).
-        position_tolerance: allowed final TCP position error (m; 0 = the scene's).
-        orientation_tolerance: allowed final rotation angle to the goal (rad; 0 = scene's).
+        position_tolerance: allowed final TCP position error (m; 0 = the pipeline's
+            default, 1 mm).
+        orientation_tolerance: allowed final rotation angle to the goal (rad; 0 = the
+            pipeline's default, 0.01 rad).
         timeout: wall-clock budget (s; 0 = default).
     """
 
@@ -154,12 +200,14 @@ class PlanningResponse:
         planning_time: wall time of the request (s).
         path_length: TCP path length of the trajectory (m).
         min_clearance: exact minimum robot-obstacle distance along the trajectory (m).
-        position_error, orientation_error: at the last point (m, rad).
+        position_error, orientation_error: measured at the last point (m, rad).
         policy_used: policy of the learned rollout, or ``rrtconnect`` for the fallback.
         used_fallback: the classical fallback produced the trajectory.
         attempts: one line per candidate tried, with its outcome.
         tcp_path: ``(N, 3)`` TCP positions along the trajectory (base frame, m), the
             polyline ``path_length`` measures; ``None`` on failure.
+        unshortened_length: TCP length (m) of the learned path before the shortcut
+            (densified waypoints; NaN for the fallback or without a shortcut).
     """
 
     error_code: int
@@ -175,6 +223,7 @@ class PlanningResponse:
     used_fallback: bool = False
     attempts: tuple[str, ...] = ()
     tcp_path: np.ndarray | None = None
+    unshortened_length: float = math.nan
 
     @property
     def success(self) -> bool:
@@ -266,9 +315,10 @@ class PlanningPipeline:
                 self.skipped[name] = str(exc)
                 self.for_other_scenes.add(name)
                 continue
+            capture = self.config.terminal.capture_radius
             self._planners[name] = (
-                LearnedPlanner(policy, select="actor"),
-                LearnedPlanner(policy, select="ape2"),
+                LearnedPlanner(policy, select="actor", capture_radius=capture),
+                LearnedPlanner(policy, select="ape2", capture_radius=capture),
             )
         self.default_policy = self._pick_default()
         self._fallback = OmplPlanner(
@@ -277,16 +327,9 @@ class PlanningPipeline:
         self._fallback_lock = threading.Lock()
         self._checkers: queue.SimpleQueue[ExactClearance] = queue.SimpleQueue()
         self._checkers.put(new_exact_clearance(scene))
-        origins = scene.robot.joint_origins(scene.robot.clip(np.zeros(scene.robot.dof)))
-        tcp = scene.robot.tcp_pose(scene.robot.clip(np.zeros(scene.robot.dof)))[:3, 3]
-        chain = np.vstack([origins[1:], tcp])
-        # The obstacles in the base frame, real and expanded, with their inverse poses.
-        self._real_boxes = scene.obstacles.transformed(scene.base_T_world)
-        self._real_box_T_base = np.linalg.inv(self._real_boxes.world_T_box)
-        self._expanded_box_T_base = np.linalg.inv(scene.expanded_obstacles.world_T_box)
-        #: Joint 1's origin (on its axis, so fixed) and an upper bound of its TCP distance.
-        self.shoulder = origins[1]
-        self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
+        #: The goal acceptance rule the trainer samples its goals through as well.
+        self.goal_check = GoalCheck(scene)
+        self._segments = SegmentChecker(scene)
 
     def _pick_default(self) -> str | None:
         """The policy trained for this scene: ``default`` if it is one, else the first."""
@@ -355,14 +398,24 @@ class PlanningPipeline:
             "max_acceleration_scaling_factor",
         )
         pos_tol = nonnegative(
-            request.position_tolerance, scene.position_tolerance, "position_tolerance", "m"
+            request.position_tolerance, cfg.position_tolerance, "position_tolerance", "m"
         )
         rot_tol = nonnegative(
             request.orientation_tolerance,
-            scene.orientation_tolerance,
+            cfg.orientation_tolerance,
             "orientation_tolerance",
             "rad",
         )
+        for value, low, label, unit in (
+            (pos_tol, cfg.min_position_tolerance, "position_tolerance", "m"),
+            (rot_tol, cfg.min_orientation_tolerance, "orientation_tolerance", "rad"),
+        ):
+            if value < low:
+                raise _Rejected(
+                    errors.INVALID_GOAL_CONSTRAINTS,
+                    f"{label} {value:g} {unit} is below the smallest the planner reaches "
+                    f"reliably, {low:g} {unit}",
+                )
         timeout = nonnegative(request.timeout, cfg.timeout, "timeout", "s")
 
         q = np.asarray(request.q_start, dtype=float)
@@ -395,30 +448,10 @@ class PlanningPipeline:
                 f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
             )
 
-        p_goal = goal[:3, 3]
-        span = float(np.linalg.norm(p_goal - self.shoulder))
-        if span > self.reach + pos_tol:
-            raise _Rejected(
-                errors.NO_IK_SOLUTION,
-                f"goal is {span:.3f} m from the shoulder, beyond the arm's reach of "
-                f"{self.reach:.3f} m: no joint configuration reaches it",
-            )
-        for boxes, box_T_base, kind in (
-            (self._real_boxes, self._real_box_T_base, "inside obstacle"),
-            (
-                scene.expanded_obstacles,
-                self._expanded_box_T_base,
-                "within the safety margin a_r + a_o of obstacle",
-            ),
-        ):
-            p_box = box_T_base[:, :3, :3] @ p_goal + box_T_base[:, :3, 3]
-            inside = np.flatnonzero(np.all(np.abs(p_box) < boxes.half_extents, axis=1))
-            if inside.size:
-                raise _Rejected(
-                    errors.GOAL_IN_COLLISION,
-                    f"goal position lies {kind} '{boxes.names[int(inside[0])]}': the TCP "
-                    "cannot be there without collision",
-                )
+        refusal = self.goal_check.refusal(goal[:3, 3], pos_tol)
+        if refusal is not None:
+            code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
+            raise _Rejected(code, refusal.message)
         return _Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)
 
     # -- planning ------------------------------------------------------------------------
@@ -510,12 +543,35 @@ class PlanningPipeline:
         policy_used: str,
         used_fallback: bool,
     ) -> PlanningResponse | None:
-        """Verify and time one candidate: the response if it passes, else ``None``."""
+        """Finish, verify and time one candidate: the response if it passes, else ``None``.
+
+        A learned candidate goes through the terminal stage and the shortcut first.
+        """
         if result.path is None:
             attempts.append(f"{label}: {result.message}")
             return None
         path = result.path
-        base_T_tcp = self.scene.robot.tcp_pose(path.end)
+        candidates = [path.positions]
+        if not used_fallback:
+            terminal = terminal_stage(
+                self.scene,
+                path.end,
+                req.base_T_goal,
+                req.position_tolerance,
+                req.orientation_tolerance,
+                self.config.terminal,
+            )
+            if not terminal.reached:
+                attempts.append(f"{label}: {terminal.message}")
+                return None
+            full = np.vstack([path.positions, terminal.waypoints])
+            candidates = [full]
+            if self.config.shortcut:
+                short = shortcut(self._segments, full, self.config.shortcut_config)
+                if len(short) < len(full):
+                    candidates = [short, full]
+        q_end = candidates[0][-1]
+        base_T_tcp = self.scene.robot.tcp_pose(q_end)
         pos_err = float(np.linalg.norm(base_T_tcp[:3, 3] - req.base_T_goal[:3, 3]))
         rot_err = float(rotation_angle(base_T_tcp[:3, :3], req.base_T_goal[:3, :3]))
         if pos_err > req.position_tolerance or rot_err > req.orientation_tolerance:
@@ -524,32 +580,46 @@ class PlanningPipeline:
                 f"{req.position_tolerance:g} m / {req.orientation_tolerance:g} rad)"
             )
             return None
-        try:
-            trajectory = time_parameterize(
-                self.scene.robot,
-                path.positions,
-                req.velocity_scaling,
-                req.acceleration_scaling,
-                self.config.timing,
-            )
-        except TimingError as exc:
-            attempts.append(f"{label}: time parameterization failed: {exc}")
-            return None
-        check = self._check(trajectory)
-        if check.min_distance <= 0.0:
-            at = check.time
-            attempts.append(
-                f"{label}: exact check: {check.link} touches {check.obstacle} at t = {at:.2f} s"
-            )
+        failures: list[str] = []
+        for k, q_path in enumerate(candidates):
+            which = "shortcut path" if k == 0 and len(candidates) == 2 else "path"
+            try:
+                trajectory = time_parameterize(
+                    self.scene.robot,
+                    q_path,
+                    req.velocity_scaling,
+                    req.acceleration_scaling,
+                    self.config.timing,
+                )
+            except TimingError as exc:
+                failures.append(f"{which}: time parameterization failed: {exc}")
+                continue
+            check = self._check(trajectory)
+            if check.min_distance <= 0.0:
+                at = check.time
+                failures.append(
+                    f"{which}: exact check: {check.link} touches {check.obstacle} at "
+                    f"t = {at:.2f} s"
+                )
+                continue
+            break
+        else:
+            attempts.append(f"{label}: " + "; ".join(failures))
             return None
         tcp = self.scene.robot.tcp_pose(densify(trajectory.positions, self.config.tcp_step)[0])
-        attempts.append(f"{label}: verified")
+        unshortened = math.nan
+        if not used_fallback and self.config.shortcut:
+            full_tcp = self.scene.robot.tcp_pose(densify(candidates[-1], self.config.tcp_step)[0])
+            unshortened = float(
+                np.linalg.norm(np.diff(full_tcp[:, :3, 3], axis=0), axis=1).sum()
+            )
+        attempts.append(f"{label}: verified" + (f" ({'; '.join(failures)})" if failures else ""))
         notes = [a for a in attempts[:-1]]
         return PlanningResponse(
             errors.SUCCESS,
             "; ".join(notes),
             trajectory=trajectory,
-            path=path,
+            path=JointPath(path.joint_names, q_path, path.planner, path.planning_time),
             planning_time=time.perf_counter() - t0,
             path_length=float(np.linalg.norm(np.diff(tcp[:, :3, 3], axis=0), axis=1).sum()),
             min_clearance=float(check.min_distance),
@@ -559,6 +629,7 @@ class PlanningPipeline:
             used_fallback=used_fallback,
             attempts=tuple(attempts),
             tcp_path=tcp[:, :3, 3],
+            unshortened_length=unshortened,
         )
 
     def _check(self, trajectory: TimedTrajectory) -> _Clearance:

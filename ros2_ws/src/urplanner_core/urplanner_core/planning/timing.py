@@ -6,6 +6,14 @@ the polyline the planner checked; TOPP-RA then finds the time-optimal speed alon
 ``|q̇| ≤ v_max · s_v`` and ``|q̈| ≤ a_max · s_a``, at rest at both ends, on a grid of
 ``grid_per_knot`` points per spline segment.
 
+A cubic spline through waypoints that run along a joint limit overshoots it (by ~1e-3 rad
+between waypoints at the limit, which the policies' clipped joints produce). Where the
+cubic spline leaves the position limits, the path is the shape-preserving piecewise cubic
+Hermite interpolant (PCHIP) instead: on every segment it stays between its two waypoints,
+so a path whose waypoints are within the limits stays within them, for every robot. PCHIP
+is C¹ (the acceleration may jump at the waypoints, as with MoveIt's TOTG); the cubic spline
+(C²) is kept wherever it fits.
+
 TOPP-RA enforces the limits at its grid points only; between them the spline's curvature
 can exceed them (the acceleration by up to ~20 %). The parameterization is therefore
 evaluated on a grid four times finer than the output and, where it exceeds a limit, slowed
@@ -24,8 +32,10 @@ from functools import lru_cache
 
 import numpy as np
 import toppra
+from scipy.interpolate import PchipInterpolator
 from toppra import algorithm as toppra_algorithm
 from toppra import constraint as toppra_constraint
+from toppra.interpolator import AbstractGeometricPath
 
 from urplanner_core.env.space import densify
 from urplanner_core.robot.model import RobotModel
@@ -105,14 +115,67 @@ class TimedTrajectory:
         return len(self.times)
 
 
-def _spline_path(q_path: np.ndarray, step: float) -> toppra.SplineInterpolator:
-    """Cubic spline through the densified waypoints, parameterized by joint arc length."""
+class PchipPath(AbstractGeometricPath):
+    """Shape-preserving cubic Hermite path (scipy's PCHIP) for TOPP-RA.
+
+    On each segment every joint moves monotonically between its two waypoints, so the path
+    never leaves the box the waypoints span: no overshoot of a joint limit.
+
+    Args:
+        ss_waypoints: ``(T,)`` strictly increasing path parameters.
+        waypoints: ``(T, dof)`` configurations.
+    """
+
+    def __init__(self, ss_waypoints: np.ndarray, waypoints: np.ndarray) -> None:
+        self.ss_waypoints = np.asarray(ss_waypoints, dtype=float)
+        self._q = np.asarray(waypoints, dtype=float)
+        self._pchip = PchipInterpolator(self.ss_waypoints, self._q, axis=0)
+        self._d1 = self._pchip.derivative(1)
+        self._d2 = self._pchip.derivative(2)
+
+    def __call__(self, path_positions: float | np.ndarray, order: int = 0) -> np.ndarray:
+        """Positions (``order`` 0) or their first/second derivatives along the path."""
+        fn = (self._pchip, self._d1, self._d2)[order]
+        return fn(path_positions)
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return self._q.shape[1]
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        """``(2,)`` first and last path parameter."""
+        return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
+
+    @property
+    def duration(self) -> float:
+        """Length of the path parameter interval."""
+        return float(self.ss_waypoints[-1] - self.ss_waypoints[0])
+
+    @property
+    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The path parameters and configurations it interpolates."""
+        return self.ss_waypoints, self._q
+
+
+def _spline_paths(
+    q_path: np.ndarray, step: float, lower: np.ndarray, upper: np.ndarray, tol: float
+) -> list[AbstractGeometricPath]:
+    """Paths through the densified waypoints, parameterized by joint arc length, in the
+    order to try: the cubic spline (unless it visibly leaves ``[lower, upper]`` at eight
+    points per segment), then the PCHIP path, which cannot leave them."""
     dense, _ = densify(q_path, step)
     ds = np.linalg.norm(np.diff(dense, axis=0), axis=1)
     keep = np.concatenate([[True], ds > 1e-12])
     dense = dense[keep]
     ss = np.concatenate([[0.0], np.cumsum(ds[ds > 1e-12])])
-    return toppra.SplineInterpolator(ss, dense)
+    pchip = PchipPath(ss, dense)
+    spline = toppra.SplineInterpolator(ss, dense)
+    probe = spline(np.linspace(0.0, ss[-1], 8 * (len(ss) - 1) + 1))
+    if np.all(probe >= lower - tol) and np.all(probe <= upper + tol):
+        return [spline, pchip]
+    return [pchip]
 
 
 @lru_cache(maxsize=64)
@@ -128,7 +191,7 @@ def _constraints(v_max: tuple[float, ...], a_max: tuple[float, ...]) -> tuple[ob
     )
 
 
-def _gridpoints(path: toppra.SplineInterpolator, per_knot: int) -> np.ndarray:
+def _gridpoints(path: AbstractGeometricPath, per_knot: int) -> np.ndarray:
     """``per_knot`` evenly spaced grid points per spline segment, both ends included."""
     knots = np.asarray(path.ss_waypoints, dtype=float)
     frac = np.arange(per_knot) / per_knot
@@ -144,7 +207,7 @@ class _Parameterization:
     time scaling ``t → k·t`` evaluates that at ``t / k`` with ``ṡ / k`` and ``s̈ / k²``.
     """
 
-    def __init__(self, trajectory: object, path: toppra.SplineInterpolator) -> None:
+    def __init__(self, trajectory: object, path: AbstractGeometricPath) -> None:
         self.path = path
         # The arrays toppra's parametrizer evaluates per sample in a Python loop.
         self.t = np.asarray(trajectory._ts, dtype=float)
@@ -211,7 +274,40 @@ def time_parameterize(
 
     v_max = robot.velocity_limits * velocity_scaling
     a_max = robot.acceleration_limits * acceleration_scaling
-    path = _spline_path(q_path, cfg.densify_step)
+    paths = _spline_paths(q_path, cfg.densify_step, robot.lower, robot.upper, cfg.limit_tolerance)
+    for k, path in enumerate(paths):
+        times, fine = _time_along(path, v_max, a_max, cfg, len(q_path))
+        low = fine[0] < robot.lower - cfg.limit_tolerance
+        high = fine[0] > robot.upper + cfg.limit_tolerance
+        if not np.any(low | high):
+            break
+        if k + 1 < len(paths):
+            continue
+        j = int(np.flatnonzero(np.any(low | high, axis=0))[0])
+        worst = max(
+            float(np.max(robot.lower[j] - fine[0][:, j])),
+            float(np.max(fine[0][:, j] - robot.upper[j])),
+        )
+        raise TimingError(
+            f"the path through the waypoints leaves the position limits of {names[j]} "
+            f"by {worst:.2e} rad (are the waypoints within the limits?)"
+        )
+    times = times[::4]
+    positions, velocities, accelerations = (a[::4].copy() for a in fine)
+    positions[0], positions[-1] = q_path[0], q_path[-1]
+    velocities[0] = velocities[-1] = 0.0
+    return TimedTrajectory(names, times, positions, velocities, accelerations)
+
+
+def _time_along(
+    path: AbstractGeometricPath,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    cfg: TimingConfig,
+    n_waypoints: int,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """TOPP-RA along ``path``, time-scaled into the limits: the fine grid's times ``(4N-3,)``
+    and positions, velocities, accelerations on it (the output is every 4th point)."""
     constraints = _constraints(
         tuple(v_max.tolist()), tuple((a_max * cfg.acceleration_margin).tolist())
     )
@@ -225,7 +321,7 @@ def time_parameterize(
     if trajectory is None:
         raise TimingError(
             "TOPP-RA found no feasible time parameterization of the path "
-            f"({len(q_path)} waypoints) within the scaled limits"
+            f"({n_waypoints} waypoints) within the scaled limits"
         )
     param = _Parameterization(trajectory, path)
     if not (math.isfinite(param.duration) and param.duration > 0.0):
@@ -233,33 +329,15 @@ def time_parameterize(
     # Check on a grid 4x finer than the output (which is every 4th point of it); uniform
     # time scaling removes the overshoot between TOPP-RA's grid points exactly, and the
     # next pass confirms it on the grid of the scaled duration.
-    for _ in range(4):
+    for _ in range(8):
         duration = param.duration * param.scale
         n = min(cfg.max_points, max(2, math.ceil(duration / cfg.sample_period) + 1))
         times = np.linspace(0.0, duration, 4 * (n - 1) + 1)
         fine = param(times)
         excess = max(_ratio(fine[1], v_max), math.sqrt(_ratio(fine[2], a_max)))
         if excess <= 1.0 + cfg.limit_tolerance:
-            break
+            return times, fine
         param.scale *= excess * 1.001
-    else:
-        raise TimingError(
-            f"the timed trajectory still exceeds the scaled limits by {100 * (excess - 1):.2f} %"
-        )
-    times = times[::4]
-    positions, velocities, accelerations = (a[::4].copy() for a in fine)
-    positions[0], positions[-1] = q_path[0], q_path[-1]
-    velocities[0] = velocities[-1] = 0.0
-    low = positions < robot.lower - cfg.limit_tolerance
-    high = positions > robot.upper + cfg.limit_tolerance
-    if np.any(low | high):
-        j = int(np.flatnonzero(np.any(low | high, axis=0))[0])
-        worst = max(
-            float(np.max(robot.lower[j] - positions[:, j])),
-            float(np.max(positions[:, j] - robot.upper[j])),
-        )
-        raise TimingError(
-            f"the spline through the waypoints leaves the position limits of {names[j]} "
-            f"by {worst:.2e} rad"
-        )
-    return TimedTrajectory(names, times, positions, velocities, accelerations)
+    raise TimingError(
+        f"the timed trajectory still exceeds the scaled limits by {100 * (excess - 1):.2f} %"
+    )

@@ -1,0 +1,127 @@
+"""Shortcutting of learned joint paths in the parameterized space.
+
+A policy's rollout wanders (it is a sequence of bounded joint increments chosen step by
+step); the same start and end are often joined by far fewer straight joint segments. The
+greedy shortcut keeps, from each kept waypoint, the farthest later waypoint that a straight
+joint segment reaches with every link segment clear of the expanded boxes (densified to
+``check_step`` rad), and repeats that for ``passes`` passes. Start and end stay exactly
+where they were, so the final pose is unchanged. The result is a candidate like any other:
+the pipeline times it and verifies the timed samples with the exact check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from urplanner_core.env import kernels
+from urplanner_core.geometry.rewards import RewardConfig
+from urplanner_core.scene.scene import Scene
+
+
+class SegmentChecker:
+    """Compiled parameterized-space collision test of one scene's robot (read-only state).
+
+    ``collides(q)`` is ``in_collision`` without the joint-limit part, through the compiled
+    UOAR kernel (~1 µs per configuration instead of ~25 µs).
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self._data = kernels.KernelData.of(
+            scene.robot, scene.expanded_obstacles, RewardConfig(), False
+        )
+        self._goal = np.eye(4)
+
+    def collides(self, q: np.ndarray) -> np.ndarray:
+        """``(B,)`` True where a link segment of ``q (B, dof)`` overlaps an expanded box."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if len(q) == 0 or self.scene.expanded_obstacles.count == 0:
+            return np.zeros(len(q), dtype=bool)
+        before = np.zeros(len(q), dtype=bool)
+        return kernels.evaluate_uoar(self._data, q, self._goal, before)[5]
+
+    def segments_free(self, q_from: np.ndarray, q_to: np.ndarray, step: float) -> np.ndarray:
+        """``(K,)`` True where the straight joint segment ``q_from (dof,)`` → ``q_to[k]``
+        (``q_to (K, dof)``), densified to ``step`` rad, is clear of the expanded boxes."""
+        q_to = np.atleast_2d(q_to)
+        delta = q_to - q_from
+        n = np.maximum(1, np.ceil(np.abs(delta).max(axis=1) / step - 1e-12).astype(int))
+        owner = np.repeat(np.arange(len(q_to)), n)
+        first = np.cumsum(n) - n
+        frac = (np.arange(owner.size) - np.repeat(first, n) + 1) / np.repeat(n, n)
+        dense = q_from + frac[:, None] * delta[owner]
+        hit = self.collides(dense)
+        blocked = np.zeros(len(q_to), dtype=bool)
+        np.logical_or.at(blocked, owner, hit)
+        return ~blocked
+
+
+@dataclass(frozen=True)
+class ShortcutConfig:
+    """Settings of :func:`shortcut`.
+
+    Attributes:
+        check_step: joint resolution (rad) of the segment checks.
+        passes: greedy passes (a second pass rarely removes more than a waypoint or two).
+        batch: candidate segments checked together, farthest first.
+        coarse_factor: candidates are first checked at ``coarse_factor × check_step``.
+    """
+
+    check_step: float = 0.01
+    passes: int = 2
+    batch: int = 16
+    coarse_factor: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.check_step <= 0 or self.passes < 1 or self.batch < 1 or self.coarse_factor < 1:
+            raise ValueError(
+                "ShortcutConfig: check_step > 0 and passes, batch, coarse_factor >= 1 needed"
+            )
+
+
+def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) -> np.ndarray:
+    keep = [0]
+    i, last = 0, len(q) - 1
+    coarse = cfg.coarse_factor * cfg.check_step
+    while i < last:
+        nxt = i + 1
+        # Farthest first, in batches: the first batch with a free segment decides. Most
+        # blocked segments are found at the coarse resolution; only the survivors, farthest
+        # first, are checked at the full one.
+        for hi in range(last, i + 1, -cfg.batch):
+            cand = np.arange(hi, max(i + 1, hi - cfg.batch), -1)
+            cand = cand[checker.segments_free(q[i], q[cand], coarse)]
+            found = next(
+                (int(j) for j in cand if checker.segments_free(q[i], q[j], cfg.check_step)[0]),
+                None,
+            )
+            if found is not None:
+                nxt = found
+                break
+        keep.append(nxt)
+        i = nxt
+    return q[keep]
+
+
+def shortcut(
+    checker: SegmentChecker, q_path: np.ndarray, config: ShortcutConfig | None = None
+) -> np.ndarray:
+    """The shortcut ``(T', dof)`` of ``q_path (T, dof)`` (see the module docstring).
+
+    Every segment it introduces is clear of the expanded boxes at ``check_step``; segments
+    it keeps from ``q_path`` are as they were. ``T' <= T``; the ends are unchanged.
+    """
+    cfg = config or ShortcutConfig()
+    q = np.asarray(q_path, dtype=float)
+    if q.ndim != 2 or len(q) == 0:
+        raise ValueError("q_path must be (T, dof) with T >= 1")
+    for _ in range(cfg.passes):
+        if len(q) <= 2:
+            break
+        shorter = _greedy_pass(checker, q, cfg)
+        if len(shorter) == len(q):
+            break
+        q = shorter
+    return q.copy()

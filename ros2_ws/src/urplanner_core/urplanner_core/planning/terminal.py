@@ -1,0 +1,172 @@
+"""The terminal stage: from where the policy stops to the request's tolerance.
+
+A policy reaches the goal only to its training tolerance (the scene's ``tolerances``, e.g.
+2 cm / 0.1 rad: its capture radius); a task executive asks for millimetres. From the
+policy's last configuration this stage servoes the TCP onto the goal pose in closed loop,
+with damped-least-squares steps on the pose error (Jacobian of the same batched FK the
+policy uses), each step bounded to ``step_limit`` rad per joint, kept inside the joint
+limits and checked in the parameterized space (every link segment against the expanded
+boxes, densified to ``check_step``) before it is taken. It computes no goal configuration
+up front: the planner stays IK-free in the sense of the paper; the stage is the last few
+millimetres of the same closed-loop reaching.
+
+It refuses, with a message naming the obstacle, when the next step would enter an
+expanded obstacle, and stops when joint limits leave it no progress.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from urplanner_core.env.space import densify, overlaps
+from urplanner_core.planning.ik import geometric_jacobian, pose_residual
+from urplanner_core.scene.scene import Scene
+
+
+@dataclass(frozen=True)
+class TerminalConfig:
+    """Settings of :func:`terminal_stage`.
+
+    Attributes:
+        capture_radius: the stage starts only from a TCP this close to the goal (m); a
+            policy stopped farther away has not reached the goal.
+        capture_angle: ... and at most this rotation away from the goal orientation (rad).
+        target_fraction: the stage aims at this fraction of the request's tolerances, so
+            the final pose is inside them with margin.
+        max_iters: servo steps at most.
+        step_limit: largest joint change per step (rad).
+        damping: λ of the damped least squares ``Jᵀ(JJᵀ + λ²I)⁻¹ e``.
+        orientation_weight: weight of the rotation error (m/rad) in the stacked error.
+        check_step: joint resolution (rad) of the parameterized-space check of each step.
+        limit_margin: steps keep the joints this far inside the position limits (rad).
+    """
+
+    capture_radius: float = 0.05
+    capture_angle: float = 0.5
+    target_fraction: float = 0.5
+    max_iters: int = 100
+    step_limit: float = 0.05
+    damping: float = 0.01
+    orientation_weight: float = 0.3
+    check_step: float = 0.01
+    limit_margin: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if min(self.capture_radius, self.capture_angle, self.step_limit, self.check_step) <= 0:
+            raise ValueError("TerminalConfig: capture radius/angle and steps must be > 0")
+        if not 0.0 < self.target_fraction <= 1.0:
+            raise ValueError("TerminalConfig: target_fraction must be in (0, 1]")
+        if self.max_iters < 1 or self.damping < 0 or self.limit_margin < 0:
+            raise ValueError("TerminalConfig: max_iters >= 1, damping and limit_margin >= 0")
+
+
+@dataclass(frozen=True)
+class TerminalResult:
+    """Outcome of :func:`terminal_stage`.
+
+    Attributes:
+        waypoints: ``(n, dof)`` configurations after the start one (empty if none needed).
+        position_error: final TCP position error (m).
+        orientation_error: final rotation angle to the goal (rad).
+        reached: both errors within the requested tolerances.
+        message: why it did not reach (empty when it did).
+    """
+
+    waypoints: np.ndarray
+    position_error: float
+    orientation_error: float
+    reached: bool
+    message: str = ""
+
+
+def terminal_stage(
+    scene: Scene,
+    q_start: np.ndarray,
+    base_T_goal: np.ndarray,
+    position_tolerance: float,
+    orientation_tolerance: float,
+    config: TerminalConfig | None = None,
+) -> TerminalResult:
+    """Servo the TCP from ``q_start (dof,)`` onto ``base_T_goal (4, 4)`` (module docstring).
+
+    Args:
+        scene: the workcell (its expanded obstacles bound every step).
+        q_start: where the policy stopped; must be collision-free.
+        base_T_goal: the goal TCP pose in the base frame.
+        position_tolerance, orientation_tolerance: the request's tolerances (m, rad).
+        config: settings.
+    """
+    cfg = config or TerminalConfig()
+    robot = scene.robot
+    tcp_idx = robot.chain.frame_index(robot.tcp_frame)
+    goal = np.asarray(base_T_goal, dtype=float)
+    lo, hi = robot.lower + cfg.limit_margin, robot.upper - cfg.limit_margin
+    weight = np.array([1.0, 1.0, 1.0] + [cfg.orientation_weight] * 3)
+    eye = np.eye(6) * cfg.damping**2
+    q = np.asarray(q_start, dtype=float).copy()
+    path: list[np.ndarray] = []
+
+    def errors_at(qq: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
+        e_pos, e_rot, poses = pose_residual(robot, qq[None], goal, tcp_idx)
+        err = np.concatenate([e_pos[0], e_rot[0]])
+        return err, float(np.linalg.norm(e_pos[0])), float(np.linalg.norm(e_rot[0])), poses
+
+    def result(reached: bool, message: str = "") -> TerminalResult:
+        waypoints = np.array(path) if path else np.zeros((0, robot.dof))
+        return TerminalResult(waypoints, pos_err, rot_err, reached, message)
+
+    err, pos_err, rot_err, poses = errors_at(q)
+    if pos_err > cfg.capture_radius or rot_err > cfg.capture_angle:
+        return result(
+            False,
+            f"the policy stopped {pos_err:.4f} m / {rot_err:.3f} rad from the goal, outside "
+            f"the terminal stage's capture radius {cfg.capture_radius:g} m / "
+            f"{cfg.capture_angle:g} rad",
+        )
+    aim_pos = cfg.target_fraction * position_tolerance
+    aim_rot = cfg.target_fraction * orientation_tolerance
+    for _ in range(cfg.max_iters):
+        if pos_err <= aim_pos and rot_err <= aim_rot:
+            return result(True)
+        jac = geometric_jacobian(robot, poses)[0] * weight[:, None]
+        e_w = err * weight
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + eye, e_w)
+        dq /= max(1.0, float(np.max(np.abs(dq))) / cfg.step_limit)
+        # Halve the step until it lowers the weighted error (a full step can overshoot far
+        # from the goal, where the linearization is poor).
+        cost = float(e_w @ e_w)
+        for _ in range(6):
+            q_new = np.clip(q + dq, lo, hi)
+            err_new, pos_new, rot_new, poses_new = errors_at(q_new)
+            if float((err_new * weight) @ (err_new * weight)) < cost:
+                break
+            dq = 0.5 * dq
+        else:
+            return result(
+                False,
+                f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
+                "the goal (a joint limit or a singularity blocks it)",
+            )
+        dense, _ = densify(np.stack([q, q_new]), cfg.check_step)
+        ovl, _, _ = overlaps(scene, dense[1:])
+        hit = np.argwhere(ovl > 0.0)
+        if hit.size:
+            box = scene.expanded_obstacles.names[int(hit[0, 2])]
+            return result(
+                False,
+                f"terminal stage refused: the way to the goal pose ({pos_err:.4f} m / "
+                f"{rot_err:.3f} rad left) passes through obstacle '{box}' expanded by the "
+                "safety margin a_r + a_o",
+            )
+        q, err, pos_err, rot_err, poses = q_new, err_new, pos_new, rot_new, poses_new
+        path.append(q.copy())
+    reached = pos_err <= position_tolerance and rot_err <= orientation_tolerance
+    return result(
+        reached,
+        ""
+        if reached
+        else f"terminal stage did not converge in {cfg.max_iters} steps ({pos_err:.2e} m / "
+        f"{rot_err:.2e} rad left)",
+    )
