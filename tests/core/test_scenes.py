@@ -370,16 +370,21 @@ def _pinocchio_tcp(q: np.ndarray) -> np.ndarray:
 
 @needs_mbm
 def test_request_goal_becomes_target_region():
-    scene_path = MBM / "table_pick_panda" / "scene0001.yaml"
-    request_path = MBM / "table_pick_panda" / "request0001.yaml"
-    scene = import_moveit_scene(scene_path, request_path)
+    # A grasp goal touches its object (Can1): the region is backed off by the pre-grasp
+    # distance along the TCP's tool axis (see tests/core/test_moveit_import.py).
+    scene_path = MBM / "table_pick_panda" / "scene0004.yaml"
+    request_path = MBM / "table_pick_panda" / "request0004.yaml"
+    scene = import_moveit_scene(
+        scene_path, request_path, safety_offset=0.04, grasp_objects=["Can1"], pregrasp=0.19
+    )
     request = _raw(request_path)
     goal = {
         c["joint_name"]: c["position"] for c in request["goal_constraints"][0]["joint_constraints"]
     }
     q_goal = np.array([goal[f"panda_joint{i}"] for i in range(1, 8)])
     base_T_tcp = _pinocchio_tcp(q_goal)
-    np.testing.assert_allclose(scene.target_region.center, base_T_tcp[:3, 3], atol=1e-6)
+    pregrasp = base_T_tcp[:3, 3] - 0.19 * base_T_tcp[:3, 2]
+    np.testing.assert_allclose(scene.target_region.center, pregrasp, atol=1e-6)
     np.testing.assert_allclose(scene.target_region.rotation, base_T_tcp[:3, :3], atol=1e-6)
     start = request["start_state"]["joint_state"]["position"][:7]
     np.testing.assert_allclose(scene.start_configuration, start)
@@ -470,10 +475,11 @@ def test_cli_scene_check_reports_bad_file(tmp_path, capsys):
 
 @needs_mbm
 def test_cli_import_moveit_round_trip(tmp_path, capsys):
-    scene_path = MBM / "table_pick_panda" / "scene0001.yaml"
-    request_path = MBM / "table_pick_panda" / "request0001.yaml"
+    scene_path = MBM / "table_pick_panda" / "scene0004.yaml"
+    request_path = MBM / "table_pick_panda" / "request0004.yaml"
     out = tmp_path / "imported.yaml"
     argv = ["scene", "import-moveit", str(scene_path), "--request", str(request_path)]
+    argv += ["--grasp-object", "Can1", "--safety-offset", "0.04"]
     assert main([*argv, "--out", str(out)]) == 0
     assert str(out) in capsys.readouterr().out
     scene = load_scene(out)
@@ -486,5 +492,7 @@ def test_cli_import_moveit_round_trip(tmp_path, capsys):
         np.testing.assert_allclose(2 * half, box["size"], atol=1e-9)
         rotation = quat_xyzw_to_matrix(np.array(box["orientation"]))
         np.testing.assert_allclose(world_T_box[:3, :3], rotation, atol=1e-9)
-    direct = import_moveit_scene(scene_path, request_path)
+    direct = import_moveit_scene(
+        scene_path, request_path, safety_offset=0.04, grasp_objects=["Can1"], pregrasp="auto"
+    )
     assert scene.content_hash == direct.content_hash

@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.bench import (
         ed2_bench,
         env_bench,
+        pipeline_bench,
         planner_bench,
         replanner_bench,
         service_bench,
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     train_bench.add_parser(bench_sub)
     ed2_bench.add_parser(bench_sub)
     planner_bench.add_parser(bench_sub)
+    pipeline_bench.add_parser(bench_sub)
     service_bench.add_parser(bench_sub)
     replanner_bench.add_parser(bench_sub)
     return parser

@@ -16,6 +16,11 @@ urplanner:
     fallback: true                  # IK + OMPL RRTConnect when every rollout fails
     fallback_time_limit: 2.0        # s
     sample_period: 0.05             # s between trajectory points
+    default_position_tolerance: 0.001     # m, when a request says 0 (MoveIt's 1 mm)
+    default_orientation_tolerance: 0.01   # rad, when a request says 0
+    min_position_tolerance: 0.0001        # m, tighter requests are INVALID_GOAL_CONSTRAINTS
+    min_orientation_tolerance: 0.001      # rad
+    shortcut: true                  # straighten learned paths before timing
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
     threads: 4                      # executor threads

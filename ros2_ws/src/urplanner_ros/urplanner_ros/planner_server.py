@@ -78,6 +78,18 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "fallback": (True, "Fall back to IK + OMPL RRTConnect when every rollout fails."),
     "fallback_time_limit": (2.0, "RRTConnect search budget (s)."),
     "sample_period": (0.05, "Spacing of the returned trajectory points (s)."),
+    "default_position_tolerance": (
+        1e-3,
+        "Final TCP position tolerance (m) when a request says 0; requests may ask down to "
+        "min_position_tolerance.",
+    ),
+    "default_orientation_tolerance": (
+        0.01,
+        "Final rotation tolerance (rad) when a request says 0.",
+    ),
+    "min_position_tolerance": (1e-4, "Smallest position tolerance (m) a request may ask."),
+    "min_orientation_tolerance": (1e-3, "Smallest orientation tolerance (rad) a request may ask."),
+    "shortcut": (True, "Shortcut learned paths (straight joint segments) before timing."),
     "joint_name_map": (
         [""],
         "Entries 'external:internal' mapping joint names of messages to the robot's joints.",
@@ -136,6 +148,11 @@ class PlannerServer(Node):
             fallback=p["fallback"],
             fallback_time_limit=p["fallback_time_limit"],
             sample_period=p["sample_period"],
+            position_tolerance=p["default_position_tolerance"],
+            orientation_tolerance=p["default_orientation_tolerance"],
+            min_position_tolerance=p["min_position_tolerance"],
+            min_orientation_tolerance=p["min_orientation_tolerance"],
+            shortcut=p["shortcut"],
         )
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None

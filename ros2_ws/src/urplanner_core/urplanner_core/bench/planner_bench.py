@@ -204,7 +204,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--planners",
         default="rrt,rrtstar,rrtconnect",
-        help="comma-separated specs: rrt, rrtstar, rrtconnect, urplanner:POLICY",
+        help="comma-separated specs: rrt, rrtstar, rrtconnect, urplanner:POLICY (the service "
+        "pipeline, fallback off), urplanner-rollout:POLICY (the rollout alone)",
     )
     parser.add_argument("--goals", choices=harness.GOAL_SETS, default="fixed")
     parser.add_argument("--trials", type=int, help="trials per goal (default 5; random50: 1)")

@@ -147,7 +147,7 @@ class ReachEnv:
             orientation_tolerance=scene.orientation_tolerance,
         )
         self.boxes = scene.expanded_obstacles
-        self._goal_check = GoalCheck(scene)
+        self._goal_check: GoalCheck | None = None  # built by the first sample_goal
         self.d_safe = self.config.d_safe or (self.robot.link_radius + scene.safety_offset)
         self._plr_points = None
         self._distance = None
@@ -206,6 +206,8 @@ class ReachEnv:
         obstacle or its safety margin, out of reach) are redrawn, so training sees the
         distribution of goals callers can send.
         """
+        if self._goal_check is None:
+            self._goal_check = GoalCheck(self.scene)
         for _ in range(GOAL_DRAWS):
             pos, rot = self.scene.target_region.sample(self.rng, 1)
             base_T_goal = self.scene.goal_in_base(pos[0], rot[0])

@@ -1,6 +1,10 @@
 """``urplanner eval``: a trained policy on seen / unseen goals (Table 7.4.2).
 
-Every reported success is verified by the exact clearance check (``evaluate_trial``).
+Success is what the planner service accepts (:mod:`~urplanner_core.evaluation.pipeline_eval`:
+rollout, terminal stage to the request tolerance, timing within the limits, exact check of
+the timed samples, fallback off). The rollout alone, within the scene's training
+tolerance, is printed beside it as ``rollout``, with the reasons the pipeline rejected the
+rest.
 """
 
 from __future__ import annotations
@@ -11,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.agents.policy import load_policy
-from urplanner_core.evaluation.harness import GENERALIZATION, generalization_goals, run_trials
+from urplanner_core.evaluation.harness import GENERALIZATION, generalization_goals
+from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
 from urplanner_core.planning.learned import SELECTIONS, LearnedPlanner
 from urplanner_core.scene.scene import Scene, load_scene
 
@@ -26,27 +31,42 @@ def evaluate_policy(
     n: int = 50,
     seed: int = 1000,
     progress: bool = False,
-) -> dict[str, float]:
-    """Success rate, TCP length, exact clearance and steps over ``n`` goals of a class."""
+    position_tolerance: float = 0.0,
+    orientation_tolerance: float = 0.0,
+) -> dict[str, object]:
+    """Pipeline and rollout success, TCP length, clearance and cost over ``n`` goals.
+
+    ``success_rate`` is the pipeline's (the one definition of success); the rollout of
+    ``planner.select`` alone is ``rollout_success_rate``. Tolerances 0 = the service's
+    defaults (1 mm / 0.01 rad). ``progress`` is accepted for callers that show a bar.
+    """
+    del progress
     label = GOAL_CLASSES[goals]
     goal_list = generalization_goals(scene, n, seed)[label]
-    trials = run_trials(scene, [planner], goal_list, 1, seed, progress=progress, desc=goals)
-    rows = trials[planner.name]
-    ok = [t for t in rows if t.metrics.success]
+    ev = evaluate_pipeline(
+        scene,
+        planner.policy,
+        goal_list,
+        position_tolerance=position_tolerance,
+        orientation_tolerance=orientation_tolerance,
+        rollout_select=planner.select,
+        seed=seed,
+    )
+    ok = ev.successes.any()
     return {
-        "goals": float(len(rows)),
-        "success_rate": len(ok) / len(rows),
-        "tcp_length_m": float(np.mean([t.metrics.trajectory_length for t in ok]))
-        if ok
-        else np.nan,
-        "min_clearance_cm": float(np.min([t.metrics.min_distance_cm for t in ok]))
-        if ok
-        else np.nan,
-        "mean_clearance_cm": (
-            float(np.mean([t.metrics.min_distance_cm for t in ok])) if ok else np.nan
+        "goals": float(ev.goals),
+        "success_rate": ev.pipeline_success,
+        "rollout_success_rate": ev.rollout_success,
+        "rejected": ev.reasons,
+        "tcp_length_m": float(np.mean(ev.tcp_lengths)) if ok else np.nan,
+        "unshortened_tcp_length_m": float(np.mean(ev.unshortened_lengths)) if ok else np.nan,
+        "min_clearance_cm": 100.0 * float(np.min(ev.min_clearances)) if ok else np.nan,
+        "mean_clearance_cm": 100.0 * float(np.mean(ev.min_clearances)) if ok else np.nan,
+        "max_position_error_mm": 1e3 * float(np.max(ev.position_errors)) if ok else np.nan,
+        "max_orientation_error_mrad": (
+            1e3 * float(np.max(ev.orientation_errors)) if ok else np.nan
         ),
-        "steps": float(np.mean([len(t.path) - 1 for t in ok])) if ok else np.nan,
-        "generation_cost_ms": 1e3 * float(np.mean([t.metrics.generation_cost for t in rows])),
+        "generation_cost_ms": 1e3 * float(np.median(ev.planning_times)),
     }
 
 
@@ -59,6 +79,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--n", type=int, default=50, help="goals per class")
     parser.add_argument("--select", choices=SELECTIONS, default="actor")
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument(
+        "--position-tolerance",
+        type=float,
+        default=0.0,
+        help="request tolerance (m; 0 = the service's default, 1 mm)",
+    )
+    parser.add_argument(
+        "--orientation-tolerance",
+        type=float,
+        default=0.0,
+        help="request tolerance (rad; 0 = the service's default, 0.01 rad)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -69,16 +101,31 @@ def run(args: argparse.Namespace) -> int:
     policy.check_scene(scene)
     planner = LearnedPlanner(policy, args.select)
     classes = [args.goals] if isinstance(args.goals, str) else args.goals
-    print(f"{planner.name} on {scene.name} ({args.n} goals per class, exact-check verified)")
     print(
-        f"{'goals':>9} {'success':>8} {'TCP len (m)':>12} {'min clr (cm)':>13} "
-        f"{'mean clr (cm)':>14} {'steps':>6} {'GC (ms)':>8}"
+        f"{planner.name} on {scene.name}, {args.n} goals per class. 'service': answered by "
+        "the planner pipeline (fallback off) within the request tolerance, timed, exact-"
+        f"checked; 'rollout': the {args.select} rollout alone within the scene's training "
+        "tolerance"
+    )
+    print(
+        f"{'goals':>9} {'service':>8} {'rollout':>8} {'TCP len (m)':>12} {'unshortened':>12} "
+        f"{'min clr (cm)':>13} {'max err (mm)':>13} {'p50 (ms)':>9}  rejected"
     )
     for goals in classes:
-        r = evaluate_policy(planner, scene, goals, args.n, args.seed)
+        r = evaluate_policy(
+            planner,
+            scene,
+            goals,
+            args.n,
+            args.seed,
+            position_tolerance=args.position_tolerance,
+            orientation_tolerance=args.orientation_tolerance,
+        )
+        rejected = ", ".join(f"{v} {k}" for k, v in sorted(r["rejected"].items())) or "-"
         print(
-            f"{goals:>9} {100 * r['success_rate']:>7.1f}% {r['tcp_length_m']:>12.3f} "
-            f"{r['min_clearance_cm']:>13.2f} {r['mean_clearance_cm']:>14.2f} "
-            f"{r['steps']:>6.1f} {r['generation_cost_ms']:>8.1f}"
+            f"{goals:>9} {100 * r['success_rate']:>7.1f}% {100 * r['rollout_success_rate']:>7.1f}%"
+            f" {r['tcp_length_m']:>12.3f} {r['unshortened_tcp_length_m']:>12.3f}"
+            f" {r['min_clearance_cm']:>13.2f} {r['max_position_error_mm']:>13.3f}"
+            f" {r['generation_cost_ms']:>9.1f}  {rejected}"
         )
     return 0

@@ -560,6 +560,7 @@ class PlanningPipeline:
                 req.position_tolerance,
                 req.orientation_tolerance,
                 self.config.terminal,
+                self._segments,
             )
             if not terminal.reached:
                 attempts.append(f"{label}: {terminal.message}")

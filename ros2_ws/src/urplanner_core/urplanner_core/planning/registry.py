@@ -1,4 +1,10 @@
-"""Planner specs (``rrt``, ``rrtstar``, ``rrtconnect``, ``urplanner:POLICY``) → planners.
+"""Planner specs (``rrt``, ``rrtstar``, ``rrtconnect``, ``urplanner:POLICY``,
+``urplanner-rollout:POLICY``) → planners.
+
+``urplanner:POLICY`` answers as the planner service does with the fallback off (terminal
+stage, shortcut, timing, exact check: the one definition of success);
+``urplanner-rollout:POLICY`` is the policy's rollout alone, the paper's measure, for
+comparison only.
 
 A new planner family is one entry in :data:`FACTORIES`.
 """
@@ -24,12 +30,27 @@ def _ompl(algorithm: str) -> Callable[[str, float | None], Planner]:
 
 
 def _urplanner(arg: str, time_limit: float | None) -> Planner:
-    """``urplanner:POLICY``: a policy file path, or a name under ``models/policies``."""
-    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+    """``urplanner:POLICY``: a policy file path, or a name under ``models/policies``,
+    answered through the service pipeline (fallback off)."""
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.evaluation.pipeline_eval import ServicePlanner
+    from urplanner_core.planning.learned import resolve_policy_path
 
     if not arg:
         raise ValueError("planner 'urplanner' needs a policy: urplanner:PATH_OR_NAME")
-    return LearnedPlanner.from_file(str(resolve_policy_path(arg)))
+    return ServicePlanner(load_policy(resolve_policy_path(arg)))
+
+
+def _urplanner_rollout(arg: str, time_limit: float | None) -> Planner:
+    """``urplanner-rollout:POLICY``: the policy's rollout alone (within the scene's
+    training tolerance, not timed): not what the service returns."""
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    if not arg:
+        raise ValueError("planner 'urplanner-rollout' needs a policy: urplanner-rollout:PATH")
+    planner = LearnedPlanner.from_file(str(resolve_policy_path(arg)))
+    planner.name = f"urplanner-rollout:{planner.policy.name}"
+    return planner
 
 
 #: Family name → ``factory(argument after ':', time_limit or None)``.
@@ -38,6 +59,7 @@ FACTORIES: dict[str, Callable[[str, float | None], Planner]] = {
     "rrtstar": _ompl("rrtstar"),
     "rrtconnect": _ompl("rrtconnect"),
     "urplanner": _urplanner,
+    "urplanner-rollout": _urplanner_rollout,
 }
 
 

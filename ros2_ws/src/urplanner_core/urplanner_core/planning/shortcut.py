@@ -93,13 +93,11 @@ def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) ->
         for hi in range(last, i + 1, -cfg.batch):
             cand = np.arange(hi, max(i + 1, hi - cfg.batch), -1)
             cand = cand[checker.segments_free(q[i], q[cand], coarse)]
-            found = next(
-                (int(j) for j in cand if checker.segments_free(q[i], q[j], cfg.check_step)[0]),
-                None,
-            )
-            if found is not None:
-                nxt = found
-                break
+            if cand.size:
+                free = checker.segments_free(q[i], q[cand], cfg.check_step)
+                if free.any():
+                    nxt = int(cand[np.argmax(free)])
+                    break
         keep.append(nxt)
         i = nxt
     return q[keep]

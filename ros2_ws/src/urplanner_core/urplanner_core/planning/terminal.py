@@ -22,6 +22,7 @@ import numpy as np
 
 from urplanner_core.env.space import densify, overlaps
 from urplanner_core.planning.ik import geometric_jacobian, pose_residual
+from urplanner_core.planning.shortcut import SegmentChecker
 from urplanner_core.scene.scene import Scene
 
 
@@ -88,6 +89,7 @@ def terminal_stage(
     position_tolerance: float,
     orientation_tolerance: float,
     config: TerminalConfig | None = None,
+    checker: SegmentChecker | None = None,
 ) -> TerminalResult:
     """Servo the TCP from ``q_start (dof,)`` onto ``base_T_goal (4, 4)`` (module docstring).
 
@@ -97,8 +99,10 @@ def terminal_stage(
         base_T_goal: the goal TCP pose in the base frame.
         position_tolerance, orientation_tolerance: the request's tolerances (m, rad).
         config: settings.
+        checker: the scene's compiled segment test (built here when not given).
     """
     cfg = config or TerminalConfig()
+    checker = checker or SegmentChecker(scene)
     robot = scene.robot
     tcp_idx = robot.chain.frame_index(robot.tcp_frame)
     goal = np.asarray(base_T_goal, dtype=float)
@@ -149,15 +153,15 @@ def terminal_stage(
                 f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
                 "the goal (a joint limit or a singularity blocks it)",
             )
-        dense, _ = densify(np.stack([q, q_new]), cfg.check_step)
-        ovl, _, _ = overlaps(scene, dense[1:])
-        hit = np.argwhere(ovl > 0.0)
-        if hit.size:
-            box = scene.expanded_obstacles.names[int(hit[0, 2])]
+        if not checker.segments_free(q, q_new[None], cfg.check_step)[0]:
+            dense, _ = densify(np.stack([q, q_new]), cfg.check_step)
+            ovl, _, _ = overlaps(scene, dense[1:])
+            hit = np.argwhere(ovl > 0.0)
+            box = f"'{scene.expanded_obstacles.names[int(hit[0, 2])]}'" if hit.size else "an"
             return result(
                 False,
                 f"terminal stage refused: the way to the goal pose ({pos_err:.4f} m / "
-                f"{rot_err:.3f} rad left) passes through obstacle '{box}' expanded by the "
+                f"{rot_err:.3f} rad left) passes through obstacle {box} expanded by the "
                 "safety margin a_r + a_o",
             )
         q, err, pos_err, rot_err, poses = q_new, err_new, pos_new, rot_new, poses_new

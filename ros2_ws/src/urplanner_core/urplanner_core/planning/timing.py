@@ -170,12 +170,14 @@ def _spline_paths(
     keep = np.concatenate([[True], ds > 1e-12])
     dense = dense[keep]
     ss = np.concatenate([[0.0], np.cumsum(ds[ds > 1e-12])])
-    pchip = PchipPath(ss, dense)
     spline = toppra.SplineInterpolator(ss, dense)
-    probe = spline(np.linspace(0.0, ss[-1], 8 * (len(ss) - 1) + 1))
-    if np.all(probe >= lower - tol) and np.all(probe <= upper + tol):
-        return [spline, pchip]
-    return [pchip]
+    near = (dense.min(axis=0) - lower < 0.01) | (upper - dense.max(axis=0) < 0.01)
+    if near.any():
+        # Only joints that come near a limit can overshoot it.
+        probe = spline(np.linspace(0.0, ss[-1], 8 * (len(ss) - 1) + 1))[:, near]
+        if np.any(probe < lower[near] - tol) or np.any(probe > upper[near] + tol):
+            return [PchipPath(ss, dense)]
+    return [spline, PchipPath(ss, dense)]
 
 
 @lru_cache(maxsize=64)

@@ -3,10 +3,45 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import tempfile
 from pathlib import Path
 
-from urplanner_core.scene.moveit import import_moveit_scene
-from urplanner_core.scene.scene import Scene, available_scenes, load_scene, save_scene
+import yaml
+
+from urplanner_core.scene.moveit import (
+    CHECK_SAMPLES,
+    PREGRASP_MAX,
+    PREGRASP_STEP,
+    import_moveit,
+    region_report,
+)
+from urplanner_core.scene.scene import Scene, SceneError, available_scenes, load_scene
+
+
+def _pregrasp_arg(text: str) -> float | str:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a distance in metres or 'auto', got {text!r}"
+        ) from None
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite distance >= 0 m, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -15,8 +50,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     scene_sub = parser.add_subparsers(dest="scene_command", required=True)
     lister = scene_sub.add_parser("list", help="scenes shipped in models/scenes")
     lister.set_defaults(func=_list)
-    check = scene_sub.add_parser("check", help="validate scene files and summarize them")
+    check = scene_sub.add_parser(
+        "check",
+        help="validate scene files, summarize them and report the share of the target "
+        "region the planner service accepts",
+    )
     check.add_argument("scenes", nargs="+", help="scene names or YAML paths")
+    check.add_argument(
+        "--samples",
+        type=_positive_int,
+        default=CHECK_SAMPLES,
+        help=f"goals sampled from each target region (default {CHECK_SAMPLES})",
+    )
     check.set_defaults(func=_check)
     imp = scene_sub.add_parser(
         "import-moveit", help="convert a moveit_msgs/PlanningScene YAML into a scene"
@@ -25,6 +70,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     imp.add_argument("--request", type=Path, help="MotionPlanRequest YAML (start + goal)")
     imp.add_argument("--robot", default="panda")
     imp.add_argument("--safety-offset", type=float, default=0.05)
+    imp.add_argument("--name", help="scene name (default: the planning scene's file stem)")
+    imp.add_argument(
+        "--pregrasp",
+        type=_pregrasp_arg,
+        default=None,
+        metavar="D|auto",
+        help="back the goal TCP off by D metres along its tool (z) axis and centre the "
+        "target region there; 'auto': the smallest distance, in "
+        f"{PREGRASP_STEP * 1000:.0f} mm steps up to {PREGRASP_MAX:.2f} m, at which the "
+        "planner service accepts the whole region (default: auto with --grasp-object, "
+        "else 0)",
+    )
+    imp.add_argument(
+        "--grasp-object",
+        action="append",
+        default=[],
+        dest="grasp_objects",
+        metavar="ID",
+        help="collision object id that is the grasp target (repeatable); it stays an obstacle",
+    )
     imp.add_argument("--out", type=Path, required=True, help="scene YAML to write")
     imp.set_defaults(func=_import)
 
@@ -47,14 +112,54 @@ def _list(args: argparse.Namespace) -> int:
 
 def _check(args: argparse.Namespace) -> int:
     for ref in args.scenes:
-        print("ok", summary(load_scene(ref)))
+        scene = load_scene(ref)
+        print("ok", summary(scene))
+        print("  " + region_report(scene, samples=args.samples).line())
     return 0
 
 
+def _write_scene(scene: Scene, path: Path) -> None:
+    """Write ``scene`` to ``path`` all-or-nothing: a temporary file next to it is written,
+    re-loaded and compared, then renamed over ``path``; on any error it is removed."""
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise SceneError(f"{target}: cannot write scene: directory {target.parent} missing")
+    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    tmp = Path(tmp_name)
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; give it a normal mode
+        with os.fdopen(fd, "w") as handle:
+            handle.write(yaml.safe_dump(scene.to_dict(), sort_keys=False))
+        if load_scene(tmp).content_hash != scene.content_hash:
+            raise SceneError(f"{target}: the written scene does not read back identically")
+        os.replace(tmp, target)
+    except OSError as exc:
+        raise SceneError(f"{target}: cannot write scene: {exc.strerror or exc}") from exc
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _import(args: argparse.Namespace) -> int:
-    scene = import_moveit_scene(
-        args.planning_scene, args.request, robot=args.robot, safety_offset=args.safety_offset
+    pregrasp = args.pregrasp
+    if pregrasp is None:
+        pregrasp = "auto" if args.grasp_objects else 0.0
+    result = import_moveit(
+        args.planning_scene,
+        args.request,
+        robot=args.robot,
+        safety_offset=args.safety_offset,
+        name=args.name,
+        pregrasp=pregrasp,
+        grasp_objects=args.grasp_objects,
     )
-    save_scene(scene, args.out)
-    print(f"wrote {args.out}: {summary(scene)}")
+    _write_scene(result.scene, args.out)
+    print(f"wrote {args.out}: {summary(result.scene)}")
+    print(result.summary())
     return 0

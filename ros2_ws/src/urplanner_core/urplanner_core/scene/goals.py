@@ -60,8 +60,10 @@ class GoalCheck:
         out = np.full(len(p), -1, dtype=int)
         span = np.linalg.norm(p - self.shoulder, axis=1)
         out[span > self.reach + position_tolerance] = 0
-        for index, boxes, inv in ((1, self._real, self._real_inv), (2, self._expanded,
-                                                                        self._expanded_inv)):
+        for index, boxes, inv in (
+            (1, self._real, self._real_inv),
+            (2, self._expanded, self._expanded_inv),
+        ):
             if boxes.count == 0:
                 continue
             local = np.einsum("gij,bj->bgi", inv[:, :3, :3], p) + inv[None, :, :3, 3]
@@ -89,8 +91,11 @@ class GoalCheck:
         boxes, inv, what = (
             (self._real, self._real_inv, "inside obstacle")
             if kind == 1
-            else (self._expanded, self._expanded_inv, "within the safety margin a_r + a_o of "
-                  "obstacle")
+            else (
+                self._expanded,
+                self._expanded_inv,
+                "within the safety margin a_r + a_o of obstacle",
+            )
         )
         local = inv[:, :3, :3] @ p + inv[:, :3, 3]
         hit = int(np.flatnonzero(np.all(np.abs(local) < boxes.half_extents, axis=1))[0])

@@ -1,0 +1,181 @@
+"""``urplanner bench pipeline``: learned answers through the service pipeline vs RRTConnect.
+
+Per scene, the same seen goals (from the scene's start, drawn as ``urplanner eval`` draws
+them, refused goals redrawn) go to
+
+- the service pipeline with the scene's default policy and the fallback off: a goal counts
+  only when a learned trajectory passes the terminal stage (to the request tolerance), the
+  time parameterization within the limits and the exact check of the timed samples; the
+  policy's rollout alone (within the scene's training tolerance) is reported beside it;
+- the service pipeline with no policy: IK + OMPL RRTConnect with OMPL's simplification,
+  through the same timing and exact check (the classical baseline, in the same run).
+
+Times are in-process wall times of ``PlanningPipeline.plan`` (no ROS round trip).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from urplanner_core.bench.env_bench import write_section
+from urplanner_core.evaluation.harness import generalization_goals
+from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import load_scene
+
+DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
+
+
+def bench_scene(
+    scene_name: str,
+    goals: int,
+    seed: int,
+    position_tolerance: float,
+    orientation_tolerance: float,
+    policies: Path,
+) -> dict[str, object]:
+    """One row: learned (service, fallback off) and RRTConnect on the same goals."""
+    scene = load_scene(scene_name)
+    library = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
+    if library.default_policy is None:
+        raise ValueError(f"no policy for scene '{scene.name}' in {policies}")
+    policy = library.policies[library.default_policy]
+    goal_list = generalization_goals(scene, goals, seed)["seen"]
+    learned = evaluate_pipeline(
+        scene,
+        policy,
+        goal_list,
+        position_tolerance=position_tolerance,
+        orientation_tolerance=orientation_tolerance,
+        seed=seed,
+    )
+    classical = PlanningPipeline(scene, None, PipelineConfig(fallback=True))
+    rrt_ok, rrt_len, rrt_time = [], [], []
+    for g, goal in enumerate(goal_list):
+        response = classical.plan(
+            PlanningRequest(
+                goal.in_base(scene),
+                scene.start_configuration,
+                position_tolerance=position_tolerance,
+                orientation_tolerance=orientation_tolerance,
+            ),
+            np.random.default_rng([seed, g]),
+        )
+        rrt_ok.append(response.success)
+        rrt_len.append(response.path_length)
+        rrt_time.append(response.planning_time)
+    rrt_ok_arr, rrt_len_arr = np.array(rrt_ok), np.array(rrt_len)
+    learned_len = np.full(len(goal_list), np.nan)
+    learned_len[learned.successes] = learned.tcp_lengths
+    both = learned.successes & rrt_ok_arr
+    return {
+        "scene": scene.name,
+        "policy": library.default_policy,
+        "goals": len(goal_list),
+        "learned": learned,
+        "rrt_success": float(rrt_ok_arr.mean()),
+        "rrt_p50_ms": 1e3 * float(np.median(rrt_time)),
+        "rrt_tcp": float(np.mean(rrt_len_arr[rrt_ok_arr])) if rrt_ok_arr.any() else np.nan,
+        "both": int(both.sum()),
+        "learned_tcp_both": float(np.mean(learned_len[both])) if both.any() else np.nan,
+        "rrt_tcp_both": float(np.mean(rrt_len_arr[both])) if both.any() else np.nan,
+        "shorter_share": float(np.mean(learned_len[both] <= rrt_len_arr[both]))
+        if both.any()
+        else np.nan,
+    }
+
+
+def table(rows: list[dict[str, object]], position_tolerance: float, rot_tol: float) -> str:
+    """The Markdown table and its legend."""
+    lines = [
+        f"Request tolerance {1e3 * position_tolerance:g} mm / {rot_tol:g} rad, seen goals from "
+        "the scene's start, fallback off for the learned rows. Learned: the service pipeline "
+        "(rollout, terminal stage, shortcut, TOPP-RA timing, exact check of the timed "
+        "samples); rollout: the μ(s) rollout alone within the scene's training tolerance "
+        "(not what the service returns). RRTConnect: IK + OMPL RRTConnect + OMPL "
+        "simplification through the same timing and exact check. TCP lengths are of the "
+        "timed trajectories; 'both' compares the goals both answered.",
+        "",
+        "| Scene | Policy | Goals | Learned success | Rollout | Rejected | Max error (mm / mrad) "
+        "| p50 / p90 (ms) | TCP before → after shortcut (m) | Min clearance (cm) "
+        "| RRTConnect success | RRTConnect p50 (ms) | TCP both: learned / RRTConnect (m) "
+        "| Learned ≤ RRTConnect |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ev = r["learned"]
+        ok = ev.successes.any()
+        err = (
+            f"{1e3 * ev.position_errors.max():.3f} / {1e3 * ev.orientation_errors.max():.2f}"
+            if ok
+            else "-"
+        )
+        p50, p90 = (1e3 * np.percentile(ev.planning_times, q) for q in (50, 90))
+        tcp = (
+            f"{np.mean(ev.unshortened_lengths):.3f} → {np.mean(ev.tcp_lengths):.3f}" if ok else "-"
+        )
+        clear = f"{100 * ev.min_clearances.min():.2f}" if ok else "-"
+        lines.append(
+            f"| {r['scene']} | {r['policy']} | {r['goals']} | {100 * ev.pipeline_success:.1f}% "
+            f"| {100 * ev.rollout_success:.1f}% | {ev.reasons_text()} | {err} "
+            f"| {p50:.1f} / {p90:.1f} | {tcp} | {clear} | {100 * r['rrt_success']:.1f}% "
+            f"| {r['rrt_p50_ms']:.1f} | {r['learned_tcp_both']:.3f} / {r['rrt_tcp_both']:.3f} "
+            f"({r['both']} goals) | {100 * r['shorter_share']:.0f}% |"
+        )
+    return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``urplanner bench pipeline``."""
+    parser = sub.add_parser(
+        "pipeline", help="learned answers through the service pipeline vs RRTConnect"
+    )
+    parser.add_argument("--scenes", default=DEFAULT_SCENES, help="comma-separated scenes")
+    parser.add_argument("--goals", type=int, default=50, help="seen goals per scene")
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--position-tolerance", type=float, default=1e-3, help="m")
+    parser.add_argument("--orientation-tolerance", type=float, default=0.01, help="rad")
+    parser.add_argument(
+        "--policies", type=Path, default=None, help="policy library (default models/policies)"
+    )
+    parser.add_argument("--out", type=Path, help="Markdown file to write the table into")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every scene, print the table, write it into ``--out``."""
+    if args.goals < 1:
+        raise ValueError("--goals must be >= 1")
+    if not (args.position_tolerance > 0 and args.orientation_tolerance > 0):
+        raise ValueError("--position-tolerance and --orientation-tolerance must be > 0")
+    policies = args.policies or models_dir() / "policies"
+    rows = []
+    for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
+        rows.append(
+            bench_scene(
+                name,
+                args.goals,
+                args.seed,
+                args.position_tolerance,
+                args.orientation_tolerance,
+                policies,
+            )
+        )
+        print(f"{name}: done", flush=True)
+    body = table(rows, args.position_tolerance, args.orientation_tolerance)
+    print(body)
+    if args.out:
+        command = (
+            f"urplanner bench pipeline --scenes {args.scenes} --goals {args.goals} "
+            f"--seed {args.seed} --position-tolerance {args.position_tolerance:g} "
+            f"--orientation-tolerance {args.orientation_tolerance:g}"
+            + (f" --policies {args.policies}" if args.policies else "")
+            + f" --out {args.out}"
+        )
+        write_section(args.out, "pipeline", command, body)
+        print(f"wrote {args.out}")
+    return 0

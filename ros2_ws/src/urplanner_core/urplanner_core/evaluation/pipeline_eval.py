@@ -1,0 +1,229 @@
+"""One definition of success: what the planner service accepts.
+
+A learned answer counts only after the full pipeline of the service
+(:class:`~urplanner_core.planning.pipeline.PlanningPipeline` with the fallback off):
+rollouts, terminal stage to the request's tolerance, shortcut, time parameterization within
+the limits and the exact check of the timed samples. Training validation (what picks
+``policy_best.pt``), ``urplanner eval``, the learned rows of ``urplanner bench`` and the
+shipped-policy tests all measure it here. The rollout alone (the policy within the scene's
+training tolerance, as the paper's tables count) is reported beside it, labelled as such.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from urplanner_core.agents.policy import Policy
+from urplanner_core.evaluation.harness import Goal
+from urplanner_core.planning.interface import PlanResult
+from urplanner_core.planning.learned import LearnedPlanner
+from urplanner_core.planning.path import JointPath
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.scene.scene import Scene
+
+#: Why the pipeline rejected a goal, classified from the first rollout's attempt line.
+REASONS = (
+    ("not reached", r"not reached|capture radius"),
+    ("refused", r"goal position lies|beyond the arm's reach|below the smallest|^start state"),
+    ("overlap", r"overlapped"),
+    ("terminal stage", r"terminal stage"),
+    ("final pose", r"final pose off"),
+    ("timing", r"time parameterization"),
+    ("exact check", r"exact check"),
+    ("timed out", r"timeout|within .* s:"),
+)
+
+
+def failure_reason(message: str) -> str:
+    """The :data:`REASONS` class of a failed attempt or response message ("other" if none)."""
+    for name, pattern in REASONS:
+        if re.search(pattern, message):
+            return name
+    return "other"
+
+
+@dataclass(frozen=True)
+class PipelineEvaluation:
+    """A policy on a goal list, rollout and pipeline side by side.
+
+    Attributes:
+        goals: number of goals.
+        rollout_success: share the rollout alone reaches within the scene's tolerance,
+            collision-free in the parameterized space (not what the service returns).
+        pipeline_success: share the service pipeline answers with a learned, verified,
+            timed trajectory within the request tolerance (the success).
+        reasons: why the pipeline failed the rest, by :data:`REASONS` class.
+        position_errors, orientation_errors: ``(n_ok,)`` measured final errors (m, rad).
+        planning_times: ``(goals,)`` in-process wall time of each request (s).
+        tcp_lengths: ``(n_ok,)`` TCP length of the returned trajectories (m).
+        unshortened_lengths: ``(n_ok,)`` TCP length before the shortcut (m).
+        min_clearances: ``(n_ok,)`` exact minimum distance along each trajectory (m).
+        successes: ``(goals,)`` pipeline success per goal.
+    """
+
+    goals: int
+    rollout_success: float
+    pipeline_success: float
+    reasons: dict[str, int]
+    position_errors: np.ndarray
+    orientation_errors: np.ndarray
+    planning_times: np.ndarray
+    tcp_lengths: np.ndarray
+    unshortened_lengths: np.ndarray
+    min_clearances: np.ndarray
+    successes: np.ndarray
+
+    def reasons_text(self) -> str:
+        """``"3 not reached, 1 timing"`` (or ``"-"``)."""
+        items = sorted(self.reasons.items(), key=lambda kv: -kv[1])
+        return ", ".join(f"{n} {k}" for k, n in items) or "-"
+
+
+def service_config(config: PipelineConfig | None = None) -> PipelineConfig:
+    """The pipeline settings of the service with the fallback off (learned answers only)."""
+    return replace(config or PipelineConfig(), fallback=False)
+
+
+def evaluate_pipeline(
+    scene: Scene,
+    policy: Policy,
+    goals: Sequence[Goal],
+    *,
+    q_start: np.ndarray | None = None,
+    config: PipelineConfig | None = None,
+    position_tolerance: float = 0.0,
+    orientation_tolerance: float = 0.0,
+    rollout_select: str = "actor",
+    seed: int = 0,
+) -> PipelineEvaluation:
+    """Run every goal through the rollout alone and through the service pipeline.
+
+    Args:
+        scene: the workcell.
+        policy: the policy (checked against the scene).
+        goals: the goals.
+        q_start: start configuration (``None`` = the scene's).
+        config: pipeline settings (the fallback is switched off in any case).
+        position_tolerance, orientation_tolerance: the request's (0 = the pipeline's
+            default, 1 mm / 0.01 rad).
+        rollout_select: the rollout the "rollout" column measures (``actor`` = μ(s), what
+            the pipeline tries first, or ``ape2``).
+        seed: request ``g`` uses ``default_rng([seed, g])`` for both.
+    """
+    if not goals:
+        raise ValueError("evaluate_pipeline needs at least one goal")
+    policy.check_scene(scene)
+    pipeline = PlanningPipeline(scene, {policy.name: policy}, service_config(config))
+    rollout = LearnedPlanner(policy, rollout_select)
+    start = scene.start_configuration if q_start is None else np.asarray(q_start, float)
+    reached, ok = [], []
+    reasons: Counter[str] = Counter()
+    pos, rot, times, tcp, unshort, clear = [], [], [], [], [], []
+    for g, goal in enumerate(goals):
+        base_T_goal = goal.in_base(scene)
+        plain = rollout.plan(scene, base_T_goal, start, np.random.default_rng([seed, g]))
+        reached.append(plain.success)
+        response = pipeline.plan(
+            PlanningRequest(
+                base_T_goal,
+                start,
+                policy=policy.name,
+                position_tolerance=position_tolerance,
+                orientation_tolerance=orientation_tolerance,
+            ),
+            np.random.default_rng([seed, g]),
+        )
+        times.append(response.planning_time)
+        ok.append(response.success)
+        if response.success:
+            pos.append(response.position_error)
+            rot.append(response.orientation_error)
+            tcp.append(response.path_length)
+            unshort.append(response.unshortened_length)
+            clear.append(response.min_clearance)
+        else:
+            first = response.attempts[0].split(": ", 1)[-1] if response.attempts else ""
+            reasons[failure_reason(first or response.message)] += 1
+    return PipelineEvaluation(
+        goals=len(goals),
+        rollout_success=float(np.mean(reached)),
+        pipeline_success=float(np.mean(ok)),
+        reasons=dict(reasons),
+        position_errors=np.array(pos),
+        orientation_errors=np.array(rot),
+        planning_times=np.array(times),
+        tcp_lengths=np.array(tcp),
+        unshortened_lengths=np.array(unshort),
+        min_clearances=np.array(clear),
+        successes=np.array(ok, dtype=bool),
+    )
+
+
+class ServicePlanner:
+    """A :class:`~urplanner_core.planning.interface.Planner` that answers as the service
+    does with the fallback off: the returned path is the timed trajectory's samples, and a
+    goal counts only when the pipeline verified it (``urplanner bench planners`` rows).
+
+    Args:
+        policy: the policy.
+        config: pipeline settings (fallback switched off).
+        position_tolerance, orientation_tolerance: per request (0 = pipeline defaults).
+    """
+
+    ik_free = True
+    platform_agnostic = True
+
+    def __init__(
+        self,
+        policy: Policy,
+        config: PipelineConfig | None = None,
+        position_tolerance: float = 0.0,
+        orientation_tolerance: float = 0.0,
+    ) -> None:
+        self.policy = policy
+        self.config = service_config(config)
+        self.position_tolerance = position_tolerance
+        self.orientation_tolerance = orientation_tolerance
+        self.name = f"urplanner:{policy.name}"
+        self.training_cost_s = policy.metadata.get("training_time_s")
+        self._pipelines: dict[int, PlanningPipeline] = {}
+
+    def plan(
+        self,
+        scene: Scene,
+        base_T_goal: np.ndarray,
+        q_start: np.ndarray,
+        rng: np.random.Generator,
+        timeout: float | None = None,
+    ) -> PlanResult:
+        """The pipeline's answer as a :class:`PlanResult` (path = the timed samples)."""
+        pipeline = self._pipelines.get(id(scene))
+        if pipeline is None or pipeline.scene is not scene:
+            pipeline = PlanningPipeline(scene, {self.policy.name: self.policy}, self.config)
+            self._pipelines = {id(scene): pipeline}
+        response = pipeline.plan(
+            PlanningRequest(
+                base_T_goal,
+                q_start,
+                policy=self.policy.name,
+                position_tolerance=self.position_tolerance,
+                orientation_tolerance=self.orientation_tolerance,
+                timeout=0.0 if timeout is None or math.isinf(timeout) else timeout,
+            ),
+            rng,
+        )
+        if not response.success:
+            return PlanResult(None, response.message, response.planning_time, "planning_failed")
+        path = JointPath(
+            scene.robot.joint_names,
+            response.trajectory.positions,
+            self.name,
+            response.planning_time,
+        )
+        return PlanResult(path, response.message, response.planning_time)

@@ -1,0 +1,331 @@
+"""Learned answers that survive the service: limit-safe timing, terminal stage, shortcut,
+one goal acceptance rule and one definition of success."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import toppra
+
+from urplanner_core.agents.policy import load_policy
+from urplanner_core.env.reach_env import ReachEnv
+from urplanner_core.env.space import in_collision, path_is_free
+from urplanner_core.evaluation import pipeline_eval
+from urplanner_core.evaluation.harness import generalization_goals
+from urplanner_core.evaluation.policy_eval import evaluate_policy
+from urplanner_core.geometry.boxes import Boxes
+from urplanner_core.geometry.pose import rotation_angle
+from urplanner_core.planning import errors
+from urplanner_core.planning import pipeline as pipeline_module
+from urplanner_core.planning.learned import LearnedPlanner
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.planning.shortcut import SegmentChecker, ShortcutConfig, shortcut
+from urplanner_core.planning.terminal import TerminalConfig, terminal_stage
+from urplanner_core.planning.timing import TimingError, _spline_paths, time_parameterize
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.goals import GoalCheck, region_acceptance
+from urplanner_core.scene.scene import load_scene, scene_with_obstacles
+from urplanner_core.verify import check_path
+
+PAPER_SCENES = ["default", "scenario1_kuka", "scenario2_panda_simple", "scenario3_panda_complex"]
+
+
+@pytest.fixture(scope="module")
+def default_scene():
+    return load_scene("default")
+
+
+@pytest.fixture(scope="module")
+def default_policy():
+    return load_policy(models_dir() / "policies" / "default.pt")
+
+
+# -- joint-limit-safe timing -------------------------------------------------------------
+
+
+def _along_limit(robot, joint: int) -> np.ndarray:
+    """Waypoints that run along ``joint``'s upper limit and turn there (as clipped rollouts
+    do), the other joints moving through the middle of their range."""
+    mid = 0.5 * (robot.lower + robot.upper)
+    q = np.tile(mid, (9, 1))
+    ramp = np.linspace(-0.3, 0.3, 9)
+    q[:, (joint + 1) % robot.dof] += ramp
+    q[:, (joint + 2) % robot.dof] += np.abs(ramp)
+    q[:, joint] = robot.upper[joint] - np.array([0.3, 0.15, 0, 0, 0, 0, 0, 0.15, 0.3])
+    return q
+
+
+@pytest.mark.parametrize("scene_name,joint", [("scenario1_kuka", 3), ("default", 3)])
+def test_trajectory_along_a_joint_limit_stays_inside(scene_name, joint):
+    robot = load_scene(scene_name).robot
+    q_path = _along_limit(robot, joint)
+    # The cubic spline alone overshoots the limit here (the failure this guards against).
+    from urplanner_core.env.space import densify
+
+    dense, _ = densify(q_path, 0.05)
+    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    cubic = toppra.SplineInterpolator(ss, dense)(np.linspace(0, ss[-1], 4000))
+    assert cubic[:, joint].max() > robot.upper[joint] + 1e-6
+    assert len(_spline_paths(q_path, 0.05, robot.lower, robot.upper, 1e-9)) == 1
+    for scaling in (0.1, 0.25, 1.0):
+        traj = time_parameterize(robot, q_path, scaling, scaling)
+        assert np.all(traj.positions >= robot.lower - 1e-9)
+        assert np.all(traj.positions <= robot.upper + 1e-9)
+        assert np.all(np.abs(traj.velocities) <= robot.velocity_limits * scaling * (1 + 1e-9))
+        assert np.all(
+            np.abs(traj.accelerations) <= robot.acceleration_limits * scaling * (1 + 1e-9)
+        )
+        np.testing.assert_allclose(traj.positions[-1], q_path[-1])
+
+
+def test_waypoints_outside_the_limits_are_a_timing_error(default_scene):
+    robot = default_scene.robot
+    q_path = _along_limit(robot, 3)
+    q_path[4, 3] = robot.upper[3] + 0.01
+    with pytest.raises(TimingError, match="position limits"):
+        time_parameterize(robot, q_path, 0.25, 0.25)
+
+
+# -- terminal stage ------------------------------------------------------------------------
+
+
+def _near_pair(scene, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A free configuration and a nearby free start (TCP 1-3 cm apart)."""
+    rng = np.random.default_rng(seed)
+    robot = scene.robot
+    while True:
+        q_goal = scene.start_configuration + rng.uniform(-0.5, 0.5, robot.dof)
+        q_goal = np.clip(q_goal, robot.lower + 0.05, robot.upper - 0.05)
+        q0 = q_goal + rng.uniform(-0.03, 0.03, robot.dof)
+        gap = np.linalg.norm(robot.tcp_pose(q0)[:3, 3] - robot.tcp_pose(q_goal)[:3, 3])
+        if 0.01 < gap < 0.03 and not in_collision(scene, np.stack([q0, q_goal])).any():
+            return q0, q_goal
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka"])
+def test_terminal_stage_reaches_a_tenth_of_a_millimetre(scene_name):
+    scene = load_scene(scene_name)
+    q0, q_goal = _near_pair(scene)
+    goal = scene.robot.tcp_pose(q_goal)
+    out = terminal_stage(scene, q0, goal, 1e-4, 1e-3)
+    assert out.reached, out.message
+    final = scene.robot.tcp_pose(out.waypoints[-1])
+    assert np.linalg.norm(final[:3, 3] - goal[:3, 3]) <= 1e-4
+    assert rotation_angle(final[:3, :3], goal[:3, :3]) <= 1e-3
+    assert out.position_error <= 1e-4 and out.orientation_error <= 1e-3
+    steps = np.abs(np.diff(np.vstack([q0, out.waypoints]), axis=0)).max(axis=1)
+    assert steps.max() <= TerminalConfig().step_limit + 1e-12
+    assert path_is_free(scene, np.vstack([q0, out.waypoints]))
+    assert scene.robot.within_limits(out.waypoints).all()
+
+
+def test_terminal_stage_refuses_to_pass_through_an_expanded_obstacle(default_scene):
+    scene = default_scene
+    robot = scene.robot
+    q0 = scene.start_configuration
+    p_start, p_end, base_T_tcp = robot.segment_points(q0)
+    p0 = base_T_tcp[:3, 3]
+    # The goal 2 cm ahead of the TCP, along its last link; a small box beyond it whose
+    # expanded volume starts 1.5 cm ahead of the TCP: the goal is inside, the arm is not.
+    last = int(np.argmin(np.linalg.norm(p_end - p0, axis=1)))  # the segment ending at the TCP
+    e = (p_end[last] - p_start[last]) / np.linalg.norm(p_end[last] - p_start[last])
+    goal = base_T_tcp.copy()
+    goal[:3, 3] = p0 + 0.02 * e
+    margin = robot.link_radius + scene.safety_offset
+    half = 0.01
+    centre_base = p0 + e * (0.015 + margin + half)
+    centre = scene.world_T_base[:3, :3] @ centre_base + scene.world_T_base[:3, 3]
+    wall = Boxes.from_center_size(["wall"], centre[None], np.full((1, 3), 2 * half))
+    blocked = scene_with_obstacles(scene, wall, name="blocked")
+    assert not in_collision(blocked, q0[None])[0]
+    free = terminal_stage(scene_with_obstacles(scene, Boxes.empty()), q0, goal, 1e-3, 0.01)
+    assert free.reached, free.message  # without the box the same goal is reached
+    out = terminal_stage(blocked, q0, goal, 1e-3, 0.01)
+    assert not out.reached
+    assert "terminal stage refused" in out.message and "'wall'" in out.message
+    if len(out.waypoints):
+        assert path_is_free(blocked, np.vstack([q0, out.waypoints]))
+
+
+def test_terminal_stage_refuses_outside_its_capture_radius(default_scene):
+    q = default_scene.start_configuration
+    goal = default_scene.robot.tcp_pose(q)
+    goal[:3, 3] += [0.2, 0.0, 0.0]
+    out = terminal_stage(default_scene, q, goal, 1e-3, 0.01)
+    assert not out.reached and "capture radius" in out.message and len(out.waypoints) == 0
+
+
+# -- shortcut ------------------------------------------------------------------------------
+
+
+def test_shortcut_keeps_the_ends_and_straightens_a_free_line(default_scene):
+    checker = SegmentChecker(default_scene)
+    q0 = default_scene.start_configuration
+    line = q0 + np.linspace(0.0, 1.0, 20)[:, None] * np.full(default_scene.robot.dof, 0.01)
+    assert path_is_free(default_scene, line)
+    out = shortcut(checker, line)
+    assert len(out) == 2
+    np.testing.assert_array_equal(out[0], line[0])
+    np.testing.assert_array_equal(out[-1], line[-1])
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario3_panda_complex"])
+def test_shortcut_of_learned_rollouts_passes_the_exact_check(scene_name):
+    scene = load_scene(scene_name)
+    policy = load_policy(models_dir() / "policies" / f"{scene_name}.pt")
+    planner = LearnedPlanner(policy, "ape2")
+    checker = SegmentChecker(scene)
+    goals = generalization_goals(scene, 8, 7)["seen"]
+    shortened = 0
+    for g, goal in enumerate(goals):
+        result = planner.plan(
+            scene, goal.in_base(scene), scene.start_configuration, np.random.default_rng(g)
+        )
+        if result.path is None:
+            continue
+        original = result.path.positions
+        out = shortcut(checker, original, ShortcutConfig())
+        shortened += len(out) < len(original)
+        # Kept waypoints are a subsequence of the rollout; the ends are unchanged.
+        rows = [int(np.flatnonzero(np.all(original == row, axis=1))[0]) for row in out]
+        assert rows == sorted(rows) and rows[0] == 0 and rows[-1] == len(original) - 1
+        assert path_is_free(scene, out, 0.01)
+        assert check_path(scene, out, 0.01).min_distance > 0.0
+    assert shortened > 0
+
+
+# -- one goal acceptance rule --------------------------------------------------------------
+
+
+def test_goal_check_kinds_and_messages(default_scene):
+    check = GoalCheck(default_scene)
+    boxes = default_scene.obstacles.transformed(default_scene.base_T_world)
+    expanded = default_scene.expanded_obstacles
+    g = int(np.argmin(np.linalg.norm(boxes.world_T_box[:, :3, 3] - check.shoulder, axis=1)))
+    inside = boxes.world_T_box[g, :3, 3]
+    assert check.refusal(inside).kind == "obstacle"
+    # Just outside the real box, inside its margin, on the box axis facing the shoulder.
+    axes = boxes.world_T_box[g, :3, :3]
+    k = int(np.argmax(np.abs(axes.T @ (check.shoulder - inside))))
+    sign = np.sign(axes[:, k] @ (check.shoulder - inside))
+    gap = boxes.half_extents[g, k] + 0.5 * (expanded.half_extents[g, k] - boxes.half_extents[g, k])
+    refusal = check.refusal(inside + sign * gap * axes[:, k])
+    assert refusal.kind == "margin"
+    assert any(f"'{name}'" in refusal.message for name in boxes.names)
+    far = check.shoulder + np.array([0.0, 0.0, check.reach + 0.1])
+    assert check.refusal(far).kind == "reach"
+    centre = default_scene.goal_in_base(
+        default_scene.target_region.center, default_scene.target_region.rotation
+    )
+    assert check.refusal(centre[:3, 3]) is None
+
+
+def test_trainer_goals_are_goals_the_service_accepts():
+    scene = load_scene("scenario2_panda_simple")
+    accepted, refused = region_acceptance(scene, 4000, 0)
+    assert 0.0 < refused["margin"] < 1.0 and accepted < 1.0  # the crate's margin cuts in
+    pipeline = PlanningPipeline(scene, None, PipelineConfig(fallback=False))
+    env = ReachEnv(scene, rng=np.random.default_rng(0))
+    for _ in range(300):
+        goal = env.sample_goal()
+        assert pipeline.goal_check.accepts(goal[None, :3, 3])[0]
+    for goal in generalization_goals(scene, 100, 0)["seen"]:
+        assert pipeline.goal_check.accepts(goal.in_base(scene)[None, :3, 3])[0]
+
+
+# -- request tolerances ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def default_pipeline(default_scene, default_policy):
+    return PlanningPipeline(
+        default_scene, {"default": default_policy}, PipelineConfig(fallback=False)
+    )
+
+
+def _centre(scene):
+    region = scene.target_region
+    return scene.goal_in_base(region.center, region.rotation)
+
+
+@pytest.mark.parametrize("pos_tol,rot_tol", [(0.0, 0.0), (1e-4, 1e-3)])
+def test_learned_answer_meets_the_request_tolerance(
+    default_scene, default_pipeline, pos_tol, rot_tol
+):
+    response = default_pipeline.plan(
+        PlanningRequest(
+            _centre(default_scene),
+            default_scene.start_configuration,
+            position_tolerance=pos_tol,
+            orientation_tolerance=rot_tol,
+        )
+    )
+    assert response.success, response.message
+    assert not response.used_fallback
+    assert response.position_error <= (pos_tol or 1e-3)
+    assert response.orientation_error <= (rot_tol or 0.01)
+    tcp = default_scene.robot.tcp_pose(response.trajectory.positions[-1])
+    goal = _centre(default_scene)
+    assert np.linalg.norm(tcp[:3, 3] - goal[:3, 3]) == pytest.approx(response.position_error)
+    assert response.path_length <= response.unshortened_length + 1e-9
+
+
+def test_tolerance_below_the_minimum_is_invalid(default_scene, default_pipeline):
+    response = default_pipeline.plan(
+        PlanningRequest(
+            _centre(default_scene), default_scene.start_configuration, position_tolerance=5e-5
+        )
+    )
+    assert response.error_code == errors.INVALID_GOAL_CONSTRAINTS
+    assert "position_tolerance" in response.message and "0.0001" in response.message
+
+
+# -- one definition of success ---------------------------------------------------------------
+
+
+def test_evaluation_counts_a_timing_failure_as_a_failure(
+    default_scene, default_policy, monkeypatch
+):
+    planner = LearnedPlanner(default_policy, "ape2")
+    good = evaluate_policy(planner, default_scene, "seen", 4)
+    assert good["success_rate"] == 1.0 and good["rollout_success_rate"] > 0.0
+
+    def refuse(*args, **kwargs):
+        raise TimingError("the spline leaves the position limits (test)")
+
+    monkeypatch.setattr(pipeline_module, "time_parameterize", refuse)
+    bad = evaluate_policy(planner, default_scene, "seen", 4)
+    assert bad["success_rate"] == 0.0
+    assert bad["rollout_success_rate"] == good["rollout_success_rate"]
+    assert bad["rejected"] == {"timing": 4}
+    reason = pipeline_eval.failure_reason
+    assert reason("x: time parameterization failed: y") == "timing"
+    assert reason("goal not reached in 200 steps (position error 0.2 m)") == "not reached"
+    assert reason("goal position lies inside obstacle 'table': ...") == "refused"
+
+
+def test_service_planner_rows_count_only_verified_answers(default_scene, default_policy):
+    from urplanner_core.planning.registry import make_planner
+
+    service = make_planner("urplanner:default")
+    rollout = make_planner("urplanner-rollout:default")
+    assert service.name != rollout.name
+    goal = _centre(default_scene)
+    result = service.plan(
+        default_scene, goal, default_scene.start_configuration, np.random.default_rng(0)
+    )
+    assert result.success
+    end = default_scene.robot.tcp_pose(result.path.end)
+    assert np.linalg.norm(end[:3, 3] - goal[:3, 3]) <= 1e-3
+
+
+@pytest.mark.parametrize("scene_name", PAPER_SCENES)
+def test_each_scene_default_policy_through_the_pipeline(scene_name):
+    """The shipped default policy, counted as the service counts: learned, 1 mm."""
+    scene = load_scene(scene_name)
+    library = PlanningPipeline(scene, models_dir() / "policies")
+    policy = library.policies[library.default_policy]
+    goals = generalization_goals(scene, 12, 1000)["seen"]
+    ev = pipeline_eval.evaluate_pipeline(scene, policy, goals, seed=1000)
+    assert ev.pipeline_success >= 11 / 12, ev.reasons
+    assert ev.position_errors.max() <= 1e-3 and ev.orientation_errors.max() <= 0.01
