@@ -119,6 +119,23 @@ def test_terminal_stage_reaches_a_tenth_of_a_millimetre(scene_name):
     assert scene.robot.within_limits(out.waypoints).all()
 
 
+@pytest.mark.parametrize("scene_name,joint", [("default", 3), ("scenario1_kuka", 2)])
+def test_terminal_stage_works_around_a_joint_at_its_limit(scene_name, joint):
+    """The goal pose needs a joint past its limit: the clamped joint stays there, the
+    other joints (the arm is redundant) bring the TCP onto the goal. (Not the iiwa's elbow:
+    without it no joint changes the shoulder-wrist distance.) No obstacles: limits only."""
+    scene = scene_with_obstacles(load_scene(scene_name), Boxes.empty())
+    robot = scene.robot
+    q0, _ = _near_pair(scene, 5)
+    q0[joint] = robot.upper[joint]
+    beyond = q0.copy()
+    beyond[joint] += 0.02
+    out = terminal_stage(scene, q0, robot.tcp_pose(beyond), 1e-3, 0.01)
+    assert out.reached, out.message
+    assert robot.within_limits(out.waypoints).all()
+    assert out.waypoints[:, joint].max() <= robot.upper[joint]
+
+
 def test_terminal_stage_refuses_to_pass_through_an_expanded_obstacle(default_scene):
     scene = default_scene
     robot = scene.robot

@@ -5,8 +5,10 @@ A policy reaches the goal only to its training tolerance (the scene's ``toleranc
 policy's last configuration this stage servoes the TCP onto the goal pose in closed loop,
 with damped-least-squares steps on the pose error (Jacobian of the same batched FK the
 policy uses), each step bounded to ``step_limit`` rad per joint, kept inside the joint
-limits and checked in the parameterized space (every link segment against the expanded
-boxes, densified to ``check_step``) before it is taken. It computes no goal configuration
+limits (a joint at its limit that the step would push further out is clamped: taken out
+of the Jacobian and the step solved again) and checked in the parameterized space (every
+link segment against the expanded boxes, densified to ``check_step``) before it is taken.
+It computes no goal configuration
 up front: the planner stays IK-free in the sense of the paper; the stage is the last few
 millimetres of the same closed-loop reaching.
 
@@ -136,7 +138,16 @@ def terminal_stage(
             return result(True)
         jac = geometric_jacobian(robot, poses)[0] * weight[:, None]
         e_w = err * weight
-        dq = jac.T @ np.linalg.solve(jac @ jac.T + eye, e_w)
+        # Joints at a limit that the step would push further out are taken out of the
+        # Jacobian and the step solved again (clamping), so the others do the work.
+        free = np.ones(robot.dof, dtype=bool)
+        for _ in range(robot.dof):
+            j_free = jac * free[None, :]
+            dq = j_free.T @ np.linalg.solve(j_free @ j_free.T + eye, e_w)
+            blocked = ((q <= lo + 1e-9) & (dq < 0)) | ((q >= hi - 1e-9) & (dq > 0))
+            if not (blocked & free).any():
+                break
+            free &= ~blocked
         dq /= max(1.0, float(np.max(np.abs(dq))) / cfg.step_limit)
         # Halve the step until it lowers the weighted error (a full step can overshoot far
         # from the goal, where the linearization is poor).
