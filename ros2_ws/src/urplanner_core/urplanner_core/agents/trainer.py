@@ -60,14 +60,17 @@ class TrainConfig:
         demos_per_area: k, demonstrations per sub-area behind the EM (provenance).
         expert_info: further provenance (ED2 settings, yield, …) for metadata and summary.
         eval_every: every this many episodes (0 = never) the current policy is evaluated
-            on ``eval_goals`` seen goals (APE2 selection where the algorithm has it, else
-            μ(s); every success verified by the exact check, as ``urplanner eval``), and
-            kept as ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so
-            far. These validation goals are drawn with :data:`VALIDATION_SEED`, not the
-            test goals of ``urplanner eval`` (seed 1000), so choosing the best policy does
-            not select on the test set. DRL runs are not monotone: a later policy can be
-            worse than an earlier one. The evaluation has its own generators (training is
-            unchanged by it) and its wall time is not counted in the training time.
+            on ``eval_goals`` seen goals through the planner service's pipeline (fallback
+            off, request tolerance 1 mm / 0.01 rad, timed, exact-checked: the success
+            ``urplanner eval`` reports; the rollout alone, APE2 selection where the
+            algorithm has it, else μ(s), is recorded beside it), and kept as
+            ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so far
+            (ties: the higher rollout success). These validation goals are drawn with
+            :data:`VALIDATION_SEED`, not the test goals of ``urplanner eval`` (seed 1000), so
+            choosing the best policy does not select on the test set. DRL runs are not
+            monotone: a later policy can be worse than an earlier one. The evaluation has its
+            own generators (training is unchanged by it) and its wall time is not counted in
+            the training time.
         eval_goals: goals of each evaluation.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
@@ -368,6 +371,9 @@ class Trainer:
     def evaluate_and_keep_best(self) -> float:
         """Success of the current policy on seen goals; kept if the best (see ``eval_every``).
 
+        Success is the planner service's (:mod:`urplanner_core.evaluation.pipeline_eval`);
+        ties are broken by the rollout's own success.
+
         Returns the success rate. ``policy_best.json`` records the episode and the result.
         """
         from urplanner_core.agents.policy import load_policy
@@ -375,7 +381,10 @@ class Trainer:
         from urplanner_core.planning.learned import LearnedPlanner
 
         best_json = self.out / "policy_best.json"
-        best = json.loads(best_json.read_text())["success_rate"] if best_json.exists() else -1.0
+        best = (-1.0, -1.0)
+        if best_json.exists():
+            record = json.loads(best_json.read_text())
+            best = (record["success_rate"], record.get("rollout_success_rate", -1.0))
         tmp = self.out / "policy_eval.pt.tmp"
         self._save_policy(tmp)
         select = "ape2" if self.agent.config.ape2 else "actor"
@@ -384,7 +393,8 @@ class Trainer:
             planner, self.scene, "seen", self.config.eval_goals, seed=VALIDATION_SEED
         )
         success = float(result["success_rate"])
-        if success > best:
+        # Ties on the service's success go to the policy that reaches more on its own.
+        if (success, float(result["rollout_success_rate"])) > best:
             os.replace(tmp, self.out / "policy_best.pt")
             record = {"episode": self.episode, "select": select, **result}
             best_json.write_text(json.dumps(record, indent=2) + "\n")

@@ -68,6 +68,12 @@ class EnvConfig:
             and let UOAR's dense penalty teach avoidance; the episode can no longer succeed).
         d_safe: distance (m) below which PLR/CAR/COR penalize; default a_r + a_o.
         plr_spacing: spacing of PLR's box surface points (m).
+        limit_margin: steps keep every joint this far inside its position limits (rad).
+            A path whose waypoints ride exactly on a limit makes the cubic spline of the
+            time parameterization overshoot it (by up to ~3 mrad); with the margin the
+            spline stays inside (the timing still falls back to a shape-preserving
+            interpolant where it would not). Policies saved before the field existed load
+            with this default.
     """
 
     obstacle_reward: str = "uoar"
@@ -80,6 +86,7 @@ class EnvConfig:
     terminate_on_collision: bool = False
     d_safe: float | None = None
     plr_spacing: float = 0.04
+    limit_margin: float = 0.01
 
     def __post_init__(self) -> None:
         if self.obstacle_reward not in OBSTACLE_REWARDS:
@@ -93,6 +100,8 @@ class EnvConfig:
             raise ValueError("hold_steps must be >= 1")
         if self.max_joint_step is not None and self.max_joint_step <= 0:
             raise ValueError("max_joint_step must be > 0")
+        if not 0.0 <= self.limit_margin < 0.1:
+            raise ValueError("limit_margin must be in [0, 0.1) rad")
 
 
 @dataclass(frozen=True)
@@ -147,6 +156,8 @@ class ReachEnv:
             orientation_tolerance=scene.orientation_tolerance,
         )
         self.boxes = scene.expanded_obstacles
+        margin = np.minimum(self.config.limit_margin, 0.25 * (self.robot.upper - self.robot.lower))
+        self._q_low, self._q_high = self.robot.lower + margin, self.robot.upper - margin
         self._goal_check: GoalCheck | None = None  # built by the first sample_goal
         self.d_safe = self.config.d_safe or (self.robot.link_radius + scene.safety_offset)
         self._plr_points = None
@@ -245,9 +256,10 @@ class ReachEnv:
 
     # -- dynamics ---------------------------------------------------------------------
     def next_q(self, q: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` in limits."""
+        """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` within the
+        limits less ``limit_margin``."""
         a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-        return self.robot.clip(q + a * self.max_joint_step)
+        return np.clip(q + a * self.max_joint_step, self._q_low, self._q_high)
 
     def evaluate(
         self,

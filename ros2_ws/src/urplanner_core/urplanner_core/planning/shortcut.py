@@ -2,9 +2,12 @@
 
 A policy's rollout wanders (it is a sequence of bounded joint increments chosen step by
 step); the same start and end are often joined by far fewer straight joint segments. The
-greedy shortcut keeps, from each kept waypoint, the farthest later waypoint that a straight
-joint segment reaches with every link segment clear of the expanded boxes (densified to
-``check_step`` rad), and repeats that for ``passes`` passes. Start and end stay exactly
+greedy shortcut keeps, from each kept waypoint, a far later waypoint that a straight joint
+segment reaches with every link segment clear of the expanded boxes (densified to
+``check_step`` rad, after a coarse pass): the last waypoint if it can, else one found by
+bisection between the next waypoint and the first blocked one (free segments are not
+monotone in the index, so this is a fast heuristic, not always the farthest), and repeats
+that for ``passes`` passes. Start and end stay exactly
 where they were, so the final pose is unchanged. The result is a candidate like any other:
 the pipeline times it and verifies the timed samples with the exact check.
 """
@@ -65,39 +68,46 @@ class ShortcutConfig:
     Attributes:
         check_step: joint resolution (rad) of the segment checks.
         passes: greedy passes (a second pass rarely removes more than a waypoint or two).
-        batch: candidate segments checked together, farthest first.
         coarse_factor: candidates are first checked at ``coarse_factor × check_step``.
     """
 
     check_step: float = 0.01
     passes: int = 2
-    batch: int = 16
     coarse_factor: float = 5.0
 
     def __post_init__(self) -> None:
-        if self.check_step <= 0 or self.passes < 1 or self.batch < 1 or self.coarse_factor < 1:
+        if self.check_step <= 0 or self.passes < 1 or self.coarse_factor < 1:
             raise ValueError(
-                "ShortcutConfig: check_step > 0 and passes, batch, coarse_factor >= 1 needed"
+                "ShortcutConfig: check_step > 0, passes >= 1 and coarse_factor >= 1 needed"
             )
 
 
 def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) -> np.ndarray:
+    coarse = cfg.coarse_factor * cfg.check_step
+
+    def free(i: int, j: int) -> bool:
+        # Most blocked segments are found at the coarse resolution.
+        return bool(
+            checker.segments_free(q[i], q[j][None], coarse)[0]
+            and checker.segments_free(q[i], q[j][None], cfg.check_step)[0]
+        )
+
     keep = [0]
     i, last = 0, len(q) - 1
-    coarse = cfg.coarse_factor * cfg.check_step
     while i < last:
-        nxt = i + 1
-        # Farthest first, in batches: the first batch with a free segment decides. Most
-        # blocked segments are found at the coarse resolution; only the survivors, farthest
-        # first, are checked at the full one.
-        for hi in range(last, i + 1, -cfg.batch):
-            cand = np.arange(hi, max(i + 1, hi - cfg.batch), -1)
-            cand = cand[checker.segments_free(q[i], q[cand], coarse)]
-            if cand.size:
-                free = checker.segments_free(q[i], q[cand], cfg.check_step)
-                if free.any():
-                    nxt = int(cand[np.argmax(free)])
-                    break
+        # The farthest waypoint reachable in a straight line, by bisection between the
+        # next waypoint (the path's own segment) and the first blocked one found.
+        if free(i, last):
+            nxt = last
+        else:
+            lo, hi = i + 1, last
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if free(i, mid):
+                    lo = mid
+                else:
+                    hi = mid
+            nxt = lo
         keep.append(nxt)
         i = nxt
     return q[keep]

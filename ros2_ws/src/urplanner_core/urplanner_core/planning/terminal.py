@@ -43,7 +43,8 @@ class TerminalConfig:
         damping: λ of the damped least squares ``Jᵀ(JJᵀ + λ²I)⁻¹ e``.
         orientation_weight: weight of the rotation error (m/rad) in the stacked error.
         check_step: joint resolution (rad) of the parameterized-space check of each step.
-        limit_margin: steps keep the joints this far inside the position limits (rad).
+        limit_margin: steps keep the joints this far inside the position limits (rad), as
+            the environment's steps do (``EnvConfig.limit_margin``).
     """
 
     capture_radius: float = 0.05
@@ -54,7 +55,7 @@ class TerminalConfig:
     damping: float = 0.01
     orientation_weight: float = 0.3
     check_step: float = 0.01
-    limit_margin: float = 1e-6
+    limit_margin: float = 0.01
 
     def __post_init__(self) -> None:
         if min(self.capture_radius, self.capture_angle, self.step_limit, self.check_step) <= 0:
@@ -140,11 +141,13 @@ def terminal_stage(
         e_w = err * weight
         # Joints at a limit that the step would push further out are taken out of the
         # Jacobian and the step solved again (clamping), so the others do the work.
+        # A joint already inside the margin band (a start on its limit) is not pushed in.
+        low, high = np.minimum(lo, q), np.maximum(hi, q)
         free = np.ones(robot.dof, dtype=bool)
         for _ in range(robot.dof):
             j_free = jac * free[None, :]
             dq = j_free.T @ np.linalg.solve(j_free @ j_free.T + eye, e_w)
-            blocked = ((q <= lo + 1e-9) & (dq < 0)) | ((q >= hi - 1e-9) & (dq > 0))
+            blocked = ((q <= low + 1e-9) & (dq < 0)) | ((q >= high - 1e-9) & (dq > 0))
             if not (blocked & free).any():
                 break
             free &= ~blocked
@@ -153,7 +156,7 @@ def terminal_stage(
         # from the goal, where the linearization is poor).
         cost = float(e_w @ e_w)
         for _ in range(6):
-            q_new = np.clip(q + dq, lo, hi)
+            q_new = np.clip(q + dq, low, high)
             err_new, pos_new, rot_new, poses_new = errors_at(q_new)
             if float((err_new * weight) @ (err_new * weight)) < cost:
                 break
