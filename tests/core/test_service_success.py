@@ -346,3 +346,11 @@ def test_each_scene_default_policy_through_the_pipeline(scene_name):
     ev = pipeline_eval.evaluate_pipeline(scene, policy, goals, seed=1000)
     assert ev.pipeline_success >= 11 / 12, ev.reasons
     assert ev.position_errors.max() <= 1e-3 and ev.orientation_errors.max() <= 0.01
+
+
+def test_warm_up_plans_nothing(default_scene, default_pipeline):
+    assert default_pipeline.warm_up() >= 0.0
+    response = default_pipeline.plan(
+        PlanningRequest(_centre(default_scene), default_scene.start_configuration)
+    )
+    assert response.success

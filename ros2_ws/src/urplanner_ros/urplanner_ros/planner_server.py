@@ -157,6 +157,8 @@ class PlannerServer(Node):
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
         self.pipeline = PlanningPipeline(scene, policies, config)
+        warm = self.pipeline.warm_up()
+        self.get_logger().debug(f"pipeline warmed up in {warm * 1e3:.0f} ms")
         for name, why in self.pipeline.skipped.items():
             if name in self.pipeline.for_other_scenes:
                 self.get_logger().info(f"policy {name} is for another workcell: {why}")

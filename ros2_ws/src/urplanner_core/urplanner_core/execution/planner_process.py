@@ -31,6 +31,7 @@ def _init(scene: str, policies: str | None, config: PipelineConfig) -> None:
     global _PIPELINE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _PIPELINE = PlanningPipeline(load_scene(scene), policies, config)
+    _PIPELINE.warm_up()
 
 
 def _describe() -> tuple[str | None, dict[str, str]]:

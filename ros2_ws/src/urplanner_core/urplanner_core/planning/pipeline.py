@@ -35,6 +35,7 @@ seeds one process-wide generator).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import queue
 import threading
@@ -330,6 +331,25 @@ class PlanningPipeline:
         #: The goal acceptance rule the trainer samples its goals through as well.
         self.goal_check = GoalCheck(scene)
         self._segments = SegmentChecker(scene)
+
+    def warm_up(self) -> float:
+        """Run every compiled and cached stage once (collision kernel, rollout step, timing,
+        exact check), so the first request does not pay for loading them; returns the
+        seconds it took. Plans nothing and changes no state."""
+        t0 = time.perf_counter()
+        robot = self.scene.robot
+        q = self.scene.start_configuration
+        self._segments.segments_free(q, q[None], self.config.shortcut_config.check_step)
+        for actor, _ in self._planners.values():
+            actor.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)
+            break
+        step = np.where(q + 0.01 <= robot.upper, 0.01, -0.01)
+        with contextlib.suppress(TimingError):
+            trajectory = time_parameterize(
+                robot, np.stack([q, q + step]), 0.25, 0.25, self.config.timing
+            )
+            self._check(trajectory)
+        return time.perf_counter() - t0
 
     def _pick_default(self) -> str | None:
         """The policy trained for this scene: ``default`` if it is one, else the first."""
