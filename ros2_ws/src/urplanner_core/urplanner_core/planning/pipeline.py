@@ -630,7 +630,9 @@ class PlanningPipeline:
         tcp = self.scene.robot.tcp_pose(densify(trajectory.positions, self.config.tcp_step)[0])
         unshortened = math.nan
         if not used_fallback and self.config.shortcut:
-            full_tcp = self.scene.robot.tcp_pose(densify(candidates[-1], self.config.tcp_step)[0])
+            # At the rollout's waypoints (steps of at most max_joint_step): cheap, and the
+            # arcs between them are nearly straight.
+            full_tcp = self.scene.robot.tcp_pose(candidates[-1])
             unshortened = float(
                 np.linalg.norm(np.diff(full_tcp[:, :3, 3], axis=0), axis=1).sum()
             )

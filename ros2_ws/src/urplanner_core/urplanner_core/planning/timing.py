@@ -317,6 +317,7 @@ def _time_along(
         list(constraints),
         path,
         gridpoints=_gridpoints(path, cfg.grid_per_knot),
+        solver_wrapper="seidel",
         parametrizer="ParametrizeConstAccel",
     )
     trajectory = instance.compute_trajectory(0.0, 0.0)
