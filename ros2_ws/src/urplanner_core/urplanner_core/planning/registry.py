@@ -33,8 +33,8 @@ def _urplanner(arg: str, time_limit: float | None) -> Planner:
     """``urplanner:POLICY``: a policy file path, or a name under ``models/policies``,
     answered through the service pipeline (fallback off)."""
     from urplanner_core.agents.policy import load_policy
-    from urplanner_core.evaluation.pipeline_eval import ServicePlanner
     from urplanner_core.planning.learned import resolve_policy_path
+    from urplanner_core.planning.service_planner import ServicePlanner
 
     if not arg:
         raise ValueError("planner 'urplanner' needs a policy: urplanner:PATH_OR_NAME")
