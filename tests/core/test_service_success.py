@@ -354,3 +354,28 @@ def test_warm_up_plans_nothing(default_scene, default_pipeline):
         PlanningRequest(_centre(default_scene), default_scene.start_configuration)
     )
     assert response.success
+
+
+def test_corner_densified_spline_keeps_to_the_straight_segments(default_scene):
+    from dataclasses import replace
+
+    from urplanner_core.env.space import densify
+    from urplanner_core.planning.timing import TimingConfig, _corner_densify
+
+    robot = default_scene.robot
+    q0 = default_scene.start_configuration
+    corners = np.array([q0, q0 + 0.8, q0 + np.array([0.8, -0.4, 0.8, 0.2, 0.8, 0.3, 0.8])])
+    corners = np.clip(corners, robot.lower + 0.05, robot.upper - 0.05)
+    knots = _corner_densify(corners, 0.05, 0.15)
+    for row in corners:  # every waypoint is a knot
+        assert np.any(np.all(np.isclose(knots, row), axis=1))
+    steps = np.abs(np.diff(knots, axis=0)).max(axis=1)
+    assert steps.max() <= 4 * 0.05 + 1e-9 and len(knots) < len(densify(corners, 0.05)[0])
+    fine = TimingConfig(sample_period=0.05, grid_per_knot=2)
+    coarse = replace(fine, corner_span=0.15)
+    a = time_parameterize(robot, corners, 0.25, 0.25, fine)
+    b = time_parameterize(robot, corners, 0.25, 0.25, coarse)
+    assert b.duration == pytest.approx(a.duration, rel=0.05)
+    poly = densify(corners, 0.002)[0]
+    gap = np.abs(b.positions[:, None, :] - poly[None]).max(axis=2).min(axis=1)
+    assert gap.max() < 0.02

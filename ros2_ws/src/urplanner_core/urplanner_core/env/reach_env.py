@@ -258,8 +258,10 @@ class ReachEnv:
     def next_q(self, q: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` within the
         limits less ``limit_margin``."""
-        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-        return np.clip(q + a * self.max_joint_step, self._q_low, self._q_high)
+        # minimum/maximum rather than np.clip: the same values, a third of its call cost on
+        # the small arrays of a rollout step.
+        a = np.minimum(np.maximum(np.asarray(actions, dtype=float), -1.0), 1.0)
+        return np.minimum(np.maximum(q + a * self.max_joint_step, self._q_low), self._q_high)
 
     def evaluate(
         self,
@@ -283,7 +285,10 @@ class ReachEnv:
                 self.robot, self.boxes, self.reward_config, self.config.collision_voids_goal
             )
             self._kernel_boxes = self.boxes
-        before = np.broadcast_to(np.asarray(collided_before, dtype=bool), q.shape[:1])
+        if np.ndim(collided_before) == 0:
+            before = np.full(q.shape[0], bool(collided_before))
+        else:
+            before = np.broadcast_to(np.asarray(collided_before, dtype=bool), q.shape[:1])
         obs, reward, e_p, e_o, angle, collided, done, tcp = kernels.evaluate_uoar(
             self._kernel, q, goal, before
         )
@@ -404,7 +409,7 @@ class ReachEnv:
         ``success`` is True at a step where the TCP is within tolerance and no step of the
         episode so far collided; :attr:`episode_success` remembers whether that happened.
         """
-        action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        action = np.minimum(np.maximum(np.asarray(action, dtype=float), -1.0), 1.0)
         ev = self._from_peek(action)
         if ev is None:
             ev = self.evaluate(self.next_q(self.q, action[None]), collided_before=self.collided)

@@ -98,6 +98,11 @@ class PipelineConfig:
         tcp_step: densification (rad) of the TCP path length.
         grid_per_knot: TOPP-RA grid points per spline segment (2: ~3 % longer trajectories
             than 4 at half the timing cost; the result is scaled into the limits either way).
+        corner_span: the spline is densified at ``max_joint_step`` only this far (rad)
+            around each waypoint, 4× coarser in the middle of long straight segments
+            (:class:`~urplanner_core.planning.timing.TimingConfig`); ``None`` everywhere.
+            Shortcut paths are a few long segments: same durations and deviation from the
+            checked lines, ~2× less timing cost.
         position_tolerance: default final TCP position tolerance of a request (m); MoveIt's
             default goal tolerance is the same 1 mm.
         orientation_tolerance: default final rotation tolerance of a request (rad).
@@ -124,6 +129,7 @@ class PipelineConfig:
     sample_period: float = 0.05
     tcp_step: float = 0.01
     grid_per_knot: int = 2
+    corner_span: float | None = 0.15
     position_tolerance: float = 1e-3
     orientation_tolerance: float = 0.01
     min_position_tolerance: float = 1e-4
@@ -160,6 +166,7 @@ class PipelineConfig:
             sample_period=self.sample_period,
             densify_step=self.max_joint_step,
             grid_per_knot=self.grid_per_knot,
+            corner_span=self.corner_span,
         )
 
 

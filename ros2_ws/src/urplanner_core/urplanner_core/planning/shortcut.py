@@ -132,4 +132,6 @@ def shortcut(
         if len(shorter) == len(q):
             break
         q = shorter
+        if len(q) <= 3:  # its one possible shortcut, start to end, was the first tried
+            break
     return q.copy()

@@ -55,6 +55,12 @@ class TimingConfig:
             spacing instead of an oversized message.
         densify_step: largest joint step (rad) between the waypoints the spline passes
             through; smaller keeps the spline closer to the checked straight lines.
+        corner_span: ``None``: every straight segment is densified at ``densify_step``.
+            A value (rad): only the first and last ``corner_span`` of each segment are,
+            the middle of a long segment gets knots 4× farther apart. A cubic spline's
+            bend at a corner dies out within a few knots, so the middle of a straight
+            segment stays straight while TOPP-RA solves on fewer grid points (shortcut
+            paths are a few long segments).
         grid_per_knot: TOPP-RA grid points per segment of the spline (between two densified
             waypoints); more gives a faster trajectory at a higher cost.
         acceleration_margin: fraction of the acceleration limit TOPP-RA gets, so that the
@@ -65,6 +71,7 @@ class TimingConfig:
     sample_period: float = 0.02
     max_points: int = 2000
     densify_step: float = 0.05
+    corner_span: float | None = None
     grid_per_knot: int = 4
     acceleration_margin: float = 0.9
     limit_tolerance: float = 1e-9
@@ -74,6 +81,8 @@ class TimingConfig:
             raise ValueError("TimingConfig: sample_period and densify_step must be > 0")
         if not 0.0 < self.acceleration_margin <= 1.0:
             raise ValueError("TimingConfig: acceleration_margin must be in (0, 1]")
+        if self.corner_span is not None and self.corner_span <= 0:
+            raise ValueError("TimingConfig: corner_span must be > 0 or None")
         if self.max_points < 2 or self.grid_per_knot < 1 or self.limit_tolerance < 0:
             raise ValueError("TimingConfig: max_points >= 2, grid_per_knot >= 1, tolerance >= 0")
 
@@ -159,13 +168,42 @@ class PchipPath(AbstractGeometricPath):
         return self.ss_waypoints, self._q
 
 
+def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
+    """``q_path (T, dof)`` with knots every ``step`` rad within ``span`` of each waypoint
+    and every ``4 step`` in between (the largest joint change measures distance)."""
+    out = [q_path[:1]]
+    for a, b in zip(q_path[:-1], q_path[1:], strict=True):
+        length = float(np.abs(b - a).max())
+        if length <= 1e-12:
+            continue
+        near = min(span, 0.5 * length)
+        ticks = [np.arange(step, near + 1e-12, step)]
+        middle = length - 2 * near
+        if middle > 1e-12:
+            n = max(1, math.ceil(middle / (4 * step) - 1e-12))
+            ticks.append(near + middle * np.arange(1, n + 1) / n)
+        ticks.append(length - np.arange(near, 0.0, -step)[np.arange(near, 0.0, -step) > 1e-12])
+        t = np.unique(np.concatenate([np.concatenate(ticks), [length]]).round(12))
+        t = t[(t > 1e-12) & (t <= length + 1e-12)]
+        out.append(a + (t / length)[:, None] * (b - a))
+    return np.vstack(out)
+
+
 def _spline_paths(
-    q_path: np.ndarray, step: float, lower: np.ndarray, upper: np.ndarray, tol: float
+    q_path: np.ndarray,
+    step: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    tol: float,
+    corner_span: float | None = None,
 ) -> list[AbstractGeometricPath]:
     """Paths through the densified waypoints, parameterized by joint arc length, in the
     order to try: the cubic spline (unless it visibly leaves ``[lower, upper]`` at eight
     points per segment), then the PCHIP path, which cannot leave them."""
-    dense, _ = densify(q_path, step)
+    if corner_span is None:
+        dense, _ = densify(q_path, step)
+    else:
+        dense = _corner_densify(q_path, step, corner_span)
     ds = np.linalg.norm(np.diff(dense, axis=0), axis=1)
     keep = np.concatenate([[True], ds > 1e-12])
     dense = dense[keep]
@@ -276,7 +314,9 @@ def time_parameterize(
 
     v_max = robot.velocity_limits * velocity_scaling
     a_max = robot.acceleration_limits * acceleration_scaling
-    paths = _spline_paths(q_path, cfg.densify_step, robot.lower, robot.upper, cfg.limit_tolerance)
+    paths = _spline_paths(
+        q_path, cfg.densify_step, robot.lower, robot.upper, cfg.limit_tolerance, cfg.corner_span
+    )
     for k, path in enumerate(paths):
         times, fine = _time_along(path, v_max, a_max, cfg, len(q_path))
         low = fine[0] < robot.lower - cfg.limit_tolerance
