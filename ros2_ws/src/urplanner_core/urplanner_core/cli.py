@@ -12,10 +12,9 @@ import sys
 from collections.abc import Sequence
 
 from urplanner_core import __version__
+from urplanner_core.errors import UserError
 
-
-class UserError(Exception):
-    """An error caused by the user's input; printed without a traceback."""
+__all__ = ["UserError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
+from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
@@ -37,12 +38,13 @@ def bench_scene(
     position_tolerance: float,
     orientation_tolerance: float,
     policies: Path,
+    rollout_select: str = "ape2",
 ) -> dict[str, object]:
     """One row: learned (service, fallback off) and RRTConnect on the same goals."""
     scene = load_scene(scene_name)
     library = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
     if library.default_policy is None:
-        raise ValueError(f"no policy for scene '{scene.name}' in {policies}")
+        raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     policy = library.policies[library.default_policy]
     goal_list = generalization_goals(scene, goals, seed)["seen"]
     learned = evaluate_pipeline(
@@ -51,6 +53,7 @@ def bench_scene(
         goal_list,
         position_tolerance=position_tolerance,
         orientation_tolerance=orientation_tolerance,
+        rollout_select=rollout_select,
         seed=seed,
     )
     classical = PlanningPipeline(scene, None, PipelineConfig(fallback=True))
@@ -89,13 +92,15 @@ def bench_scene(
     }
 
 
-def table(rows: list[dict[str, object]], position_tolerance: float, rot_tol: float) -> str:
+def table(
+    rows: list[dict[str, object]], position_tolerance: float, rot_tol: float, select: str
+) -> str:
     """The Markdown table and its legend."""
     lines = [
         f"Request tolerance {1e3 * position_tolerance:g} mm / {rot_tol:g} rad, seen goals from "
         "the scene's start, fallback off for the learned rows. Learned: the service pipeline "
         "(rollout, terminal stage, shortcut, TOPP-RA timing, exact check of the timed "
-        "samples); rollout: the μ(s) rollout alone within the scene's training tolerance "
+        f"samples); rollout: the {select} rollout alone within the scene's training tolerance "
         "(not what the service returns). RRTConnect: IK + OMPL RRTConnect + OMPL "
         "simplification through the same timing and exact check. TCP lengths are of the "
         "timed trajectories; 'both' compares the goals both answered.",
@@ -142,6 +147,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--policies", type=Path, default=None, help="policy library (default models/policies)"
     )
+    parser.add_argument(
+        "--rollout-select",
+        choices=("actor", "ape2"),
+        default="ape2",
+        help="the rollout of the 'rollout' column (the paper evaluates APE2's selection)",
+    )
     parser.add_argument("--out", type=Path, help="Markdown file to write the table into")
     parser.set_defaults(func=run)
 
@@ -149,9 +160,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run every scene, print the table, write it into ``--out``."""
     if args.goals < 1:
-        raise ValueError("--goals must be >= 1")
+        raise UserError("--goals must be >= 1")
     if not (args.position_tolerance > 0 and args.orientation_tolerance > 0):
-        raise ValueError("--position-tolerance and --orientation-tolerance must be > 0")
+        raise UserError("--position-tolerance and --orientation-tolerance must be > 0")
     policies = args.policies or models_dir() / "policies"
     rows = []
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
@@ -163,16 +174,18 @@ def run(args: argparse.Namespace) -> int:
                 args.position_tolerance,
                 args.orientation_tolerance,
                 policies,
+                args.rollout_select,
             )
         )
         print(f"{name}: done", flush=True)
-    body = table(rows, args.position_tolerance, args.orientation_tolerance)
+    body = table(rows, args.position_tolerance, args.orientation_tolerance, args.rollout_select)
     print(body)
     if args.out:
         command = (
             f"urplanner bench pipeline --scenes {args.scenes} --goals {args.goals} "
             f"--seed {args.seed} --position-tolerance {args.position_tolerance:g} "
-            f"--orientation-tolerance {args.orientation_tolerance:g}"
+            f"--orientation-tolerance {args.orientation_tolerance:g} "
+            f"--rollout-select {args.rollout_select}"
             + (f" --policies {args.policies}" if args.policies else "")
             + f" --out {args.out}"
         )

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from urplanner_core.bench.env_bench import write_section
-from urplanner_core.cli import UserError
+from urplanner_core.errors import UserError
 from urplanner_core.evaluation import harness
 from urplanner_core.evaluation.metrics import PlannerSummary, Stat
 from urplanner_core.planning.interface import Planner

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
-from urplanner_core.cli import UserError
+from urplanner_core.errors import UserError
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
 from urplanner_core.robot.model import models_dir

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from urplanner_core.cli import UserError
 from urplanner_core.diffusion.ddpm import ED2Config, build_model, load_ed2, save_ed2, train_ed2
 from urplanner_core.diffusion.demos import RRTCONNECT, Demonstrations, make_demonstrations
+from urplanner_core.errors import UserError
 from urplanner_core.scene.scene import load_scene
 
 
