@@ -112,7 +112,9 @@ def test_rrtstar_spends_its_full_time_limit_and_timeout_bounds_the_query(scene):
     assert result.planning_time >= 0.9 * 0.5
     planner = OmplPlanner(OmplConfig(algorithm="rrtstar", time_limit=4.0))
     result = planner.plan(scene, base_T_goal, q0, np.random.default_rng(0), timeout=0.6)
-    assert 0.5 <= result.planning_time < 0.6 + 0.2
+    # The 0.6 s timeout, not the 4 s limit, ended it (the bound leaves room for a busy
+    # machine; the timings themselves are `urplanner bench`'s).
+    assert 0.5 <= result.planning_time < 2.0
 
 
 def test_same_seed_same_path(scene):

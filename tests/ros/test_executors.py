@@ -19,7 +19,9 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from urplanner_ros.executors import PooledExecutor  # noqa: E402
 
-SLOW_S = 0.4
+#: The slow callbacks wait at most this long for each other and for a timer tick; with a
+#: working executor they return as soon as both happened (milliseconds), never by timeout.
+WAIT_S = 20.0
 
 
 @pytest.fixture()
@@ -27,21 +29,32 @@ def served():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("pooled_executor_test_server", context=ctx)
-    calls: list[float] = []
-    ticks: list[float] = []
+    calls: list[tuple[float, float]] = []
     lock = threading.Lock()
+    started = []
+    all_started = threading.Event()
+    ticked_meanwhile = threading.Event()
 
     def slow(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        # Each call blocks until all three run at once and the timer in the other group
+        # ticked while they did: a serializing executor or a blocked timer never gets
+        # there, and the call answers False after WAIT_S.
+        t_start = time.monotonic()
         with lock:
-            calls.append(time.monotonic())
-        time.sleep(SLOW_S)
-        response.success = True
+            started.append(t_start)
+            if len(started) == 3:
+                all_started.set()
+        response.success = all_started.wait(WAIT_S) and ticked_meanwhile.wait(WAIT_S)
+        with lock:
+            calls.append((t_start, time.monotonic()))
         return response
 
+    def tick() -> None:
+        if all_started.is_set():
+            ticked_meanwhile.set()
+
     node.create_service(Trigger, "slow", slow, callback_group=ReentrantCallbackGroup())
-    node.create_timer(
-        0.02, lambda: ticks.append(time.monotonic()), MutuallyExclusiveCallbackGroup()
-    )
+    node.create_timer(0.02, tick, MutuallyExclusiveCallbackGroup())
     executor = PooledExecutor(4, context=ctx)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -51,7 +64,7 @@ def served():
     client_exec.add_node(client_node)
     client = client_node.create_client(Trigger, "slow")
     assert client.wait_for_service(timeout_sec=10.0)
-    yield {"client": client, "exec": client_exec, "calls": calls, "ticks": ticks}
+    yield {"client": client, "exec": client_exec, "calls": calls}
     client_exec.shutdown()
     assert executor.shutdown(timeout_sec=5.0)
     client_node.destroy_node()
@@ -61,20 +74,19 @@ def served():
 
 
 def test_slow_callbacks_run_side_by_side_and_the_timer_keeps_ticking(served):
-    t0 = time.monotonic()
     futures = [served["client"].call_async(Trigger.Request()) for _ in range(3)]
-    deadline = t0 + 10.0
+    deadline = time.monotonic() + 3 * WAIT_S + 10.0
     while not all(f.done() for f in futures) and time.monotonic() < deadline:
         served["exec"].spin_once(timeout_sec=0.05)
-    elapsed = time.monotonic() - t0
-    assert all(f.done() and f.result().success for f in futures)
-    # Three 0.4 s callbacks overlapped (serially they would take 1.2 s) ...
-    assert elapsed < 3 * SLOW_S
-    # ... each request ran exactly once (no duplicate submission of a queued task) ...
-    assert len(served["calls"]) == 3
-    # ... and the 50 Hz timer in its own group was not blocked meanwhile.
-    during = [t for t in served["ticks"] if t0 <= t <= t0 + elapsed]
-    assert len(during) >= 0.5 * elapsed / 0.02
+    assert all(f.done() for f in futures)
+    # All three were running at once and the 50 Hz timer in its own group ticked while
+    # they did (each call answers True only then) ...
+    assert all(f.result().success for f in futures)
+    # ... their run intervals overlap ...
+    calls = served["calls"]
+    assert max(start for start, _ in calls) < min(end for _, end in calls)
+    # ... and each request ran exactly once (no duplicate submission of a queued task).
+    assert len(calls) == 3
 
 
 def test_invalid_thread_count():

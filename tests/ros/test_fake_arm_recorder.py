@@ -82,7 +82,8 @@ def test_fake_arm_follows_and_recorder_bag_analyses(tmp_path):
         assert np.allclose(states[-1][1], q1, atol=1e-6), states[-1][1] - q1
         # In between, joint 1 moves monotonically from q0 to q1.
         j1 = np.array([q[0] for _, q in during])
-        assert len(j1) > 50 and np.all(np.diff(j1) >= -1e-9) and j1[0] < j1[-1]
+        # (100 Hz nominal; a busy machine delivers fewer, and the rate is not the point.)
+        assert len(j1) > 10 and np.all(np.diff(j1) >= -1e-9) and j1[0] < j1[-1]
         assert q0[0] < j1[len(j1) // 2] < q1[0]
         exes.stop("recorder")
     finally:
