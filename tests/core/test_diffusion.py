@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from urplanner_core.agents import expert_count, load_policy
-from urplanner_core.agents import trainer as trainer_module
+from urplanner_core.training import trainer as trainer_module
 from urplanner_core.agents.bc import HybridPolicy, hybrid_action, train_bc
-from urplanner_core.agents.trainer import TrainConfig, Trainer
+from urplanner_core.training.trainer import TrainConfig, Trainer
 from urplanner_core.diffusion import (
     DiffusionSchedule,
     ED2Config,

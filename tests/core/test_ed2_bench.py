@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from urplanner_core.agents import trainer as trainer_module
+from urplanner_core.training import trainer as trainer_module
 from urplanner_core.bench import ed2_bench
 from urplanner_core.bench.ed2_bench import BenchSetup, Variant, format_table
 from urplanner_core.diffusion import build as build_module

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from urplanner_core.agents import PolicyError, load_policy
-from urplanner_core.agents.trainer import TrainConfig, Trainer
+from urplanner_core.training.trainer import TrainConfig, Trainer
 from urplanner_core.env import EnvConfig
 from urplanner_core.scene import load_scene
 
@@ -175,7 +175,7 @@ def test_resume_rejects_another_scene(scene, tmp_path):
 def test_periodic_evaluation_keeps_the_best_policy_without_changing_training(scene, tmp_path):
     from dataclasses import replace
 
-    from urplanner_core.agents.trainer import Trainer as _Trainer
+    from urplanner_core.training.trainer import Trainer as _Trainer
 
     plain = Trainer(scene, _config(tmp_path / "plain")).run(progress=False)
     config = replace(_config(tmp_path / "eval"), eval_every=2, eval_goals=3)

@@ -20,7 +20,7 @@ __all__ = ["UserError", "build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     """The full ``urplanner`` argument parser."""
     from urplanner_core import demo
-    from urplanner_core.agents import cli as train_cli
+    from urplanner_core.training import cli as train_cli
     from urplanner_core.bags import analyze as bag_analyze
     from urplanner_core.bench import (
         ed2_bench,

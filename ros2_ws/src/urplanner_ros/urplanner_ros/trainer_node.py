@@ -29,7 +29,7 @@ from rclpy.utilities import remove_ros_args
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from urplanner_core.agents import cli as train_cli
+from urplanner_core.training import cli as train_cli
 from urplanner_core.agents.episodes import EpisodeTap
 from urplanner_core.bags.types import TRAINING_STATUS, exact_cdr
 from urplanner_core.bags.types import qos as bag_qos
@@ -70,7 +70,7 @@ def fresh_bag_path(out: Path) -> Path:
 
 
 class TrainerNode(Node):
-    """Runs a :class:`~urplanner_core.agents.trainer.Trainer`, publishing as it goes."""
+    """Runs a :class:`~urplanner_core.training.trainer.Trainer`, publishing as it goes."""
 
     def __init__(self, args: argparse.Namespace, **kwargs: object) -> None:
         super().__init__("trainer", **kwargs)

@@ -1,4 +1,8 @@
-"""DRL agents: one actor-critic core (DDPG, TD3, E3AC, APE2), replay memories, trainer."""
+"""DRL agents: one actor-critic core (DDPG, TD3, E3AC, APE2), replay memories, policy files.
+
+The training loop that assembles them with the environment, validation and expert data is
+:mod:`urplanner_core.training`.
+"""
 
 from urplanner_core.agents.agent import ActorCriticAgent
 from urplanner_core.agents.buffer import Batch, ReplayBuffer, expert_count, sample_mixed

@@ -32,7 +32,7 @@ import torch
 from urplanner_core.agents.bc import BCPolicy, HybridPolicy, train_bc
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.agents.config import algorithm_config
-from urplanner_core.agents.trainer import TrainConfig, Trainer, set_threads
+from urplanner_core.training.trainer import TrainConfig, Trainer, set_threads
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.diffusion.build import ExpertSetup, build_expert
 from urplanner_core.diffusion.ddpm import ED2Config
