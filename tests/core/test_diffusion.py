@@ -10,9 +10,7 @@ import pytest
 import torch
 
 from urplanner_core.agents import expert_count, load_policy
-from urplanner_core.training import trainer as trainer_module
 from urplanner_core.agents.bc import HybridPolicy, hybrid_action, train_bc
-from urplanner_core.training.trainer import TrainConfig, Trainer
 from urplanner_core.diffusion import (
     DiffusionSchedule,
     ED2Config,
@@ -32,6 +30,8 @@ from urplanner_core.env.reach_env import pose_features
 from urplanner_core.env.space import in_collision, path_is_free
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.scene import load_scene
+from urplanner_core.training import trainer as trainer_module
+from urplanner_core.training.trainer import TrainConfig, Trainer
 
 TINY_AGENT = {"warmup_steps": 16, "hidden": (16, 16), "batch_size": 16}
 

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from urplanner_core.training import trainer as trainer_module
 from urplanner_core.bench import ed2_bench
 from urplanner_core.bench.ed2_bench import BenchSetup, Variant, format_table
 from urplanner_core.diffusion import build as build_module
 from urplanner_core.diffusion.ddpm import ED2Config
+from urplanner_core.training import trainer as trainer_module
 
 TINY_AGENT = {"warmup_steps": 16, "hidden": (32, 32), "batch_size": 16}
 TINY_ED2 = ED2Config(horizon=16, timesteps=5, dim=8, dim_mults=(1, 2), train_steps=5)

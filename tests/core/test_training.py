@@ -16,9 +16,9 @@ import pytest
 import torch
 
 from urplanner_core.agents import PolicyError, load_policy
-from urplanner_core.training.trainer import TrainConfig, Trainer
 from urplanner_core.env import EnvConfig
 from urplanner_core.scene import load_scene
+from urplanner_core.training.trainer import TrainConfig, Trainer
 
 TINY = {"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16}
 CORE = Path(__file__).resolve().parents[2] / "ros2_ws" / "src" / "urplanner_core"

@@ -20,7 +20,6 @@ __all__ = ["UserError", "build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     """The full ``urplanner`` argument parser."""
     from urplanner_core import demo
-    from urplanner_core.training import cli as train_cli
     from urplanner_core.bags import analyze as bag_analyze
     from urplanner_core.bench import (
         ed2_bench,
@@ -34,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
     from urplanner_core.scene import cli as scene_cli
+    from urplanner_core.training import cli as train_cli
 
     parser = argparse.ArgumentParser(
         prog="urplanner",

@@ -29,13 +29,13 @@ from rclpy.utilities import remove_ros_args
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from urplanner_core.training import cli as train_cli
 from urplanner_core.agents.episodes import EpisodeTap
 from urplanner_core.bags.types import TRAINING_STATUS, exact_cdr
 from urplanner_core.bags.types import qos as bag_qos
 from urplanner_core.bags.writer import BagWriter
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.scene import load_scene
+from urplanner_core.training import cli as train_cli
 from urplanner_msgs_py.msg import TrainingStatus
 from urplanner_ros import conversions, shutdown
 

@@ -32,12 +32,12 @@ import torch
 from urplanner_core.agents.bc import BCPolicy, HybridPolicy, train_bc
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.agents.config import algorithm_config
-from urplanner_core.training.trainer import TrainConfig, Trainer, set_threads
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.diffusion.build import ExpertSetup, build_expert
 from urplanner_core.diffusion.ddpm import ED2Config
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.training.trainer import TrainConfig, Trainer, set_threads
 
 TABLE_VARIANTS = (
     "e3ac,e3ac+bc-ed2,e3ac+dc-rl,e3ac+dc-ed2,ape2:5,ape2:5+bc-ed2,ape2:5+dc-rl,ape2:5+dc-ed2"

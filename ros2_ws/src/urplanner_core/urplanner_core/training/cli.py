@@ -13,9 +13,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
-from urplanner_core.training.trainer import TrainConfig, Trainer
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.training.trainer import TrainConfig, Trainer
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
