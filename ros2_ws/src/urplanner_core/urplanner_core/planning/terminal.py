@@ -152,10 +152,16 @@ def terminal_stage(
                 break
             free &= ~blocked
         dq /= max(1.0, float(np.max(np.abs(dq))) / cfg.step_limit)
+        # A joint that the step would carry past its bound shortens the whole step, so the
+        # step keeps its direction (clipping one joint would bend it).
+        room = np.where(dq > 0, high - q, np.where(dq < 0, low - q, np.inf))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fraction = np.where(np.abs(dq) > 0, room / dq, np.inf)
+        dq *= min(1.0, float(np.min(fraction)))
         # Halve the step until it lowers the weighted error (a full step can overshoot far
         # from the goal, where the linearization is poor).
         cost = float(e_w @ e_w)
-        for _ in range(6):
+        for _ in range(10):
             q_new = np.clip(q + dq, low, high)
             err_new, pos_new, rot_new, poses_new = errors_at(q_new)
             if float((err_new * weight) @ (err_new * weight)) < cost:
