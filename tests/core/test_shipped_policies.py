@@ -39,3 +39,18 @@ def test_shipped_policy_loads_and_is_documented(path: Path):
         assert (folder / name).stat().st_size > 0, f"{folder / name} missing"
     readme = (path.parent / "README.md").read_text()
     assert f"`{path.name}`" in readme
+
+
+@pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.stem)
+def test_shipped_policy_succeeds_through_the_service(path: Path):
+    """Counted as the planner service counts (fallback off, 1 mm / 0.01 rad, timed,
+    exact-checked), not by its rollout; the full numbers are in the policies README."""
+    from urplanner_core.evaluation.harness import generalization_goals
+    from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
+
+    policy = load_policy(path)
+    scene = load_scene(policy.scene_name)
+    goals = generalization_goals(scene, 10, 1000)["seen"]
+    ev = evaluate_pipeline(scene, policy, goals, seed=1000)
+    assert ev.pipeline_success >= 0.9, ev.reasons
+    assert ev.position_errors.max() <= 1e-3 and ev.orientation_errors.max() <= 0.01
