@@ -486,3 +486,18 @@ def test_batched_fk_sphere_bounds_equal_pinocchio_placements(scene_name):
     a, b = fast.check_path(path), slow.check_path(path)
     assert a.min_distance == pytest.approx(b.min_distance, abs=1e-12)
     np.testing.assert_allclose(a.per_waypoint, b.per_waypoint, atol=1e-12)
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "scenario3_panda_complex"])
+def test_compiled_sphere_bounds_equal_their_numpy_definition(scene_name):
+    from urplanner_core.scene.scene import load_scene
+    from urplanner_core.verify import new_exact_clearance
+
+    scene = load_scene(scene_name)
+    checker = new_exact_clearance(scene)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(scene.robot.lower, scene.robot.upper, (64, scene.robot.dof))
+    q_model = checker._to_model_q(q)
+    compiled = checker._lower_bounds(q_model)
+    reference = checker._lower_bounds_numpy(checker._sphere_centres(q_model))
+    np.testing.assert_allclose(compiled, reference, atol=1e-12)

@@ -379,3 +379,14 @@ def test_corner_densified_spline_keeps_to_the_straight_segments(default_scene):
     poly = densify(corners, 0.002)[0]
     gap = np.abs(b.positions[:, None, :] - poly[None]).max(axis=2).min(axis=1)
     assert gap.max() < 0.02
+
+
+def test_frozen_heap_freezes_and_unfreezes():
+    import gc
+
+    from urplanner_core.planning.pipeline import frozen_heap
+
+    gc.unfreeze()
+    with frozen_heap():
+        assert gc.get_freeze_count() > 0
+    assert gc.get_freeze_count() == 0

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Protocol
 
 import coal
+import numba
 import numpy as np
 import pinocchio as pin
 
@@ -106,6 +107,37 @@ def _box_signed_distance(p_box: np.ndarray, half: np.ndarray) -> np.ndarray:
     outside = np.linalg.norm(np.maximum(excess, 0.0), axis=-1)
     inside = np.minimum(excess.max(axis=-1), 0.0)
     return outside + inside
+
+
+@numba.njit(cache=True, nogil=True)
+def _sphere_box_bounds(
+    centres: np.ndarray, box_rot: np.ndarray, box_pos: np.ndarray, half: np.ndarray,
+    radius: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled; checked against the NumPy form in tests
+    """Signed distance of spheres to boxes, compiled: the NumPy form of
+    :meth:`ExactClearance._lower_bounds` without its (N, R, G, 3) temporaries.
+
+    centres: (N, R, 3) root frame; box_rot: (G, 3, 3) box_R_root; box_pos: (G, 3)
+    box_p_root; half: (G, 3); radius: (R,). Returns (N, R, G).
+    """
+    n, n_geom, _ = centres.shape
+    n_box = half.shape[0]
+    out = np.empty((n, n_geom, n_box))
+    for i in range(n):
+        for r in range(n_geom):
+            cx, cy, cz = centres[i, r, 0], centres[i, r, 1], centres[i, r, 2]
+            for g in range(n_box):
+                outside = 0.0
+                inside = -1e300
+                for a in range(3):
+                    p = box_rot[g, a, 0] * cx + box_rot[g, a, 1] * cy + box_rot[g, a, 2] * cz
+                    e = abs(p + box_pos[g, a]) - half[g, a]
+                    if e > 0.0:
+                        outside += e * e
+                    if e > inside:
+                        inside = e
+                out[i, r, g] = math.sqrt(outside) + min(inside, 0.0) - radius[r]
+    return out
 
 
 def _capsule_geometry(
@@ -338,6 +370,19 @@ class ExactClearance:
     def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
         """Sphere lower bounds on the signed distance, (N, R, G)."""
         centres = self._sphere_centres(q_model)
+        if len(self._half):
+            return _sphere_box_bounds(
+                np.ascontiguousarray(centres),
+                np.ascontiguousarray(self._box_T_base[:, :3, :3]),
+                np.ascontiguousarray(self._box_T_base[:, :3, 3]),
+                np.ascontiguousarray(self._half, dtype=float),
+                np.ascontiguousarray(self._sphere_radius, dtype=float),
+            )
+        return self._lower_bounds_numpy(centres)
+
+    def _lower_bounds_numpy(self, centres: np.ndarray) -> np.ndarray:
+        """:meth:`_lower_bounds` from sphere centres ``(N, R, 3)`` as NumPy array operations
+        (the definition the compiled form is tested against)."""
         # Box-frame coordinates of every centre in every box: (N, R, G, 3).
         # p_box[n, r, g] = box_R_base[g] @ centre[n, r] + box_p_base[g], as one matmul.
         n, n_geom, n_box = len(centres), centres.shape[1], len(self._half)

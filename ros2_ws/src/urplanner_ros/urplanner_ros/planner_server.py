@@ -39,6 +39,7 @@ from urplanner_core.planning.pipeline import (
     PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
+    frozen_heap,
 )
 from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene, scene_from_dict
@@ -299,7 +300,8 @@ def main(args: list[str] | None = None) -> None:
         node = PlannerServer()
         executor = PooledExecutor(int(node.get_parameter("threads").value))
         executor.add_node(node)
-        executor.spin()
+        with frozen_heap():
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -24,7 +24,12 @@ from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
-from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.planning.pipeline import (
+    PipelineConfig,
+    PlanningPipeline,
+    PlanningRequest,
+    frozen_heap,
+)
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
@@ -166,17 +171,19 @@ def run(args: argparse.Namespace) -> int:
     policies = args.policies or models_dir() / "policies"
     rows = []
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
-        rows.append(
-            bench_scene(
-                name,
-                args.goals,
-                args.seed,
-                args.position_tolerance,
-                args.orientation_tolerance,
-                policies,
-                args.rollout_select,
+        # As the planner service runs: the heap frozen out of full collections.
+        with frozen_heap():
+            rows.append(
+                bench_scene(
+                    name,
+                    args.goals,
+                    args.seed,
+                    args.position_tolerance,
+                    args.orientation_tolerance,
+                    policies,
+                    args.rollout_select,
+                )
             )
-        )
         print(f"{name}: done", flush=True)
     body = table(rows, args.position_tolerance, args.orientation_tolerance, args.rollout_select)
     print(body)

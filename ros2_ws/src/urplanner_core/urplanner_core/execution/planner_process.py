@@ -12,6 +12,7 @@ decides when to stop) and exits when the parent closes it or dies.
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -21,6 +22,7 @@ from urplanner_core.planning.pipeline import (
     PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
+    frozen_heap,
 )
 from urplanner_core.scene.scene import load_scene
 
@@ -32,6 +34,11 @@ def _init(scene: str, policies: str | None, config: PipelineConfig) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _PIPELINE = PlanningPipeline(load_scene(scene), policies, config)
     _PIPELINE.warm_up()
+    # The worker lives as long as its pool: its heap stays frozen (see frozen_heap) until
+    # the interpreter exits.
+    heap = frozen_heap()
+    heap.__enter__()
+    atexit.register(heap.__exit__, None, None, None)
 
 
 def _describe() -> tuple[str | None, dict[str, str]]:

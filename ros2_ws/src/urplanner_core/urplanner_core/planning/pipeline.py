@@ -36,6 +36,7 @@ seeds one process-wide generator).
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import queue
 import threading
@@ -268,6 +269,24 @@ class _Clearance:
     time: float
     link: str
     obstacle: str
+
+
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Keep the objects alive on entry out of the garbage collector's scans while the block
+    runs (``gc.freeze``), as a long-running planner should.
+
+    A process holding torch, numba, pinocchio and OMPL has a large heap; a full collection
+    of it stalls the request that triggers it by ~0.2 s on this machine (seen as one
+    200 ms timing call in 30). Frozen, collections only scan what requests allocate. The
+    heap is unfrozen on exit, so it can be torn down normally.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def load_policy_library(source: str | Path) -> tuple[dict[str, Policy], dict[str, str]]:
