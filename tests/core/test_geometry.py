@@ -392,3 +392,22 @@ def test_broad_phase_matches_per_box_results() -> None:
             got[..., g], segment_box_overlap(p_start, p_end, single)[..., 0]
         )
     assert (got > 0).any() and (got == 0).all(axis=(0, 1)).any()  # some near, some culled
+
+
+def test_rotvec_of_matches_scipy_everywhere():
+    from scipy.spatial.transform import Rotation
+
+    from urplanner_core.geometry.pose import rotvec_of
+
+    rng = np.random.default_rng(3)
+    unit = rng.normal(size=(300, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    angles = np.concatenate(
+        [rng.uniform(0, np.pi, 300), rng.uniform(0, 1e-5, 300), np.pi - rng.uniform(0, 2e-3, 300)]
+    )
+    rv = np.tile(unit, (3, 1)) * angles[:, None]
+    mats = Rotation.from_rotvec(rv).as_matrix()
+    for got in (rotvec_of(mats), np.array([rotvec_of(m) for m in mats])):
+        back = Rotation.from_rotvec(got).as_matrix()
+        np.testing.assert_allclose(back, mats, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), angles, atol=1e-9)

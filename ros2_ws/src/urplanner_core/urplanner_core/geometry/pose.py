@@ -8,6 +8,8 @@ beta = +-pi/2 (gimbal lock) roll and yaw are not unique; we then report yaw = 0.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -71,3 +73,61 @@ def angle_of(rel: np.ndarray) -> np.ndarray:
     sz = rel[..., 1, 0] - rel[..., 0, 1]
     sin = 0.5 * np.sqrt(sx * sx + sy * sy + sz * sz)
     return np.arctan2(sin, np.clip(cos, -1.0, 1.0))
+
+
+def _rotvec_single(r: np.ndarray) -> np.ndarray | None:
+    """:func:`rotvec_of` of one matrix with scalar arithmetic (``None`` near π)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01
+    sin = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    angle = math.atan2(sin, min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0))))
+    if angle >= math.pi - 1e-3:
+        return None
+    factor = 0.5 + angle * angle / 12.0 if angle < 1e-4 else angle / (2.0 * math.sin(angle))
+    return np.array([factor * wx, factor * wy, factor * wz])
+
+
+def rotvec_of(rel: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis × angle) of ``rel (..., 3, 3)``: ``(..., 3)``, angle in [0, π].
+
+    The same as scipy's ``Rotation.from_matrix(rel).as_rotvec()`` for proper rotations, at
+    a fraction of its per-call cost on the single matrices of a servo loop. Near π, where
+    the skew part vanishes, the axis comes from the symmetric part.
+    """
+    rel = np.asarray(rel, dtype=float)
+    if rel.shape[-2:] == (3, 3) and rel.size == 9:
+        single = _rotvec_single(rel.reshape(3, 3))
+        if single is not None:
+            return single.reshape(rel.shape[:-1])
+    w = np.stack(
+        [
+            rel[..., 2, 1] - rel[..., 1, 2],
+            rel[..., 0, 2] - rel[..., 2, 0],
+            rel[..., 1, 0] - rel[..., 0, 1],
+        ],
+        axis=-1,
+    )
+    angle = angle_of(rel)
+    sin = np.sin(angle)
+    # Regular: w = 2 sin(θ) a. Small angles: θ / (2 sin θ) → 1/2 (+ θ²/12).
+    small = angle < 1e-4
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * sin))
+    out = factor[..., None] * w
+    if not np.any(angle >= np.pi - 1e-3):
+        return out
+    out = out.reshape(-1, 3)
+    rel, w, angle = rel.reshape(-1, 3, 3), w.reshape(-1, 3), angle.reshape(-1)
+    near_pi = angle >= np.pi - 1e-3
+    if np.any(near_pi):
+        r = rel[near_pi]
+        cos = np.cos(angle[near_pi])
+        # (R + Rᵀ)/2 = cos θ I + (1 − cos θ) a aᵀ: the column of the largest diagonal.
+        sym = 0.5 * (r + np.swapaxes(r, -1, -2)) - cos[:, None, None] * np.eye(3)
+        sym /= (1.0 - cos)[:, None, None]
+        k = np.argmax(np.diagonal(sym, axis1=-2, axis2=-1), axis=-1)
+        axis = sym[np.arange(len(k)), :, k]
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        sign = np.where(np.sum(axis * w[near_pi], axis=-1) < 0.0, -1.0, 1.0)
+        out[near_pi] = (sign * angle[near_pi])[:, None] * axis
+    return out.reshape(factor.shape + (3,))

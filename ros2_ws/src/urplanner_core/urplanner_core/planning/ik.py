@@ -11,8 +11,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from urplanner_core.geometry.pose import rotvec_of
 from urplanner_core.robot.chain import frame_poses, joint_poses
 from urplanner_core.robot.model import RobotModel
 
@@ -86,7 +86,7 @@ def pose_residual(
     tcp = frame_poses(robot.chain, q, [tcp_idx])[:, 0]
     e_pos = base_T_goal[:3, 3] - tcp[:, :3, 3]
     r_err = base_T_goal[:3, :3] @ np.transpose(tcp[:, :3, :3], (0, 2, 1))
-    e_rot = Rotation.from_matrix(r_err).as_rotvec()
+    e_rot = rotvec_of(r_err)
     return e_pos, e_rot, np.concatenate([joints, tcp[:, None]], axis=1)
 
 
