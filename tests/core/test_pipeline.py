@@ -89,7 +89,7 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     from urplanner_core.planning.timing import _gridpoints, _Parameterization, _spline_paths
 
     robot = scene.robot
-    path = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9)[0]
+    path = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9)[0]()
     instance = algorithm.TOPPRA(
         [
             constraint.JointVelocityConstraint(robot.velocity_limits * 0.5),
@@ -121,7 +121,7 @@ def test_time_scaling_keeps_the_path_and_stays_near_optimal(scene, rrt_path):
     assert np.all(np.abs(traj.accelerations) <= a_max * (1 + 1e-9))
     # The time-optimal duration on toppra's own dense grid, with the full limits (its
     # constraints hold at grid points only, so this is a lower bound up to its gridding).
-    path = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9)[0]
+    path = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9)[0]()
     optimal = algorithm.TOPPRA(
         [constraint.JointVelocityConstraint(v_max), constraint.JointAccelerationConstraint(a_max)],
         path,

@@ -27,6 +27,7 @@ points) is evaluated vectorized rather than with its per-sample Python loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -196,10 +197,11 @@ def _spline_paths(
     upper: np.ndarray,
     tol: float,
     corner_span: float | None = None,
-) -> list[AbstractGeometricPath]:
+) -> list[Callable[[], AbstractGeometricPath]]:
     """Paths through the densified waypoints, parameterized by joint arc length, in the
     order to try: the cubic spline (unless it visibly leaves ``[lower, upper]`` at eight
-    points per segment), then the PCHIP path, which cannot leave them."""
+    points per segment), then the PCHIP path, which cannot leave them. Each is built when
+    called (PCHIP is rarely needed)."""
     if corner_span is None:
         dense, _ = densify(q_path, step)
     else:
@@ -208,14 +210,17 @@ def _spline_paths(
     keep = np.concatenate([[True], ds > 1e-12])
     dense = dense[keep]
     ss = np.concatenate([[0.0], np.cumsum(ds[ds > 1e-12])])
+    def pchip() -> AbstractGeometricPath:
+        return PchipPath(ss, dense)
+
     spline = toppra.SplineInterpolator(ss, dense)
     near = (dense.min(axis=0) - lower < 0.01) | (upper - dense.max(axis=0) < 0.01)
     if near.any():
         # Only joints that come near a limit can overshoot it.
         probe = spline(np.linspace(0.0, ss[-1], 8 * (len(ss) - 1) + 1))[:, near]
         if np.any(probe < lower[near] - tol) or np.any(probe > upper[near] + tol):
-            return [PchipPath(ss, dense)]
-    return [spline, PchipPath(ss, dense)]
+            return [pchip]
+    return [lambda: spline, pchip]
 
 
 @lru_cache(maxsize=64)
@@ -317,8 +322,8 @@ def time_parameterize(
     paths = _spline_paths(
         q_path, cfg.densify_step, robot.lower, robot.upper, cfg.limit_tolerance, cfg.corner_span
     )
-    for k, path in enumerate(paths):
-        times, fine = _time_along(path, v_max, a_max, cfg, len(q_path))
+    for k, make_path in enumerate(paths):
+        times, fine = _time_along(make_path(), v_max, a_max, cfg, len(q_path))
         low = fine[0] < robot.lower - cfg.limit_tolerance
         high = fine[0] > robot.upper + cfg.limit_tolerance
         if not np.any(low | high):
