@@ -32,7 +32,7 @@ import numpy as np
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
-from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
+from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest, frozen_heap
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.verify import check_path
@@ -81,15 +81,17 @@ def percentiles(values: list[float]) -> tuple[float, float, float]:
 def run_in_process(scene: Scene, policy: str, goals: np.ndarray) -> dict[str, object]:
     """The pipeline on every goal: planning times, successes, TCP lengths, clearances."""
     pipe = PlanningPipeline(scene, policy)
+    pipe.warm_up()
     times, lengths, clearances, fallback, ok = [], [], [], 0, 0
-    for goal in goals:
-        res = pipe.plan(PlanningRequest(goal, scene.start_configuration))
-        times.append(res.planning_time)
-        if res.success:
-            ok += 1
-            fallback += res.used_fallback
-            lengths.append(res.path_length)
-            clearances.append(res.min_clearance)
+    with frozen_heap():  # as planner_server runs
+        for goal in goals:
+            res = pipe.plan(PlanningRequest(goal, scene.start_configuration))
+            times.append(res.planning_time)
+            if res.success:
+                ok += 1
+                fallback += res.used_fallback
+                lengths.append(res.path_length)
+                clearances.append(res.min_clearance)
     return {
         "policy": pipe.default_policy or "none",
         "times": times,
