@@ -41,12 +41,28 @@ class FrozenNets:
         self.offset = _array(agent.normalizer.offset)
         self.scale = _array(agent.normalizer.scale)
         self.config = agent.config
+        # μ(s) of one observation, the rollout's per-step call: the normalization folded
+        # into the first layer, ((s − o) / c) W + b = s (W / c) + (b − (o / c) W).
+        (w0, b0), *rest = self.actor
+        self._actor_folded = [
+            (
+                (w0 / self.scale[:, None]).astype(np.float32),
+                (b0 - (self.offset / self.scale) @ w0).astype(np.float32),
+            ),
+            *rest,
+        ]
 
     def _normalize(self, obs: np.ndarray) -> np.ndarray:
         return (np.asarray(obs, dtype=np.float32) - self.offset) / self.scale
 
     def policy(self, obs: np.ndarray) -> np.ndarray:
         """μ(s): ``(obs_dim,)`` → ``(act_dim,)`` or ``(B, obs_dim)`` → ``(B, act_dim)``."""
+        if np.ndim(obs) == 1:
+            x = np.asarray(obs, dtype=np.float32)
+            *hidden, (w_out, b_out) = self._actor_folded
+            for w, b in hidden:
+                x = np.maximum(x @ w + b, 0.0)
+            return np.tanh(x @ w_out + b_out).astype(float)
         x = self._normalize(np.atleast_2d(obs))
         last = len(self.actor) - 1
         for i, (w, b) in enumerate(self.actor):
