@@ -73,6 +73,10 @@ def _scene_and_goals(stem: str) -> tuple[Scene, list[np.ndarray | None]]:
 
 
 SCENE_IDS = [p.stem for p in SCENE_FILES]
+#: Scenes imported from MotionBenchMaker problems (`scene import-moveit`), with the safety
+#: offset each was imported at; the others are designed after the paper's conventions.
+IMPORTED = {"bookshelf_small_0001": 0.05, "table_pick_0004": 0.04}
+DESIGNED_IDS = [s for s in SCENE_IDS if s not in IMPORTED]
 
 
 # --- shipped scenes -------------------------------------------------------------------
@@ -104,7 +108,10 @@ def test_start_valid_and_free(stem):
 @pytest.mark.parametrize("stem", SCENE_IDS)
 def test_scene_conventions(stem):
     scene, _ = _scene_and_goals(stem)
-    assert scene.safety_offset == pytest.approx(0.05)
+    assert scene.safety_offset == pytest.approx(IMPORTED.get(stem, 0.05))
+    if stem in IMPORTED:
+        header = (SCENES_DIR / f"{stem}.yaml").read_text().split("\nname:")[0]
+        assert "urplanner scene import-moveit" in header and "MotionBenchMaker" in header
     assert scene.name == stem
     assert len(scene.target_region.sub_area_centres(5)) == 25
     if stem != "default":
@@ -122,8 +129,9 @@ def test_every_goal_has_collision_free_ik(stem):
         assert not in_collision(scene, q[None])[0]
 
 
-@pytest.mark.parametrize("stem", SCENE_IDS)
+@pytest.mark.parametrize("stem", DESIGNED_IDS)
 def test_straight_lines_mostly_collide(stem):
+    """The designed scenes put obstacles in the way (imported problems are what they are)."""
     scene, solutions = _scene_and_goals(stem)
     q0 = scene.start_configuration
     lines = [np.stack([q0, q]) for q in solutions if q is not None]
