@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from urplanner_core.geometry.pose import rotvec_of
-from urplanner_core.robot.chain import frame_poses, joint_poses
+from urplanner_core.robot.chain import joint_poses
 from urplanner_core.robot.model import RobotModel
 
 
@@ -83,7 +83,10 @@ def pose_residual(
     pose last, the input of :func:`geometric_jacobian`.
     """
     joints = joint_poses(robot.chain, q)
-    tcp = frame_poses(robot.chain, q, [tcp_idx])[:, 0]
+    # The TCP from the joint poses just computed (frame_poses would redo the chain).
+    j = int(robot.chain.frame_joint[tcp_idx])
+    parent = joints[:, j] if j >= 0 else np.eye(4)
+    tcp = parent @ robot.chain.joint_T_frame[tcp_idx]
     e_pos = base_T_goal[:3, 3] - tcp[:, :3, 3]
     r_err = base_T_goal[:3, :3] @ np.transpose(tcp[:, :3, :3], (0, 2, 1))
     e_rot = rotvec_of(r_err)

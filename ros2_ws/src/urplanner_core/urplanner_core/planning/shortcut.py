@@ -85,31 +85,31 @@ class ShortcutConfig:
 def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) -> np.ndarray:
     coarse = cfg.coarse_factor * cfg.check_step
 
-    def free(i: int, j: int) -> bool:
-        # Most blocked segments are found at the coarse resolution.
-        return bool(
-            checker.segments_free(q[i], q[j][None], coarse)[0]
-            and checker.segments_free(q[i], q[j][None], cfg.check_step)[0]
-        )
+    def free(i: int, j: int, step: float) -> bool:
+        return bool(checker.segments_free(q[i], q[j][None], step)[0])
 
     keep = [0]
     i, last = 0, len(q) - 1
     while i < last:
-        # The farthest waypoint reachable in a straight line, by bisection between the
-        # next waypoint (the path's own segment) and the first blocked one found.
-        if free(i, last):
-            nxt = last
-        else:
-            lo, hi = i + 1, last
+        # The farthest waypoint reachable in a straight line: the end if it can, else by
+        # bisection between the next waypoint (the path's own segment) and a blocked one.
+        # Most blocked segments show at the coarse resolution; the full one confirms the
+        # candidate, and a candidate it refutes becomes the new blocked end.
+        lo, hi = i + 1, last
+        if free(i, last, coarse) and free(i, last, cfg.check_step):
+            lo = last
+        while hi - lo > 1:
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                if free(i, mid):
+                if free(i, mid, coarse):
                     lo = mid
                 else:
                     hi = mid
-            nxt = lo
-        keep.append(nxt)
-        i = nxt
+            if lo == i + 1 or free(i, lo, cfg.check_step):
+                break
+            hi, lo = lo, i + 1
+        keep.append(lo)
+        i = lo
     return q[keep]
 
 

@@ -236,12 +236,27 @@ def _constraints(v_max: tuple[float, ...], a_max: tuple[float, ...]) -> tuple[ob
     )
 
 
-def _gridpoints(path: AbstractGeometricPath, per_knot: int) -> np.ndarray:
-    """``per_knot`` evenly spaced grid points per spline segment, both ends included."""
-    knots = np.asarray(path.ss_waypoints, dtype=float)
-    frac = np.arange(per_knot) / per_knot
-    inner = knots[:-1, None] + np.diff(knots)[:, None] * frac[None, :]
-    return np.concatenate([inner.ravel(), knots[-1:]])
+def _gridpoints(
+    path: AbstractGeometricPath, per_knot: int, coarse_step: float | None = None
+) -> np.ndarray:
+    """``per_knot`` evenly spaced grid points per spline segment, both ends included.
+
+    With ``coarse_step``, segments whose largest joint change exceeds it (the middle of a
+    long straight segment, see ``TimingConfig.corner_span``) get one: along a straight
+    line the path's second derivative vanishes, so the constraints are linear in (ṡ², s̈)
+    with constant coefficients and TOPP-RA's constant-acceleration law between grid points
+    is exact there; the extra points are needed only where the path bends.
+    """
+    knots, q = path.waypoints
+    knots = np.asarray(knots, dtype=float)
+    counts = np.full(len(knots) - 1, per_knot)
+    if coarse_step is not None:
+        counts[np.abs(np.diff(np.asarray(q), axis=0)).max(axis=1) > coarse_step] = 1
+    seg = np.repeat(np.arange(len(counts)), counts)
+    first = np.cumsum(counts) - counts
+    frac = (np.arange(seg.size) - np.repeat(first, counts)) / np.repeat(counts, counts)
+    inner = knots[seg] + np.diff(knots)[seg] * frac
+    return np.concatenate([inner, knots[-1:]])
 
 
 class _Parameterization:
@@ -361,7 +376,11 @@ def _time_along(
     instance = toppra_algorithm.TOPPRA(
         list(constraints),
         path,
-        gridpoints=_gridpoints(path, cfg.grid_per_knot),
+        gridpoints=_gridpoints(
+            path,
+            cfg.grid_per_knot,
+            None if cfg.corner_span is None else 1.5 * cfg.densify_step,
+        ),
         solver_wrapper="seidel",
         parametrizer="ParametrizeConstAccel",
     )
