@@ -88,3 +88,32 @@ def test_kernel_follows_replaced_boxes():
     env.boxes = scene.expanded_obstacles.__class__.empty()
     _compare(env, q, goal, np.zeros(100, dtype=bool))
     assert not env.evaluate(q, goal).collided.any()
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "scenario3_panda_complex"])
+def test_compiled_actor_rollout_is_the_python_rollout(scene_name):
+    """kernels.actor_rollout takes the same steps as LearnedPlanner's Python loop (float32
+    actor arithmetic may differ in the last bits between BLAS calls)."""
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.evaluation.harness import generalization_goals
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    scene = load_scene(scene_name)
+    policy = load_policy(resolve_policy_path(scene_name))
+    fast = LearnedPlanner(policy, capture_radius=0.05)
+    slow = LearnedPlanner(policy, capture_radius=0.05, compiled=False)
+    goals = generalization_goals(scene, 12, 5)
+    goals = goals["seen"] + goals["unseen 5-10 cm"]
+    agree = 0
+    for g, goal in enumerate(goals):
+        base_T_goal = goal.in_base(scene)
+        a = fast.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        b = slow.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        assert a.status == b.status
+        if a.path is None:
+            agree += a.message == b.message
+            continue
+        if a.path.positions.shape == b.path.positions.shape:
+            np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
+            agree += 1
+    assert agree >= len(goals) - 2

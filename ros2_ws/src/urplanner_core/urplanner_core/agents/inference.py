@@ -51,6 +51,21 @@ class FrozenNets:
             ),
             *rest,
         ]
+        self._folded_lists: tuple[list[np.ndarray], list[np.ndarray]] | None = None
+
+    @property
+    def actor_folded(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The actor's layers with the normalization folded into the first: float32
+        weights ``(in, out)`` and biases ``(out,)`` applied to the raw observation (ReLU
+        between layers, tanh at the end), as numba typed lists for the compiled rollout."""
+        if self._folded_lists is None:
+            from numba.typed import List
+
+            self._folded_lists = (
+                List([np.ascontiguousarray(w) for w, _ in self._actor_folded]),
+                List([np.ascontiguousarray(b) for _, b in self._actor_folded]),
+            )
+        return self._folded_lists
 
     def _normalize(self, obs: np.ndarray) -> np.ndarray:
         return (np.asarray(obs, dtype=np.float32) - self.offset) / self.scale

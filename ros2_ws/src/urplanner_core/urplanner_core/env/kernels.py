@@ -347,3 +347,156 @@ def _evaluate(
             tcp_out[b, i, 3] = tcp_p[i]
         tcp_out[b, 3, 3] = 1.0
     return obs, reward, e_p_out, e_o_out, angle_out, collided, done_out, tcp_out
+
+
+#: Outcomes of :func:`actor_rollout`.
+ROLLOUT_REACHED, ROLLOUT_COLLIDED, ROLLOUT_STEP_CAP = 0, 1, 2
+
+
+def actor_rollout(
+    data: KernelData,
+    q0: np.ndarray,
+    obs0: np.ndarray,
+    goal: np.ndarray,
+    collided0: bool,
+    max_steps: int,
+    max_joint_step: float,
+    q_low: np.ndarray,
+    q_high: np.ndarray,
+    weights: list[np.ndarray],
+    biases: list[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The μ(s) rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`, compiled.
+
+    The same steps as ``ReachEnv.step`` with the actor's action (float32 MLP: ReLU between
+    layers, tanh at the end, on the raw observation: the normalization folded into the first
+    layer, as ``FrozenNets.policy`` does), until the TCP is within tolerance with no overlap
+    so far, a step overlaps, or ``max_steps``.
+
+    Args:
+        data: the scene's constants.
+        q0: ``(dof,)`` start (as ``ReachEnv.reset`` left it); obs0: its observation.
+        goal: ``(4, 4)``; collided0: the start overlaps.
+        max_steps, max_joint_step, q_low, q_high: the environment's step cap, action scale
+            and joint bounds (limits less the margin).
+        weights, biases: the actor's layers, float32 ``(in, out)`` / ``(out,)``.
+
+    Returns:
+        ``waypoints (n + 1, dof)`` (start first; the overlapping step excluded),
+        ``position_errors (n + 1,)`` and the outcome (``ROLLOUT_*``).
+    """
+    from numba.typed import List
+
+    return _actor_rollout(
+        np.ascontiguousarray(q0, dtype=np.float64),
+        np.ascontiguousarray(obs0, dtype=np.float64),
+        np.ascontiguousarray(goal, dtype=np.float64),
+        bool(collided0),
+        int(max_steps),
+        float(max_joint_step),
+        np.ascontiguousarray(q_low, dtype=np.float64),
+        np.ascontiguousarray(q_high, dtype=np.float64),
+        weights if isinstance(weights, List) else List(weights),
+        biases if isinstance(biases, List) else List(biases),
+        data.axis_k,
+        data.axis_kk,
+        data.parent_rot,
+        data.parent_pos,
+        data.seg_joint,
+        data.seg_local,
+        data.tcp_joint,
+        data.tcp_rot,
+        data.tcp_pos,
+        data.box_rot,
+        data.box_trans,
+        data.box_half,
+        data.box_lo,
+        data.box_hi,
+        data.rewards,
+        data.voids_goal,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _actor_rollout(
+    q0: np.ndarray,
+    obs0: np.ndarray,
+    goal: np.ndarray,
+    collided0: bool,
+    max_steps: int,
+    max_joint_step: float,
+    q_low: np.ndarray,
+    q_high: np.ndarray,
+    weights: list,
+    biases: list,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    tcp_joint: int,
+    tcp_rot: np.ndarray,
+    tcp_pos: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    rewards: np.ndarray,
+    voids_goal: bool,
+) -> tuple[np.ndarray, np.ndarray, int]:  # pragma: no cover - compiled; tested vs Python
+    dof = q0.shape[0]
+    path = np.empty((max_steps + 1, dof))
+    errors = np.empty(max_steps + 1)
+    path[0] = q0
+    q = q0.copy()
+    obs = obs0.copy()
+    before = np.zeros(1, dtype=np.bool_)
+    before[0] = collided0
+    # The start's position error, from its observation (Δp after q, p_T, p_G).
+    d = obs[dof + 18 : dof + 21]
+    errors[0] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    n_layers = len(weights)
+    q_next = np.empty((1, dof))
+    for k in range(max_steps):
+        x = obs.astype(np.float32)
+        for li in range(n_layers):
+            x = np.dot(x, weights[li]) + biases[li]
+            if li == n_layers - 1:
+                x = np.tanh(x)
+            else:
+                x = np.maximum(x, np.float32(0.0))
+        for j in range(dof):
+            a = min(1.0, max(-1.0, np.float64(x[j])))
+            q_next[0, j] = min(q_high[j], max(q_low[j], q[j] + a * max_joint_step))
+        out = _evaluate(
+            q_next,
+            goal,
+            before,
+            axis_k,
+            axis_kk,
+            parent_rot,
+            parent_pos,
+            seg_joint,
+            seg_local,
+            tcp_joint,
+            tcp_rot,
+            tcp_pos,
+            box_rot,
+            box_trans,
+            box_half,
+            box_lo,
+            box_hi,
+            rewards,
+            voids_goal,
+        )
+        if out[5][0]:
+            return path[: k + 1], errors[: k + 1], 1
+        q = q_next[0].copy()
+        obs = out[0][0].copy()
+        path[k + 1] = q
+        errors[k + 1] = out[2][0]
+        if out[6][0] and not before[0]:
+            return path[: k + 2], errors[: k + 2], 0
+    return path, errors, 2

@@ -254,6 +254,23 @@ class ReachEnv:
         """Current observation ``(obs_dim,)``."""
         return self._obs.copy()
 
+    @property
+    def joint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(dof,)`` lower and upper bounds of the steps: the limits less ``limit_margin``."""
+        return self._q_low, self._q_high
+
+    @property
+    def kernel_data(self) -> kernels.KernelData:
+        """The compiled evaluation's constants of this scene and reward (UOAR only)."""
+        if self.config.obstacle_reward != "uoar":
+            raise ValueError("the compiled evaluation covers the UOAR reward only")
+        if self._kernel_boxes is not self.boxes:
+            self._kernel = kernels.KernelData.of(
+                self.robot, self.boxes, self.reward_config, self.config.collision_voids_goal
+            )
+            self._kernel_boxes = self.boxes
+        return self._kernel
+
     # -- dynamics ---------------------------------------------------------------------
     def next_q(self, q: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` within the
@@ -280,17 +297,13 @@ class ReachEnv:
         q = np.asarray(q, dtype=float)
         if self.config.obstacle_reward != "uoar":
             return self.evaluate_numpy(q, goal, collided_before)
-        if self._kernel_boxes is not self.boxes:  # built on first use and if boxes change
-            self._kernel = kernels.KernelData.of(
-                self.robot, self.boxes, self.reward_config, self.config.collision_voids_goal
-            )
-            self._kernel_boxes = self.boxes
+        data = self.kernel_data  # built on first use and if boxes change
         if np.ndim(collided_before) == 0:
             before = np.full(q.shape[0], bool(collided_before))
         else:
             before = np.broadcast_to(np.asarray(collided_before, dtype=bool), q.shape[:1])
         obs, reward, e_p, e_o, angle, collided, done, tcp = kernels.evaluate_uoar(
-            self._kernel, q, goal, before
+            data, q, goal, before
         )
         return Evaluation(q, obs, reward, e_p, e_o, angle, collided, done, tcp)
 

@@ -18,6 +18,7 @@ import torch
 
 from urplanner_core.agents.inference import FrozenNets
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
+from urplanner_core.env import kernels
 from urplanner_core.env.reach_env import ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.planning.interface import (
@@ -56,6 +57,7 @@ class LearnedPlanner:
         select: str = "actor",
         max_steps: int | None = None,
         capture_radius: float | None = None,
+        compiled: bool = True,
     ) -> None:
         """Args:
         policy: the trained policy.
@@ -66,10 +68,15 @@ class LearnedPlanner:
             that does not get there still returns its path up to the collision-free state
             nearest the goal when that state is within the radius, for the planner
             service's terminal stage to finish (:mod:`urplanner_core.planning.terminal`).
+        compiled: run μ(s) rollouts (``select="actor"``, no BC hybrid, UOAR) as one
+            compiled loop (:func:`urplanner_core.env.kernels.actor_rollout`).
         """
         if capture_radius is not None and not capture_radius > 0:
             raise ValueError("capture_radius must be > 0 or None")
         self.capture_radius = capture_radius
+        #: Run μ(s) rollouts as one compiled loop (``False``: step by step in Python, the
+        #: definition the compiled loop is tested against).
+        self.compiled = compiled
         if select not in SELECTIONS:
             raise ValueError(f"select must be one of {SELECTIONS}, got '{select}'")
         # The networks are tiny: intra-op threads only add synchronization (~3 ms per layer
@@ -126,9 +133,43 @@ class LearnedPlanner:
                 self.name,
                 time.perf_counter() - start_time,
             )
-            return PlanResult(path, f"{why}; captured {errors[best]:.3f} m from the goal",
-                              path.planning_time)
+            return PlanResult(
+                path, f"{why}; captured {errors[best]:.3f} m from the goal", path.planning_time
+            )
 
+        if (
+            self.compiled
+            and self.select == "actor"
+            and self.policy.hybrid is None
+            and (env.config.obstacle_reward == "uoar")
+        ):
+            # μ(s) alone: the whole loop compiled (the same steps, see kernels.actor_rollout).
+            weights, biases = nets.actor_folded
+            q_low, q_high = env.joint_bounds
+            q_path, errs, outcome = kernels.actor_rollout(
+                env.kernel_data,
+                env.q,
+                obs,
+                env.base_T_goal,
+                env.collided,
+                max_steps,
+                env.max_joint_step,
+                q_low,
+                q_high,
+                weights,
+                biases,
+            )
+            waypoints, errors = list(q_path), errs.tolist()
+            if outcome == kernels.ROLLOUT_REACHED:
+                path = JointPath(
+                    scene.robot.joint_names, q_path, self.name, time.perf_counter() - start_time
+                )
+                return PlanResult(path, "", path.planning_time)
+            if outcome == kernels.ROLLOUT_COLLIDED:
+                return captured(f"rollout overlapped an obstacle at step {len(q_path)}")
+            return captured(
+                f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
+            )
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
                 return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
