@@ -22,8 +22,10 @@ checkout compiles it (a few seconds).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -54,6 +56,12 @@ class KernelData:
     box_hi: np.ndarray
     rewards: np.ndarray
     voids_goal: bool
+
+    @cached_property
+    def constants(self) -> tuple[object, ...]:
+        """The fields in the order the compiled functions take them after their inputs
+        (built once: the per-step evaluation passes them on every call)."""
+        return tuple(getattr(self, f.name) for f in dataclasses.fields(self))
 
     @classmethod
     def of(
@@ -116,22 +124,7 @@ def evaluate_uoar(
         np.ascontiguousarray(q, dtype=np.float64),
         np.ascontiguousarray(goal, dtype=np.float64),
         np.ascontiguousarray(collided_before, dtype=np.bool_),
-        data.axis_k,
-        data.axis_kk,
-        data.parent_rot,
-        data.parent_pos,
-        data.seg_joint,
-        data.seg_local,
-        data.tcp_joint,
-        data.tcp_rot,
-        data.tcp_pos,
-        data.box_rot,
-        data.box_trans,
-        data.box_half,
-        data.box_lo,
-        data.box_hi,
-        data.rewards,
-        data.voids_goal,
+        *data.constants,
     )
 
 
@@ -398,22 +391,7 @@ def actor_rollout(
         np.ascontiguousarray(q_high, dtype=np.float64),
         weights if isinstance(weights, List) else List(weights),
         biases if isinstance(biases, List) else List(biases),
-        data.axis_k,
-        data.axis_kk,
-        data.parent_rot,
-        data.parent_pos,
-        data.seg_joint,
-        data.seg_local,
-        data.tcp_joint,
-        data.tcp_rot,
-        data.tcp_pos,
-        data.box_rot,
-        data.box_trans,
-        data.box_half,
-        data.box_lo,
-        data.box_hi,
-        data.rewards,
-        data.voids_goal,
+        *data.constants,
     )
 
 

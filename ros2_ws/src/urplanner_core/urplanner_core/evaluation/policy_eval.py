@@ -30,7 +30,6 @@ def evaluate_policy(
     goals: str = "seen",
     n: int = 50,
     seed: int = 1000,
-    progress: bool = False,
     position_tolerance: float = 0.0,
     orientation_tolerance: float = 0.0,
 ) -> dict[str, object]:
@@ -38,9 +37,8 @@ def evaluate_policy(
 
     ``success_rate`` is the pipeline's (the one definition of success); the rollout of
     ``planner.select`` alone is ``rollout_success_rate``. Tolerances 0 = the service's
-    defaults (1 mm / 0.01 rad). ``progress`` is accepted for callers that show a bar.
+    defaults (1 mm / 0.01 rad).
     """
-    del progress
     label = GOAL_CLASSES[goals]
     goal_list = generalization_goals(scene, n, seed)[label]
     ev = evaluate_pipeline(

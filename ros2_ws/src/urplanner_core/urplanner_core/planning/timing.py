@@ -178,14 +178,12 @@ def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
         if length <= 1e-12:
             continue
         near = min(span, 0.5 * length)
-        ticks = [np.arange(step, near + 1e-12, step)]
+        fine = np.arange(step, near + 1e-12, step)  # from each end, every step
         middle = length - 2 * near
-        if middle > 1e-12:
-            n = max(1, math.ceil(middle / (4 * step) - 1e-12))
-            ticks.append(near + middle * np.arange(1, n + 1) / n)
-        ticks.append(length - np.arange(near, 0.0, -step)[np.arange(near, 0.0, -step) > 1e-12])
-        t = np.unique(np.concatenate([np.concatenate(ticks), [length]]).round(12))
-        t = t[(t > 1e-12) & (t <= length + 1e-12)]
+        n = max(1, math.ceil(middle / (4 * step) - 1e-12))
+        coarse = near + middle * np.arange(n + 1) / n  # near ... length - near
+        t = np.unique(np.concatenate([fine, coarse, length - fine, [length]]).round(12))
+        t = t[t > 1e-12]
         out.append(a + (t / length)[:, None] * (b - a))
     return np.vstack(out)
 
