@@ -201,7 +201,9 @@ def test_periodic_evaluation_keeps_the_best_policy_without_changing_training(sce
     # The first evaluation is kept (nothing better yet); a later one only if strictly better.
     expect = scores[1] if scores[1][1] > scores[0][1] else scores[0]
     assert (best["episode"], best["success_rate"]) == expect
-    assert best["goals"] == 3 and best["select"] == "ape2"
+    # Validation covers the call classes the run trains for, eval_goals calls each.
+    assert set(best["classes"]) == {"seen", "sequence", "jittered"}
+    assert all(c["queries"] == 3 for c in best["classes"].values())
     policy = load_policy(tmp_path / "eval" / "policy_best.pt", scene)
     assert policy.metadata["episodes"] == expect[0]
     assert not (tmp_path / "eval" / "policy_eval.pt.tmp").exists()

@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         replanner_bench,
         service_bench,
         train_bench,
+        workcell_bench,
     )
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     pipeline_bench.add_parser(bench_sub)
     service_bench.add_parser(bench_sub)
     replanner_bench.add_parser(bench_sub)
+    workcell_bench.add_parser(bench_sub)
     return parser
 
 

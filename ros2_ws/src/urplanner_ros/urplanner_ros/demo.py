@@ -19,6 +19,7 @@ found like ``ros2 run`` finds them: ``<prefix>/lib/urplanner_ros/<name>`` on
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -141,6 +142,38 @@ def demo_env(domain_id: int | None) -> dict[str, str]:
     return env
 
 
+#: A replanner plan while tracking the basket should be shorter than this (s of motion).
+REPLAN_MOTION_LIMIT = 2.0
+
+
+def demo_counts(executive_results: Path, analysis: object) -> list[str]:
+    """Two summary lines: the task executive's goals answered by the fallback, and the
+    replanner's plans longer than :data:`REPLAN_MOTION_LIMIT` of motion."""
+    lines = []
+    try:
+        rows = [json.loads(x) for x in executive_results.read_text().splitlines() if x]
+    except (OSError, json.JSONDecodeError) as exc:
+        lines.append(f"task executive: no results ({exc})")
+    else:
+        fallback = sum(bool(r.get("fallback")) for r in rows)
+        failed = sum(r.get("code") != "SUCCESS" for r in rows)
+        lines.append(
+            f"task executive: {len(rows)} goals, {fallback} answered by the fallback, "
+            f"{failed} not planned"
+        )
+    plans = [t for t in analysis.trajectories if "replanner" in t.topic]
+    if plans:
+        longest = max(t.duration for t in plans)
+        long = sum(t.duration >= REPLAN_MOTION_LIMIT for t in plans)
+        lines.append(
+            f"replanner: {len(plans)} plans, {long} with {REPLAN_MOTION_LIMIT:g} s of motion or "
+            f"more (longest {longest:.2f} s)"
+        )
+    else:
+        lines.append("replanner: no plans recorded")
+    return lines
+
+
 def run_demo(args: argparse.Namespace) -> int:
     """Run the phases (module docstring); returns the process exit status."""
     from urplanner_core.bags.analyze import analyze_bag, format_table, write_outputs
@@ -176,6 +209,7 @@ def run_demo(args: argparse.Namespace) -> int:
                     "goal_count": args.goals,
                     "seed": args.seed,
                     "goal_subscribers": 1,  # the recorder
+                    "results_path": str(out / "executive.jsonl"),
                 }
             ),
             console=True,
@@ -222,6 +256,8 @@ def run_demo(args: argparse.Namespace) -> int:
     print(format_table(analysis))
     for name, path in write_outputs(scene, analysis, bag, out / "analysis").items():
         print(f"{name}: {path}")
+    for line in demo_counts(out / "executive.jsonl", analysis):
+        print(line)
     print(f"urplanner_demo: finished in {time.monotonic() - t0:.1f} s")
     return status
 

@@ -9,9 +9,12 @@ per goal and exits (status 0 if every goal succeeded, 1 otherwise).
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -50,6 +53,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
         0,
         "Wait (up to service_timeout) until ~/goal has this many subscribers, e.g. a recorder.",
     ),
+    "results_path": ("", "Write one JSON object per goal (code, fallback, times) here."),
 }
 
 
@@ -160,6 +164,14 @@ class TaskExecutive(Node):
         return results
 
 
+def write_results(path: Path, results: list[dict[str, object]]) -> None:
+    """The per-goal rows as JSON lines, written atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(row) + "\n" for row in results))
+    os.replace(tmp, path)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``task_executive``; exits 1 unless every goal was reached."""
     rclpy.init(args=args)
@@ -168,6 +180,9 @@ def main(args: list[str] | None = None) -> None:
     try:
         node = TaskExecutive()
         results = node.run()
+        path = str(node.p["results_path"])
+        if path:
+            write_results(Path(path), results)
         ok = all(r["executed"] for r in results)
         done = sum(bool(r["executed"]) for r in results)
         node.get_logger().info(f"{done}/{len(results)} goals planned and executed")

@@ -249,6 +249,19 @@ class ReachEnv:
         self._obs = ev.obs[0]
         return self._obs.copy()
 
+    def move_goal(self, base_T_goal: np.ndarray) -> np.ndarray:
+        """Move the goal mid-episode (a moving target); returns the new observation.
+
+        The configuration, step count and collision flag stay; the hold count restarts,
+        since the arm has to reach the goal where it is now.
+        """
+        self.base_T_goal = np.asarray(base_T_goal, dtype=float)
+        self._peeked = None
+        ev = self.evaluate(self.q[None], collided_before=self.collided)
+        self.hold = 0
+        self._obs = ev.obs[0]
+        return self._obs.copy()
+
     @property
     def obs(self) -> np.ndarray:
         """Current observation ``(obs_dim,)``."""

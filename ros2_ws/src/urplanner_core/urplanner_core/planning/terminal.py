@@ -18,6 +18,7 @@ expanded obstacle, and stops when joint limits leave it no progress.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,10 @@ class TerminalConfig:
         capture_radius: the stage starts only from a TCP this close to the goal (m); a
             policy stopped farther away has not reached the goal.
         capture_angle: ... and at most this rotation away from the goal orientation (rad).
+            The default, π, accepts any orientation: with the TCP within the capture
+            radius, what is left is mostly a turn of the wrist, which the servo makes step
+            by step, every step checked (with 0.5 rad, a policy that arrives 0.7–1.2 rad
+            off a goal turned about the tool axis counted as not reached).
         target_fraction: the stage aims at this fraction of the request's tolerances, so
             the final pose is inside them with margin.
         max_iters: servo steps at most.
@@ -48,7 +53,7 @@ class TerminalConfig:
     """
 
     capture_radius: float = 0.05
-    capture_angle: float = 0.5
+    capture_angle: float = math.pi
     target_fraction: float = 0.5
     max_iters: int = 100
     step_limit: float = 0.05

@@ -50,7 +50,7 @@ class TargetRegion:
         """``n`` uniform goals: positions ``(n, 3)`` and rotation matrices ``(n, 3, 3)``."""
         pos = self.center + (rng.random((n, 3)) - 0.5) * self.size
         rpy = (rng.random((n, 3)) * 2.0 - 1.0) * self.orientation_range
-        return pos, self.rotation @ _rpy_matrix(rpy)
+        return pos, self.rotation @ rpy_matrix(rpy)
 
     @property
     def rotation(self) -> np.ndarray:
@@ -205,7 +205,7 @@ class Scene:
         }
 
 
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     """``(..., 3)`` roll/pitch/yaw → ``(..., 3, 3)``: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)

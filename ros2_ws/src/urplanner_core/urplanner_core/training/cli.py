@@ -10,9 +10,11 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable
+from dataclasses import fields, replace
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
+from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.training.trainer import TrainConfig, Trainer
@@ -59,6 +61,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "machine); the expert memory is built with all cores",
     )
     parser.add_argument("--no-progress", action="store_true")
+    calls = parser.add_argument_group("call distribution (urplanner_core.env.calls)")
+    calls.add_argument(
+        "--calls",
+        choices=("workcell", "paper"),
+        default="workcell",
+        help="workcell (default): start-state mixture, grown region, moving goals; paper: "
+        "the scene's start toward the region's goals",
+    )
+    calls.add_argument(
+        "--call",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a CallConfig field, e.g. --call moving_share=0.3",
+    )
     expert = parser.add_argument_group("expert data (Sec. V)")
     expert.add_argument(
         "--expert",
@@ -109,9 +126,23 @@ def _overrides(items: list[str]) -> dict[str, object]:
     return out
 
 
+def call_config(args: argparse.Namespace) -> CallConfig:
+    """The CallConfig of ``--calls`` and ``--call FIELD=VALUE``."""
+    base = CallConfig.paper() if getattr(args, "calls", "workcell") == "paper" else CallConfig()
+    values = _overrides(getattr(args, "call", []))
+    known = {f.name for f in fields(CallConfig)}
+    for key, value in values.items():
+        if key not in known:
+            raise ValueError(f"--call {key}: not a CallConfig field ({', '.join(sorted(known))})")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"--call {key}={value!r}: expected a number")
+    return replace(base, **values)
+
+
 def train_config(args: argparse.Namespace) -> TrainConfig:
     """The TrainConfig that ``urplanner train``'s options describe."""
     return TrainConfig(
+        calls=call_config(args),
         algo=args.algo,
         critics=args.critics,
         episodes=args.episodes,
@@ -144,8 +175,6 @@ def build_trainer(
     config = train_config(args)
     if config.expert is None:
         return Trainer(scene, config, on_episode=on_episode)
-    from dataclasses import replace
-
     from urplanner_core.agents.bc import HybridPolicy, train_bc
     from urplanner_core.diffusion.build import ExpertSetup, build_expert
     from urplanner_core.diffusion.cli import ed2_config

@@ -29,7 +29,9 @@ from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixed
 from urplanner_core.agents.config import AgentConfig, algorithm_config
 from urplanner_core.agents.policy import save_policy
+from urplanner_core.env.calls import CallConfig, CallSampler
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.env.space import in_collision
 from urplanner_core.scene.scene import Scene
 
 CHECKPOINT_FORMAT = "urplanner-checkpoint"
@@ -47,6 +49,9 @@ class TrainConfig:
         out: output directory.
         checkpoint_every: episodes between checkpoints.
         env: environment settings.
+        calls: the distribution of start states, goals and moving goals episodes are drawn
+            from (:mod:`urplanner_core.env.calls`; ``CallConfig.paper()`` is the paper's:
+            the scene's start toward fixed goals of the region).
         agent_overrides: AgentConfig fields to override (e.g. ``{"batch_size": 32}``).
         stop_success: stop early once the rolling success rate reaches this (``None``: never).
         rolling_window: episodes in the rolling success rate.
@@ -60,12 +65,11 @@ class TrainConfig:
         demos_per_area: k, demonstrations per sub-area behind the EM (provenance).
         expert_info: further provenance (ED2 settings, yield, …) for metadata and summary.
         eval_every: every this many episodes (0 = never) the current policy is evaluated
-            on ``eval_goals`` seen goals through the planner service's pipeline (fallback
-            off, request tolerance 1 mm / 0.01 rad, timed, exact-checked: the success
-            ``urplanner eval`` reports; the rollout alone, APE2 selection where the
-            algorithm has it, else μ(s), is recorded beside it), and kept as
+            on ``eval_goals`` calls of each validation class (:meth:`Trainer.
+            validation_classes`) through the planner service's pipeline (fallback off,
+            request tolerance 1 mm / 0.01 rad, timed, exact-checked), and kept as
             ``policy_best.pt`` (+ ``policy_best.json``) when it beats the best so far
-            (ties: the higher rollout success). These validation goals are drawn with
+            (ties: the shorter mean TCP path). These validation goals are drawn with
             :data:`VALIDATION_SEED`, not the test goals of ``urplanner eval`` (seed 1000), so
             choosing the best policy does not select on the test set. DRL runs are not
             monotone: a later policy can be worse than an earlier one. The evaluation has its
@@ -85,6 +89,7 @@ class TrainConfig:
     out: Path = Path("runs/train")
     checkpoint_every: int = 25
     env: EnvConfig = field(default_factory=EnvConfig)
+    calls: CallConfig = field(default_factory=CallConfig)
     agent_overrides: dict[str, object] = field(default_factory=dict)
     stop_success: float | None = None
     rolling_window: int = 100
@@ -151,6 +156,12 @@ class Trainer:
         self.out = Path(config.out)
         self.env = ReachEnv(scene, config.env, np.random.default_rng(config.seed + 1))
         self.rng = np.random.default_rng(config.seed)
+        self.calls = CallSampler(
+            scene,
+            config.calls,
+            self.env.joint_bounds,
+            lambda q: in_collision(scene, q),
+        )
         offset, scale = self.env.observation_normalization()
         self.agent = ActorCriticAgent(
             self.env.obs_dim,
@@ -199,6 +210,10 @@ class Trainer:
             "memory": memory,
             "rng": _rng_state(self.rng),
             "env_rng": _rng_state(self.env.rng),
+            "calls": {
+                k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v
+                for k, v in self.calls.state_dict().items()
+            },
         }
         tmp = self.checkpoint_path.with_name("checkpoint.pt.tmp")
         torch.save(state, tmp)
@@ -230,6 +245,11 @@ class Trainer:
         )
         _set_rng_state(self.rng, state["rng"])
         _set_rng_state(self.env.rng, state["env_rng"])
+        if "calls" in state:
+            calls = state["calls"]
+            self.calls.load_state_dict(
+                {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in calls.items()}
+            )
         self.episode = int(state["episode"])
         self.total_steps = int(state["total_steps"])
         self.elapsed = float(state["elapsed"])
@@ -263,7 +283,9 @@ class Trainer:
         """One episode of Algorithm 2; returns its metrics row."""
         env, agent, cfg = self.env, self.agent, self.agent.config
         start = time.perf_counter()
-        obs = env.reset()
+        call = self.calls.sample(env.rng)
+        obs = env.reset(call.base_T_goal, call.q_start)
+        speed = self.config.calls.moving_speed
         total, collisions = 0.0, 0
         critic_losses, actor_losses = [], []
         while True:
@@ -275,9 +297,13 @@ class Trainer:
             if self.hybrid is not None:
                 executed = self.hybrid.action(obs, action, env.steps)
             result = env.step(executed)
+            next_obs = result.obs
+            if call.goal_end is not None:
+                # The goal moved during the step: s' is the state with the goal where it is.
+                next_obs = env.move_goal(call.goal_at(env.steps, speed))
             # Algorithm 2 stores the agent's ā_t, also under the hybrid policy.
-            self.memory.add(obs, action, result.reward, result.obs, result.terminated)
-            obs = result.obs
+            self.memory.add(obs, action, result.reward, next_obs, result.terminated)
+            obs = next_obs
             total += result.reward
             collisions += int(result.collided)
             self.total_steps += 1
@@ -296,6 +322,8 @@ class Trainer:
                         actor_losses.append(info["actor_loss"])
             if result.terminated or result.truncated:
                 break
+        if result.success:
+            self.calls.record(env.q)  # the arm holds this goal: a later start
         self.elapsed += time.perf_counter() - start
         self.episode += 1
         window = [r["success"] for r in self.metrics[-(self.config.rolling_window - 1) :]]
@@ -314,6 +342,8 @@ class Trainer:
             "eta": agent.eta,
             "rolling_success": float(np.mean(window)),
             "total_steps": self.total_steps,
+            "start": call.start_kind,
+            "moving": call.goal_end is not None,
         }
         if self.expert is not None:
             row["expert_rows"] = self._batch_expert_rows()
@@ -368,35 +398,56 @@ class Trainer:
         self.finish()
         return self.metrics
 
-    def evaluate_and_keep_best(self) -> float:
-        """Success of the current policy on seen goals; kept if the best (see ``eval_every``).
+    def validation_classes(self) -> tuple[str, ...]:
+        """The call classes validation measures: the paper's ``seen`` goals, and with a
+        call distribution beyond the paper's also ``sequence`` and ``jittered`` starts
+        (:mod:`urplanner_core.evaluation.workcell`)."""
+        if self.config.calls == CallConfig.paper():
+            return ("seen",)
+        return ("seen", "sequence", "jittered")
 
-        Success is the planner service's (:mod:`urplanner_core.evaluation.pipeline_eval`);
-        ties are broken by the rollout's own success.
+    def evaluate_and_keep_best(self) -> float:
+        """Success of the current policy on validation calls; kept if the best so far.
+
+        Success is the planner service's (fallback off; ``eval_goals`` calls of each of
+        :meth:`validation_classes`, drawn with :data:`VALIDATION_SEED`); ties are broken by
+        the shorter mean TCP path.
 
         Returns the success rate. ``policy_best.json`` records the episode and the result.
         """
         from urplanner_core.agents.policy import load_policy
-        from urplanner_core.evaluation.policy_eval import evaluate_policy
-        from urplanner_core.planning.learned import LearnedPlanner
+        from urplanner_core.evaluation.workcell import run_class, summarize
+        from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
 
         best_json = self.out / "policy_best.json"
-        best = (-1.0, -1.0)
+        best = (-1.0, -np.inf)
         if best_json.exists():
             record = json.loads(best_json.read_text())
-            best = (record["success_rate"], record.get("rollout_success_rate", -1.0))
+            best = (record["success_rate"], -(record.get("tcp_length_m") or np.inf))
         tmp = self.out / "policy_eval.pt.tmp"
         self._save_policy(tmp)
-        select = "ape2" if self.agent.config.ape2 else "actor"
-        planner = LearnedPlanner(load_policy(tmp, self.scene), select)
-        result = evaluate_policy(
-            planner, self.scene, "seen", self.config.eval_goals, seed=VALIDATION_SEED
+        policy = load_policy(tmp, self.scene)
+        pipeline = PlanningPipeline(
+            self.scene, {policy.name: policy}, PipelineConfig(fallback=False)
         )
-        success = float(result["success_rate"])
-        # Ties on the service's success go to the policy that reaches more on its own.
-        if (success, float(result["rollout_success_rate"])) > best:
+        classes: dict[str, dict[str, float]] = {}
+        lengths: list[float] = []
+        for label in self.validation_classes():
+            calls = run_class(
+                self.scene, label, self.config.eval_goals, pipeline, None, VALIDATION_SEED
+            )
+            classes[label] = summarize(calls)
+            lengths += [c.learned.path_length for c in calls if c.learned.success]
+        success = float(np.mean([c["learned_success"] for c in classes.values()]))
+        tcp = float(np.mean(lengths)) if lengths else np.inf
+        if (success, -tcp) > best:
             os.replace(tmp, self.out / "policy_best.pt")
-            record = {"episode": self.episode, "select": select, **result}
+            record = {
+                "episode": self.episode,
+                "success_rate": success,
+                "tcp_length_m": tcp if np.isfinite(tcp) else None,
+                "classes": classes,
+            }
             best_json.write_text(json.dumps(record, indent=2) + "\n")
         else:
             tmp.unlink()
@@ -416,6 +467,7 @@ class Trainer:
                 "training_time_s": self.elapsed,
                 "total_steps": self.total_steps,
                 "eta": self.agent.eta,
+                "calls": self.config.calls.as_dict(),
                 **self._expert_metadata(),
             },
             hybrid=self.hybrid,
@@ -433,6 +485,7 @@ class Trainer:
             "total_steps": self.total_steps,
             "training_time_s": self.elapsed,
             "final_rolling_success": self.metrics[-1]["rolling_success"] if self.metrics else 0,
+            "calls": self.config.calls.as_dict(),
             **self._expert_metadata(),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,0 +1,210 @@
+"""The training call distribution (env/calls.py) and the workcell call classes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from urplanner_core.env.calls import CallConfig, CallSampler, Episode
+from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.env.space import in_collision
+from urplanner_core.evaluation import workcell
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
+from urplanner_core.scene import load_scene
+from urplanner_core.scene.goals import GoalCheck
+from urplanner_core.training.trainer import TrainConfig, Trainer
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("default")
+
+
+def _sampler(scene, config: CallConfig) -> CallSampler:
+    env = ReachEnv(scene)
+    return CallSampler(scene, config, env.joint_bounds, lambda q: in_collision(scene, q))
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="start weights"):
+        CallConfig(start_scene=0, start_goal=0, start_near=0)
+    with pytest.raises(ValueError, match="moving_share"):
+        CallConfig(moving_share=1.5)
+    with pytest.raises(ValueError, match="goal_margin"):
+        CallConfig(goal_margin=float("nan"))
+    assert CallConfig.paper().start_scene == 1.0 and CallConfig.paper().moving_share == 0.0
+
+
+def test_starts_are_valid_collision_free_and_follow_the_mixture(scene):
+    sampler = _sampler(scene, CallConfig(start_scene=0.2, start_goal=0.5, start_near=0.3))
+    rng = np.random.default_rng(0)
+    # Without pool states the goal share goes to the scene's start.
+    kinds = [sampler.sample_start(rng)[1] for _ in range(200)]
+    assert "goal" not in kinds and kinds.count("scene") > kinds.count("near")
+    # Pool: configurations the arm held at goals (here: collision-free IK-like states).
+    env = ReachEnv(scene)
+    free = []
+    while len(free) < 20:
+        q = rng.uniform(*env.joint_bounds)
+        if not in_collision(scene, q[None])[0]:
+            free.append(q)
+    for q in free:
+        sampler.record(q)
+    draws = [sampler.sample_start(rng) for _ in range(600)]
+    share = {k: np.mean([d[1] == k for d in draws]) for k in ("scene", "goal", "near")}
+    assert abs(share["scene"] - 0.2) < 0.06
+    assert abs(share["goal"] - 0.5) < 0.07
+    assert abs(share["near"] - 0.3) < 0.07
+    low, high = env.joint_bounds
+    starts = np.array([d[0] for d in draws])
+    assert np.all(starts >= low - 1e-12) and np.all(starts <= high + 1e-12)
+    assert not in_collision(scene, starts).any()
+    near = np.array([d[0] for d in draws if d[1] == "goal"])
+    pool = sampler.pool_states
+    assert all(np.min(np.abs(pool - q).max(axis=1)) == 0 for q in near)
+
+
+def test_pool_is_bounded_and_round_trips(scene):
+    sampler = _sampler(scene, CallConfig(pool_size=3))
+    for i in range(5):
+        sampler.record(np.full(scene.robot.dof, float(i)))
+    assert len(sampler.pool_states) == 3
+    assert sorted(sampler.pool_states[:, 0]) == [2.0, 3.0, 4.0]
+    other = _sampler(scene, CallConfig(pool_size=3))
+    other.load_state_dict(sampler.state_dict())
+    np.testing.assert_array_equal(other.pool_states, sampler.pool_states)
+    with pytest.raises(ValueError, match="pool shape"):
+        _sampler(scene, CallConfig(pool_size=4)).load_state_dict(sampler.state_dict())
+
+
+def test_goals_cover_the_grown_region_and_the_orientation_range(scene):
+    margin = 0.05
+    sampler = _sampler(scene, CallConfig(goal_margin=margin))
+    rng = np.random.default_rng(1)
+    goals = np.array([sampler.sample_goal(rng) for _ in range(300)])
+    world = np.linalg.inv(scene.base_T_world)
+    pos = goals[:, :3, 3] @ world[:3, :3].T + world[:3, 3]
+    region = scene.target_region
+    lo = region.center - 0.5 * region.size - margin
+    hi = region.center + 0.5 * region.size + margin
+    assert np.all(pos >= lo - 1e-9) and np.all(pos <= hi + 1e-9)
+    outside = np.any(np.abs(pos - region.center) > 0.5 * region.size + 1e-9, axis=1)
+    assert outside.mean() > 0.2  # the margin is used
+    assert GoalCheck(scene).accepts(goals[:, :3, 3]).all()
+    # Yaw about the tool axis spreads over the scene's range.
+    rel = np.einsum("ji,njk->nik", region.rotation, goals[:, :3, :3])
+    yaw = np.arctan2(rel[:, 1, 0], rel[:, 0, 0])
+    top = region.orientation_range[2]
+    assert top > 0 and yaw.min() < -0.7 * top and yaw.max() > 0.7 * top
+    np.testing.assert_allclose(rel[:, 2, 2], 1.0, atol=1e-9)  # only the yaw varies
+
+
+def test_moving_goals_move_within_the_region(scene):
+    config = CallConfig(moving_share=1.0, moving_speed=0.01, moving_distance=0.1)
+    sampler = _sampler(scene, config)
+    rng = np.random.default_rng(2)
+    check = GoalCheck(scene)
+    moved = 0
+    for _ in range(30):
+        episode = sampler.sample(rng)
+        if episode.goal_end is None:
+            continue
+        moved += 1
+        p0 = episode.base_T_goal[:3, 3]
+        assert np.linalg.norm(episode.goal_end - p0) <= 0.1 + 1e-9
+        path = np.array([episode.goal_at(k, 0.01)[:3, 3] for k in range(0, 30)])
+        assert np.all(np.linalg.norm(np.diff(path, axis=0), axis=1) <= 0.01 + 1e-9)
+        np.testing.assert_allclose(path[-1], episode.goal_end)  # it arrives and stays
+        assert check.accepts(path).all()
+        rot = episode.goal_at(5, 0.01)[:3, :3]
+        np.testing.assert_array_equal(rot, episode.base_T_goal[:3, :3])
+    assert moved >= 25
+    fixed = Episode(np.zeros(7), np.eye(4), "scene")
+    assert fixed.goal_at(100, 0.01) is fixed.base_T_goal
+
+
+def test_env_move_goal_keeps_the_arm_and_updates_the_observation(scene):
+    env = ReachEnv(scene, EnvConfig(max_steps=10))
+    sampler = _sampler(scene, CallConfig())
+    rng = np.random.default_rng(3)
+    env.reset(sampler.sample_goal(rng))
+    env.step(np.zeros(scene.robot.dof))
+    q, steps = env.q.copy(), env.steps
+    goal = sampler.sample_goal(rng)
+    obs = env.move_goal(goal)
+    np.testing.assert_array_equal(env.q, q)
+    assert env.steps == steps and env.hold == 0
+    np.testing.assert_allclose(obs, env.evaluate(q[None], goal).obs[0])
+
+
+def test_training_with_calls_records_its_distribution_and_resumes(scene, tmp_path):
+    tiny = {"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16}
+    calls = CallConfig(moving_share=0.5, start_scene=0.5, start_goal=0.0, start_near=0.5)
+    config = TrainConfig(
+        algo="ape2", critics=1, episodes=6, seed=0, out=tmp_path / "a",
+        checkpoint_every=3, env=EnvConfig(max_steps=20), agent_overrides=tiny, calls=calls,
+    )
+    rows = Trainer(scene, config).run(progress=False)
+    assert {r["start"] for r in rows} <= {"scene", "near"}
+    assert any(r["moving"] for r in rows)
+    import torch
+
+    raw = torch.load(tmp_path / "a" / "policy.pt", weights_only=True)
+    assert raw["metadata"]["calls"]["moving_share"] == 0.5
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["calls"]["start_near"] == 0.5
+    # A resumed run continues the same episodes (the call pool is in the checkpoint).
+    half = Trainer(scene, replace(config, episodes=3, out=tmp_path / "b"))
+    half.run(progress=False)
+    rest = Trainer(scene, replace(config, out=tmp_path / "b"))
+    resumed = rest.run(resume=True, progress=False)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_time"} for r in rs]  # noqa: E731
+    assert strip(resumed) == strip(rows)
+
+
+def test_call_classes_on_a_small_scene(scene):
+    """Every class yields feasible queries with the documented starts and goals."""
+    pipeline = PlanningPipeline(scene, None, PipelineConfig(fallback=True))
+    feasible = workcell.Feasibility(scene)
+    rng = np.random.default_rng(0)
+    region = scene.target_region
+    for label in workcell.CLASSES:
+        calls = workcell.run_class(scene, label, 2, pipeline, None, seed=5)
+        assert len(calls) == 2 and all(c.label == label for c in calls)
+        for c in calls:
+            assert feasible(c.base_T_goal, rng)
+            assert not in_collision(scene, c.q_start[None])[0]
+            world = np.linalg.inv(scene.base_T_world)
+            p = world[:3, :3] @ c.base_T_goal[:3, 3] + world[:3, 3]
+            dy = abs(p[1] - region.center[1]) - 0.5 * region.size[1]
+            if label == "unseen5":
+                assert 0.0 <= dy <= 0.05 + 1e-9
+            if label == "unseen10":
+                assert 0.05 - 1e-9 <= dy <= 0.10 + 1e-9
+            if label == "jittered":
+                jitter = np.abs(c.q_start - scene.start_configuration)
+                assert jitter.max() <= workcell.JITTER + 1e-9 and jitter.max() > 0
+            if label in ("seen", "unseen5", "unseen10", "rotated"):
+                np.testing.assert_array_equal(c.q_start, scene.start_configuration)
+            if label == "rotated":
+                rel = region.rotation.T @ c.base_T_goal[:3, :3]
+                yaw = abs(np.arctan2(rel[1, 0], rel[0, 0]))
+                lo, hi = workcell.rotated_band(scene)
+                assert lo - 1e-9 <= yaw <= hi + 1e-9
+        if label == "sequence":
+            # The second call starts where the first answer ended.
+            first = calls[0].learned
+            if first.success:
+                np.testing.assert_allclose(
+                    calls[1].q_start, first.trajectory.positions[-1]
+                )
+        if label == "moving":
+            assert not np.allclose(calls[0].q_start, scene.start_configuration)
+    # A goal IK cannot reach collision-free is not feasible.
+    far = np.eye(4)
+    far[:3, 3] = [3.0, 0.0, 0.5]
+    assert not feasible(far, rng)
+    assert workcell.summarize(calls)["queries"] == 2.0
