@@ -208,3 +208,32 @@ def test_call_classes_on_a_small_scene(scene):
     far[:3, 3] = [3.0, 0.0, 0.5]
     assert not feasible(far, rng)
     assert workcell.summarize(calls)["queries"] == 2.0
+
+
+def test_init_from_starts_with_the_base_networks_and_records_it(scene, tmp_path):
+    import torch
+
+    from urplanner_core.agents import PolicyError
+
+    tiny = {"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16}
+    base_cfg = TrainConfig(
+        algo="ape2", critics=1, episodes=2, seed=0, out=tmp_path / "base",
+        env=EnvConfig(max_steps=10), agent_overrides=tiny,
+    )
+    Trainer(scene, base_cfg).run(progress=False)
+    base = tmp_path / "base" / "policy.pt"
+    other_scene = load_scene("scenario2_panda_simple")  # same robot, another cell
+    trainer = Trainer(
+        other_scene, replace(base_cfg, out=tmp_path / "t", seed=5, init_from=base)
+    )
+    raw = torch.load(base, weights_only=True)
+    for key, value in raw["actor"].items():
+        torch.testing.assert_close(trainer.agent.actor.state_dict()[key], value)
+        torch.testing.assert_close(trainer.agent.actor_target.state_dict()[key], value)
+    trainer.run(progress=False)
+    meta = torch.load(tmp_path / "t" / "policy.pt", weights_only=True)["metadata"]
+    assert meta["init_from"] == str(base) and meta["init_from_scene"] == "default"
+    with pytest.raises(PolicyError, match="robot 'panda'"):
+        Trainer(load_scene("scenario1_kuka"), replace(base_cfg, init_from=base))
+    with pytest.raises(PolicyError, match="critics"):
+        Trainer(scene, replace(base_cfg, critics=2, init_from=base))

@@ -203,6 +203,24 @@ class ActorCriticAgent:
         return info
 
     # -- state -------------------------------------------------------------------------
+    def init_from(self, other: ActorCriticAgent) -> None:
+        """Start from ``other``'s networks (transfer learning): actor, critics and their
+        targets are copied; optimizers, replay and schedules start fresh.
+
+        Raises ValueError unless both have the same dimensions, critics and hidden layers.
+        """
+        mine = (self.obs_dim, self.act_dim, self.config.critics, tuple(self.config.hidden))
+        theirs = (other.obs_dim, other.act_dim, other.config.critics, tuple(other.config.hidden))
+        if mine != theirs:
+            raise ValueError(
+                f"cannot start from a policy with (obs, act, critics, hidden) = {theirs}: "
+                f"this run trains {mine}"
+            )
+        self.actor.load_state_dict(other.actor.state_dict())
+        self.critics.load_state_dict(other.critics.state_dict())
+        self.actor_target.load_state_dict(other.actor.state_dict())
+        self.critics_target.load_state_dict(other.critics.state_dict())
+
     def state_dict(self) -> dict[str, object]:
         """Everything needed to resume (tensors and plain values only)."""
         return {

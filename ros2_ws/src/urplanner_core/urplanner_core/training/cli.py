@@ -60,6 +60,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="torch threads for training (0: one per core; default 1, so runs can share a "
         "machine); the expert memory is built with all cores",
     )
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        help="start from this policy's networks (transfer learning; same robot and shape)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     calls = parser.add_argument_group("call distribution (urplanner_core.env.calls)")
     calls.add_argument(
@@ -160,6 +165,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         use=getattr(args, "use", "dc"),
         demos_per_area=getattr(args, "demos_per_area", None) or 1,
         threads=getattr(args, "threads", 1),
+        init_from=getattr(args, "init_from", None),
     )
 
 

@@ -76,6 +76,9 @@ class TrainConfig:
             own generators (training is unchanged by it) and its wall time is not counted in
             the training time.
         eval_goals: goals of each evaluation.
+        init_from: a policy file whose networks the run starts from (transfer learning: same
+            robot, algorithm shape and observation; the scene may differ). ``None``: from
+            scratch.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
             make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
@@ -102,6 +105,7 @@ class TrainConfig:
     eval_every: int = 0
     eval_goals: int = 20
     threads: int = 1
+    init_from: Path | None = None
 
     def __post_init__(self) -> None:
         if self.threads < 0:
@@ -171,6 +175,9 @@ class Trainer:
             offset,
             scale,
         )
+        self.base_metadata: dict[str, object] = {}
+        if config.init_from is not None:
+            self._init_from(Path(config.init_from))
         self.memory = ReplayBuffer(
             self.agent.config.memory_capacity, self.env.obs_dim, self.env.action_dim
         )
@@ -181,6 +188,23 @@ class Trainer:
         self.total_steps = 0
         self.elapsed = 0.0
         self.metrics: list[dict[str, object]] = []
+
+    def _init_from(self, path: Path) -> None:
+        from urplanner_core.agents.policy import PolicyError, load_policy
+
+        base = load_policy(path)
+        robot = self.scene.robot
+        if base.robot != robot.name or base.joint_names != tuple(robot.joint_names):
+            raise PolicyError(f"{path}: trained for robot '{base.robot}', not '{robot.name}'")
+        try:
+            self.agent.init_from(base.agent)
+        except ValueError as exc:
+            raise PolicyError(f"{path}: {exc}") from None
+        self.base_metadata = {
+            "init_from": str(path),
+            "init_from_scene": base.scene_name,
+            "init_from_training_time_s": float(base.metadata.get("training_time_s", 0.0)),
+        }
 
     # -- checkpoints -------------------------------------------------------------------
     @property
@@ -468,6 +492,7 @@ class Trainer:
                 "total_steps": self.total_steps,
                 "eta": self.agent.eta,
                 "calls": self.config.calls.as_dict(),
+                **self.base_metadata,
                 **self._expert_metadata(),
             },
             hybrid=self.hybrid,
@@ -486,6 +511,7 @@ class Trainer:
             "training_time_s": self.elapsed,
             "final_rolling_success": self.metrics[-1]["rolling_success"] if self.metrics else 0,
             "calls": self.config.calls.as_dict(),
+            **self.base_metadata,
             **self._expert_metadata(),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
