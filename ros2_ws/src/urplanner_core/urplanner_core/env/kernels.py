@@ -32,7 +32,7 @@ import numpy as np
 
 from urplanner_core.geometry.boxes import Boxes
 from urplanner_core.geometry.rewards import RewardConfig
-from urplanner_core.geometry.slab import _TINY, PARALLEL_EPS
+from urplanner_core.geometry.slab import PARALLEL_EPS, PARALLEL_STANDIN
 from urplanner_core.robot.model import RobotModel
 
 
@@ -69,7 +69,7 @@ class KernelData:
     ) -> KernelData:
         """The constants of ``robot``, of (expanded) ``boxes`` and of ``reward``."""
         chain = robot.chain
-        tcp_index = robot._tcp_index
+        tcp_index = robot.tcp_index
         joint_T_tcp = chain.joint_T_frame[tcp_index]
         rewards = np.array(
             [
@@ -86,20 +86,20 @@ class KernelData:
         )
         f64 = np.float64
         return cls(
-            axis_k=np.ascontiguousarray(chain._axis_k, dtype=f64),
-            axis_kk=np.ascontiguousarray(chain._axis_kk, dtype=f64),
+            axis_k=np.ascontiguousarray(chain.axis_k, dtype=f64),
+            axis_kk=np.ascontiguousarray(chain.axis_kk, dtype=f64),
             parent_rot=np.ascontiguousarray(chain.parent_T_joint[:, :3, :3], dtype=f64),
             parent_pos=np.ascontiguousarray(chain.parent_T_joint[:, :3, 3], dtype=f64),
-            seg_joint=np.ascontiguousarray(robot._seg_joint, dtype=np.int64),
-            seg_local=np.ascontiguousarray(robot._seg_local, dtype=f64),
+            seg_joint=np.ascontiguousarray(robot.segment_joint, dtype=np.int64),
+            seg_local=np.ascontiguousarray(robot.segment_local, dtype=f64),
             tcp_joint=int(chain.frame_joint[tcp_index] + 1),
             tcp_rot=np.ascontiguousarray(joint_T_tcp[:3, :3], dtype=f64),
             tcp_pos=np.ascontiguousarray(joint_T_tcp[:3, 3], dtype=f64),
-            box_rot=np.ascontiguousarray(boxes._slab_rot, dtype=f64),
-            box_trans=np.ascontiguousarray(boxes._slab_trans, dtype=f64),
-            box_half=np.ascontiguousarray(boxes._slab_half, dtype=f64),
-            box_lo=np.ascontiguousarray(boxes._aabb_lo, dtype=f64).reshape(-1, 3),
-            box_hi=np.ascontiguousarray(boxes._aabb_hi, dtype=f64).reshape(-1, 3),
+            box_rot=np.ascontiguousarray(boxes.slab_rot, dtype=f64),
+            box_trans=np.ascontiguousarray(boxes.slab_trans, dtype=f64),
+            box_half=np.ascontiguousarray(boxes.slab_half, dtype=f64),
+            box_lo=np.ascontiguousarray(boxes.aabb_lo, dtype=f64).reshape(-1, 3),
+            box_hi=np.ascontiguousarray(boxes.aabb_hi, dtype=f64).reshape(-1, 3),
             rewards=rewards,
             voids_goal=bool(voids_goal),
         )
@@ -259,7 +259,7 @@ def _evaluate(
                     direction = d0 * box_rot[0, col] + d1 * box_rot[1, col] + d2 * box_rot[2, col]
                     half = box_half[ax, g]
                     parallel = abs(direction) < PARALLEL_EPS
-                    inv = 1.0 / (_TINY if parallel else direction)
+                    inv = 1.0 / (PARALLEL_STANDIN if parallel else direction)
                     lo = (-half - start) * inv
                     hi = (half - start) * inv
                     near = min(lo, hi)

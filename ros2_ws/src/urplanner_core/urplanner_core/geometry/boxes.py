@@ -163,6 +163,33 @@ class Boxes:
         return self._box_T_world
 
     @property
+    def slab_rot(self) -> np.ndarray:
+        """(3, 3 G) read-only: ``p @ slab_rot + slab_trans`` maps world points ``p (..., 3)``
+        to box-frame coordinates ``(..., 3 G)``, column ``axis * G + box`` (the slab test's
+        layout: reshaping to ``(..., 3, G)`` needs no copy)."""
+        return self._slab_rot
+
+    @property
+    def slab_trans(self) -> np.ndarray:
+        """(3 G,) read-only: the translation of :attr:`slab_rot`'s map, same column order."""
+        return self._slab_trans
+
+    @property
+    def slab_half(self) -> np.ndarray:
+        """(3, G) read-only: the half extents, axis first (``half_extents.T``)."""
+        return self._slab_half
+
+    @property
+    def aabb_lo(self) -> np.ndarray:
+        """(G, 3) read-only: lower corner of each box's world-frame axis-aligned bounds."""
+        return self._aabb_lo
+
+    @property
+    def aabb_hi(self) -> np.ndarray:
+        """(G, 3) read-only: upper corner of each box's world-frame axis-aligned bounds."""
+        return self._aabb_hi
+
+    @property
     def count(self) -> int:
         """Number of boxes G."""
         return len(self.names)

@@ -14,10 +14,11 @@ from urplanner_core.geometry.boxes import Boxes
 # A direction component below this (m) counts as parallel to the slab: the segment moves less
 # than a femtometre across it, so testing its start point alone is exact to that precision.
 PARALLEL_EPS = 1e-12
-# Stand-in for that component: 1 / _TINY is finite, so (bound - start) / component becomes a
-# huge number whose sign says whether the start lies inside the slab: no inf, no nan, no
-# warning. Starts on or outside the slab's faces are emptied explicitly.
-_TINY = 1e-200
+# Stand-in for that component (public: the compiled kernels in ``env.kernels`` use it too):
+# 1 / PARALLEL_STANDIN is finite, so (bound - start) / component becomes a huge number whose
+# sign says whether the start lies inside the slab: no inf, no nan, no warning. Starts on or
+# outside the slab's faces are emptied explicitly.
+PARALLEL_STANDIN = 1e-200
 # Segment-box pairs above which the AABB broad phase runs first (see segment_box_overlap).
 BROAD_PHASE_PAIRS = 2048
 
@@ -47,18 +48,18 @@ def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) ->
     # It pays off only for many segment-box pairs; below that the narrow phase on every box
     # is cheaper than the test (measured: 5 boxes x 16 segments, 73 vs 130 µs).
     if count * int(np.prod(batch[:-1])) <= BROAD_PHASE_PAIRS:
-        return _overlap(p_start, p_end, boxes._slab_rot, boxes._slab_trans, boxes._slab_half)
+        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half)
     points = np.concatenate([p_start.reshape(-1, 3), p_end.reshape(-1, 3)])
     lo, hi = points.min(axis=0), points.max(axis=0)
-    near = np.all((boxes._aabb_lo <= hi) & (boxes._aabb_hi >= lo), axis=1)
+    near = np.all((boxes.aabb_lo <= hi) & (boxes.aabb_hi >= lo), axis=1)
     if near.all():
-        return _overlap(p_start, p_end, boxes._slab_rot, boxes._slab_trans, boxes._slab_half)
+        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half)
     out = np.zeros(batch[:-1] + (count,))
     idx = np.flatnonzero(near)
     if idx.size:
-        rot = boxes._slab_rot.reshape(3, 3, count)[:, :, idx].reshape(3, 3 * idx.size)
-        trans = boxes._slab_trans.reshape(3, count)[:, idx].reshape(3 * idx.size)
-        out[..., idx] = _overlap(p_start, p_end, rot, trans, boxes._slab_half[:, idx])
+        rot = boxes.slab_rot.reshape(3, 3, count)[:, :, idx].reshape(3, 3 * idx.size)
+        trans = boxes.slab_trans.reshape(3, count)[:, idx].reshape(3 * idx.size)
+        out[..., idx] = _overlap(p_start, p_end, rot, trans, boxes.slab_half[:, idx])
     return out
 
 
@@ -74,7 +75,7 @@ def _overlap(
     start = (p_start @ rot + trans).reshape(grid)
     direction = (delta @ rot).reshape(grid)
     parallel = np.abs(direction) < PARALLEL_EPS
-    inv = 1.0 / np.where(parallel, _TINY, direction)
+    inv = 1.0 / np.where(parallel, PARALLEL_STANDIN, direction)
     lam_lo = (-half - start) * inv
     lam_hi = (half - start) * inv
     near = np.minimum(lam_lo, lam_hi)

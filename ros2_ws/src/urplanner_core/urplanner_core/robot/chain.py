@@ -58,13 +58,27 @@ class KinematicChain:
             ],
             -2,
         )
+        kk = k @ k
+        k.setflags(write=False)
+        kk.setflags(write=False)
         object.__setattr__(self, "_axis_k", k)
-        object.__setattr__(self, "_axis_kk", k @ k)
+        object.__setattr__(self, "_axis_kk", kk)
 
     @property
     def dof(self) -> int:
         """Number of actuated joints."""
         return len(self.joint_names)
+
+    @property
+    def axis_k(self) -> np.ndarray:
+        """``(dof, 3, 3)`` read-only: the cross-product matrix ``K`` of each unit axis, so
+        that ``Rot(axis, q) = I + sin(q) K + (1 - cos(q)) K²`` (Rodrigues)."""
+        return self._axis_k
+
+    @property
+    def axis_kk(self) -> np.ndarray:
+        """``(dof, 3, 3)`` read-only: ``K²`` of each axis (see :attr:`axis_k`)."""
+        return self._axis_kk
 
     def frame_index(self, name: str) -> int:
         """Index of frame ``name`` in :attr:`frame_names` (``KeyError`` naming it if absent)."""
@@ -86,7 +100,7 @@ def axis_rotations(chain: KinematicChain, angles: np.ndarray) -> np.ndarray:
     """
     c = np.cos(angles)[..., None, None]
     s = np.sin(angles)[..., None, None]
-    return np.eye(3) + s * chain._axis_k + (1.0 - c) * chain._axis_kk
+    return np.eye(3) + s * chain.axis_k + (1.0 - c) * chain.axis_kk
 
 
 def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -110,7 +110,10 @@ class RobotModel:
         local = np.einsum(
             "kij,kj->ki", self.chain.joint_T_frame[frames_arr], np.array(points).reshape(-1, 4)
         )[:, :3]
-        object.__setattr__(self, "_seg_joint", self.chain.frame_joint[frames_arr] + 1)
+        seg_joint = self.chain.frame_joint[frames_arr] + 1
+        seg_joint.setflags(write=False)
+        local.setflags(write=False)
+        object.__setattr__(self, "_seg_joint", seg_joint)
         object.__setattr__(self, "_seg_local", local)
         object.__setattr__(self, "_tcp_index", self.chain.frame_index(self.tcp_frame))
 
@@ -123,6 +126,24 @@ class RobotModel:
     def n_segments(self) -> int:
         """Number of line segments ``S``."""
         return len(self.segments)
+
+    @property
+    def segment_joint(self) -> np.ndarray:
+        """``(2 S,)`` read-only: the frame each segment end point is fixed in, ``0`` for the
+        base and ``j + 1`` for joint ``j``; point ``2 k`` starts segment ``k``, ``2 k + 1``
+        ends it (the layout of :meth:`segment_points`)."""
+        return self._seg_joint
+
+    @property
+    def segment_local(self) -> np.ndarray:
+        """``(2 S, 3)`` read-only: each segment end point in its :attr:`segment_joint`
+        frame (constant: the links are rigid)."""
+        return self._seg_local
+
+    @property
+    def tcp_index(self) -> int:
+        """Index of :attr:`tcp_frame` in ``chain.frame_names``."""
+        return self._tcp_index
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """``(B,)`` (or scalar) True where ``q: (B, dof)`` is inside the position limits."""
