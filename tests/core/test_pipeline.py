@@ -82,7 +82,8 @@ def test_timing_respects_limits_and_boundary_conditions(scene, rrt_path, vel, ac
 
 
 def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
-    """The vectorized evaluation reproduces toppra's ParametrizeConstAccel output."""
+    """The vectorized evaluation of TOPP-RA's public output (the path velocity on the grid)
+    reproduces toppra's own ParametrizeConstAccel trajectory."""
     import toppra
     from toppra import algorithm, constraint
 
@@ -100,7 +101,9 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
         parametrizer="ParametrizeConstAccel",
     )
     trajectory = instance.compute_trajectory(0.0, 0.0)
-    param = _Parameterization(trajectory, path)
+    data = instance.problem_data
+    param = _Parameterization(data.gridpoints, data.sd_vec, path)
+    assert param.duration == trajectory.duration
     times = np.linspace(0.0, trajectory.duration, 301)
     for order, ours in enumerate(param(times)):
         np.testing.assert_allclose(ours, trajectory(times, order), atol=1e-9)

@@ -21,7 +21,8 @@ down by the uniform time scaling ``t → k·t`` with ``k = max(v_excess, √a_ex
 path and the rest-to-rest ends stay the same, velocities scale by 1/k and accelerations by
 1/k², so the result complies exactly (no hand-written timing law, no second solve).
 TOPP-RA's own ``ParametrizeConstAccel`` law (constant path acceleration between grid
-points) is evaluated vectorized rather than with its per-sample Python loop.
+points) is evaluated vectorized, from TOPP-RA's public output (the path velocity at each
+grid point), rather than with its per-sample Python loop.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import toppra
 from scipy.interpolate import PchipInterpolator
 from toppra import algorithm as toppra_algorithm
 from toppra import constraint as toppra_constraint
+from toppra.algorithm import ParameterizationReturnCode
 from toppra.interpolator import AbstractGeometricPath
 
 from urplanner_core.env.space import densify
@@ -258,20 +260,29 @@ def _gridpoints(
 
 
 class _Parameterization:
-    """TOPP-RA's ``ParametrizeConstAccel`` output, evaluated vectorized, time-scaled by k.
+    """TOPP-RA's solution on its grid, under ``ParametrizeConstAccel``'s law, vectorized and
+    time-scaled by k.
 
-    Between grid times ``t_i`` the path parameter moves with constant acceleration
-    ``u_i``: ``s(t) = s_i + ṡ_i (t − t_i) + u_i (t − t_i)² / 2`` (toppra's own law). The
-    time scaling ``t → k·t`` evaluates that at ``t / k`` with ``ṡ / k`` and ``s̈ / k²``.
+    TOPP-RA's public output is the path velocity ``ṡ_i`` at each grid point ``s_i``
+    (``problem_data.sd_vec`` on ``problem_data.gridpoints``). Between grid points the path
+    parameter moves with constant acceleration ``u_i = (ṡ_{i+1}² − ṡ_i²) / (2 (s_{i+1} −
+    s_i))``, reached at ``t_{i+1} = t_i + 2 (s_{i+1} − s_i) / (ṡ_i + ṡ_{i+1})``, so
+    ``s(t) = s_i + ṡ_i (t − t_i) + u_i (t − t_i)² / 2``: toppra's own
+    ``ParametrizeConstAccel``, with the same arithmetic, evaluated for all samples at once
+    rather than in its per-sample Python loop. The time scaling ``t → k·t`` evaluates that
+    at ``t / k`` with ``ṡ / k`` and ``s̈ / k²``.
     """
 
-    def __init__(self, trajectory: object, path: AbstractGeometricPath) -> None:
+    def __init__(
+        self, gridpoints: np.ndarray, sd: np.ndarray, path: AbstractGeometricPath
+    ) -> None:
         self.path = path
-        # The arrays toppra's parametrizer evaluates per sample in a Python loop.
-        self.t = np.asarray(trajectory._ts, dtype=float)
-        self.s = np.asarray(trajectory._ss, dtype=float)
-        self.sd = np.asarray(trajectory._velocities, dtype=float)
-        self.u = np.asarray(trajectory._us, dtype=float)
+        self.s = np.asarray(gridpoints, dtype=float)
+        self.sd = np.asarray(sd, dtype=float)
+        ds = np.diff(self.s)
+        self.u = 0.5 * np.diff(self.sd**2) / ds
+        # cumsum adds in order, as toppra's loop does: the same times to the last bit.
+        self.t = np.concatenate([[0.0], np.cumsum(2 * ds / (self.sd[:-1] + self.sd[1:]))])
         self.duration = float(self.t[-1] - self.t[0])
         self.scale = 1.0
 
@@ -380,15 +391,15 @@ def _time_along(
             None if cfg.corner_span is None else 1.5 * cfg.densify_step,
         ),
         solver_wrapper="seidel",
-        parametrizer="ParametrizeConstAccel",
     )
-    trajectory = instance.compute_trajectory(0.0, 0.0)
-    if trajectory is None:
+    instance.compute_parameterization(0.0, 0.0)
+    data = instance.problem_data
+    if data.return_code != ParameterizationReturnCode.Ok:
         raise TimingError(
             "TOPP-RA found no feasible time parameterization of the path "
             f"({n_waypoints} waypoints) within the scaled limits"
         )
-    param = _Parameterization(trajectory, path)
+    param = _Parameterization(data.gridpoints, data.sd_vec, path)
     if not (math.isfinite(param.duration) and param.duration > 0.0):
         raise TimingError(f"TOPP-RA returned an invalid duration {param.duration}")
     # Check on a grid 4x finer than the output (which is every 4th point of it); uniform
