@@ -501,3 +501,43 @@ def test_compiled_sphere_bounds_equal_their_numpy_definition(scene_name):
     compiled = checker._lower_bounds(q_model)
     reference = checker._lower_bounds_numpy(checker._sphere_centres(q_model))
     np.testing.assert_allclose(compiled, reference, atol=1e-12)
+
+
+def test_the_cached_checker_serves_threads_at_once():
+    """The cached checker holds the immutable model and keeps its work data per thread:
+    threads checking paths at once get what each path gets alone (to coal's GJK
+    tolerance: its warm start makes the last digits depend on the previous queries)."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from urplanner_core.scene.scene import load_scene
+    from urplanner_core.verify import exact_clearance
+
+    scene = load_scene("default")
+    checker = exact_clearance(scene)
+    assert exact_clearance(scene) is checker
+    rng = np.random.default_rng(5)
+    paths = []
+    for _ in range(6):  # random straight lines, some through the divider
+        a, b = (scene.robot.clip(scene.start_configuration + rng.normal(0, 0.8, 7)) for _ in "ab")
+        paths.append(np.stack([a, b]))
+    alone = [checker.check_path(p, 0.02) for p in paths]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(lambda p: checker.check_path(p, 0.02), paths * 4))
+    for got, ref in zip(together, alone * 4, strict=True):
+        assert got.min_distance == pytest.approx(ref.min_distance, abs=1e-5)
+        assert got.first_collision == ref.first_collision
+        np.testing.assert_allclose(got.per_waypoint, ref.per_waypoint, atol=1e-5)
+    lines = [np.linspace(p[0], p[1], 50) for p in paths]
+    alone = [checker.distances(q) for q in lines]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(checker.distances, lines * 8))
+    for got, ref in zip(together, alone * 8, strict=True):
+        np.testing.assert_allclose(got, ref, atol=1e-5)
+    # Each thread has its own work data; a thread reuses its own.
+    other = []
+    worker = threading.Thread(target=lambda: other.append(checker._scratch()))
+    worker.start()
+    worker.join()
+    assert checker._scratch() is checker._scratch()
+    assert all(a is not b for a, b in zip(other[0], checker._scratch(), strict=True))

@@ -25,6 +25,7 @@ Semantics:
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,8 +163,10 @@ JointFramesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 class ExactClearance:
     """Signed distance between a robot and oriented boxes, per configuration and per path.
 
-    The pinocchio model and geometry are built once; the instance keeps its own scratch
-    ``Data`` objects, so it is not thread-safe (build one per thread).
+    The pinocchio model, the collision geometry and the bounding spheres are built once and
+    only read afterwards. The work data a check writes (pinocchio ``Data`` and
+    ``GeometryData``: placements, distance results) is per thread, made on a thread's first
+    check (about 0.1 ms), so one instance serves any number of threads at once.
     """
 
     def __init__(
@@ -298,11 +301,19 @@ class ExactClearance:
                 self._geom_joint[r] = index[model.names[obj.parentJoint]]
             self._geom_local[r] = obj.placement.act(self._sphere_centre[r])
 
-        self._data = model.createData()
-        self._geom_data = geom.createData()
-        for req in self._geom_data.distanceRequests:
-            req.enable_signed_distance = True
-        self._q_full = pin.neutral(model)
+        # Per-thread scratch (see _scratch); nothing above is written after this point.
+        self._local = threading.local()
+
+    def _scratch(self) -> tuple[pin.Data, pin.GeometryData]:
+        """This thread's work data for :attr:`model` and :attr:`geometry_model`."""
+        local = self._local
+        scratch = getattr(local, "scratch", None)
+        if scratch is None:
+            geom_data = self.geometry_model.createData()
+            for req in geom_data.distanceRequests:
+                req.enable_signed_distance = True
+            scratch = local.scratch = (self.model.createData(), geom_data)
+        return scratch
 
     @staticmethod
     def _reduce(
@@ -360,7 +371,7 @@ class ExactClearance:
             )
             return centres
         centres = np.empty((n, n_geom, 3))
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         for k in range(n):
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
             for r, gid in enumerate(self._robot_ids):
@@ -408,7 +419,7 @@ class ExactClearance:
         bounds = self._lower_bounds(q_model).reshape(n, -1)
         order = np.argsort(bounds, axis=1)
         flat_pairs = self._pair_index.reshape(-1)
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         for k in range(n):
             best, best_pair = math.inf, -1
             row = bounds[k]
@@ -485,7 +496,7 @@ class ExactClearance:
         order = np.argsort(bounds, axis=1)
         config_order = np.argsort(bounds.min(axis=1), kind="stable")
         flat_pairs = self._pair_index.reshape(-1)
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]

@@ -14,13 +14,14 @@ def exact_clearance(scene: Scene) -> ExactClearance:
     """The exact clearance checker of a scene (cached per scene object).
 
     Uses the URDF collision meshes when the robot spec says ``collision: meshes``, else
-    capsules around the link segments with radius a_r.
+    capsules around the link segments with radius a_r. The cached checker holds only the
+    scene's immutable collision model (its work data is per thread), so threads share it.
     """
     return _cached(scene)
 
 
 def new_exact_clearance(scene: Scene) -> ExactClearance:
-    """A fresh, uncached checker of a scene: for threads, since one keeps scratch data."""
+    """A fresh, uncached checker of a scene (:func:`exact_clearance` builds it once)."""
     robot = scene.robot
     if robot.urdf_path is None:
         raise ValueError(f"robot '{robot.name}' has no URDF: exact clearance needs one")

@@ -28,9 +28,8 @@ radius), not the service's.
 
 The pipeline never returns a trajectory that the exact check finds in contact or that
 leaves the joint limits. It is safe to call from several threads at once: rollouts and
-timing keep their state per call, each thread borrows its own exact checker from a pool
-(``ExactClearance`` keeps scratch data), and the OMPL fallback runs under a lock (OMPL
-seeds one process-wide generator).
+timing keep their state per call, the exact checker keeps its work data per thread, and
+the OMPL fallback runs under a lock (OMPL seeds one process-wide generator).
 """
 
 from __future__ import annotations
@@ -38,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
-import queue
 import threading
 import time
 from collections.abc import Iterator, Mapping
@@ -352,8 +350,8 @@ class PlanningPipeline:
             OmplConfig(algorithm="rrtconnect", time_limit=self.config.fallback_time_limit)
         )
         self._fallback_lock = threading.Lock()
-        self._checkers: queue.SimpleQueue[ExactClearance] = queue.SimpleQueue()
-        self._checkers.put(new_exact_clearance(scene))
+        # Shared by the request threads: its work data is per thread.
+        self._exact: ExactClearance = new_exact_clearance(scene)
         #: The goal acceptance rule the trainer samples its goals through as well.
         self.goal_check = GoalCheck(scene)
         self._segments = SegmentChecker(scene)
@@ -383,18 +381,6 @@ class PlanningPipeline:
         if "default" in usable:
             return "default"
         return usable[0] if usable else None
-
-    @contextmanager
-    def _checker(self) -> Iterator[ExactClearance]:
-        """Borrow an exact checker for this thread (a new one when all are in use)."""
-        try:
-            checker = self._checkers.get_nowait()
-        except queue.Empty:
-            checker = new_exact_clearance(self.scene)
-        try:
-            yield checker
-        finally:
-            self._checkers.put(checker)
 
     # -- validation ----------------------------------------------------------------------
 
@@ -479,15 +465,13 @@ class PlanningPipeline:
                 f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
             )
         if in_collision(scene, q[None])[0]:
-            with self._checker() as checker:
-                dist = float(checker.distances(q[None]).min())
+            dist = float(self._exact.distances(q[None]).min())
             raise _Rejected(
                 errors.START_STATE_IN_COLLISION,
                 "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
                 f"(exact clearance {dist:.4f} m)",
             )
-        with self._checker() as checker:
-            dist = float(checker.distances(q[None]).min())
+        dist = float(self._exact.distances(q[None]).min())
         if dist <= 0.0:
             raise _Rejected(
                 errors.START_STATE_IN_COLLISION,
@@ -693,7 +677,6 @@ class PlanningPipeline:
         bucket = np.floor(travel / self.config.exact_step)
         keep = np.concatenate([[True], bucket[1:] != bucket[:-1]])
         keep[-1] = True
-        with self._checker() as checker:
-            result = checker.min_clearance(q[keep], self.config.exact_step)
+        result = self._exact.min_clearance(q[keep], self.config.exact_step)
         at = float(trajectory.times[np.flatnonzero(keep)[result.waypoint]])
         return _Clearance(result.min_distance, at, result.link, result.obstacle)
