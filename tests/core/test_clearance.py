@@ -17,7 +17,7 @@ import pytest
 import trimesh
 import yaml
 
-from urplanner_core.clearance import ClearanceResult, ExactClearance, densify
+from urplanner_core.clearance import ClearanceResult, ExactClearance, densify_with_waypoints
 
 REPO = Path(__file__).resolve().parents[2]
 ROBOTS = REPO / "models" / "robots"
@@ -133,7 +133,7 @@ def test_validation_errors():
 
 def test_densify_attribution():
     q = np.array([[0.0, 0.0], [0.05, 0.0], [0.05, 0.01]])
-    dense, owner, is_waypoint = densify(q, 0.02)
+    dense, owner, is_waypoint = densify_with_waypoints(q, 0.02)
     assert len(dense) == 1 + 3 + 1
     np.testing.assert_array_equal(owner, [0, 1, 1, 1, 2])
     np.testing.assert_array_equal(dense[is_waypoint], q)

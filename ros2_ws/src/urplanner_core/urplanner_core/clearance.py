@@ -36,7 +36,7 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-from urplanner_core.env.space import densify as space_densify
+from urplanner_core.env.space import densify
 
 
 class BoxesLike(Protocol):
@@ -89,14 +89,17 @@ class MinimumClearance:
     obstacle: str
 
 
-def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Insert configurations so that no joint moves more than ``max_step`` between them.
+def densify_with_waypoints(
+    q_path: np.ndarray, max_step: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`urplanner_core.env.space.densify` plus where the original waypoints are.
 
+    Inserts configurations so that no joint moves more than ``max_step`` between them.
     q_path: (T, dof). Returns ``(q_dense (N, dof), owner (N,), is_waypoint (N,))``:
     ``owner`` is the waypoint each configuration is attributed to (``i + 1`` between
     waypoints ``i`` and ``i + 1``), ``is_waypoint`` marks the original waypoints.
     """
-    dense, owner = space_densify(q_path, max_step)
+    dense, owner = densify(q_path, max_step)
     is_waypoint = np.ones(len(owner), dtype=bool)
     is_waypoint[:-1] = owner[1:] != owner[:-1]  # the last configuration of each waypoint's run
     return dense, owner, is_waypoint
@@ -463,7 +466,7 @@ class ExactClearance:
         q_model = self._to_model_q(q_path)
         if len(q_model) == 0:
             raise ValueError("q_path must have at least one waypoint")
-        q_dense, owner, is_waypoint = densify(q_model, max_step)
+        q_dense, owner, is_waypoint = densify_with_waypoints(q_model, max_step)
         dist, pair = self._exact(q_dense)
         k = int(np.argmin(dist))
         colliding = np.flatnonzero(dist <= 0.0)
@@ -489,7 +492,7 @@ class ExactClearance:
         q_model = self._to_model_q(q_path)
         if len(q_model) == 0:
             raise ValueError("q_path must have at least one waypoint")
-        q_dense, owner, _ = densify(q_model, max_step)
+        q_dense, owner, _ = densify_with_waypoints(q_model, max_step)
         if self._pair_index.size == 0:
             return MinimumClearance(math.inf, 0, "", "")
         bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
@@ -519,6 +522,6 @@ class ExactClearance:
 
         q_path: (T, dof). Stops at the first configuration closer than the margin.
         """
-        q_dense, _, _ = densify(self._to_model_q(q_path), max_step)
+        q_dense, _, _ = densify_with_waypoints(self._to_model_q(q_path), max_step)
         dist, _ = self._exact(q_dense, stop_below=margin)
         return not bool(np.any(dist <= margin))
