@@ -104,17 +104,33 @@ def test_rrtconnect_paths_are_free_start_at_start_end_at_ik(scene):
         assert result.planning_time == path.planning_time > 0.0
 
 
-def test_rrtstar_spends_its_full_time_limit_and_timeout_bounds_the_query(scene):
+def test_rrtstar_spends_its_full_time_limit_and_timeout_bounds_the_query(scene, monkeypatch):
+    """The search budget OMPL gets is the time limit, or what a shorter query timeout left
+    after IK; RRT* spends all of it. (Only lower bounds on wall time are asserted: a busy
+    machine makes a query slower, never faster. The timings are `urplanner bench`'s.)"""
+    from urplanner_core.planning import ompl_planner
+
+    budgets: list[float] = []
+    termination = ompl_planner.ob.timedPlannerTerminationCondition
+
+    def spy(seconds: float) -> object:
+        budgets.append(seconds)
+        return termination(seconds)
+
+    monkeypatch.setattr(ompl_planner.ob, "timedPlannerTerminationCondition", spy)
     base_T_goal = _goals(scene, (12,))[0]
     q0 = scene.start_configuration
     planner = OmplPlanner(OmplConfig(algorithm="rrtstar", time_limit=0.5))
     result = planner.plan(scene, base_T_goal, q0, np.random.default_rng(0))
+    assert budgets == [0.5]
     assert result.planning_time >= 0.9 * 0.5
+    budgets.clear()
     planner = OmplPlanner(OmplConfig(algorithm="rrtstar", time_limit=4.0))
     result = planner.plan(scene, base_T_goal, q0, np.random.default_rng(0), timeout=0.6)
-    # The 0.6 s timeout, not the 4 s limit, ended it (the bound leaves room for a busy
-    # machine; the timings themselves are `urplanner bench`'s).
-    assert 0.5 <= result.planning_time < 2.0
+    # The 0.6 s timeout, not the 4 s limit, bounded the search (less the time IK took) ...
+    assert len(budgets) == 1 and 0.0 < budgets[0] <= 0.6, (budgets, result.message)
+    # ... and RRT* searched until it ran out.
+    assert result.planning_time >= budgets[0]
 
 
 def test_same_seed_same_path(scene):
