@@ -1,10 +1,13 @@
-"""fake_arm follows a short trajectory; recorder writes a bag that the analysis reads."""
+"""fake_arm follows a short trajectory; recorder writes a bag that the analysis reads.
+
+Nothing here depends on how fast the machine is: the waits only bound how long a test may
+hang, and the joint states are compared with the commanded path, not counted per second.
+"""
 
 from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -14,7 +17,7 @@ pytest.importorskip("urplanner_ros.fake_arm", reason="urplanner_ros not built")
 
 from builtin_interfaces.msg import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from ros_processes import Executables, module_domain, wait_for  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -36,11 +39,12 @@ def test_fake_arm_follows_and_recorder_bag_analyses(tmp_path):
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     states = []
+    # Reliable and deep: no joint state is dropped while the test process waits for the CPU.
     node.create_subscription(
         JointState,
         "/joint_states",
-        lambda m: states.append((time.monotonic(), np.array(m.position))),
-        qos_profile_sensor_data,
+        lambda m: states.append(np.array(m.position)),
+        QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE),
     )
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     command_pub = node.create_publisher(JointTrajectory, COMMAND, reliable)
@@ -61,7 +65,7 @@ def test_fake_arm_follows_and_recorder_bag_analyses(tmp_path):
         exes.start("fake_arm")
         assert wait_for(lambda: len(states) > 5, 30.0, spin), exes.log("fake_arm")
         q0 = SCENE.start_configuration
-        assert np.allclose(states[-1][1], q0)
+        assert np.allclose(states[-1], q0)
         # Wait until the recorder subscribed to both topics (it logs each).
         assert wait_for(lambda: exes.log("recorder").count("recording /") >= 2, 15.0, spin)
 
@@ -76,15 +80,21 @@ def test_fake_arm_follows_and_recorder_bag_analyses(tmp_path):
         n = len(states)
         command_pub.publish(traj)
         planned_pub.publish(traj)
-        t_sent = time.monotonic()
-        wait_for(lambda: False, 1.5, spin)
-        during = [(t - t_sent, q) for t, q in states[n:] if t - t_sent < 1.0]
-        assert np.allclose(states[-1][1], q1, atol=1e-6), states[-1][1] - q1
-        # In between, joint 1 moves monotonically from q0 to q1.
-        j1 = np.array([q[0] for _, q in during])
-        # (100 Hz nominal; a busy machine delivers fewer, and the rate is not the point.)
-        assert len(j1) > 10 and np.all(np.diff(j1) >= -1e-9) and j1[0] < j1[-1]
-        assert q0[0] < j1[len(j1) // 2] < q1[0]
+        assert wait_for(lambda: np.allclose(states[-1], q1, atol=1e-6), 30.0, spin), (
+            states[-1] - q1
+        )
+        # Up to the first state at q1, the arm moved along the commanded straight line
+        # q0 + s (q1 - q0), with s rising from 0 to 1, through states in between.
+        reached = n + next(k for k, q in enumerate(states[n:]) if np.allclose(q, q1, atol=1e-6))
+        moving = np.array(states[n : reached + 1])
+        s = (moving[:, 0] - q0[0]) / (q1[0] - q0[0])
+        np.testing.assert_allclose(moving, q0 + s[:, None] * (q1 - q0), atol=1e-9)
+        assert np.all(np.diff(s) >= -1e-9), s
+        assert np.any((s > 0.01) & (s < 0.99)), f"no joint state between q0 and q1: {s}"
+        # And it stays there.
+        k = len(states)
+        assert wait_for(lambda: len(states) > k + 5, 30.0, spin)
+        assert np.allclose(np.array(states[k:]), q1, atol=1e-6), np.array(states[k:]) - q1
         exes.stop("recorder")
     finally:
         exes.stop_all()

@@ -229,9 +229,9 @@ def test_static_transform_frame(ros):
 
 
 def test_two_concurrent_requests(ros):
-    t0 = time.monotonic()
+    # Both in flight at once; call() fails unless both are answered (within CALL_TIMEOUT,
+    # a hang guard: how long they take is `urplanner bench service`'s).
     responses = call(ros, request(), request(max_acceleration_scaling_factor=0.5))
-    assert time.monotonic() - t0 < CALL_TIMEOUT
     for r in responses:
         assert_valid_trajectory(r, SCENE.start_configuration)
 

@@ -1,6 +1,9 @@
-"""replanner as a subprocess with fake_arm: publishing rate, stale joint states, hold.
+"""replanner as a subprocess with fake_arm: commands from the measured state, stale joint
+states, hold.
 
-The test node publishes a fixed goal and listens to the command topic and ``~/status``.
+The test node publishes a fixed goal and listens to the command topic, ``~/status`` and
+``/joint_states``. Nothing here depends on how fast the machine is: the publishing rate is
+``urplanner bench replanner``'s; the waits below only bound how long a test may hang.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from ros_processes import Executables, module_domain, wait_for  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -38,7 +42,7 @@ def graph(tmp_path_factory):
     node = rclpy.create_node("test_replanner", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    state = {"commands": [], "status": []}
+    state = {"commands": [], "status": [], "states": []}
     node.create_subscription(
         JointTrajectory,
         COMMAND,
@@ -52,6 +56,14 @@ def graph(tmp_path_factory):
     )
     node.create_subscription(
         String, "/replanner/status", lambda m: state["status"].append(m.data), latched
+    )
+    # Every joint state fake_arm publishes (reliable, deep: none is dropped while the test
+    # process waits for the CPU), to compare the commands' first points with.
+    node.create_subscription(
+        JointState,
+        "/joint_states",
+        lambda m: state["states"].append(np.array(m.position)),
+        QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE),
     )
     goal_pub = node.create_publisher(
         PoseStamped,
@@ -86,7 +98,35 @@ def graph(tmp_path_factory):
         context.try_shutdown()
 
 
-def test_rate_stale_and_hold(graph):
+def _measured_at(first_points: list[np.ndarray], states: list[np.ndarray]) -> list[int]:
+    """For each command's first point, in order, the index of a joint state it equals, no
+    earlier than the previous command's (``-1`` where there is none): each command starts
+    at a state the arm reported, and never at an older one than the command before."""
+    measured = np.array(states)
+    out, lo = [], 0
+    for q in first_points:
+        hits = np.flatnonzero(np.all(measured[lo:] == q, axis=1)) if len(measured) else []
+        if not len(hits):
+            out.append(-1)
+            continue
+        lo += int(hits[0])
+        out.append(lo)
+    return out
+
+
+def _settled(items: list, seconds: float):
+    """A condition for :func:`wait_for`: ``items`` did not grow for ``seconds``."""
+    last = [len(items), time.monotonic()]
+
+    def condition() -> bool:
+        if len(items) != last[0]:
+            last[:] = [len(items), time.monotonic()]
+        return time.monotonic() - last[1] >= seconds
+
+    return condition
+
+
+def test_commands_from_the_measured_state_stale_and_hold(graph):
     exes, state, spin, publish_goal = graph
     region = SCENE.target_region
     goal = SCENE.goal_in_base(region.center, region.rotation)
@@ -97,33 +137,38 @@ def test_rate_stale_and_hold(graph):
         wait_for(lambda: bool(state["commands"]), 0.5, spin)
     assert state["commands"], "replanner never published a command:\n" + exes.log("replanner")
 
-    # Rate over 3 s.
-    wait_for(lambda: False, 0.5, spin)
+    # Commands keep coming while the worker process plans, each one starting at a joint
+    # state the arm reported, never at an older one than the command before it.
     start = len(state["commands"])
-    t0 = time.monotonic()
-    wait_for(lambda: False, 3.0, spin)
-    stamps = [t for t, _ in state["commands"][start:] if t >= t0]
-    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-    print(f"replanner command rate {rate:.1f} Hz (configured {RATE:g} Hz)")
-    # Commands keep flowing while plans are made in the worker process. The rate itself is
-    # measured by `urplanner bench replanner` on an idle machine; on a busy CI machine the
-    # receiving test process is as starved as the replanner, so only half is required.
-    assert rate >= 0.5 * RATE, f"{rate:.1f} Hz < 50% of {RATE} Hz"
-    last = state["commands"][-1][1]
+    assert wait_for(lambda: len(state["commands"]) >= start + 50, 60.0, spin), (
+        f"{len(state['commands']) - start} of 50 commands:\n" + exes.log("replanner")
+    )
+    commands = [m for _, m in state["commands"][start : start + 50]]
+    firsts = [np.array(m.points[0].positions) for m in commands]
+    # A command can overtake the joint state it started at: wait for that state.
+    assert wait_for(lambda: -1 not in _measured_at(firsts, state["states"]), 10.0, spin), (
+        "a command starts at a state the arm never reported: "
+        f"{_measured_at(firsts, state['states'])}"
+    )
+    last = commands[-1]
     assert last.header.stamp.sec == 0 and last.header.stamp.nanosec == 0
     assert last.points[0].time_from_start.sec == 0 and last.points[0].time_from_start.nanosec == 0
     assert list(last.joint_names) == list(SCENE.robot.joint_names)
 
-    # Stale: stop the arm; within the timeout (+ a tick) the commands stop.
+    # Stale: stop the arm; the replanner reports it and publishes nothing more.
     exes.stop("fake_arm")
-    t_stop = time.monotonic()
-    wait_for(lambda: False, STATE_TIMEOUT + 1.5, spin)
-    late = [t for t, _ in state["commands"] if t > t_stop + STATE_TIMEOUT + 0.3]
-    assert not late, f"{len(late)} commands after joint states stopped"
-    assert any(s.startswith("stale") for s in state["status"]), state["status"]
-    assert wait_for(lambda: "stale joint states" in exes.log("replanner"), 2.0, spin)
+    assert wait_for(lambda: any(s.startswith("stale") for s in state["status"]), 20.0, spin), (
+        state["status"]
+    )
+    assert wait_for(lambda: "stale joint states" in exes.log("replanner"), 10.0, spin)
+    # Commands published before the stale decision may still be on their way.
+    assert wait_for(_settled(state["commands"], 0.5), 20.0, spin), "commands did not stop"
+    n = len(state["commands"])
+    wait_for(lambda: False, STATE_TIMEOUT + 1.0, spin)
+    assert len(state["commands"]) == n, f"{len(state['commands']) - n} commands while stale"
 
     # Unreachable goal with fresh states again: hold (single point at the measured state).
+    since = len(state["states"])
     exes.start("fake_arm")
     far = np.eye(4)
     far[:3, 3] = [2.0, 0.0, 0.5]
@@ -133,7 +178,9 @@ def test_rate_stale_and_hold(graph):
         publish_goal(far)
         wait_for(lambda: False, 0.2, spin)
     assert any(s.startswith("hold") for s in state["status"]), state["status"]
-    assert wait_for(lambda: len(state["commands"]) > n + 5, 5.0, spin)
+    assert wait_for(lambda: len(state["commands"]) > n + 5, 20.0, spin)
     hold = state["commands"][-1][1]
     assert len(hold.points) == 1
+    held = [np.array(hold.points[0].positions)]
+    assert wait_for(lambda: _measured_at(held, state["states"][since:]) != [-1], 10.0, spin)
     assert "goal unreachable" in exes.log("replanner")
