@@ -25,6 +25,7 @@ Semantics:
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-from urplanner_core.env.space import densify as space_densify
+from urplanner_core.env.space import densify
 
 
 class BoxesLike(Protocol):
@@ -88,14 +89,17 @@ class MinimumClearance:
     obstacle: str
 
 
-def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Insert configurations so that no joint moves more than ``max_step`` between them.
+def densify_with_waypoints(
+    q_path: np.ndarray, max_step: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`urplanner_core.env.space.densify` plus where the original waypoints are.
 
+    Inserts configurations so that no joint moves more than ``max_step`` between them.
     q_path: (T, dof). Returns ``(q_dense (N, dof), owner (N,), is_waypoint (N,))``:
     ``owner`` is the waypoint each configuration is attributed to (``i + 1`` between
     waypoints ``i`` and ``i + 1``), ``is_waypoint`` marks the original waypoints.
     """
-    dense, owner = space_densify(q_path, max_step)
+    dense, owner = densify(q_path, max_step)
     is_waypoint = np.ones(len(owner), dtype=bool)
     is_waypoint[:-1] = owner[1:] != owner[:-1]  # the last configuration of each waypoint's run
     return dense, owner, is_waypoint
@@ -162,8 +166,10 @@ JointFramesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 class ExactClearance:
     """Signed distance between a robot and oriented boxes, per configuration and per path.
 
-    The pinocchio model and geometry are built once; the instance keeps its own scratch
-    ``Data`` objects, so it is not thread-safe (build one per thread).
+    The pinocchio model, the collision geometry and the bounding spheres are built once and
+    only read afterwards. The work data a check writes (pinocchio ``Data`` and
+    ``GeometryData``: placements, distance results) is per thread, made on a thread's first
+    check (about 0.1 ms), so one instance serves any number of threads at once.
     """
 
     def __init__(
@@ -298,11 +304,19 @@ class ExactClearance:
                 self._geom_joint[r] = index[model.names[obj.parentJoint]]
             self._geom_local[r] = obj.placement.act(self._sphere_centre[r])
 
-        self._data = model.createData()
-        self._geom_data = geom.createData()
-        for req in self._geom_data.distanceRequests:
-            req.enable_signed_distance = True
-        self._q_full = pin.neutral(model)
+        # Per-thread scratch (see _scratch); nothing above is written after this point.
+        self._local = threading.local()
+
+    def _scratch(self) -> tuple[pin.Data, pin.GeometryData]:
+        """This thread's work data for :attr:`model` and :attr:`geometry_model`."""
+        local = self._local
+        scratch = getattr(local, "scratch", None)
+        if scratch is None:
+            geom_data = self.geometry_model.createData()
+            for req in geom_data.distanceRequests:
+                req.enable_signed_distance = True
+            scratch = local.scratch = (self.model.createData(), geom_data)
+        return scratch
 
     @staticmethod
     def _reduce(
@@ -360,7 +374,7 @@ class ExactClearance:
             )
             return centres
         centres = np.empty((n, n_geom, 3))
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         for k in range(n):
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
             for r, gid in enumerate(self._robot_ids):
@@ -408,7 +422,7 @@ class ExactClearance:
         bounds = self._lower_bounds(q_model).reshape(n, -1)
         order = np.argsort(bounds, axis=1)
         flat_pairs = self._pair_index.reshape(-1)
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         for k in range(n):
             best, best_pair = math.inf, -1
             row = bounds[k]
@@ -452,7 +466,7 @@ class ExactClearance:
         q_model = self._to_model_q(q_path)
         if len(q_model) == 0:
             raise ValueError("q_path must have at least one waypoint")
-        q_dense, owner, is_waypoint = densify(q_model, max_step)
+        q_dense, owner, is_waypoint = densify_with_waypoints(q_model, max_step)
         dist, pair = self._exact(q_dense)
         k = int(np.argmin(dist))
         colliding = np.flatnonzero(dist <= 0.0)
@@ -478,14 +492,14 @@ class ExactClearance:
         q_model = self._to_model_q(q_path)
         if len(q_model) == 0:
             raise ValueError("q_path must have at least one waypoint")
-        q_dense, owner, _ = densify(q_model, max_step)
+        q_dense, owner, _ = densify_with_waypoints(q_model, max_step)
         if self._pair_index.size == 0:
             return MinimumClearance(math.inf, 0, "", "")
         bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
         order = np.argsort(bounds, axis=1)
         config_order = np.argsort(bounds.min(axis=1), kind="stable")
         flat_pairs = self._pair_index.reshape(-1)
-        data, gdata, geom = self._data, self._geom_data, self.geometry_model
+        (data, gdata), geom = self._scratch(), self.geometry_model
         best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]
@@ -508,6 +522,6 @@ class ExactClearance:
 
         q_path: (T, dof). Stops at the first configuration closer than the margin.
         """
-        q_dense, _, _ = densify(self._to_model_q(q_path), max_step)
+        q_dense, _, _ = densify_with_waypoints(self._to_model_q(q_path), max_step)
         dist, _ = self._exact(q_dense, stop_below=margin)
         return not bool(np.any(dist <= margin))
