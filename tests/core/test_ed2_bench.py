@@ -100,7 +100,7 @@ def test_run_table_trains_every_variant_with_its_expert_data(tmp_path, four_area
     def no_training(*a, **kw):
         raise AssertionError("trained again")
 
-    monkeypatch.setattr(ed2_bench, "Trainer", no_training)
+    monkeypatch.setattr(ed2_bench, "build_trainer", no_training)
     again = ed2_bench.run_table(_tiny(tmp_path), variants, [0, 1], 2, log=lambda _: None)
     assert again == body
     with pytest.raises(AssertionError, match="trained again"):

@@ -224,3 +224,35 @@ def test_threads_setting_is_applied_and_validated(scene, tmp_path):
         torch.set_num_threads(before)
     with pytest.raises(ValueError, match="threads"):
         TrainConfig(threads=-1)
+
+
+def test_experiment_factory_records_the_experiment_and_its_expert_provenance(scene, tmp_path):
+    from urplanner_core.agents.buffer import ReplayBuffer
+    from urplanner_core.diffusion.build import ExpertSetup
+    from urplanner_core.training.experiment import ExperimentConfig, build_trainer
+
+    plain = ExperimentConfig(_config(tmp_path / "plain", episodes=1))
+    build_trainer(scene, plain, progress=False).run(progress=False)
+    meta = load_policy(tmp_path / "plain" / "policy.pt", scene).metadata
+    assert meta["experiment"]["train"]["episodes"] == 1 and meta["experiment"]["expert"] is None
+    # Expert provenance comes from the setup and the data used, not from the TrainConfig.
+    trainer = build_trainer(scene, ExperimentConfig(_config(tmp_path / "x")), progress=False)
+    env = trainer.env
+    memory = ReplayBuffer(100, env.obs_dim, env.action_dim)
+    obs = env.reset()
+    for _ in range(10):
+        memory.add(obs, np.zeros(env.action_dim), 0.0, obs, False)
+    setup = ExpertSetup(source="rl", demos_per_area=3)
+    experiment = ExperimentConfig(_config(tmp_path / "dc", episodes=1), expert=setup)
+    trainer = build_trainer(
+        scene, experiment, progress=False, expert_data=(memory, {"transitions": 10, "note": "x"})
+    )
+    assert trainer.config.expert == "rl" and trainer.config.demos_per_area == 3
+    assert trainer.expert is memory
+    trainer.run(progress=False)
+    meta = load_policy(tmp_path / "dc" / "policy.pt", scene).metadata
+    assert meta["expert"] == "rl" and meta["demos_per_area"] == 3
+    assert meta["expert_transitions"] == 10 and meta["expert_note"] == "x"
+    assert meta["experiment"]["expert"]["source"] == "rl"
+    with pytest.raises(ValueError, match="no expert setup"):
+        ExperimentConfig(replace(_config(tmp_path / "bad"), expert="ed2"))

@@ -36,6 +36,7 @@ from urplanner_core.bags.writer import BagWriter
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training import cli as train_cli
+from urplanner_core.training.experiment import build_trainer
 from urplanner_msgs_py.msg import TrainingStatus
 from urplanner_ros import conversions, shutdown
 
@@ -79,7 +80,12 @@ class TrainerNode(Node):
         self.args = args
         self.scene = load_scene(args.scene)
         # The same Trainer as `urplanner train`, with --expert's memory or BC hybrid.
-        self.trainer = train_cli.build_trainer(args, self.scene, on_episode=self._on_episode)
+        self.trainer = build_trainer(
+            self.scene,
+            train_cli.experiment_config(args),
+            on_episode=self._on_episode,
+            progress=not args.no_progress,
+        )
         self.tap = EpisodeTap(self.trainer.env)
         self.run_id = args.run_id or Path(args.out).resolve().name
         self.frame = self.scene.robot.base_frame

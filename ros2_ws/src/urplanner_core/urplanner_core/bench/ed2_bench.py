@@ -29,15 +29,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from urplanner_core.agents.bc import BCPolicy, HybridPolicy, train_bc
+from urplanner_core.agents.bc import BCPolicy, train_bc
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.agents.config import algorithm_config
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.diffusion.build import ExpertSetup, build_expert
 from urplanner_core.diffusion.ddpm import ED2Config
+from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.scene.scene import Scene, load_scene
-from urplanner_core.training.trainer import TrainConfig, Trainer, set_threads
+from urplanner_core.training.experiment import ExperimentConfig, build_trainer
+from urplanner_core.training.trainer import TrainConfig, set_threads
 
 TABLE_VARIANTS = (
     "e3ac,e3ac+bc-ed2,e3ac+dc-rl,e3ac+dc-ed2,ape2:5,ape2:5+bc-ed2,ape2:5+dc-rl,ape2:5+dc-ed2"
@@ -139,22 +141,44 @@ class Experts:
         self._memories: dict[tuple[str, int], tuple[ReplayBuffer, dict[str, object]]] = {}
         self._bc: dict[tuple[str, int], BCPolicy] = {}
 
+    def expert_setup(self, source: str, k: int) -> ExpertSetup:
+        """How the EM of ``source`` with k demonstrations is built."""
+        s = self.setup
+        return ExpertSetup(
+            source=source,
+            demos_per_area=k,
+            samples=s.samples,
+            policy=s.policy,
+            ed2=replace(s.ed2, seed=s.expert_seed),
+            seed=s.expert_seed,
+        )
+
     def memory(self, source: str, k: int) -> tuple[ReplayBuffer, dict[str, object]]:
         """The EM of ``source`` with k demonstrations (``ed2``) and its build report."""
         key = (source, k)
         if key not in self._memories:
             s = self.setup
-            expert = ExpertSetup(
-                source=source,
-                demos_per_area=k,
-                samples=s.samples,
-                policy=s.policy,
-                ed2=replace(s.ed2, seed=s.expert_seed),
-                seed=s.expert_seed,
-            )
             folder = s.cache / f"{source}-k{k}"
+            expert = self.expert_setup(source, k)
             self._memories[key] = build_expert(self.scene, expert, s.env, folder, s.progress)
         return self._memories[key]
+
+    def experiment(
+        self, config: TrainConfig, source: str | None, k: int
+    ) -> tuple[ExperimentConfig, tuple[ReplayBuffer, dict[str, object]] | None]:
+        """The experiment of ``config`` with the EM of ``source`` (``None``: none), and
+        that EM, built once and shared."""
+        if source is None:
+            return ExperimentConfig(config), None
+        s = self.setup
+        experiment = ExperimentConfig(
+            config,
+            expert=self.expert_setup(source, k),
+            bc_phi=s.bc_phi,
+            bc_steps=s.ed2.horizon,
+            bc_train_steps=s.bc_train_steps,
+        )
+        return experiment, self.memory(source, k)
 
     def k_of(self, source: str, k: int) -> int:
         """k of ``source``: the ``rl`` source always rolls out ``rl_rollouts`` per sub-area."""
@@ -225,24 +249,19 @@ def train_run(
         seed=seed,
         checkpoint_every=10**9,
         env=s.env,
+        calls=CallConfig.paper(),  # the paper's Table 8.2 distribution
         agent_overrides=dict(s.agent_overrides),
         expert_period=s.expert_period,
+        use=variant.use or "dc",
     )
-    memory, hybrid = None, None
-    if variant.use is not None:
-        kk = experts.k_of(variant.source, k)
-        em, report = experts.memory(variant.source, kk)
-        info = {key: v for key, v in report.items() if isinstance(v, int | float | str)}
-        config = replace(
-            config, expert=variant.source, use=variant.use, demos_per_area=kk, expert_info=info
-        )
-        if variant.use == "dc":
-            memory = em
-        else:
-            hybrid = HybridPolicy(experts.bc(variant.source, kk), s.bc_phi, s.ed2.horizon)
+    kk = experts.k_of(variant.source, k) if variant.use is not None else k
+    bc = experts.bc(variant.source, kk) if variant.use == "bc" else None
     with tempfile.TemporaryDirectory() as tmp:
-        config = replace(config, out=Path(tmp))
-        metrics = Trainer(experts.scene, config, expert=memory, hybrid=hybrid).run(progress=False)
+        experiment, data = experts.experiment(
+            replace(config, out=Path(tmp)), variant.source if variant.use else None, kk
+        )
+        trainer = build_trainer(experts.scene, experiment, progress=False, expert_data=data, bc=bc)
+        metrics = trainer.run(progress=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"key": key, "metrics": metrics}) + "\n")
     return metrics
@@ -436,8 +455,6 @@ def _stable_run(
 ) -> list[dict[str, object]]:
     """Like :func:`train_run` with the 95 % stop, keeping the policy in ``out``."""
     s = experts.setup
-    memory, report = experts.memory("ed2", k)
-    info = {key: v for key, v in report.items() if isinstance(v, int | float | str)}
     config = TrainConfig(
         algo=variant.algo,
         critics=variant.critics,
@@ -446,16 +463,17 @@ def _stable_run(
         out=out,
         checkpoint_every=10**9,
         env=s.env,
+        calls=CallConfig.paper(),
         agent_overrides=dict(s.agent_overrides),
         stop_success=0.95,
         expert_period=s.expert_period,
-        expert="ed2",
         use="dc",
-        demos_per_area=k,
-        expert_info=info,
         threads=threads,
     )
-    return Trainer(experts.scene, config, expert=memory).run(progress=False)
+    experiment, data = experts.experiment(config, "ed2", k)
+    return build_trainer(experts.scene, experiment, progress=False, expert_data=data).run(
+        progress=False
+    )
 
 
 def _load(out: Path, scene: Scene) -> object:

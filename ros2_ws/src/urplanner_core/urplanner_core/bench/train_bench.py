@@ -26,6 +26,7 @@ from urplanner_core.agents.config import algorithm_config
 from urplanner_core.agents.networks import CriticEnsemble
 from urplanner_core.agents.policy import load_policy
 from urplanner_core.bench.env_bench import write_section
+from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.evaluation.policy_eval import evaluate_policy
 from urplanner_core.planning.learned import LearnedPlanner
@@ -52,6 +53,7 @@ def _train(args: tuple) -> list[dict[str, object]]:
             out=Path(tmp),
             checkpoint_every=10**9,
             env=EnvConfig(max_steps=max_steps, zeta=zeta),
+            calls=CallConfig.paper(),  # the paper's tables: the scene's start, fixed goals
             stop_success=stop,
             threads=threads,
         )

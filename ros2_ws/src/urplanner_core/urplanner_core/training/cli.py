@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
 from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
-from urplanner_core.scene.scene import Scene, load_scene
-from urplanner_core.training.trainer import TrainConfig, Trainer
+from urplanner_core.scene.scene import load_scene
+from urplanner_core.training.experiment import ExperimentConfig, build_trainer
+from urplanner_core.training.trainer import TrainConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -169,55 +169,35 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
     )
 
 
-def build_trainer(
-    args: argparse.Namespace,
-    scene: Scene,
-    on_episode: Callable[[dict[str, object]], None] | None = None,
-) -> Trainer:
-    """The Trainer of ``urplanner train``'s options, with its expert memory / BC hybrid.
-
-    Without ``--expert`` this is ``Trainer(scene, train_config(args))``.
-    """
-    config = train_config(args)
-    if config.expert is None:
-        return Trainer(scene, config, on_episode=on_episode)
-    from urplanner_core.agents.bc import HybridPolicy, train_bc
-    from urplanner_core.diffusion.build import ExpertSetup, build_expert
+def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
+    """The experiment that ``urplanner train``'s options describe."""
+    train = train_config(args)
+    if train.expert is None:
+        return ExperimentConfig(train)
+    from urplanner_core.diffusion.build import ExpertSetup
     from urplanner_core.diffusion.cli import ed2_config
-    from urplanner_core.env.reach_env import ReachEnv
 
-    progress = not args.no_progress
     setup = ExpertSetup(
-        source=config.expert,
+        source=train.expert,
         demos_per_area=args.demos_per_area,
         samples=args.expert_samples,
         policy=args.expert_policy,
         ed2=ed2_config(args, args.seed),
         seed=args.seed,
     )
-    memory, report = build_expert(scene, setup, config.env, Path(args.out) / "expert", progress)
-    info = {k: v for k, v in report.items() if isinstance(v, int | float | str)}
-    config = replace(config, demos_per_area=setup.k, expert_info=info)
-    if config.use == "dc":
-        return Trainer(scene, config, expert=memory, on_episode=on_episode)
-    offset, scale = ReachEnv(scene, config.env).observation_normalization()
-    bc, _ = train_bc(
-        memory,
-        offset,
-        scale,
-        config.agent_config().hidden,
-        steps=args.bc_train_steps,
-        seed=args.seed,
-        progress=progress,
+    return ExperimentConfig(
+        replace(train, expert=None),
+        expert=setup,
+        bc_phi=args.bc_phi,
+        bc_steps=args.bc_steps,
+        bc_train_steps=args.bc_train_steps,
     )
-    hybrid = HybridPolicy(bc, args.bc_phi, args.bc_steps or args.n_d)
-    return Trainer(scene, config, on_episode=on_episode, hybrid=hybrid)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train and print where the outputs are."""
     scene = load_scene(args.scene)
-    trainer = build_trainer(args, scene)
+    trainer = build_trainer(scene, experiment_config(args), progress=not args.no_progress)
     metrics = trainer.run(resume=args.resume, progress=not args.no_progress)
     last = metrics[-1] if metrics else {}
     print(

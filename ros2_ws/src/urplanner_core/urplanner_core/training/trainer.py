@@ -153,8 +153,13 @@ class Trainer:
         expert: ReplayBuffer | None = None,
         on_episode: Callable[[dict[str, object]], None] | None = None,
         hybrid: HybridPolicy | None = None,
+        experiment: dict[str, object] | None = None,
     ) -> None:
+        """``experiment``: the experiment this run belongs to (JSON values), recorded in
+        the policy's metadata (:func:`urplanner_core.training.experiment.build_trainer`
+        passes it)."""
         set_threads(config.threads)
+        self.experiment = experiment
         self.scene = scene
         self.config = config
         self.out = Path(config.out)
@@ -494,6 +499,7 @@ class Trainer:
                 "calls": self.config.calls.as_dict(),
                 **self.base_metadata,
                 **self._expert_metadata(),
+                **({"experiment": self.experiment} if self.experiment else {}),
             },
             hybrid=self.hybrid,
         )
