@@ -237,3 +237,18 @@ def test_init_from_starts_with_the_base_networks_and_records_it(scene, tmp_path)
         Trainer(load_scene("scenario1_kuka"), replace(base_cfg, init_from=base))
     with pytest.raises(PolicyError, match="critics"):
         Trainer(scene, replace(base_cfg, critics=2, init_from=base))
+
+
+def test_bench_workcell_writes_its_table(tmp_path, capsys):
+    from urplanner_core.cli import main
+
+    out = tmp_path / "bench.md"
+    args = ["bench", "workcell", "--scenes", "bookshelf_small_0001", "--classes", "seen,moving",
+            "--n", "2", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    text = out.read_text()
+    assert "<!-- begin workcell -->" in text and "| bookshelf_small_0001 |" in text
+    rows = [line for line in text.splitlines() if line.startswith("| bookshelf_small_0001")]
+    assert [r.split(" | ")[2] for r in rows] == ["seen", "moving"]
+    assert main(["bench", "workcell", "--classes", "bogus"]) == 2
+    assert "unknown ['bogus']" in capsys.readouterr().err

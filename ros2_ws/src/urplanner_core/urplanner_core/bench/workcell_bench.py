@@ -35,13 +35,15 @@ def bench_scene(
     position_tolerance: float = 0.0,
     orientation_tolerance: float = 0.0,
     progress: bool = True,
+    baseline: bool = True,
 ) -> tuple[str, dict[str, dict[str, float]]]:
-    """``(policy name, {class: summary})`` of one scene."""
+    """``(policy name, {class: summary})`` of one scene (``baseline=False``: the learned
+    pipeline alone, no RRTConnect columns)."""
     scene = load_scene(scene_name)
     learned = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
     if learned.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
-    classical = classical_pipeline(scene)
+    classical = classical_pipeline(scene) if baseline else None
     learned.warm_up()  # compiled kernels and caches, as the service does at start
     out: dict[str, dict[str, float]] = {}
     with tqdm(total=n * len(classes), desc=scene.name, disable=not progress) as bar:
@@ -117,6 +119,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--policies", type=Path, default=None, help="policy library (default models/policies)"
     )
     parser.add_argument("--out", type=Path, help="Markdown file to write the table into")
+    parser.add_argument(
+        "--section", default="workcell", help="name of the --out section to replace"
+    )
+    parser.add_argument(
+        "--no-baseline", action="store_true", help="learned only (no IK + RRTConnect runs)"
+    )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
 
@@ -134,7 +142,13 @@ def run(args: argparse.Namespace) -> int:
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
         with frozen_heap():
             policy, rows = bench_scene(
-                name, classes, args.n, args.seed, policies, progress=not args.no_progress
+                name,
+                classes,
+                args.n,
+                args.seed,
+                policies,
+                progress=not args.no_progress,
+                baseline=not args.no_baseline,
             )
         results.append((name, policy, rows))
     body = table(results, args.n)
@@ -144,8 +158,9 @@ def run(args: argparse.Namespace) -> int:
             f"urplanner bench workcell --scenes {args.scenes} --classes {','.join(classes)} "
             f"--n {args.n} --seed {args.seed}"
             + (f" --policies {args.policies}" if args.policies else "")
-            + f" --out {args.out}"
+            + (" --no-baseline" if args.no_baseline else "")
+            + f" --out {args.out} --section {args.section}"
         )
-        write_section(args.out, "workcell", command, body)
+        write_section(args.out, args.section, command, body)
         print(f"wrote {args.out}")
     return 0
