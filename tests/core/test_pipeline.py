@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -312,15 +313,18 @@ def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
     assert_verified(scene, response, request)
     assert response.used_fallback and response.policy_used == "rrtconnect"
     assert pipeline.default_policy == "untrained"
-    # The actor's rollout, APE2's and one APE2 retry were tried first, each with its reason.
-    assert len(response.attempts) == 4
+    # The actor's rollout, APE2's and one APE2 retry, then both through the region's centre
+    # were tried first, each with its reason.
+    assert len(response.attempts) == 6
     assert response.attempts[0].startswith("urplanner:untrained:")
     assert "+ape2" in response.attempts[1]
     assert "+ape2" in response.attempts[2]
+    assert response.attempts[3].startswith("urplanner:untrained+via: leg to the region")
+    assert response.attempts[4].startswith("urplanner:untrained+ape2+via: leg to the region")
 
 
 def test_rollout_order_is_configurable(scene, goal, untrained_policy):
-    config = PipelineConfig(rollout_order=("ape2",), retries=0)
+    config = PipelineConfig(rollout_order=("ape2",), retries=0, via=False)
     response = PlanningPipeline(scene, untrained_policy.parent, config).plan(
         PlanningRequest(goal, scene.start_configuration)
     )
@@ -411,3 +415,45 @@ def test_config_validation():
         PipelineConfig(velocity_scaling=2.0)
     with pytest.raises(ValueError, match="retries"):
         PipelineConfig(retries=-1)
+
+
+def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
+    """A goal the direct rollouts miss is answered through the region's centre: two legs of
+    the same planner, the second from where the first stopped, verified as one path."""
+    from urplanner_core.planning.interface import PLANNING_FAILED as FAILED
+    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.path import JointPath
+
+    region = scene.target_region
+    via = scene.goal_in_base(region.center, region.rotation)
+    goal = scene.goal_in_base(region.center + np.array([0.06, 0.05, 0.0]), region.rotation)
+    rrt = OmplPlanner()
+    leg_a = rrt.plan(scene, via, scene.start_configuration, np.random.default_rng(1)).path
+    leg_b = rrt.plan(scene, goal, leg_a.end, np.random.default_rng(2)).path
+    calls = []
+
+    class Legs:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            calls.append((base_T_goal, np.array(q_start)))
+            if np.allclose(base_T_goal, via) and np.allclose(q_start, scene.start_configuration):
+                return PlanResult(leg_a, "", 0.0)
+            if np.allclose(base_T_goal, goal) and np.allclose(q_start, leg_a.end):
+                return PlanResult(leg_b, "", 0.0)
+            return PlanResult(None, "not reached", 0.0, FAILED)
+
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",))
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    pipeline._planners["untrained"] = (Legs(), Legs())
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[0] == "urplanner:fake: not reached"
+    assert response.attempts[-1].startswith("urplanner:fake+via: verified")
+    assert not response.used_fallback and response.policy_used == "untrained"
+    assert len(calls) == 3  # direct, leg to the centre, leg from where it stopped
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, via=False))
+    off._planners["untrained"] = (Legs(), Legs())
+    assert not off.plan(request).success

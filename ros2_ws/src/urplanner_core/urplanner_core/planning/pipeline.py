@@ -112,6 +112,12 @@ class PipelineConfig:
             how close a rollout that does not reach must come to be finished by it).
         shortcut: shortcut the learned paths before timing.
         shortcut_config: the shortcut's settings.
+        via: after the direct rollouts fail, try two learned legs through the target
+            region's centre (its nominal orientation): from the start to the centre, and from
+            where that leg stopped to the goal. Both legs are rollouts of the same policy
+            (trained from the scene's start and from goal configurations), so a start or a
+            goal the policy does not reach directly can still be answered by it; the
+            shortcut then removes the detour where it can.
     """
 
     velocity_scaling: float = 0.25
@@ -136,6 +142,7 @@ class PipelineConfig:
     terminal: TerminalConfig = field(default_factory=TerminalConfig)
     shortcut: bool = True
     shortcut_config: ShortcutConfig = field(default_factory=ShortcutConfig)
+    via: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_scaling <= 1.0:
@@ -536,6 +543,13 @@ class PlanningPipeline:
                 done = self._finish(result, req, planner.name, attempts, t0, policy, False)
                 if done is not None:
                     return done
+            if self.config.via and time.perf_counter() < deadline:
+                for planner, planner_rng in rollouts[: len(self.config.rollout_order)]:
+                    result = self._via(planner, req, planner_rng, deadline)
+                    label = f"{planner.name}+via"
+                    done = self._finish(result, req, label, attempts, t0, policy, False)
+                    if done is not None:
+                        return done
 
         last_status = interface.PLANNING_FAILED
         if self.config.fallback and time.perf_counter() < deadline:
@@ -562,6 +576,43 @@ class PlanningPipeline:
             else (errors.PLANNING_FAILED)
         )
         return answer(code, f"no verified trajectory: {summary}", tuple(attempts))
+
+    def _via(
+        self,
+        planner: LearnedPlanner,
+        req: _Resolved,
+        rng: np.random.Generator,
+        deadline: float,
+    ) -> interface.PlanResult:
+        """Two rollouts of ``planner``: start → the region's centre → the goal (see
+        ``PipelineConfig.via``); the joined path, or a failure naming the leg."""
+        t0 = time.perf_counter()
+        region = self.scene.target_region
+        base_T_via = self.scene.goal_in_base(region.center, region.rotation)
+        first = planner.plan(
+            self.scene, base_T_via, req.q_start, rng, max(deadline - t0, 1e-3)
+        )
+        if first.path is None:
+            message = f"leg to the region's centre: {first.message}"
+            return interface.PlanResult(
+                None, message, time.perf_counter() - t0, interface.PLANNING_FAILED
+            )
+        second = planner.plan(
+            self.scene,
+            req.base_T_goal,
+            first.path.end,
+            rng,
+            max(deadline - time.perf_counter(), 1e-3),
+        )
+        if second.path is None:
+            message = f"leg from the region's centre: {second.message}"
+            return interface.PlanResult(
+                None, message, time.perf_counter() - t0, interface.PLANNING_FAILED
+            )
+        elapsed = time.perf_counter() - t0
+        joined = np.vstack([first.path.positions, second.path.positions[1:]])
+        path = JointPath(first.path.joint_names, joined, f"{planner.name}+via", elapsed)
+        return interface.PlanResult(path, "", elapsed)
 
     def _finish(
         self,
