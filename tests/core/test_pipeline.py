@@ -422,7 +422,6 @@ def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
     the same planner, the second from where the first stopped, verified as one path."""
     from urplanner_core.planning.interface import PLANNING_FAILED as FAILED
     from urplanner_core.planning.interface import PlanResult
-    from urplanner_core.planning.path import JointPath
 
     region = scene.target_region
     via = scene.goal_in_base(region.center, region.rotation)
