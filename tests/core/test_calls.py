@@ -1,4 +1,4 @@
-"""The training call distribution (env/calls.py) and the workcell call classes."""
+"""The training call distribution (training/calls.py) and the workcell call classes."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from urplanner_core.env.calls import CallConfig, CallSampler, Episode
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.evaluation import workcell
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
 from urplanner_core.scene import load_scene
 from urplanner_core.scene.goals import GoalCheck
+from urplanner_core.training.calls import CallConfig, CallSampler, Episode
 from urplanner_core.training.trainer import TrainConfig, Trainer
 
 
@@ -39,12 +39,13 @@ def test_config_is_validated():
 
 
 def test_starts_are_valid_collision_free_and_follow_the_mixture(scene):
-    sampler = _sampler(scene, CallConfig(start_scene=0.2, start_goal=0.5, start_near=0.3))
+    config = CallConfig(start_scene=0.2, start_goal=0.5, start_near=0.3, ik_share=0.4)
+    sampler = _sampler(scene, config)
     rng = np.random.default_rng(0)
-    # Without pool states the goal share goes to the scene's start.
-    kinds = [sampler.sample_start(rng)[1] for _ in range(200)]
-    assert "goal" not in kinds and kinds.count("scene") > kinds.count("near")
-    # Pool: configurations the arm held at goals (here: collision-free IK-like states).
+    # Without pool states every goal-configuration start comes from IK.
+    kinds = [sampler.sample_start(rng)[1] for _ in range(100)]
+    assert "goal" not in kinds and kinds.count("ik") > 30
+    # Pool: configurations the arm held at goals (here: random collision-free states).
     env = ReachEnv(scene)
     free = []
     while len(free) < 20:
@@ -53,18 +54,25 @@ def test_starts_are_valid_collision_free_and_follow_the_mixture(scene):
             free.append(q)
     for q in free:
         sampler.record(q)
-    draws = [sampler.sample_start(rng) for _ in range(600)]
-    share = {k: np.mean([d[1] == k for d in draws]) for k in ("scene", "goal", "near")}
-    assert abs(share["scene"] - 0.2) < 0.06
-    assert abs(share["goal"] - 0.5) < 0.07
+    draws = [sampler.sample_start(rng) for _ in range(500)]
+    share = {k: np.mean([d[1] == k for d in draws]) for k in ("scene", "goal", "ik", "near")}
+    assert abs(share["scene"] - 0.2) < 0.06  # IK failures would add to it: none here
+    assert abs(share["goal"] - 0.5 * 0.6) < 0.07
+    assert abs(share["ik"] - 0.5 * 0.4) < 0.06
     assert abs(share["near"] - 0.3) < 0.07
     low, high = env.joint_bounds
     starts = np.array([d[0] for d in draws])
     assert np.all(starts >= low - 1e-12) and np.all(starts <= high + 1e-12)
     assert not in_collision(scene, starts).any()
-    near = np.array([d[0] for d in draws if d[1] == "goal"])
     pool = sampler.pool_states
-    assert all(np.min(np.abs(pool - q).max(axis=1)) == 0 for q in near)
+    assert all(np.min(np.abs(pool - d[0]).max(axis=1)) == 0 for d in draws if d[1] == "goal")
+    # IK starts hold the TCP at a goal of the grown region (1 mm / 0.01 rad).
+    world = np.linalg.inv(scene.base_T_world)
+    region = scene.target_region
+    for q in [d[0] for d in draws if d[1] == "ik"][:10]:
+        p = world[:3, :3] @ scene.robot.tcp_pose(q)[:3, 3] + world[:3, 3]
+        grown = 0.5 * region.size + config.goal_margin + 2e-3
+        assert np.all(np.abs(p - region.center) <= grown)
 
 
 def test_pool_is_bounded_and_round_trips(scene):

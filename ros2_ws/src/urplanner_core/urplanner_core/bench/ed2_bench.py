@@ -35,9 +35,9 @@ from urplanner_core.agents.config import algorithm_config
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.diffusion.build import ExpertSetup, build_expert
 from urplanner_core.diffusion.ddpm import ED2Config
-from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer
 from urplanner_core.training.trainer import TrainConfig, set_threads
 

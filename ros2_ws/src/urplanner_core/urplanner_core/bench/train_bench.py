@@ -26,11 +26,11 @@ from urplanner_core.agents.config import algorithm_config
 from urplanner_core.agents.networks import CriticEnsemble
 from urplanner_core.agents.policy import load_policy
 from urplanner_core.bench.env_bench import write_section
-from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.evaluation.policy_eval import evaluate_policy
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.scene.scene import load_scene
+from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.trainer import TrainConfig, Trainer
 
 TABLE_ALGOS = "ddpg,ape2:1,td3,ape2:2,e3ac,ape2:5"

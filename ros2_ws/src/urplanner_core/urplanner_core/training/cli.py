@@ -13,9 +13,9 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
-from urplanner_core.env.calls import CallConfig
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.scene.scene import load_scene
+from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer
 from urplanner_core.training.trainer import TrainConfig
 
@@ -66,7 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="start from this policy's networks (transfer learning; same robot and shape)",
     )
     parser.add_argument("--no-progress", action="store_true")
-    calls = parser.add_argument_group("call distribution (urplanner_core.env.calls)")
+    calls = parser.add_argument_group("call distribution (urplanner_core.training.calls)")
     calls.add_argument(
         "--calls",
         choices=("workcell", "paper"),

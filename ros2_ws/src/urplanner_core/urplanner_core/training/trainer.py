@@ -29,10 +29,10 @@ from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixed
 from urplanner_core.agents.config import AgentConfig, algorithm_config
 from urplanner_core.agents.policy import save_policy
-from urplanner_core.env.calls import CallConfig, CallSampler
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.scene.scene import Scene
+from urplanner_core.training.calls import CallConfig, CallSampler
 
 CHECKPOINT_FORMAT = "urplanner-checkpoint"
 
@@ -50,7 +50,7 @@ class TrainConfig:
         checkpoint_every: episodes between checkpoints.
         env: environment settings.
         calls: the distribution of start states, goals and moving goals episodes are drawn
-            from (:mod:`urplanner_core.env.calls`; ``CallConfig.paper()`` is the paper's:
+            from (:mod:`urplanner_core.training.calls`; ``CallConfig.paper()`` is the paper's:
             the scene's start toward fixed goals of the region).
         agent_overrides: AgentConfig fields to override (e.g. ``{"batch_size": 32}``).
         stop_success: stop early once the rolling success rate reaches this (``None``: never).

@@ -7,12 +7,15 @@ come rotated about the tool axis and a little outside the region. :class:`CallSa
 draws episodes from that distribution:
 
 - **start state**, a mixture (weights of :class:`CallConfig`): the scene's start
-  configuration; a configuration the arm held at an earlier goal (the end states of
-  successful episodes, kept in a bounded pool, so goal-to-goal moves are trained); or a
-  random collision-free configuration near one of those (uniform within ``near_radius`` per
-  joint). Every start lies inside the environment's joint bounds and is collision-free in
-  the parameterized space; until the pool has states, the goal share goes to the scene's
-  start.
+  configuration; a configuration the arm holds at a goal of the target space, so
+  goal-to-goal moves are trained (the end states of successful episodes, kept in a bounded
+  pool, or, for ``ik_share`` of these draws and while the pool is empty, a collision-free
+  IK solution of a fresh goal, seeded from the scene's start: a policy early in training
+  reaches few goals, and a pool of its own end states alone would leave this share to the
+  scene's start for most of the run); or a random collision-free configuration near the
+  scene's start or a pool state (uniform within ``near_radius`` per joint). Every start
+  lies inside the environment's joint bounds and is collision-free in the parameterized
+  space.
 - **goal**: a pose from the target region grown by ``goal_margin`` on every side, with the
   orientation spread of ``target_region.orientation_range``; goals the planner service
   would refuse are redrawn (:mod:`urplanner_core.scene.goals`).
@@ -29,6 +32,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from urplanner_core.planning.ik import IKConfig, solve_ik
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 
@@ -42,7 +46,9 @@ class CallConfig:
 
     Attributes:
         start_scene: weight of the scene's start configuration.
-        start_goal: weight of a configuration held at an earlier goal (the pool).
+        start_goal: weight of a configuration held at a goal (the pool, or IK).
+        ik_share: share of the ``start_goal`` draws made by IK instead of from the pool
+            (all of them while the pool is empty).
         start_near: weight of a random collision-free configuration within ``near_radius``
             of the scene's start or a pool state (chosen alike).
         near_radius: half-width (rad per joint) of the ``start_near`` draws.
@@ -56,6 +62,7 @@ class CallConfig:
     start_scene: float = 0.3
     start_goal: float = 0.4
     start_near: float = 0.3
+    ik_share: float = 0.5
     near_radius: float = 0.25
     goal_margin: float = 0.05
     moving_share: float = 0.2
@@ -71,6 +78,8 @@ class CallConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"CallConfig.{name} must be finite and >= 0, got {value}")
+        if not 0.0 <= self.ik_share <= 1.0:
+            raise ValueError(f"CallConfig.ik_share must be in [0, 1], got {self.ik_share}")
         if not 0.0 <= self.moving_share <= 1.0:
             raise ValueError(f"CallConfig.moving_share must be in [0, 1], got {self.moving_share}")
         if self.pool_size < 1:
@@ -94,7 +103,8 @@ class Episode:
     Attributes:
         q_start: ``(dof,)`` start configuration.
         base_T_goal: ``(4, 4)`` goal at the start of the episode, base frame.
-        start_kind: ``scene`` | ``goal`` | ``near``.
+        start_kind: ``scene`` | ``goal`` (a pool state) | ``ik`` (an IK solution at a goal)
+            | ``near``.
         goal_end: ``(3,)`` where a moving goal's position goes (base frame), else ``None``.
     """
 
@@ -204,19 +214,36 @@ class CallSampler:
             return other
         return None
 
+    def goal_configuration(self, rng: np.random.Generator) -> np.ndarray | None:
+        """A collision-free configuration within the bounds whose TCP is at a goal of the
+        grown region (IK seeded from the scene's start), or ``None`` if IK finds none."""
+        goal = self.sample_goal(rng)
+        result = solve_ik(
+            self.scene.robot,
+            goal,
+            rng,
+            self.scene.start_configuration,
+            IKConfig(seeds=8, max_iters=100, position_tolerance=1e-3,
+                     orientation_tolerance=1e-2),
+            self.in_collision,
+        )
+        inside = np.all((result.solutions >= self.low) & (result.solutions <= self.high), axis=1)
+        ok = np.flatnonzero(result.collision_free & inside)
+        return result.solutions[ok[0]].copy() if ok.size else None
+
     def sample_start(self, rng: np.random.Generator) -> tuple[np.ndarray, str]:
-        """A start configuration and its kind (``scene`` | ``goal`` | ``near``)."""
+        """A start configuration and its kind (``scene`` | ``goal`` | ``ik`` | ``near``)."""
         cfg = self.config
         pool = self.pool_states
         weights = np.array([cfg.start_scene, cfg.start_goal, cfg.start_near], dtype=float)
-        if len(pool) == 0:
-            weights[0] += weights[1]
-            weights[1] = 0.0
         kind = ("scene", "goal", "near")[rng.choice(3, p=weights / weights.sum())]
         start = np.clip(self.scene.start_configuration, self.low, self.high)
         if kind == "scene":
             return start, kind
         if kind == "goal":
+            if len(pool) == 0 or rng.random() < cfg.ik_share:
+                q = self.goal_configuration(rng)
+                return (start, "scene") if q is None else (q, "ik")
             return pool[rng.integers(len(pool))].copy(), kind
         for _ in range(DRAWS // 10):
             centre = start if len(pool) == 0 or rng.random() < 0.5 else pool[
