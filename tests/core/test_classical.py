@@ -19,9 +19,8 @@ from urplanner_core.evaluation.metrics import (
     paper_score,
     summarize,
 )
-from urplanner_core.planning import interface
 from urplanner_core.planning.ik import IKConfig, solve_ik
-from urplanner_core.planning.interface import Planner, PlanResult
+from urplanner_core.planning.interface import Planner, PlanResult, PlanStatus
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.registry import make_planner, make_planners
@@ -149,14 +148,14 @@ def test_failures_have_status_and_message(scene):
     far = np.eye(4)
     far[:3, 3] = [3.0, 0.0, 0.5]
     result = planner.plan(scene, far, scene.start_configuration, np.random.default_rng(0))
-    assert result.status == interface.NO_IK_SOLUTION
+    assert result.status == PlanStatus.NO_IK_SOLUTION
     assert result.message == "no collision-free IK solution" and result.path is None
     # a_o = 8 cm puts the default start configuration inside an expanded box.
     tight = scene.with_safety_offset(0.08)
     result = planner.plan(
         tight, _goals(tight, (12,))[0], tight.start_configuration, np.random.default_rng(0)
     )
-    assert result.status == interface.START_INVALID
+    assert result.status == PlanStatus.START_INVALID
 
 
 def test_config_and_result_validation():
@@ -171,7 +170,7 @@ def test_config_and_result_validation():
     with pytest.raises(ValueError, match="status"):
         PlanResult(None, "x", 0.1, "weird")
     with pytest.raises(ValueError, match="success"):
-        PlanResult(None, "x", 0.1, interface.SUCCESS)
+        PlanResult(None, "x", 0.1, PlanStatus.SUCCESS)
     with pytest.raises(ValueError, match="columns"):
         JointPath(("a", "b"), np.zeros((3, 3)), "p", 0.0)
 
@@ -275,7 +274,7 @@ def test_metrics_of_a_straight_tcp_line(scene):
 
 
 def test_failed_trial_and_summary(scene):
-    fail = evaluate_trial(scene, PlanResult(None, "nope", 4.0, interface.TIMED_OUT), np.eye(4))
+    fail = evaluate_trial(scene, PlanResult(None, "nope", 4.0, PlanStatus.TIMED_OUT), np.eye(4))
     assert not fail.success and math.isnan(fail.trajectory_length) and fail.generation_cost == 4.0
     ok = TrialMetrics(True, True, True, 1.0, 1.2, 5.0, 3.0, 0.0, 0.0, "")
     s = summarize("p", [ok, fail, ok, ok], training_cost_s=0.0)

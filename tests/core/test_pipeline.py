@@ -168,9 +168,13 @@ def test_error_codes_follow_moveit():
     assert errors.INVALID_GOAL_CONSTRAINTS == -16 and errors.INVALID_ROBOT_STATE == -17
     assert errors.FRAME_TRANSFORM_FAILURE == -21 and errors.START_STATE_INVALID == -26
     assert errors.NO_IK_SOLUTION == -31
-    for status in interface.STATUSES:
+    for status in interface.PlanStatus:
         assert errors.from_status(status) in errors.NAMES
-    assert errors.from_status(interface.NO_IK_SOLUTION) == errors.NO_IK_SOLUTION
+    assert errors.from_status(interface.PlanStatus.NO_IK_SOLUTION) == errors.NO_IK_SOLUTION
+    # One name, one meaning: the status is a string enum, the error code an int.
+    assert interface.PlanStatus.PLANNING_FAILED == "planning_failed"
+    assert errors.from_status(interface.PlanStatus.PLANNING_FAILED) == errors.PLANNING_FAILED
+    assert not hasattr(interface, "PLANNING_FAILED")
 
 
 def _with(goal, position=None, rotation=None):

@@ -3,12 +3,13 @@
 The core speaks these plain ints so that the service, the benchmark and the tests agree on
 one table without importing ROS; ``urplanner_msgs_py/srv/PlanToPose`` carries the same
 constants (tested). :func:`from_status` maps the outcome of a
-:class:`~urplanner_core.planning.interface.PlanResult` onto them.
+:class:`~urplanner_core.planning.interface.PlanResult` (a
+:class:`~urplanner_core.planning.interface.PlanStatus` string) onto them.
 """
 
 from __future__ import annotations
 
-from urplanner_core.planning import interface
+from urplanner_core.planning.interface import PlanStatus
 
 SUCCESS = 1
 PLANNING_FAILED = -1
@@ -39,16 +40,16 @@ NAMES: dict[int, str] = {
 }
 
 _FROM_STATUS = {
-    interface.SUCCESS: SUCCESS,
-    interface.START_INVALID: START_STATE_INVALID,
-    interface.NO_IK_SOLUTION: NO_IK_SOLUTION,
-    interface.TIMED_OUT: TIMED_OUT,
-    interface.PLANNING_FAILED: PLANNING_FAILED,
+    PlanStatus.SUCCESS: SUCCESS,
+    PlanStatus.START_INVALID: START_STATE_INVALID,
+    PlanStatus.NO_IK_SOLUTION: NO_IK_SOLUTION,
+    PlanStatus.TIMED_OUT: TIMED_OUT,
+    PlanStatus.PLANNING_FAILED: PLANNING_FAILED,
 }
 
 
-def from_status(status: str) -> int:
-    """The MoveIt error code of a :class:`PlanResult` status string."""
+def from_status(status: PlanStatus) -> int:
+    """The MoveIt error code of a :class:`~urplanner_core.planning.interface.PlanStatus`."""
     try:
         return _FROM_STATUS[status]
     except KeyError:

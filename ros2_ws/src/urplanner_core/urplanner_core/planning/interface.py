@@ -5,6 +5,7 @@ classical baseline and the learned planners alike.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -12,13 +13,20 @@ import numpy as np
 from urplanner_core.planning.path import JointPath
 from urplanner_core.scene.scene import Scene
 
-#: Outcome codes of :class:`PlanResult` (the service maps them to MoveItErrorCodes).
-SUCCESS = "success"
-START_INVALID = "start_invalid"
-NO_IK_SOLUTION = "no_ik_solution"
-TIMED_OUT = "timed_out"
-PLANNING_FAILED = "planning_failed"
-STATUSES = (SUCCESS, START_INVALID, NO_IK_SOLUTION, TIMED_OUT, PLANNING_FAILED)
+
+class PlanStatus(StrEnum):
+    """Outcome of a planner query (:class:`PlanResult`): a string, never an error code.
+
+    The service maps it to the integer MoveItErrorCodes of
+    :mod:`~urplanner_core.planning.errors` with :func:`~urplanner_core.planning.errors.
+    from_status`; the two share member names (``PLANNING_FAILED``, ...), not types.
+    """
+
+    SUCCESS = "success"
+    START_INVALID = "start_invalid"
+    NO_IK_SOLUTION = "no_ik_solution"
+    TIMED_OUT = "timed_out"
+    PLANNING_FAILED = "planning_failed"
 
 
 @dataclass(frozen=True)
@@ -29,18 +37,21 @@ class PlanResult:
         path: the joint path, or ``None`` on failure.
         message: human-readable explanation (empty on success).
         planning_time: wall time of the whole query (s), failures included.
-        status: one of :data:`STATUSES`.
+        status: the outcome (:class:`PlanStatus`).
     """
 
     path: JointPath | None
     message: str
     planning_time: float
-    status: str = SUCCESS
+    status: PlanStatus = PlanStatus.SUCCESS
 
     def __post_init__(self) -> None:
-        if self.status not in STATUSES:
-            raise ValueError(f"PlanResult: unknown status '{self.status}'")
-        if (self.path is None) == (self.status == SUCCESS):
+        try:
+            # A status string ("timed_out") is taken as its PlanStatus.
+            object.__setattr__(self, "status", PlanStatus(self.status))
+        except ValueError:
+            raise ValueError(f"PlanResult: unknown status '{self.status}'") from None
+        if (self.path is None) == (self.status == PlanStatus.SUCCESS):
             raise ValueError("PlanResult: a path goes with status 'success', and only then")
 
     @property

@@ -21,12 +21,7 @@ from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.env import kernels
 from urplanner_core.env.reach_env import ReachEnv
 from urplanner_core.env.space import in_collision
-from urplanner_core.planning.interface import (
-    PLANNING_FAILED,
-    START_INVALID,
-    TIMED_OUT,
-    PlanResult,
-)
+from urplanner_core.planning.interface import PlanResult, PlanStatus
 from urplanner_core.planning.path import JointPath
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene
@@ -107,13 +102,17 @@ class LearnedPlanner:
         self.policy.check_scene(scene)
         q_start = np.asarray(q_start, dtype=float)
 
-        def fail(status: str, message: str) -> PlanResult:
+        def fail(status: PlanStatus, message: str) -> PlanResult:
             return PlanResult(None, message, time.perf_counter() - start_time, status)
 
         if q_start.shape != (scene.robot.dof,) or not scene.robot.within_limits(q_start):
-            return fail(START_INVALID, "start configuration is outside the joint limits")
+            return fail(
+                PlanStatus.START_INVALID, "start configuration is outside the joint limits"
+            )
         if in_collision(scene, q_start[None])[0]:
-            return fail(START_INVALID, "start configuration overlaps an expanded obstacle")
+            return fail(
+                PlanStatus.START_INVALID, "start configuration overlaps an expanded obstacle"
+            )
         env = ReachEnv(scene, self.policy.env_config, rng)
         max_steps = self.max_steps or env.max_steps
         obs = env.reset(base_T_goal=base_T_goal, q_start=q_start)
@@ -126,7 +125,7 @@ class LearnedPlanner:
             """The path to the free state nearest the goal, if within the capture radius."""
             best = int(np.argmin(errors))
             if self.capture_radius is None or errors[best] > self.capture_radius:
-                return fail(PLANNING_FAILED, why)
+                return fail(PlanStatus.PLANNING_FAILED, why)
             path = JointPath(
                 scene.robot.joint_names,
                 np.array(waypoints[: best + 1]),
@@ -172,7 +171,7 @@ class LearnedPlanner:
             )
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
-                return fail(TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
+                return fail(PlanStatus.TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
             raw = nets.policy(obs)
             # A policy trained with the BC hybrid (Eq. 5.5) executes and scores through it.
             hybrid = self.policy.hybrid

@@ -22,9 +22,8 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from urplanner_core.env.space import in_collision, path_is_free
-from urplanner_core.planning import interface
 from urplanner_core.planning.ik import IKConfig, solve_ik
-from urplanner_core.planning.interface import PlanResult
+from urplanner_core.planning.interface import PlanResult, PlanStatus
 from urplanner_core.planning.path import JointPath
 from urplanner_core.scene.scene import Scene
 
@@ -146,29 +145,29 @@ class OmplPlanner:
         if q_start.shape != (robot.dof,):
             raise ValueError(f"q_start must be ({robot.dof},), got {q_start.shape}")
 
-        def fail(status: str, message: str) -> PlanResult:
+        def fail(status: PlanStatus, message: str) -> PlanResult:
             return PlanResult(None, message, time.perf_counter() - t0, status)
 
         if in_collision(scene, q_start[None])[0]:
-            return fail(interface.START_INVALID, "start configuration in collision or limits")
+            return fail(PlanStatus.START_INVALID, "start configuration in collision or limits")
         ik = solve_ik(
             robot, base_T_goal, rng, q_start, cfg.ik, in_collision=lambda q: in_collision(scene, q)
         )
         q_goal = ik.best_free
         if q_goal is None:
-            return fail(interface.NO_IK_SOLUTION, "no collision-free IK solution")
+            return fail(PlanStatus.NO_IK_SOLUTION, "no collision-free IK solution")
         deadline = None if timeout is None else t0 + timeout
         budget = cfg.time_limit
         if deadline is not None:
             budget = min(budget, deadline - time.perf_counter())
             if budget <= 0:
-                return fail(interface.TIMED_OUT, "IK used the whole timeout")
+                return fail(PlanStatus.TIMED_OUT, "IK used the whole timeout")
         seed = int(rng.integers(1, 2**31 - 1))
         states = _search(scene, q_start, q_goal, cfg, budget, seed, deadline)
         if states is None:
-            return fail(interface.TIMED_OUT, f"no path within {budget:g} s")
+            return fail(PlanStatus.TIMED_OUT, f"no path within {budget:g} s")
         if not path_is_free(scene, states, cfg.final_check_step):
-            return fail(interface.PLANNING_FAILED, "path failed the final check")
+            return fail(PlanStatus.PLANNING_FAILED, "path failed the final check")
         elapsed = time.perf_counter() - t0
         path = JointPath(robot.joint_names, states, self.name, elapsed)
         return PlanResult(path, "", elapsed)

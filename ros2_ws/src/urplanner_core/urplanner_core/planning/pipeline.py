@@ -537,7 +537,7 @@ class PlanningPipeline:
                 if done is not None:
                     return done
 
-        last_status = interface.PLANNING_FAILED
+        last_status = interface.PlanStatus.PLANNING_FAILED
         if self.config.fallback and time.perf_counter() < deadline:
             with self._fallback_lock:
                 left = deadline - time.perf_counter()
@@ -558,8 +558,8 @@ class PlanningPipeline:
             )
         code = (
             errors.NO_IK_SOLUTION
-            if last_status == interface.NO_IK_SOLUTION
-            else (errors.PLANNING_FAILED)
+            if last_status == interface.PlanStatus.NO_IK_SOLUTION
+            else errors.PLANNING_FAILED
         )
         return answer(code, f"no verified trajectory: {summary}", tuple(attempts))
 

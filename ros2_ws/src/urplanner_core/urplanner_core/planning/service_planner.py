@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from urplanner_core.agents.policy import Policy
-from urplanner_core.planning.interface import PLANNING_FAILED, PlanResult
+from urplanner_core.planning.interface import PlanResult, PlanStatus
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
 from urplanner_core.scene.scene import Scene
@@ -78,7 +78,9 @@ class ServicePlanner:
             rng,
         )
         if not response.success:
-            return PlanResult(None, response.message, response.planning_time, PLANNING_FAILED)
+            return PlanResult(
+                None, response.message, response.planning_time, PlanStatus.PLANNING_FAILED
+            )
         path = JointPath(
             scene.robot.joint_names,
             response.trajectory.positions,
