@@ -36,3 +36,28 @@ def test_python_dash_m_gives_the_clean_error(argv):
 def test_in_process_gives_the_same_error(capsys):
     assert main(["bench", "pipeline", "--goals", "0"]) == 2
     assert "--goals must be >= 1" in capsys.readouterr().err
+
+
+def test_building_the_cli_loads_no_ros():
+    # With the workspace sourced the ROS benchmarks register, still without rclpy.
+    code = (
+        "import sys; from urplanner_core.cli import build_parser; build_parser(); "
+        "ros = {'rclpy', 'urplanner_msgs_py'}; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ros))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("name", ["service", "replanner"])
+def test_ros_benchmarks_without_the_ros_package_say_so(name, monkeypatch, capsys):
+    for module in [m for m in sys.modules if m.split(".")[0] == "urplanner_ros"]:
+        monkeypatch.delitem(sys.modules, module)
+    monkeypatch.setitem(sys.modules, "urplanner_ros", None)  # import → ModuleNotFoundError
+    assert main(["bench", name, "--help"]) == 2
+    err = capsys.readouterr().err
+    assert f"`urplanner bench {name}` needs the ROS package urplanner_ros" in err
+    assert "source ros2_ws/install/setup.bash" in err

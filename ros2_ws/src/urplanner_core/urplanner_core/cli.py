@@ -3,18 +3,61 @@
 Subcommands register themselves from their modules (``add_parser(subparsers)``), so this
 file only dispatches. Errors in user input (bad scene, robot, path) print one clear line
 and exit with status 2 instead of a traceback.
+
+``urplanner bench service|replanner`` start ROS nodes, so they live with the nodes in
+``urplanner_ros.bench`` (:data:`ROS_BENCHMARKS`). The core imports no ROS: they are looked
+up by module name when the parser is built (those modules load no rclpy either), and
+without the ROS package the subcommand says how to get it.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
 from urplanner_core import __version__
 from urplanner_core.errors import UserError
 
-__all__ = ["UserError", "build_parser", "main"]
+__all__ = ["ROS_BENCHMARKS", "UserError", "build_parser", "main"]
+
+#: ``urplanner bench`` subcommands of the ROS package: name → (module, help).
+ROS_BENCHMARKS: dict[str, tuple[str, str]] = {
+    "service": ("urplanner_ros.bench.service", "planner service round trips vs RRTConnect"),
+    "replanner": (
+        "urplanner_ros.bench.replanner",
+        "replanner command rate while tracking a basket",
+    ),
+}
+
+
+def _add_ros_benchmark(sub: argparse._SubParsersAction, name: str) -> None:
+    """Register ``urplanner bench NAME`` from the ROS package, or a stand-in that says why
+    it cannot run."""
+    module_name, help_text = ROS_BENCHMARKS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        # Only the ROS package itself missing; a broken install still raises.
+        if exc.name is None or not f"{module_name}.".startswith(f"{exc.name}."):
+            raise
+        # No option prefix: every argument (even --help) lands in `args` and gets the reason.
+        parser = sub.add_parser(
+            name, help=f"{help_text} (needs the ROS workspace)", prefix_chars="\0", add_help=False
+        )
+        parser.add_argument("args", nargs="*")
+
+        def unavailable(_args: argparse.Namespace) -> int:
+            raise UserError(
+                f"`urplanner bench {name}` needs the ROS package urplanner_ros ({module_name} "
+                "is not importable): build the workspace (make build) and source "
+                "ros2_ws/install/setup.bash"
+            )
+
+        parser.set_defaults(func=unavailable)
+        return
+    module.add_parser(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,8 +69,6 @@ def build_parser() -> argparse.ArgumentParser:
         env_bench,
         pipeline_bench,
         planner_bench,
-        replanner_bench,
-        service_bench,
         train_bench,
         workcell_bench,
     )
@@ -55,8 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     ed2_bench.add_parser(bench_sub)
     planner_bench.add_parser(bench_sub)
     pipeline_bench.add_parser(bench_sub)
-    service_bench.add_parser(bench_sub)
-    replanner_bench.add_parser(bench_sub)
+    for name in ROS_BENCHMARKS:
+        _add_ros_benchmark(bench_sub, name)
     workcell_bench.add_parser(bench_sub)
     return parser
 

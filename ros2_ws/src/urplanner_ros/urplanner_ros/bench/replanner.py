@@ -3,10 +3,11 @@
 Per configured rate: ``fake_arm`` (100 Hz joint states), ``replanner`` at ``rate_hz`` and
 ``basket`` (the moving goal) run as subprocesses of the sourced workspace's Python, each
 with this process's ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; a
-probe (``urplanner_ros.rate_probe``) records when each command and each new plan arrives
-for ``--seconds`` once both flow. Reported: the achieved command rate, its worst 1 s
+probe (:mod:`urplanner_ros.bench.rate_probe`) records when each command and each new plan
+arrives for ``--seconds`` once both flow. Reported: the achieved command rate, its worst 1 s
 window, the inter-arrival gaps (p99, max) and the re-plans per second. The replanner
-plans in a worker process, so the rate loop is not starved by planning.
+plans in a worker process, so the rate loop is not starved by planning. Like
+:mod:`urplanner_ros.bench.service`, this module imports no ROS.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
-from urplanner_core.bench.service_bench import ros_env, stop_process
+from urplanner_ros.bench.service import ros_env, stop_process
 
 COMMAND_TOPIC = "/joint_trajectory_controller/joint_trajectory"
 PLAN_TOPIC = "/replanner/planned_trajectory"
@@ -65,7 +66,7 @@ def run_rate(scene: str, rate_hz: float, seconds: float) -> dict[str, object]:
     ]
     out = tmp / "probe.json"
     try:
-        probe = [sys.executable, "-m", "urplanner_ros.rate_probe", str(out)]
+        probe = [sys.executable, "-m", "urplanner_ros.bench.rate_probe", str(out)]
         probe += ["--topic", COMMAND_TOPIC, "--topic", PLAN_TOPIC, "--seconds", str(seconds)]
         subprocess.run(probe, env=env, check=True, timeout=seconds + 120)
         for proc, name in zip(procs, ("fake_arm", "replanner", "basket"), strict=True):

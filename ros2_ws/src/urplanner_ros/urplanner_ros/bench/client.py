@@ -1,7 +1,7 @@
 """Load generator for ``urplanner bench service``: PlanToPose round trips from C clients.
 
-Run by the benchmark as ``python -m urplanner_ros.bench_client GOALS.json OUT.json`` with the
-workspace sourced. Each client is its own node and executor in its own thread and sends its
+Run by the benchmark as ``python -m urplanner_ros.bench.client GOALS.json OUT.json`` with
+the workspace sourced. Each client is its own node and executor in its own thread and sends its
 share of the requests back to back; the round trip is timed from ``call_async`` to the
 response. A request without a response within ``--timeout`` counts as dropped.
 """

@@ -7,10 +7,11 @@ scene's start configuration):
    node runs per request: rollout, verification, timing, exact check);
 2. the classical baseline, IK + OMPL RRTConnect, with its TCP length and exact clearance;
 3. the service: ``planner_server`` as a subprocess, then a load generator
-   (``urplanner_ros.bench_client``) with 1 client and with C concurrent clients.
+   (:mod:`urplanner_ros.bench.client`) with 1 client and with C concurrent clients.
 
-The core imports no ROS, so the ROS half runs in subprocesses of the sourced workspace's
-Python (``python -m urplanner_ros.…``), with this process's own ``ROS_DOMAIN_ID`` and
+This module imports no ROS (the ``urplanner`` CLI registers it without loading rclpy): the
+ROS half runs in subprocesses of the sourced workspace's Python (``python -m
+urplanner_ros.…``), with this process's own ``ROS_DOMAIN_ID`` and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
 """
 
@@ -41,8 +42,8 @@ from urplanner_core.verify import check_path
 def ros_env() -> dict[str, str]:
     """This process's environment for ROS subprocesses: loopback discovery, own domain.
 
-    Raises :class:`UserError` when the workspace is not sourced (the core imports no ROS;
-    the ROS halves of the benchmarks run as ``python -m urplanner_ros.…``).
+    Raises :class:`UserError` when the workspace is not sourced (the ROS halves of the
+    benchmarks run as ``python -m urplanner_ros.…`` and need the messages package).
     """
     if importlib.util.find_spec("urplanner_msgs_py") is None:
         raise UserError("the ROS workspace is not sourced: source ros2_ws/install/setup.bash")
@@ -148,7 +149,7 @@ def run_service(
     try:
         for c in clients:
             result_path = tmp / f"clients_{c}.json"
-            cmd = [sys.executable, "-m", "urplanner_ros.bench_client", str(tmp / "goals.json")]
+            cmd = [sys.executable, "-m", "urplanner_ros.bench.client", str(tmp / "goals.json")]
             cmd += [str(result_path), "--clients", str(c), "--requests", str(requests)]
             subprocess.run(cmd, env=env, check=True, timeout=1800)
             out[c] = json.loads(result_path.read_text())

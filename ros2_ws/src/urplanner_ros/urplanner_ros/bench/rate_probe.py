@@ -1,7 +1,7 @@
 """Probe for ``urplanner bench replanner``: receive times of JointTrajectory topics.
 
-Run by the benchmark as ``python -m urplanner_ros.rate_probe OUT.json --seconds T --topic A
---topic B`` with the workspace sourced. It waits until every topic has delivered a first
+Run by the benchmark as ``python -m urplanner_ros.bench.rate_probe OUT.json --seconds T
+--topic A --topic B`` with the workspace sourced. It waits until every topic has delivered a first
 message (or ``--wait`` passes), then records ``time.monotonic()`` of every message for
 ``--seconds`` and writes ``{"topics": {topic: [t, ...]}, "started": bool}``.
 """

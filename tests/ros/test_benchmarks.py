@@ -1,16 +1,30 @@
-"""``urplanner bench replanner``'s statistics (the ROS run itself is a benchmark, not a test)."""
+"""The ROS benchmarks (``urplanner_ros.bench``): registered by the core CLI, and
+``urplanner bench replanner``'s statistics (the ROS runs themselves are benchmarks, not
+tests)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from urplanner_core.bench.replanner_bench import (
+pytest.importorskip("urplanner_ros.bench", reason="urplanner_ros not importable")
+
+from urplanner_core.cli import build_parser  # noqa: E402
+from urplanner_ros.bench import replanner, service  # noqa: E402
+from urplanner_ros.bench.replanner import (  # noqa: E402
     COMMAND_TOPIC,
     PLAN_TOPIC,
     format_report,
     rate_stats,
 )
+
+
+def test_the_core_cli_runs_the_ros_benchmarks():
+    parser = build_parser()
+    args = parser.parse_args(["bench", "service", "--goals", "3", "--clients", "1"])
+    assert args.func is service.run and args.goals == 3 and args.clients == "1"
+    args = parser.parse_args(["bench", "replanner", "--rates", "20"])
+    assert args.func is replanner.run and args.rates == "20"
 
 
 def test_rate_stats_of_a_steady_stream_and_of_one_with_a_stall():
