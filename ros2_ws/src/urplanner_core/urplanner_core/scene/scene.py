@@ -135,17 +135,24 @@ class Scene:
 
     @cached_property
     def content_hash(self) -> str:
-        """SHA-256 of the scene's geometric content (robot, base, obstacles, region, a_o).
+        """SHA-256 of everything a policy trained in this workcell depends on.
 
-        Stored in policy files so a policy is not silently used in another workcell.
+        Stored in policy files (and expert data, checkpoints) so a policy is not silently
+        used in another workcell. It covers the robot as the policy sees it
+        (:func:`robot_content`: kinematics, position limits, segments, a_r, TCP) and the
+        scene: base pose, a_o, the obstacles (name, pose, extents, in order), the target
+        region (centre, size, orientation, orientation range), the start configuration,
+        the tolerances, ``max_steps`` and ``max_joint_step``. Left out, because no policy
+        depends on them: the scene's name, source file (comments, key order) and world
+        frame name, and how the scene names its robot (spec name or URDF path).
         """
+        region = self.target_region
         payload = {
-            "robot": self.robot.name,
-            "joints": list(self.robot.joint_names),
-            "world_T_base": np.round(self.world_T_base, 9).tolist(),
-            "safety_offset": round(self.safety_offset, 9),
+            "robot": robot_content(self.robot),
+            "world_T_base": _rounded(self.world_T_base),
+            "safety_offset": _rounded(self.safety_offset),
             "obstacles": [
-                [n, np.round(t, 9).tolist(), np.round(h, 9).tolist()]
+                [n, _rounded(t), _rounded(h)]
                 for n, t, h in zip(
                     self.obstacles.names,
                     self.obstacles.world_T_box,
@@ -153,11 +160,19 @@ class Scene:
                     strict=True,
                 )
             ],
-            "target": [
-                np.round(self.target_region.center, 9).tolist(),
-                np.round(self.target_region.size, 9).tolist(),
-                np.round(self.target_region.orientation, 9).tolist(),
+            "target": {
+                "center": _rounded(region.center),
+                "size": _rounded(region.size),
+                "orientation": _rounded(region.orientation),
+                "orientation_range": _rounded(region.orientation_range),
+            },
+            "start_configuration": _rounded(self.start_configuration),
+            "tolerances": [
+                _rounded(self.position_tolerance),
+                _rounded(self.orientation_tolerance),
             ],
+            "max_steps": int(self.max_steps),
+            "max_joint_step": _rounded(self.max_joint_step),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -203,6 +218,38 @@ class Scene:
             "max_steps": self.max_steps,
             "max_joint_step": self.max_joint_step,
         }
+
+
+def _rounded(value: object) -> object:
+    """``value`` as plain floats (lists for arrays) rounded to 1e-9, with -0.0 as 0.0: a
+    hash input that float noise below a nanometre (or nanoradian) does not change."""
+    return (np.round(np.asarray(value, dtype=float), 9) + 0.0).tolist()
+
+
+def robot_content(robot: RobotModel) -> dict[str, object]:
+    """What a policy depends on in ``robot``, as plain JSON data (part of
+    :attr:`Scene.content_hash`).
+
+    Name and joint names; position limits; the chain's joint placements
+    ``parent_T_joint (dof, 4, 4)`` and axes ``(dof, 3)`` (the URDF kinematics); the segment
+    end points in their joint frames (``segment_joint (2 S,)``, ``segment_local (2 S, 3)``:
+    the segments as the collision model uses them, whatever frames the spec names); the TCP
+    placement in its joint frame; a_r. Not velocity or acceleration limits (the timing
+    after the policy uses them) nor collision meshes (the exact check's).
+    """
+    chain, tcp = robot.chain, robot.tcp_index
+    return {
+        "name": robot.name,
+        "joints": list(robot.joint_names),
+        "lower": _rounded(robot.lower),
+        "upper": _rounded(robot.upper),
+        "parent_T_joint": _rounded(chain.parent_T_joint),
+        "axes": _rounded(chain.axes),
+        "segment_joint": [int(j) for j in robot.segment_joint],
+        "segment_local": _rounded(robot.segment_local),
+        "tcp": [int(chain.frame_joint[tcp]), _rounded(chain.joint_T_frame[tcp])],
+        "link_radius": _rounded(robot.link_radius),
+    }
 
 
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
