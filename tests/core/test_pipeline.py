@@ -415,3 +415,20 @@ def test_config_validation():
         PipelineConfig(velocity_scaling=2.0)
     with pytest.raises(ValueError, match="retries"):
         PipelineConfig(retries=-1)
+
+
+def test_request_defaults_change_between_requests(scene, goal):
+    pipe = PlanningPipeline(scene, None, PipelineConfig(fallback=False))
+    q0 = scene.start_configuration
+    tight = PlanningRequest(goal, q0, position_tolerance=5e-4)
+    assert pipe.plan(tight).error_code != errors.INVALID_GOAL_CONSTRAINTS
+    with pytest.raises(ValueError, match="min_position_tolerance"):
+        pipe.set_request_defaults(min_position_tolerance=2e-3)  # above the 1 mm default
+    with pytest.raises(ValueError, match="not a request default: retries"):
+        pipe.set_request_defaults(retries=0)
+    assert pipe.config == PipelineConfig(fallback=False)
+    new = pipe.set_request_defaults(min_position_tolerance=2e-3, position_tolerance=5e-3)
+    assert pipe.config is new and new.position_tolerance == 5e-3 and new.fallback is False
+    response = pipe.plan(tight)
+    assert response.error_code == errors.INVALID_GOAL_CONSTRAINTS
+    assert "0.002 m" in response.message

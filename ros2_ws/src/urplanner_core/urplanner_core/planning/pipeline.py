@@ -35,6 +35,7 @@ the OMPL fallback runs under a lock (OMPL seeds one process-wide generator).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import math
 import threading
@@ -67,6 +68,18 @@ from urplanner_core.scene.scene import Scene
 from urplanner_core.verify import new_exact_clearance
 
 FALLBACK_NAME = "rrtconnect"
+
+#: The :class:`PipelineConfig` fields a request's zero fields resolve to and the bounds it
+#: is checked against; :meth:`PlanningPipeline.set_request_defaults` may change them.
+REQUEST_DEFAULTS = (
+    "velocity_scaling",
+    "acceleration_scaling",
+    "timeout",
+    "position_tolerance",
+    "orientation_tolerance",
+    "min_position_tolerance",
+    "min_orientation_tolerance",
+)
 
 
 @dataclass(frozen=True)
@@ -355,6 +368,20 @@ class PlanningPipeline:
         #: The goal acceptance rule the trainer samples its goals through as well.
         self.goal_check = GoalCheck(scene)
         self._segments = SegmentChecker(scene)
+
+    def set_request_defaults(self, **values: float) -> PipelineConfig:
+        """Replace some of the :data:`REQUEST_DEFAULTS` (validated as :class:`PipelineConfig`
+        does: ``ValueError``, nothing changed); returns the new config.
+
+        Safe while requests run: only the validation reads these fields, from the one
+        config it takes at the start of a request, so a request in flight finishes with
+        the values it started with and the next one gets the new ones.
+        """
+        unknown = sorted(set(values) - set(REQUEST_DEFAULTS))
+        if unknown:
+            raise ValueError(f"set_request_defaults: not a request default: {', '.join(unknown)}")
+        self.config = dataclasses.replace(self.config, **values)
+        return self.config
 
     def warm_up(self) -> float:
         """Run every compiled and cached stage once (collision kernel, rollout step, timing,
