@@ -22,8 +22,10 @@ pytest.importorskip(
 pytest.importorskip("urplanner_ros.planner_server", reason="urplanner_ros not built")
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.exceptions import InvalidParameterValueException  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
@@ -81,7 +83,15 @@ def ros():
     client_exec.add_node(client_node)
     client = client_node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
     assert client.wait_for_service(timeout_sec=10.0), "/urplanner/plan never appeared"
-    yield {"ctx": ctx, "node": client_node, "exec": client_exec, "client": client}
+    parameters = AsyncParameterClient(client_node, "/urplanner")
+    assert parameters.wait_for_services(timeout_sec=10.0), "parameter services never appeared"
+    yield {
+        "ctx": ctx,
+        "node": client_node,
+        "exec": client_exec,
+        "client": client,
+        "parameters": parameters,
+    }
     client_exec.shutdown()
     server_exec.shutdown()
     client_node.destroy_node()
@@ -291,3 +301,80 @@ def test_plan_and_markers_are_published(ros):
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
+
+
+# -- parameters ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        (Parameter("default_velocity_scaling", value=7.0), "out of range"),
+        (Parameter("retries", value=-1), "out of range"),
+        (Parameter("timeout", value=0.0), "timeout must be > 0"),
+    ],
+)
+def test_out_of_range_parameters_are_refused_at_declaration(override, match):
+    # Its own context: a node whose constructor raised cannot be destroyed.
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(InvalidParameterValueException, match=match):
+            PlannerServer(
+                context=ctx, namespace="/declaration_test", parameter_overrides=[override]
+            )
+    finally:
+        ctx.try_shutdown()
+
+
+def set_parameters(ros, *parameters: Parameter):
+    """``ros2 param set`` through the node's parameter service (atomically)."""
+    future = ros["parameters"].set_parameters_atomically(list(parameters))
+    deadline = time.monotonic() + CALL_TIMEOUT
+    while not future.done() and time.monotonic() < deadline:
+        ros["exec"].spin_once(timeout_sec=0.05)
+    assert future.done(), "no answer from /urplanner/set_parameters_atomically"
+    return future.result().result
+
+
+def test_start_up_parameters_are_refused_at_runtime_with_the_reason(ros):
+    for parameter in (
+        Parameter("scene", value="scenario1_kuka"),
+        Parameter("fallback", value=False),
+        Parameter("sample_period", value=0.1),
+    ):
+        result = set_parameters(ros, parameter)
+        assert not result.successful
+        assert f"{parameter.name}: read only at start-up" in result.reason
+    result = set_parameters(ros, Parameter("default_velocity_scaling", value=5.0))
+    assert not result.successful and "out of range" in result.reason
+    # Below min_position_tolerance: PipelineConfig's validation says why.
+    result = set_parameters(ros, Parameter("default_position_tolerance", value=5e-5))
+    assert not result.successful and "min_position_tolerance" in result.reason
+
+
+def test_request_defaults_set_at_runtime_change_the_answers(ros):
+    try:
+        result = set_parameters(
+            ros,
+            Parameter("min_position_tolerance", value=2e-3),
+            Parameter("default_position_tolerance", value=5e-3),
+        )
+        assert result.successful, result.reason
+        (response,) = call(ros, request(position_tolerance=1e-3))
+        assert response.error_code == R.INVALID_GOAL_CONSTRAINTS
+        assert "smallest the planner reaches reliably, 0.002 m" in response.message
+        result = set_parameters(ros, Parameter("default_velocity_scaling", value=0.05))
+        assert result.successful, result.reason
+        (response,) = call(ros, request())
+        assert_valid_trajectory(response, SCENE.start_configuration, vel=0.05)
+    finally:
+        result = set_parameters(
+            ros,
+            Parameter("min_position_tolerance", value=1e-4),
+            Parameter("default_position_tolerance", value=1e-3),
+            Parameter("default_velocity_scaling", value=0.25),
+        )
+        assert result.successful, result.reason
+    (response,) = call(ros, request(position_tolerance=1e-3))
+    assert_valid_trajectory(response, SCENE.start_configuration)

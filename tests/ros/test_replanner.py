@@ -18,6 +18,8 @@ pytest.importorskip("urplanner_ros.replanner", reason="urplanner_ros not built")
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from ros_processes import Executables, module_domain, wait_for  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -89,6 +91,7 @@ def graph(tmp_path_factory):
         msg.pose = matrix_to_pose(base_T_goal)
         goal_pub.publish(msg)
 
+    state["parameters"] = AsyncParameterClient(node, "/replanner")
     try:
         yield exes, state, spin, publish_goal
     finally:
@@ -184,3 +187,25 @@ def test_commands_from_the_measured_state_stale_and_hold(graph):
     held = [np.array(hold.points[0].positions)]
     assert wait_for(lambda: _measured_at(held, state["states"][since:]) != [-1], 10.0, spin)
     assert "goal unreachable" in exes.log("replanner")
+
+
+def test_tracking_parameters_change_at_runtime_the_others_are_refused(graph):
+    exes, state, spin, _ = graph
+    client = state["parameters"]
+    assert wait_for(lambda: client.services_are_ready(), 30.0, spin), exes.log("replanner")
+
+    def set_parameter(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, 20.0, spin), f"no answer setting {name}"
+        return future.result().results[0]
+
+    result = set_parameter("velocity_scaling", 0.5)  # the worker process's: fixed
+    assert not result.successful and "velocity_scaling: read only at start-up" in result.reason
+    result = set_parameter("rate_hz", 0.0)
+    assert not result.successful and "rate_hz must be > 0" in result.reason
+    result = set_parameter("retry_period", 2.5)
+    assert result.successful, result.reason
+    assert wait_for(lambda: "now retry_period 2.5" in exes.log("replanner"), 10.0, spin)
+    result = set_parameter("rate_hz", 25.0)
+    assert result.successful, result.reason
+    assert wait_for(lambda: "now rate_hz 25.0" in exes.log("replanner"), 10.0, spin)

@@ -11,31 +11,39 @@ from __future__ import annotations
 import time
 
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from urplanner_core.execution.goals import basket_goal
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, shutdown
+from urplanner_ros import conversions, params, shutdown
+from urplanner_ros.params import Param
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scene": ("default", "Scene name or YAML path (its target region is the basket's track)."),
-    "rate_hz": (20.0, "Goal publishing rate (Hz)."),
-    "period": (12.0, "Seconds per lap of the basket's circle."),
-    "fraction": (0.8, "Fraction of the target region's x-y extent the circle spans."),
-    "goal_topic": ("/urplanner/goal", "PoseStamped topic of the moving goal."),
-    "start_delay": (
+#: name → parameter (all read at start-up).
+PARAMETERS: dict[str, Param] = {
+    "scene": Param(
+        "default", "Scene name or YAML path (its target region is the basket's track)."
+    ),
+    "rate_hz": Param(20.0, "Goal publishing rate (Hz).", low=0.0, low_open=True),
+    "period": Param(12.0, "Seconds per lap of the basket's circle.", low=0.0, low_open=True),
+    "fraction": Param(
+        0.8, "Fraction of the target region's x-y extent the circle spans.", low=0.0, high=1.0
+    ),
+    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the moving goal."),
+    "start_delay": Param(
         0.0,
         "Seconds between creating the publisher and the first goal (lets recorders subscribe).",
+        low=0.0,
     ),
-    "min_subscribers": (
+    "min_subscribers": Param(
         0,
         "Matched subscriptions (e.g. replanner + recorder) to wait for before the first goal.",
+        low=0,
     ),
-    "subscriber_timeout": (
+    "subscriber_timeout": Param(
         10.0,
         "Seconds to wait for min_subscribers; then the basket starts anyway, with a warning.",
+        low=0.0,
     ),
 }
 
@@ -45,11 +53,7 @@ class Basket(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("basket", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        if p["rate_hz"] <= 0:
-            raise ValueError("basket: rate_hz must be > 0")
+        p = params.declare(self, PARAMETERS)
         self.scene = load_scene(p["scene"])
         self.period = float(p["period"])
         self.fraction = float(p["fraction"])

@@ -13,7 +13,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -21,16 +20,18 @@ from trajectory_msgs.msg import JointTrajectory
 
 from urplanner_core.execution.follower import TrajectoryFollower
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, shutdown
+from urplanner_ros import conversions, params, shutdown
+from urplanner_ros.params import Param
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scene": ("default", "Scene name or YAML path: the robot's joints and start pose."),
-    "rate_hz": (100.0, "Joint state publishing rate (Hz)."),
-    "command_topic": (
+#: name → parameter (all read at start-up).
+PARAMETERS: dict[str, Param] = {
+    "scene": Param("default", "Scene name or YAML path: the robot's joints and start pose."),
+    "rate_hz": Param(100.0, "Joint state publishing rate (Hz).", low=0.0, low_open=True),
+    "command_topic": Param(
         "/joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic to execute.",
     ),
-    "initial_positions": (
+    "initial_positions": Param(
         [0.0],
         "Joint positions before any command (rad); a one-element list = the scene's start.",
     ),
@@ -42,16 +43,12 @@ class FakeArm(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("fake_arm", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = params.declare(self, PARAMETERS)
         scene = load_scene(p["scene"])
         robot = scene.robot
         initial = np.asarray(p["initial_positions"], dtype=float)
         if len(initial) != robot.dof:
             initial = scene.start_configuration
-        if p["rate_hz"] <= 0:
-            raise ValueError("fake_arm: rate_hz must be > 0")
         self.joint_names = robot.joint_names
         self.follower = TrajectoryFollower(robot.joint_names, robot.clip(initial))
         self.state_pub = self.create_publisher(

@@ -11,6 +11,12 @@ Both are published by a guard-condition callback after the response has been sen
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
+
+Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
+request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
+``min_*_tolerance``) may be changed while it serves (``ros2 param set``), validated as
+``PipelineConfig`` does and used from the next request; a change to any other parameter is
+refused with the reason (they are read at start-up).
 """
 
 from __future__ import annotations
@@ -24,7 +30,6 @@ import traceback
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -44,63 +49,70 @@ from urplanner_core.planning.pipeline import (
 from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene, scene_from_dict
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions
+from urplanner_ros import conversions, params
 from urplanner_ros.executors import PooledExecutor
+from urplanner_ros.params import Param, from_field
 
 #: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
 SERVICE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
-#: name → (default, description) of every parameter.
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scene": ("default", "Scene name under models/scenes or a scene YAML path."),
-    "robot": ("", "Robot spec name under models/robots (or a spec path) replacing the scene's."),
-    "robot_description": (
+
+def _request_default(attr: str, low: float, high: float | None = None) -> Param:
+    """A :data:`~urplanner_core.planning.pipeline.REQUEST_DEFAULTS` field of PipelineConfig:
+    a runtime parameter (> ``low``, or in [``low``, ``high``])."""
+    note = "Used when a request says 0." if not attr.startswith("min_") else ""
+    return from_field(
+        PipelineConfig, attr, note=note, low=low, high=high, low_open=high is None, runtime=True
+    )
+
+
+#: name → parameter; those of PipelineConfig fields take its defaults and descriptions.
+PARAMETERS: dict[str, Param] = {
+    "scene": Param("default", "Scene name under models/scenes or a scene YAML path."),
+    "robot": Param(
+        "", "Robot spec name under models/robots (or a spec path) replacing the scene's."
+    ),
+    "robot_description": Param(
         "",
         "URDF text replacing the scene's robot (segments from the joint origins; meshes "
         "resolve against the scene robot's package folders). Policies must match it.",
     ),
-    "policy": (
+    "policy": Param(
         "",
         "Policy file or folder of *.pt policies (empty = models/policies). Requests name a "
         "policy by file stem; an empty request policy picks the one trained for the scene.",
     ),
-    "base_frame": ("", "Planning frame of goals and trajectories (empty = the robot's base)."),
-    "default_velocity_scaling": (0.25, "Velocity scaling when a request says 0, in (0, 1]."),
-    "default_acceleration_scaling": (
-        0.25,
-        "Acceleration scaling when a request says 0, in (0, 1].",
+    "base_frame": Param(
+        "", "Planning frame of goals and trajectories (empty = the robot's base)."
     ),
-    "timeout": (5.0, "Planning budget (s) when a request says 0."),
-    "rollout_order": (
-        ["actor", "ape2"],
-        "First rollouts, in order: 'actor' (mu(s)) and/or 'ape2' (V_HPE candidate selection).",
+    "default_velocity_scaling": _request_default(
+        "velocity_scaling", PipelineConfig.min_scaling, 1.0
     ),
-    "retries": (3, "Seeded APE2 rollouts after the rollout_order ones fail verification."),
-    "fallback": (True, "Fall back to IK + OMPL RRTConnect when every rollout fails."),
-    "fallback_time_limit": (2.0, "RRTConnect search budget (s)."),
-    "sample_period": (0.05, "Spacing of the returned trajectory points (s)."),
-    "default_position_tolerance": (
-        1e-3,
-        "Final TCP position tolerance (m) when a request says 0; requests may ask down to "
-        "min_position_tolerance.",
+    "default_acceleration_scaling": _request_default(
+        "acceleration_scaling", PipelineConfig.min_scaling, 1.0
     ),
-    "default_orientation_tolerance": (
-        0.01,
-        "Final rotation tolerance (rad) when a request says 0.",
+    "timeout": _request_default("timeout", 0.0),
+    "rollout_order": from_field(PipelineConfig, "rollout_order"),
+    "retries": from_field(PipelineConfig, "retries", low=0),
+    "fallback": from_field(PipelineConfig, "fallback"),
+    "fallback_time_limit": from_field(
+        PipelineConfig, "fallback_time_limit", low=0.0, low_open=True
     ),
-    "min_position_tolerance": (1e-4, "Smallest position tolerance (m) a request may ask."),
-    "min_orientation_tolerance": (1e-3, "Smallest orientation tolerance (rad) a request may ask."),
-    "shortcut": (True, "Shortcut learned paths (straight joint segments) before timing."),
-    "joint_name_map": (
-        [""],
-        "Entries 'external:internal' mapping joint names of messages to the robot's joints.",
+    "sample_period": from_field(PipelineConfig, "sample_period", low=0.0, low_open=True),
+    "default_position_tolerance": _request_default("position_tolerance", 0.0),
+    "default_orientation_tolerance": _request_default("orientation_tolerance", 0.0),
+    "min_position_tolerance": _request_default("min_position_tolerance", 0.0),
+    "min_orientation_tolerance": _request_default("min_orientation_tolerance", 0.0),
+    "shortcut": from_field(PipelineConfig, "shortcut"),
+    "joint_name_map": Param(
+        [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
     ),
-    "static_transforms": (
+    "static_transforms": Param(
         [""],
         "Entries 'FRAME x y z qx qy qz qw': FRAME's pose in the base frame, so goals may be "
         "given in FRAME. The scene's world frame is always known.",
     ),
-    "threads": (4, "Threads of the executor that runs the callbacks (main() only)."),
+    "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
 }
 
 
@@ -129,9 +141,9 @@ class PlannerServer(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("urplanner", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = params.declare(
+            self, PARAMETERS, self._apply_parameters, applied="from the next request"
+        )
 
         scene = _scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
         self.scene = scene
@@ -140,21 +152,7 @@ class PlannerServer(Node):
         self.reverse_map = {v: k for k, v in self.joint_map.items()}
         self.frames = conversions.parse_static_transforms([e for e in p["static_transforms"] if e])
         self.frames.setdefault(scene.frame_id, scene.base_T_world)
-        config = PipelineConfig(
-            velocity_scaling=p["default_velocity_scaling"],
-            acceleration_scaling=p["default_acceleration_scaling"],
-            timeout=p["timeout"],
-            rollout_order=tuple(p["rollout_order"]),
-            retries=p["retries"],
-            fallback=p["fallback"],
-            fallback_time_limit=p["fallback_time_limit"],
-            sample_period=p["sample_period"],
-            position_tolerance=p["default_position_tolerance"],
-            orientation_tolerance=p["default_orientation_tolerance"],
-            min_position_tolerance=p["min_position_tolerance"],
-            min_orientation_tolerance=p["min_orientation_tolerance"],
-            shortcut=p["shortcut"],
-        )
+        config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
         self.pipeline = PlanningPipeline(scene, policies, config)
@@ -206,6 +204,17 @@ class PlannerServer(Node):
         self.get_logger().info(
             f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
             f"base frame {self.base_frame}) on {self.service.srv_name}"
+        )
+
+    def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
+        """The request defaults (``runtime`` parameters), from the next request on."""
+        config = self.pipeline.set_request_defaults(
+            **params.field_values(PipelineConfig, changes, PARAMETERS)
+        )
+        self.get_logger().info(
+            "request defaults now: "
+            + ", ".join(f"{name} {value}" for name, value in sorted(changes.items()))
+            + f" (position tolerance {config.position_tolerance:g} m)"
         )
 
     def _on_joint_state(self, msg: JointState) -> None:

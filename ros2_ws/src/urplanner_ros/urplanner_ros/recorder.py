@@ -16,19 +16,24 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from urplanner_core.bags.types import qos as bag_qos
 from urplanner_core.bags.writer import BagWriter
-from urplanner_ros import shutdown
+from urplanner_ros import params, shutdown
+from urplanner_ros.params import Param
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "topics": ([""], "Topics to record (fully qualified names)."),
-    "output": ("", "Bag directory to create (empty = out/bags/rosbag2_<date-time>)."),
-    "discovery_period": (0.2, "Seconds between looks for publishers of unrecorded topics."),
-    "checkpoint_period": (1.0, "Seconds between checkpoints of the bag."),
+#: name → parameter (all read at start-up).
+PARAMETERS: dict[str, Param] = {
+    "topics": Param([""], "Topics to record (fully qualified names)."),
+    "output": Param("", "Bag directory to create (empty = out/bags/rosbag2_<date-time>)."),
+    "discovery_period": Param(
+        0.2, "Seconds between looks for publishers of unrecorded topics.", low=0.0, low_open=True
+    ),
+    "checkpoint_period": Param(
+        1.0, "Seconds between checkpoints of the bag.", low=0.0, low_open=True
+    ),
 }
 
 
@@ -43,9 +48,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("recorder", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = params.declare(self, PARAMETERS)
         self.wanted = [t for t in p["topics"] if t]
         if not self.wanted:
             raise ValueError("recorder: parameter 'topics' names no topic")

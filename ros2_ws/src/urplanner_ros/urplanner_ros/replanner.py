@@ -16,10 +16,17 @@ warning until they resume; a goal that cannot be planned for → the arm is held
 was, the reason is logged and published on ``~/status`` (std_msgs/String, latched:
 ``<status>: <message>``); it is retried when the goal moves or after ``retry_period``.
 Decisions are :class:`urplanner_core.execution.replanner.Replanner`'s.
+
+Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
+``ReplannerConfig`` ones (``rate_hz``, ``state_timeout``, the goal and deviation tolerances,
+``retry_period``) may be changed while it runs and apply from the next step; a change to
+any other parameter (planning settings of the worker process, topics, scene) is refused
+with the reason.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import time
@@ -27,7 +34,6 @@ from concurrent.futures import Future
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -47,27 +53,47 @@ from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest, PlanningResponse
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, shutdown
+from urplanner_ros import conversions, params, shutdown
+from urplanner_ros.params import Param, from_field
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scene": ("default", "Scene name or YAML path."),
-    "policy": ("", "Policy file or folder of *.pt policies (empty = models/policies)."),
-    "rate_hz": (20.0, "Publishing (and re-planning decision) rate (Hz)."),
-    "state_timeout": (0.5, "Joint states older than this (s, by receive time) are stale."),
-    "goal_position_tolerance": (0.01, "Re-plan when the goal moved farther than this (m)."),
-    "goal_orientation_tolerance": (0.05, "Re-plan when the goal turned more than this (rad)."),
-    "deviation_tolerance": (
-        0.1,
-        "Re-plan when a joint is farther than this from the plan at the same time (rad).",
+
+def _tracking(attr: str, low_open: bool) -> Param:
+    """A ReplannerConfig field: > 0 (``low_open``) or >= 0; applied from the next step."""
+    return from_field(ReplannerConfig, attr, low=0.0, low_open=low_open, runtime=True)
+
+
+#: name → parameter; those of ReplannerConfig / PipelineConfig fields take its defaults and
+#: descriptions. The ReplannerConfig ones change at runtime; planning runs in a worker
+#: process started with the PipelineConfig ones, which are fixed.
+PARAMETERS: dict[str, Param] = {
+    "scene": Param("default", "Scene name or YAML path."),
+    "policy": Param("", "Policy file or folder of *.pt policies (empty = models/policies)."),
+    "rate_hz": _tracking("rate_hz", True),
+    "state_timeout": _tracking("state_timeout", True),
+    "goal_position_tolerance": _tracking("goal_position_tolerance", False),
+    "goal_orientation_tolerance": _tracking("goal_orientation_tolerance", False),
+    "deviation_tolerance": _tracking("deviation_tolerance", True),
+    "retry_period": _tracking("retry_period", True),
+    "velocity_scaling": from_field(
+        PipelineConfig, "velocity_scaling", low=PipelineConfig.min_scaling, high=1.0
     ),
-    "retry_period": (1.0, "Retry a goal that failed after this long (s)."),
-    "velocity_scaling": (0.25, "Fraction of the joint velocity limits, in (0, 1]."),
-    "acceleration_scaling": (0.25, "Fraction of the joint acceleration limits, in (0, 1]."),
-    "planning_timeout": (2.0, "Wall-clock budget of one re-plan (s)."),
-    "fallback": (True, "Fall back to IK + OMPL RRTConnect when the policy's rollouts fail."),
-    "fallback_time_limit": (0.5, "RRTConnect search budget (s)."),
-    "goal_topic": ("/urplanner/goal", "PoseStamped topic of the goal to track."),
-    "command_topic": (
+    "acceleration_scaling": from_field(
+        PipelineConfig, "acceleration_scaling", low=PipelineConfig.min_scaling, high=1.0
+    ),
+    "planning_timeout": from_field(
+        PipelineConfig,
+        "timeout",
+        default=2.0,
+        description="Wall-clock budget of one re-plan (s).",
+        low=0.0,
+        low_open=True,
+    ),
+    "fallback": from_field(PipelineConfig, "fallback"),
+    "fallback_time_limit": from_field(
+        PipelineConfig, "fallback_time_limit", default=0.5, low=0.0, low_open=True
+    ),
+    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the goal to track."),
+    "command_topic": Param(
         "/joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
     ),
@@ -79,34 +105,21 @@ class ReplannerNode(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("replanner", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = params.declare(self, PARAMETERS, self._apply_parameters, applied="from the next step")
         self.scene = scene = load_scene(p["scene"])
         self.joint_names = scene.robot.joint_names
         self.base_frame = scene.robot.base_frame
         self.frames = {scene.frame_id: scene.base_T_world}
-        self.core = Replanner(
-            self.joint_names,
-            ReplannerConfig(
-                rate_hz=p["rate_hz"],
-                state_timeout=p["state_timeout"],
-                goal_position_tolerance=p["goal_position_tolerance"],
-                goal_orientation_tolerance=p["goal_orientation_tolerance"],
-                deviation_tolerance=p["deviation_tolerance"],
-                retry_period=p["retry_period"],
-            ),
-        )
+        self.core = Replanner(self.joint_names, params.build(ReplannerConfig, p, PARAMETERS))
         library = p["policy"] or str(models_dir() / "policies")
         self.planner = PlannerProcess(
             p["scene"],
             library if os.path.exists(library) else None,
-            PipelineConfig(
-                velocity_scaling=p["velocity_scaling"],
-                acceleration_scaling=p["acceleration_scaling"],
-                timeout=p["planning_timeout"],
+            params.build(
+                PipelineConfig,
+                p,
+                PARAMETERS,
                 retries=1,
-                fallback=p["fallback"],
                 fallback_time_limit=min(p["fallback_time_limit"], p["planning_timeout"]),
             ),
         )
@@ -132,6 +145,18 @@ class ReplannerNode(Node):
         self.get_logger().info(
             f"replanner: {p['goal_topic']} → {p['command_topic']} at {p['rate_hz']:g} Hz "
             f"(policy {self.planner.default_policy or 'none'})"
+        )
+
+    def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
+        """New ReplannerConfig values (``runtime`` parameters), from the next step on."""
+        fields = params.field_values(ReplannerConfig, changes, PARAMETERS)
+        with self._lock:
+            config = dataclasses.replace(self.core.config, **fields)  # ValueError: refused
+            self.core.config = config
+        if "rate_hz" in fields:
+            self.timer.timer_period_ns = round(1e9 / config.rate_hz)
+        self.get_logger().info(
+            "now " + ", ".join(f"{name} {value}" for name, value in sorted(changes.items()))
         )
 
     # -- inputs ----------------------------------------------------------------------

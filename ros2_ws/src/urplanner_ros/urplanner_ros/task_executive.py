@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -30,30 +29,37 @@ from urplanner_core.execution.goals import region_goals
 from urplanner_core.planning import errors
 from urplanner_core.scene.scene import load_scene
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions
+from urplanner_ros import conversions, params
+from urplanner_ros.params import Param
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scene": ("default", "Scene name or YAML path (goals come from its target region)."),
-    "goal_count": (10, "Number of goals."),
-    "seed": (0, "Seed of the goal draw."),
-    "service": ("/urplanner/plan", "PlanToPose service."),
-    "command_topic": (
+PARAMETERS: dict[str, Param] = {
+    "scene": Param("default", "Scene name or YAML path (goals come from its target region)."),
+    "goal_count": Param(10, "Number of goals.", low=0),
+    "seed": Param(0, "Seed of the goal draw.", low=0),
+    "service": Param("/urplanner/plan", "PlanToPose service."),
+    "command_topic": Param(
         "/joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
     ),
-    "velocity_scaling": (0.0, "max_velocity_scaling_factor of the requests (0 = default)."),
-    "acceleration_scaling": (
-        0.0,
-        "max_acceleration_scaling_factor of the requests (0 = default).",
+    "velocity_scaling": Param(
+        0.0, "max_velocity_scaling_factor of the requests (0 = default).", low=0.0, high=1.0
     ),
-    "settle_tolerance": (0.01, "Arm counts as arrived when every joint is this close (rad)."),
-    "settle_timeout": (5.0, "Extra seconds after the trajectory's duration to arrive."),
-    "service_timeout": (60.0, "Seconds to wait for the service to appear."),
-    "goal_subscribers": (
+    "acceleration_scaling": Param(
+        0.0, "max_acceleration_scaling_factor of the requests (0 = default).", low=0.0, high=1.0
+    ),
+    "settle_tolerance": Param(
+        0.01, "Arm counts as arrived when every joint is this close (rad).", low=0.0
+    ),
+    "settle_timeout": Param(
+        5.0, "Extra seconds after the trajectory's duration to arrive.", low=0.0
+    ),
+    "service_timeout": Param(60.0, "Seconds to wait for the service to appear.", low=0.0),
+    "goal_subscribers": Param(
         0,
         "Wait (up to service_timeout) until ~/goal has this many subscribers, e.g. a recorder.",
+        low=0,
     ),
-    "results_path": ("", "Write one JSON object per goal (code, fallback, times) here."),
+    "results_path": Param("", "Write one JSON object per goal (code, fallback, times) here."),
 }
 
 
@@ -62,9 +68,7 @@ class TaskExecutive(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("task_executive", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        self.p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.p = params.declare(self, PARAMETERS)
         self.scene = load_scene(self.p["scene"])
         self.joint_names = self.scene.robot.joint_names
         self.frame = self.scene.robot.base_frame
