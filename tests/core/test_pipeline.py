@@ -169,9 +169,13 @@ def test_error_codes_follow_moveit():
     assert errors.INVALID_GOAL_CONSTRAINTS == -16 and errors.INVALID_ROBOT_STATE == -17
     assert errors.FRAME_TRANSFORM_FAILURE == -21 and errors.START_STATE_INVALID == -26
     assert errors.NO_IK_SOLUTION == -31
-    for status in interface.STATUSES:
+    for status in interface.PlanStatus:
         assert errors.from_status(status) in errors.NAMES
-    assert errors.from_status(interface.NO_IK_SOLUTION) == errors.NO_IK_SOLUTION
+    assert errors.from_status(interface.PlanStatus.NO_IK_SOLUTION) == errors.NO_IK_SOLUTION
+    # One name, one meaning: the status is a string enum, the error code an int.
+    assert interface.PlanStatus.PLANNING_FAILED == "planning_failed"
+    assert errors.from_status(interface.PlanStatus.PLANNING_FAILED) == errors.PLANNING_FAILED
+    assert not hasattr(interface, "PLANNING_FAILED")
 
 
 def _with(goal, position=None, rotation=None):
@@ -420,8 +424,7 @@ def test_config_validation():
 def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
     """A goal the direct rollouts miss is answered through the region's centre: two legs of
     the same planner, the second from where the first stopped, verified as one path."""
-    from urplanner_core.planning.interface import PLANNING_FAILED as FAILED
-    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
 
     region = scene.target_region
     via = scene.goal_in_base(region.center, region.rotation)
@@ -440,7 +443,7 @@ def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
                 return PlanResult(leg_a, "", 0.0)
             if np.allclose(base_T_goal, goal) and np.allclose(q_start, leg_a.end):
                 return PlanResult(leg_b, "", 0.0)
-            return PlanResult(None, "not reached", 0.0, FAILED)
+            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
 
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",))
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
@@ -456,3 +459,20 @@ def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
     off = PlanningPipeline(scene, untrained_policy.parent, replace(config, via=False))
     off._planners["untrained"] = (Legs(), Legs())
     assert not off.plan(request).success
+
+
+def test_request_defaults_change_between_requests(scene, goal):
+    pipe = PlanningPipeline(scene, None, PipelineConfig(fallback=False))
+    q0 = scene.start_configuration
+    tight = PlanningRequest(goal, q0, position_tolerance=5e-4)
+    assert pipe.plan(tight).error_code != errors.INVALID_GOAL_CONSTRAINTS
+    with pytest.raises(ValueError, match="min_position_tolerance"):
+        pipe.set_request_defaults(min_position_tolerance=2e-3)  # above the 1 mm default
+    with pytest.raises(ValueError, match="not a request default: retries"):
+        pipe.set_request_defaults(retries=0)
+    assert pipe.config == PipelineConfig(fallback=False)
+    new = pipe.set_request_defaults(min_position_tolerance=2e-3, position_tolerance=5e-3)
+    assert pipe.config is new and new.position_tolerance == 5e-3 and new.fallback is False
+    response = pipe.plan(tight)
+    assert response.error_code == errors.INVALID_GOAL_CONSTRAINTS
+    assert "0.002 m" in response.message
