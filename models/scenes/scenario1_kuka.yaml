@@ -18,7 +18,5 @@ target_region:
   center: [0.60, 0.0, 0.22]
   size: [0.2, 0.2, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
-  # yaw about the tool axis: +-90 deg covers every top-down grasp of a parallel gripper
-  orientation_range: [0.0, 0.0, 1.5708]
 start_configuration: [-1.2, 0.6, 0.0, -1.2, 0.0, 1.2, 0.0]
 tolerances: {position: 0.02, orientation: 0.1}

@@ -141,7 +141,7 @@ def test_collision_voids_goal_bonus_and_sets_flag(scene):
     clean = env.evaluate(q, collided_before=False)
     dirty = env.evaluate(q, collided_before=True)
     ref = plain.evaluate(q)
-    bonus = aux_reward(ref.position_error, ref.orientation_error, env.reward_config)
+    bonus = aux_reward(ref.position_error, ref.euler_error, env.reward_config)
     np.testing.assert_allclose(dirty.reward, ref.reward - bonus, atol=1e-12)
     expected_clean = np.where(ref.collided, ref.reward - bonus, ref.reward)
     np.testing.assert_allclose(clean.reward, expected_clean, atol=1e-12)
@@ -198,7 +198,7 @@ def test_reward_matches_eq_3_9_and_3_10_from_geometry(scene):
         np.linalg.norm(end - start, axis=-1),
     )
     r_pose = pose_reward(
-        ev.position_error, ev.orientation_error, ev.angle_error, env.reward_config
+        ev.position_error, ev.euler_error, ev.orientation_error, env.reward_config
     )
     np.testing.assert_allclose(ev.reward, integrative_reward(r_pose, r_uoar, env.reward_config))
     assert env.reward_config.zeta == 5.0

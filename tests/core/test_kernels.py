@@ -12,7 +12,7 @@ from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 SCENES = sorted(p.stem for p in (models_dir() / "scenes").glob("*.yaml"))
-FIELDS = ("obs", "reward", "position_error", "orientation_error", "angle_error", "base_T_tcp")
+FIELDS = ("obs", "reward", "position_error", "euler_error", "orientation_error", "base_T_tcp")
 
 
 def _compare(env: ReachEnv, q: np.ndarray, goal: np.ndarray, before: np.ndarray) -> None:

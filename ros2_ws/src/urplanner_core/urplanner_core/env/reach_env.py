@@ -1,4 +1,4 @@
-"""The reaching MDP of Sec. II in the parameterized space, with a side-effect-free batched peek.
+"""The reaching MDP of Sec. II in the parameterized space, with a batched peek for APE2.
 
 State (Eq. 2.2): ``s = [q, p_T, p_G, Δp, Δo, D]`` where poses are position + the first two
 columns of the rotation matrix (the continuous 6-D rotation representation; quaternions
@@ -13,7 +13,7 @@ term (UOAR by default; PLR / CAR / COR for the Sec. VII-B1 comparison).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -106,17 +106,35 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Batched evaluation of configurations against one goal (all arrays ``(B, …)``)."""
+    """Batched evaluation of configurations against one goal (all arrays ``(B, …)``).
+
+    Attributes:
+        q: configurations.
+        obs: observations.
+        reward: Eq. 3.10 rewards.
+        position_error: TCP–goal distance e_p (m).
+        euler_error: e_o of Eq. 3.9, the sum of the absolute roll/pitch/yaw of the TCP
+            relative to the goal (rad): what the reward penalizes.
+        orientation_error: the rotation angle between TCP and goal orientation (rad): what
+            success and every reported orientation error measure.
+        collided: the configuration overlaps an expanded box.
+        reached: within the scene's tolerances.
+        base_T_tcp: ``(B, 4, 4)`` TCP poses.
+    """
 
     q: np.ndarray
     obs: np.ndarray
     reward: np.ndarray
     position_error: np.ndarray
+    euler_error: np.ndarray
     orientation_error: np.ndarray
-    angle_error: np.ndarray
     collided: np.ndarray
     reached: np.ndarray
     base_T_tcp: np.ndarray = field(repr=False)
+
+
+#: The array fields of :class:`Evaluation`, in order.
+EVALUATION_FIELDS = tuple(f.name for f in fields(Evaluation))
 
 
 @dataclass(frozen=True)
@@ -137,7 +155,9 @@ class ReachEnv:
     """Reach a goal pose in the scene without overlapping an expanded obstacle box.
 
     The scene is immutable; the environment holds only the episode state (``q``, goal,
-    step count, collision flag). ``peek`` never changes it.
+    step count, collision flag). ``peek`` never changes that state; it keeps its last
+    evaluation (keyed by the configuration and the candidates), which ``step`` of one of
+    those candidates reuses: a cache, the result of ``step`` is the same without it.
     """
 
     def __init__(
@@ -318,7 +338,17 @@ class ReachEnv:
         obs, reward, e_p, e_o, angle, collided, done, tcp = kernels.evaluate_uoar(
             data, q, goal, before
         )
-        return Evaluation(q, obs, reward, e_p, e_o, angle, collided, done, tcp)
+        return Evaluation(
+            q=q,
+            obs=obs,
+            reward=reward,
+            position_error=e_p,
+            euler_error=e_o,
+            orientation_error=angle,
+            collided=collided,
+            reached=done,
+            base_T_tcp=tcp,
+        )
 
     def evaluate_numpy(
         self,
@@ -363,7 +393,17 @@ class ReachEnv:
             ],
             axis=1,
         )
-        return Evaluation(q, obs, reward, e_p, e_o, angle, collided, done, tcp)
+        return Evaluation(
+            q=q,
+            obs=obs,
+            reward=reward,
+            position_error=e_p,
+            euler_error=e_o,
+            orientation_error=angle,
+            collided=collided,
+            reached=done,
+            base_T_tcp=tcp,
+        )
 
     def _obstacle_reward(
         self, p_start: np.ndarray, p_end: np.ndarray, overlap: np.ndarray
@@ -417,17 +457,7 @@ class ReachEnv:
         if rows.size == 0:
             return None
         i = rows[:1]
-        return Evaluation(
-            ev.q[i],
-            ev.obs[i],
-            ev.reward[i],
-            ev.position_error[i],
-            ev.orientation_error[i],
-            ev.angle_error[i],
-            ev.collided[i],
-            ev.reached[i],
-            ev.base_T_tcp[i],
-        )
+        return Evaluation(**{k: getattr(ev, k)[i] for k in EVALUATION_FIELDS})
 
     def step(self, action: np.ndarray) -> StepResult:
         """Apply one action ``(dof,)``.
@@ -459,5 +489,5 @@ class ReachEnv:
             success=success,
             collided=bool(ev.collided[0]),
             position_error=float(ev.position_error[0]),
-            orientation_error=float(ev.angle_error[0]),
+            orientation_error=float(ev.orientation_error[0]),
         )
