@@ -428,11 +428,10 @@ class Trainer:
         return self.metrics
 
     def validation_classes(self) -> tuple[str, ...]:
-        """The call classes validation measures: the paper's ``seen`` goals, and with a
-        call distribution beyond the paper's also ``sequence`` and ``jittered`` starts
-        (:mod:`urplanner_core.evaluation.workcell`)."""
-        if self.config.calls == CallConfig.paper():
-            return ("seen",)
+        """The call classes validation measures (:mod:`urplanner_core.evaluation.workcell`):
+        ``seen`` goals from the scene's start, a ``sequence`` of goals each from where the
+        last ended, and ``jittered`` starts. The same whatever the training distribution:
+        callers send all three."""
         return ("seen", "sequence", "jittered")
 
     def evaluate_and_keep_best(self) -> float:
