@@ -14,7 +14,13 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from urplanner_core.bags.analyze import analyze_bag, format_table, write_outputs
+from urplanner_core.bags.analyze import (
+    TrajectoryReport,
+    analyze_bag,
+    analyze_trajectory,
+    format_table,
+    write_outputs,
+)
 from urplanner_core.bags.reader import is_complete, open_bag, recover_mcap
 from urplanner_core.bags.types import TRAINING_STATUS, exact_cdr, qos, typestore
 from urplanner_core.bags.writer import BagWriter
@@ -214,3 +220,26 @@ def test_stamped_plans_take_the_goal_with_their_stamp(tmp_path):
     assert first.success  # judged collision-free and within limits, without a goal
     assert second.note == "" and second.position_error == pytest.approx(0.0, abs=1e-6)
     assert second.success
+
+
+def test_unmeasurable_trajectories_are_reported_by_field():
+    """An empty trajectory and one missing joints: what is known, NaN for the rest."""
+    scene = load_scene("default")
+    empty = _trajectory(np.zeros((0, 7)), np.zeros(0))
+    report = analyze_trajectory(scene, "/t", 3, 1.5, empty, None)
+    assert (report.topic, report.index, report.time, report.points) == ("/t", 3, 1.5, 0)
+    assert report.duration == 0.0 and report.tcp_length == 0.0 and report.note == "empty"
+    assert report.within_limits and report.collision_free and not report.success
+    q = np.tile(scene.start_configuration, (2, 1))
+    wrong = _trajectory(q, np.array([0.0, 1.0]))
+    wrong.joint_names = ["a", *wrong.joint_names[1:]]
+    report = analyze_trajectory(scene, "/t", 4, 2.0, wrong, None)
+    assert report.points == 2 and "missing" in report.note and math.isnan(report.duration)
+    assert not (report.within_limits or report.collision_free or report.success)
+    measured = [
+        report.duration, report.tcp_length, report.min_clearance, report.peak_velocity_ratio,
+        report.peak_acceleration_ratio, report.position_error, report.orientation_error,
+    ]  # fmt: skip
+    assert all(math.isnan(v) for v in measured)
+    with pytest.raises(TypeError):
+        TrajectoryReport("/t", 0, 0.0, 0, *[0.0] * 7, True, True, True)  # keywords only

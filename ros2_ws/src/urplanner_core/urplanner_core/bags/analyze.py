@@ -49,9 +49,10 @@ PLAN_SUFFIXES = ("planned_trajectory", "episode_trajectory")
 LIMIT_TOLERANCE = 1e-3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TrajectoryReport:
-    """The measurements of one recorded trajectory (SI units; NaN = not available)."""
+    """The measurements of one recorded trajectory (SI units; NaN = not available), built
+    by keyword."""
 
     topic: str
     index: int
@@ -146,27 +147,41 @@ def analyze_trajectory(
         times, q, qd, qdd = trajectory_arrays(scene, msg)
     except ValueError as exc:
         return TrajectoryReport(
-            topic,
-            index,
-            time,
-            len(msg.points),
-            nan,
-            nan,
-            nan,
-            nan,
-            nan,
-            nan,
-            nan,
-            False,
-            False,
-            False,
-            str(exc),
+            topic=topic,
+            index=index,
+            time=time,
+            points=len(msg.points),
+            duration=nan,
+            tcp_length=nan,
+            min_clearance=nan,
+            peak_velocity_ratio=nan,
+            peak_acceleration_ratio=nan,
+            position_error=nan,
+            orientation_error=nan,
+            within_limits=False,
+            collision_free=False,
+            success=False,
+            note=str(exc),
         )
     robot = scene.robot
     n = len(times)
     if n == 0:
         return TrajectoryReport(
-            topic, index, time, 0, 0.0, 0.0, nan, nan, nan, nan, nan, True, True, False, "empty"
+            topic=topic,
+            index=index,
+            time=time,
+            points=0,
+            duration=0.0,
+            tcp_length=0.0,
+            min_clearance=nan,
+            peak_velocity_ratio=nan,
+            peak_acceleration_ratio=nan,
+            position_error=nan,
+            orientation_error=nan,
+            within_limits=True,
+            collision_free=True,
+            success=False,
+            note="empty",
         )
     if n >= 2 and np.all(np.diff(times) > 0):
         fd_v = np.gradient(q, times, axis=0)
