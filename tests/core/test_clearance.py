@@ -310,6 +310,28 @@ def test_panda_with_boxes_class(panda_reference):
     np.testing.assert_allclose(panda(obstacles).distances(q), panda(plain).distances(q))
 
 
+def test_panda_from_urdf_text_is_the_checker_of_its_file(panda_reference):
+    """A robot_description has no file: the checker built from the text is the same."""
+    obstacles = boxes([[0.5, 0.0, 0.4], [0.0, -0.5, 0.3]], [[0.1, 0.3, 0.4], [0.3, 0.1, 0.3]])
+    from_text = ExactClearance(
+        None,
+        [ROBOTS],
+        PANDA_JOINTS,
+        PANDA_FINGERS,
+        np.eye(4),
+        obstacles,
+        urdf_xml=PANDA_URDF.read_text(),
+    )
+    assert from_text.robot_links == panda(obstacles).robot_links
+    q = random_panda_q(np.random.default_rng(11), panda_reference[0], 6)
+    np.testing.assert_array_equal(from_text.distances(q), panda(obstacles).distances(q))
+    for path, text in ((None, None), (PANDA_URDF, PANDA_URDF.read_text())):
+        with pytest.raises(ValueError, match="one URDF"):
+            ExactClearance(
+                path, [ROBOTS], PANDA_JOINTS, PANDA_FINGERS, np.eye(4), obstacles, urdf_xml=text
+            )
+
+
 # ------------------------------------------------------------- (c), (d) specs and DH tables
 
 

@@ -174,7 +174,7 @@ class ExactClearance:
 
     def __init__(
         self,
-        urdf_path: Path | str,
+        urdf_path: Path | str | None,
         package_dirs: Sequence[Path | str],
         joint_names: Sequence[str],
         locked_joints: Mapping[str, float],
@@ -184,10 +184,13 @@ class ExactClearance:
         ignore_links: Sequence[str] | None = None,
         convex_meshes: bool = True,
         joint_frames: JointFramesFn | None = None,
+        urdf_xml: str | None = None,
     ) -> None:
         """Build the reduced model, robot collision geometry and obstacle boxes.
 
-        urdf_path: the robot URDF; package_dirs: where ``package://`` URIs resolve.
+        urdf_path: the robot URDF file, or ``None`` with ``urdf_xml``, its text (e.g. a
+        ``robot_description``; mesh URIs then resolve through ``package_dirs`` only);
+        package_dirs: where ``package://`` URIs resolve.
         joint_names: (dof,) the actuated joints, in the order of the columns of ``q``.
         locked_joints: every other URDF joint with its fixed value (e.g. Panda fingers).
         world_T_base: (4, 4) pose of the URDF root link in the world.
@@ -204,16 +207,23 @@ class ExactClearance:
             update per configuration. It must describe the same URDF (tested for the
             shipped robots).
         """
-        urdf_path = str(urdf_path)
+        if (urdf_path is None) == (urdf_xml is None):
+            raise ValueError("ExactClearance needs one URDF: urdf_path or urdf_xml")
         dirs = [str(p) for p in package_dirs]
-        full = pin.buildModelFromUrdf(urdf_path)
-        full_geom = (
-            pin.GeometryModel()
-            if capsules is not None
-            else pin.buildGeomFromUrdf(
-                full, urdf_path, pin.GeometryType.COLLISION, package_dirs=dirs
+        if urdf_xml is not None:
+            full = pin.buildModelFromXML(urdf_xml)
+        else:
+            full = pin.buildModelFromUrdf(str(urdf_path))
+        if capsules is not None:
+            full_geom = pin.GeometryModel()
+        elif urdf_xml is not None:
+            full_geom = pin.buildGeomFromUrdfString(
+                full, urdf_xml, pin.GeometryType.COLLISION, package_dirs=dirs
             )
-        )
+        else:
+            full_geom = pin.buildGeomFromUrdf(
+                full, str(urdf_path), pin.GeometryType.COLLISION, package_dirs=dirs
+            )
         model, geom = self._reduce(full, full_geom, joint_names, locked_joints)
         self.model: pin.Model = model
         self.joint_names: tuple[str, ...] = tuple(joint_names)

@@ -14,7 +14,8 @@ def exact_clearance(scene: Scene) -> ExactClearance:
     """The exact clearance checker of a scene (cached per scene object).
 
     Uses the URDF collision meshes when the robot spec says ``collision: meshes``, else
-    capsules around the link segments with radius a_r. The cached checker holds only the
+    capsules around the link segments with radius a_r; the URDF file, or the URDF text of
+    a robot built from text (a ``robot_description``). The cached checker holds only the
     scene's immutable collision model (its work data is per thread), so threads share it.
     """
     return _cached(scene)
@@ -23,7 +24,7 @@ def exact_clearance(scene: Scene) -> ExactClearance:
 def new_exact_clearance(scene: Scene) -> ExactClearance:
     """A fresh, uncached checker of a scene (:func:`exact_clearance` builds it once)."""
     robot = scene.robot
-    if robot.urdf_path is None:
+    if robot.urdf_path is None and robot.urdf_xml is None:
         raise ValueError(f"robot '{robot.name}' has no URDF: exact clearance needs one")
     capsules = None
     if robot.collision == "capsules":
@@ -39,6 +40,7 @@ def new_exact_clearance(scene: Scene) -> ExactClearance:
             )
     return ExactClearance(
         urdf_path=robot.urdf_path,
+        urdf_xml=robot.urdf_xml if robot.urdf_path is None else None,
         package_dirs=robot.package_dirs,
         joint_names=robot.joint_names,
         locked_joints=robot.locked_joints,

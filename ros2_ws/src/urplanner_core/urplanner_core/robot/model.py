@@ -373,10 +373,12 @@ def robot_from_urdf(
 ) -> RobotModel:
     """Build a model from URDF text (``robot_description``).
 
-    Without ``joint_names`` every revolute/continuous joint is actuated (others locked at
-    0); without ``segments`` one segment joins each pair of consecutive distinct joint
-    origins and the last origin to the TCP, consolidating coincident origins as Sec. III-A
-    does for the Panda/iiwa (links 1–2, 3–4, …). Without ``tcp_frame`` the last link is used.
+    Without ``joint_names`` every revolute/continuous joint is actuated; the others are
+    locked at their ``locked_joints`` value or 0, and the model's ``locked_joints`` lists
+    them all (the exact check needs each). Without ``segments`` one segment joins each pair
+    of consecutive distinct joint origins and the last origin to the TCP, consolidating
+    coincident origins as Sec. III-A does for the Panda/iiwa (links 1–2, 3–4, …). Without
+    ``tcp_frame`` the last link is used.
     """
     import pinocchio as pin
 
@@ -402,7 +404,8 @@ def robot_from_urdf(
         if jname in joint_names:
             continue
         lock_ids.append(j)
-        q_ref[full.idx_qs[j]] = locked.get(jname, 0.0)
+        locked[jname] = float(locked.get(jname, 0.0))  # every locked joint, with its value
+        q_ref[full.idx_qs[j]] = locked[jname]
     reduced = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full
     if [n for n in reduced.names[1:]] != list(joint_names):
         order = list(reduced.names[1:])
