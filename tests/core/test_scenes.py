@@ -9,6 +9,7 @@ scene tests nothing a planner has to do.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 from collections.abc import Callable
 from functools import cache
@@ -21,9 +22,9 @@ import yaml
 
 from urplanner_core.cli import main
 from urplanner_core.env.space import in_collision, path_is_free
-from urplanner_core.geometry.boxes import quat_xyzw_to_matrix
+from urplanner_core.geometry.boxes import Boxes, quat_xyzw_to_matrix
 from urplanner_core.planning.ik import IKConfig, solve_ik
-from urplanner_core.robot.model import load_robot
+from urplanner_core.robot.model import load_robot, robot_from_urdf
 from urplanner_core.scene import (
     Scene,
     SceneError,
@@ -31,6 +32,7 @@ from urplanner_core.scene import (
     load_scene,
     planning_scene_boxes,
     scene_from_dict,
+    scene_with_obstacles,
 )
 from urplanner_core.verify import check_path
 
@@ -307,6 +309,55 @@ def test_valid_variant_loads(tmp_path):
     assert scene.max_steps == 200
     assert scene.max_joint_step == pytest.approx(0.05)
     np.testing.assert_array_equal(scene.target_region.orientation_range, [0.0, 0.0, 1.5708])
+
+
+# --- copies of a scene ----------------------------------------------------------------
+
+
+def test_a_robot_without_a_file_survives_every_copy():
+    """A robot built from URDF text (planner_server's robot_description) has no file; the
+    scene names where it came from, its copies keep it, and the exact check reads the text."""
+    scene = load_scene("default")
+    robot = dataclasses.replace(scene.robot, urdf_path=None)  # the same robot, from its text
+    assert robot.urdf_xml and robot.urdf_path is None
+    copy = scene.with_robot("robot_description", robot)
+    assert copy.robot is robot and copy.robot_ref == "robot_description"
+    assert copy.to_dict()["robot"] == "robot_description"
+    assert copy.content_hash == scene.content_hash
+    for derived in (copy.with_safety_offset(0.07), scene_with_obstacles(copy, Boxes.empty())):
+        assert derived.robot is robot and derived.robot_ref == "robot_description"
+    assert copy.with_safety_offset(0.07).safety_offset == 0.07
+    q_path = np.linspace(scene.start_configuration, scene.start_configuration + 0.4, 5)
+    assert check_path(copy, q_path).min_distance == check_path(scene, q_path).min_distance
+
+
+def test_a_robot_description_alone_gets_an_exact_check():
+    """URDF text with no spec (planner_server's robot_description): the joints it does not
+    actuate (the Panda's prismatic fingers) are locked, so the exact check can be built."""
+    scene = load_scene("default")
+    robot = robot_from_urdf(scene.robot.urdf_xml, package_dirs=scene.robot.package_dirs)
+    assert dict(robot.locked_joints) == {"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}
+    assert robot.urdf_path is None and robot.collision == "meshes"
+    q_path = np.stack([scene.start_configuration] * 2)
+    assert check_path(scene.with_robot("robot_description", robot), q_path).min_distance > 0
+
+
+def test_with_robot_by_name_loads_it_and_checks_the_start_configuration():
+    scene = load_scene("default")
+    again = scene.with_robot(scene.robot_ref)
+    assert again.robot is not scene.robot and again.content_hash == scene.content_hash
+    planar = robot_from_urdf((REPO / "tests" / "data" / "planar_2link.urdf").read_text())
+    with pytest.raises(SceneError, match="start_configuration"):
+        scene.with_robot("planar", planar)
+
+
+def test_a_replaced_field_survives_a_rebuild():
+    """The fields are the whole scene: a dataclasses.replace copy rebuilds as it is."""
+    scene = load_scene("default")
+    moved = dataclasses.replace(scene.target_region, center=scene.target_region.center + 0.05)
+    variant = dataclasses.replace(scene, target_region=moved).with_safety_offset(0.07)
+    np.testing.assert_array_equal(variant.target_region.center, moved.center)
+    assert variant.robot is scene.robot
 
 
 # --- MoveIt import --------------------------------------------------------------------

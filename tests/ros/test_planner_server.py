@@ -8,6 +8,7 @@ requests succeed through the fallback (the tests do not depend on a trained poli
 from __future__ import annotations
 
 import os
+import tempfile
 import threading
 import time
 
@@ -40,7 +41,12 @@ from urplanner_core.verify import check_path  # noqa: E402
 from urplanner_msgs_py.srv import PlanToPose  # noqa: E402
 from urplanner_ros.conversions import from_duration, matrix_to_pose  # noqa: E402
 from urplanner_ros.executors import PooledExecutor  # noqa: E402
-from urplanner_ros.planner_server import SERVICE_QOS, PlannerServer  # noqa: E402
+from urplanner_ros.planner_server import (  # noqa: E402
+    ROBOT_DESCRIPTION_REF,
+    SERVICE_QOS,
+    PlannerServer,
+    scene_with_robot,
+)
 
 R = PlanToPose.Response
 SCENE = load_scene("default")
@@ -378,3 +384,16 @@ def test_request_defaults_set_at_runtime_change_the_answers(ros):
         assert result.successful, result.reason
     (response,) = call(ros, request(position_tolerance=1e-3))
     assert_valid_trajectory(response, SCENE.start_configuration)
+
+
+def test_the_robot_description_scene_names_its_robot_and_writes_no_file(tmp_path, monkeypatch):
+    """robot_description: the robot is built from the text (no temporary URDF), the scene
+    names it so, and copies of the scene keep it; a spec name is loaded as in a scene file."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    scene = scene_with_robot(SCENE, "", SCENE.robot.urdf_xml)
+    assert scene.robot.urdf_xml == SCENE.robot.urdf_xml and scene.robot.urdf_path is None
+    assert scene.robot_ref == ROBOT_DESCRIPTION_REF == scene.to_dict()["robot"]
+    assert scene.with_safety_offset(0.06).robot is scene.robot
+    assert list(tmp_path.iterdir()) == []
+    by_name = scene_with_robot(SCENE, "panda", "")
+    assert by_name.robot_ref == "panda" and by_name.content_hash == SCENE.content_hash

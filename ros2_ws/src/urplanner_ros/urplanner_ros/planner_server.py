@@ -22,9 +22,7 @@ refused with the reason (they are read at start-up).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import os
-import tempfile
 import threading
 import traceback
 
@@ -47,7 +45,7 @@ from urplanner_core.planning.pipeline import (
     frozen_heap,
 )
 from urplanner_core.robot.model import models_dir, robot_from_urdf
-from urplanner_core.scene.scene import Scene, load_scene, scene_from_dict
+from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions, params
 from urplanner_ros.executors import PooledExecutor
@@ -116,23 +114,19 @@ PARAMETERS: dict[str, Param] = {
 }
 
 
-def _scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
-    """The scene with its robot replaced by a spec name or by URDF text."""
+#: :attr:`~urplanner_core.scene.scene.Scene.robot_ref` of a robot from ``robot_description``.
+ROBOT_DESCRIPTION_REF = "robot_description"
+
+
+def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
+    """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
+    its meshes resolve against the package folders of the robot it replaces). Built from
+    the text, no file: the exact check reads the same text."""
     if robot:
-        data = dict(scene.raw)
-        data["robot"] = robot
-        scene = scene_from_dict(data, scene.source, name=scene.name)
+        scene = scene.with_robot(robot)
     if robot_description:
-        with tempfile.NamedTemporaryFile(
-            "w", suffix=".urdf", prefix="robot_description_", delete=False
-        ) as f:
-            f.write(robot_description)
-        model = robot_from_urdf(
-            robot_description,
-            urdf_path=os.path.abspath(f.name),
-            package_dirs=scene.robot.package_dirs,
-        )
-        scene = dataclasses.replace(scene, robot=model, robot_ref=f.name)
+        model = robot_from_urdf(robot_description, package_dirs=scene.robot.package_dirs)
+        scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
     return scene
 
 
@@ -145,7 +139,7 @@ class PlannerServer(Node):
             self, PARAMETERS, self._apply_parameters, applied="from the next request"
         )
 
-        scene = _scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
+        scene = scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
         self.scene = scene
         self.base_frame = p["base_frame"] or scene.robot.base_frame
         self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])

@@ -11,7 +11,7 @@ import hashlib
 import json
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -71,14 +71,19 @@ class Scene:
     """An immutable workcell. Obstacles are real (unexpanded) boxes in the world frame.
 
     Equality and hashing are by identity (the fields hold arrays); compare
-    :attr:`content_hash` to know whether two scenes describe the same workcell.
+    :attr:`content_hash` to know whether two scenes describe the same workcell. The fields
+    are the whole scene: a changed copy (:meth:`with_robot`, :meth:`with_safety_offset`,
+    :func:`scene_with_obstacles`) is rebuilt from :meth:`to_dict` by :func:`scene_from_dict`,
+    validated as a loaded scene is, and keeps the robot model unless it replaces it.
 
     Attributes:
         name: scene name.
         source: file it was loaded from (``None`` if built in memory).
         frame_id: the world frame (the planning frame of goals).
         robot: the robot model.
-        robot_ref: how the scene names the robot (spec name or URDF path).
+        robot_ref: how the scene names the robot: a spec name or URDF path, or, for a
+            robot built from URDF text, where the text came from (e.g.
+            ``robot_description``; such a scene saved as YAML does not load again).
         world_T_base: ``(4, 4)`` robot base pose in the world frame.
         safety_offset: a_o (m).
         obstacles: real obstacle boxes, world frame.
@@ -104,7 +109,6 @@ class Scene:
     orientation_tolerance: float
     max_steps: int = DEFAULT_MAX_STEPS
     max_joint_step: float = 0.05
-    raw: Mapping[str, object] = field(default_factory=dict, repr=False, compare=False)
 
     @cached_property
     def base_T_world(self) -> np.ndarray:
@@ -121,9 +125,26 @@ class Scene:
         """A copy with another a_o (for the safety-offset sweep)."""
         if safety_offset < 0:
             raise SceneError(f"scene '{self.name}': safety_offset must be >= 0")
-        data = dict(self.raw)
-        data["safety_offset"] = float(safety_offset)
-        return scene_from_dict(data, self.source, name=self.name)
+        return self._rebuilt({"safety_offset": float(safety_offset)})
+
+    def with_robot(self, robot_ref: str, robot: RobotModel | None = None) -> Scene:
+        """A copy with another robot: ``robot``, named ``robot_ref`` (see the attribute), or
+        without ``robot`` the one ``robot_ref`` names (a spec name or URDF path, resolved
+        as in a scene file). The start configuration must suit it (:class:`SceneError`)."""
+        return self._rebuilt({"robot": robot_ref}, robot=robot)
+
+    def _rebuilt(
+        self,
+        changes: Mapping[str, object],
+        name: str | None = None,
+        robot: RobotModel | None = None,
+    ) -> Scene:
+        """This scene with ``changes`` to its dict form, validated by :func:`scene_from_dict`;
+        the robot is ``robot``, else this one unless ``changes`` names another."""
+        if robot is None and "robot" not in changes:
+            robot = self.robot
+        data = {**self.to_dict(), **changes}
+        return scene_from_dict(data, self.source, name=name or self.name, robot=robot)
 
     def goal_in_base(self, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """World-frame goal(s) → ``base_T_goal``: ``(..., 4, 4)``."""
@@ -332,9 +353,16 @@ def _resolve_robot(ref: str, source: Path | None, reader: _Reader) -> RobotModel
 
 
 def scene_from_dict(
-    data: Mapping[str, object], source: Path | None = None, name: str | None = None
+    data: Mapping[str, object],
+    source: Path | None = None,
+    name: str | None = None,
+    robot: RobotModel | None = None,
 ) -> Scene:
-    """Validate a parsed scene mapping and build a :class:`Scene` (see the module doc)."""
+    """Validate a parsed scene mapping and build a :class:`Scene` (see the module doc).
+
+    With ``robot``, that model is the scene's robot and ``data["robot"]`` only names it
+    (:attr:`Scene.robot_ref`); without, the robot ``data["robot"]`` names is loaded.
+    """
     reader = _Reader(str(source) if source else "<scene>")
     if not isinstance(data, Mapping):
         raise SceneError(f"{reader.source}: a scene must be a YAML mapping")
@@ -344,7 +372,8 @@ def scene_from_dict(
     robot_ref = reader.get(data, "robot", "")
     if not isinstance(robot_ref, str):
         raise reader.error("robot", "must be a robot name or a URDF path")
-    robot = _resolve_robot(robot_ref, source, reader)
+    if robot is None:
+        robot = _resolve_robot(robot_ref, source, reader)
 
     base = reader.get(data, "base_pose", "")
     base_pos = reader.vector(reader.get(base, "position", "base_pose"), "base_pose.position", 3)
@@ -439,7 +468,6 @@ def scene_from_dict(
         orientation_tolerance=ori_tol,
         max_steps=max_steps,
         max_joint_step=max_joint_step,
-        raw=dict(data),
     )
 
 
@@ -474,8 +502,7 @@ def save_scene(scene: Scene, path: str | os.PathLike[str]) -> None:
 
 def scene_with_obstacles(scene: Scene, obstacles: Boxes, name: str | None = None) -> Scene:
     """A copy of ``scene`` with other obstacles (re-validated through the dict form)."""
-    data = scene.to_dict()
-    data["obstacles"] = [
+    boxes = [
         {
             "name": n,
             "center": t[:3, 3].tolist(),
@@ -486,4 +513,4 @@ def scene_with_obstacles(scene: Scene, obstacles: Boxes, name: str | None = None
             obstacles.names, obstacles.world_T_box, obstacles.half_extents, strict=True
         )
     ]
-    return scene_from_dict(data, scene.source, name=name or scene.name)
+    return scene._rebuilt({"obstacles": boxes}, name=name)
