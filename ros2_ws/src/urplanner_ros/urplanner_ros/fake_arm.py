@@ -10,6 +10,7 @@ ros2_control's mock hardware with joint_state_broadcaster does.
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -98,7 +99,7 @@ class FakeArm(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``fake_arm``."""
-    shutdown.spin_node(FakeArm, args)
+    sys.exit(shutdown.run_node(FakeArm, args))
 
 
 if __name__ == "__main__":

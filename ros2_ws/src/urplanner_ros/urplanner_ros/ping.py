@@ -6,11 +6,13 @@ graph, and urplanner_core is importable next to the ROS packages.
 
 from __future__ import annotations
 
+import sys
+
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 import urplanner_core
+from urplanner_ros import shutdown
 
 
 class PingNode(Node):
@@ -23,15 +25,14 @@ class PingNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``urplanner_ping``; returns after one round of callbacks."""
-    rclpy.init(args=args)
-    node = PingNode()
-    try:
-        rclpy.spin_once(node, timeout_sec=0.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    sys.exit(
+        shutdown.run_node(
+            PingNode,
+            args,
+            run=lambda node: rclpy.spin_once(node, timeout_sec=0.0),
+            rclpy_signals=True,
+        )
+    )
 
 
 if __name__ == "__main__":

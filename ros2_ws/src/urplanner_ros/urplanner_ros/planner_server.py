@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import collections
 import os
+import sys
 import threading
 import traceback
 
 import numpy as np
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -47,7 +46,7 @@ from urplanner_core.planning.pipeline import (
 from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, params
+from urplanner_ros import conversions, params, shutdown
 from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.params import Param, from_field
 
@@ -294,25 +293,21 @@ class PlannerServer(Node):
             self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
 
 
-def main(args: list[str] | None = None) -> None:
-    """Entry point of ``planner_server``."""
-    rclpy.init(args=args)
-    node = None
-    executor = None
+def serve(node: PlannerServer) -> None:
+    """Spin ``node`` on a :class:`PooledExecutor` of its ``threads``, with the heap frozen
+    (:func:`~urplanner_core.planning.pipeline.frozen_heap`), until shutdown."""
+    executor = PooledExecutor(int(node.get_parameter("threads").value))
     try:
-        node = PlannerServer()
-        executor = PooledExecutor(int(node.get_parameter("threads").value))
         executor.add_node(node)
         with frozen_heap():
             executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        executor.shutdown()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``planner_server``."""
+    sys.exit(shutdown.run_node(PlannerServer, args, run=serve, rclpy_signals=True))
 
 
 if __name__ == "__main__":

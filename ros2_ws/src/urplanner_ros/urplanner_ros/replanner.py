@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -249,7 +250,7 @@ class ReplannerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``replanner``."""
-    shutdown.spin_node(ReplannerNode, args)
+    sys.exit(shutdown.run_node(ReplannerNode, args))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -29,7 +28,7 @@ from urplanner_core.execution.goals import region_goals
 from urplanner_core.planning import errors
 from urplanner_core.scene.scene import load_scene
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, params
+from urplanner_ros import conversions, params, shutdown
 from urplanner_ros.params import Param
 
 PARAMETERS: dict[str, Param] = {
@@ -176,29 +175,30 @@ def write_results(path: Path, results: list[dict[str, object]]) -> None:
     os.replace(tmp, path)
 
 
-def main(args: list[str] | None = None) -> None:
-    """Entry point of ``task_executive``; exits 1 unless every goal was reached."""
-    rclpy.init(args=args)
-    node = None
-    ok = False
+def execute(node: TaskExecutive) -> int:
+    """Run the goals, write the results (``results_path``) and log how many were reached;
+    the exit status: 0 if every goal was planned and executed, else 1."""
     try:
-        node = TaskExecutive()
         results = node.run()
-        path = str(node.p["results_path"])
-        if path:
-            write_results(Path(path), results)
-        ok = all(r["executed"] for r in results)
-        done = sum(bool(r["executed"]) for r in results)
-        node.get_logger().info(f"{done}/{len(results)} goals planned and executed")
     except RuntimeError as exc:
         node.get_logger().error(str(exc))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(0 if ok else 1)
+        return 1
+    path = str(node.p["results_path"])
+    if path:
+        write_results(Path(path), results)
+    done = sum(bool(r["executed"]) for r in results)
+    node.get_logger().info(f"{done}/{len(results)} goals planned and executed")
+    return 0 if all(r["executed"] for r in results) else 1
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``task_executive``; exits 1 unless every goal was reached (an
+    interrupted run included)."""
+    sys.exit(
+        shutdown.run_node(
+            TaskExecutive, args, run=execute, rclpy_signals=True, interrupted_status=1
+        )
+    )
 
 
 if __name__ == "__main__":

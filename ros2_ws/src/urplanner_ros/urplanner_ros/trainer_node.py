@@ -19,9 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -191,18 +189,11 @@ def main(args: list[str] | None = None) -> None:
     """Entry point of ``trainer``."""
     argv = sys.argv if args is None else args
     options = build_parser().parse_args(remove_ros_args(argv)[1:])
-    shutdown.init(argv)
-    node = None
-    try:
-        node = TrainerNode(options)
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException, _Stopped):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    sys.exit(
+        shutdown.run_node(
+            lambda: TrainerNode(options), argv, run=TrainerNode.run, stop=(_Stopped,)
+        )
+    )
 
 
 if __name__ == "__main__":
