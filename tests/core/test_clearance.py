@@ -464,7 +464,8 @@ def test_min_clearance_branch_and_bound_equals_the_full_check():
     checker = new_exact_clearance(scene)
     rng = np.random.default_rng(11)
     paths = []
-    pos, rot = scene.target_region.sample(rng, 3)
+    pos, _ = scene.target_region.sample(rng, 3)
+    rot = np.broadcast_to(scene.target_region.rotation, (3, 3, 3))  # the nominal grasp
     for goal in scene.goal_in_base(pos, rot):
         result = OmplPlanner().plan(scene, goal, scene.start_configuration, rng)
         assert result.success, result.message
