@@ -16,7 +16,5 @@ target_region:
   center: [0.55, 0.0, 0.22]
   size: [0.2, 0.2, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
-  # yaw about the tool axis: +-90 deg covers every top-down grasp of a parallel gripper
-  orientation_range: [0.0, 0.0, 1.5708]
 start_configuration: [-0.349, 0.525, -0.821, -1.319, 0.378, 1.686, -0.358]
 tolerances: {position: 0.02, orientation: 0.1}

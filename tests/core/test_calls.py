@@ -23,6 +23,16 @@ def scene():
     return load_scene("default")
 
 
+@pytest.fixture(scope="module")
+def yaw_scene(scene):
+    """The default cell with goals turned up to ±90° about the tool axis."""
+    from urplanner_core.scene.scene import scene_from_dict
+
+    data = scene.to_dict()
+    data["target_region"] = {**data["target_region"], "orientation_range": [0.0, 0.0, 1.5708]}
+    return scene_from_dict(data, None, name="default_yaw", robot=scene.robot)
+
+
 def _sampler(scene, config: CallConfig) -> CallSampler:
     env = ReachEnv(scene)
     return CallSampler(scene, config, env.joint_bounds, lambda q: in_collision(scene, q))
@@ -88,7 +98,8 @@ def test_pool_is_bounded_and_round_trips(scene):
         _sampler(scene, CallConfig(pool_size=4)).load_state_dict(sampler.state_dict())
 
 
-def test_goals_cover_the_grown_region_and_the_orientation_range(scene):
+def test_goals_cover_the_grown_region_and_the_orientation_range(yaw_scene):
+    scene = yaw_scene
     margin = 0.05
     sampler = _sampler(scene, CallConfig(goal_margin=margin))
     rng = np.random.default_rng(1)

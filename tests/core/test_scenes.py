@@ -308,7 +308,7 @@ def test_valid_variant_loads(tmp_path):
     assert scene.content_hash == load_scene("default").content_hash
     assert scene.max_steps == 200
     assert scene.max_joint_step == pytest.approx(0.05)
-    np.testing.assert_array_equal(scene.target_region.orientation_range, [0.0, 0.0, 1.5708])
+    np.testing.assert_array_equal(scene.target_region.orientation_range, np.zeros(3))
 
 
 # --- copies of a scene ----------------------------------------------------------------
