@@ -271,3 +271,16 @@ def test_bench_workcell_writes_its_table(tmp_path, capsys):
     assert [r.split(" | ")[2] for r in rows] == ["seen", "moving"]
     assert main(["bench", "workcell", "--classes", "bogus"]) == 2
     assert "unknown ['bogus']" in capsys.readouterr().err
+
+
+def test_rotated_band(scene, yaw_scene):
+    assert workcell.rotated_band(scene) == pytest.approx((np.pi / 8, np.pi / 4))  # 45° floor
+    assert workcell.rotated_band(yaw_scene) == pytest.approx((0.7854, 1.5708))
+    assert workcell.rotated_band(scene, np.pi / 2) == pytest.approx((np.pi / 4, np.pi / 2))
+    with pytest.raises(ValueError, match="rotated yaw"):
+        workcell.rotated_band(scene, 4.0)
+    pipeline = PlanningPipeline(scene, None, PipelineConfig(fallback=True))
+    calls = workcell.run_class(scene, "rotated", 2, pipeline, None, seed=1, rotated_yaw=np.pi / 2)
+    for c in calls:
+        rel = scene.target_region.rotation.T @ c.base_T_goal[:3, :3]
+        assert np.pi / 4 - 1e-9 <= abs(np.arctan2(rel[1, 0], rel[0, 0])) <= np.pi / 2 + 1e-9

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from urplanner_core.bench.env_bench import write_section
@@ -36,6 +37,7 @@ def bench_scene(
     orientation_tolerance: float = 0.0,
     progress: bool = True,
     baseline: bool = True,
+    rotated_yaw: float | None = None,
 ) -> tuple[str, dict[str, dict[str, float]]]:
     """``(policy name, {class: summary})`` of one scene (``baseline=False``: the learned
     pipeline alone, no RRTConnect columns)."""
@@ -58,6 +60,7 @@ def bench_scene(
                 position_tolerance,
                 orientation_tolerance,
                 progress=lambda: bar.update(1),
+                rotated_yaw=rotated_yaw,
             )
             out[label] = summarize(calls)
     return learned.default_policy, out
@@ -123,6 +126,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--section", default="workcell", help="name of the --out section to replace"
     )
     parser.add_argument(
+        "--rotated-yaw",
+        type=float,
+        help="top of the rotated class's yaw band (degrees; default max(the scene's range, 45))",
+    )
+    parser.add_argument(
         "--no-baseline", action="store_true", help="learned only (no IK + RRTConnect runs)"
     )
     parser.add_argument("--no-progress", action="store_true")
@@ -137,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
     unknown = [c for c in classes if c not in CLASSES]
     if unknown or not classes:
         raise UserError(f"--classes: unknown {unknown} (choose from {', '.join(CLASSES)})")
+    if args.rotated_yaw is not None and not 0 < args.rotated_yaw <= 180:
+        raise UserError("--rotated-yaw must be in (0, 180] degrees")
     policies = args.policies or models_dir() / "policies"
     results = []
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
@@ -149,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
                 policies,
                 progress=not args.no_progress,
                 baseline=not args.no_baseline,
+                rotated_yaw=None if args.rotated_yaw is None else np.radians(args.rotated_yaw),
             )
         results.append((name, policy, rows))
     body = table(results, args.n)
@@ -159,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
             f"--n {args.n} --seed {args.seed}"
             + (f" --policies {args.policies}" if args.policies else "")
             + (" --no-baseline" if args.no_baseline else "")
+            + (f" --rotated-yaw {args.rotated_yaw:g}" if args.rotated_yaw is not None else "")
             + f" --out {args.out} --section {args.section}"
         )
         write_section(args.out, args.section, command, body)

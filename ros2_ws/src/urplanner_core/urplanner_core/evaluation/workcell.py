@@ -98,9 +98,13 @@ def _draw(
     raise ValueError(f"scene '{scene.name}': no feasible '{label}' goal in 200 draws")
 
 
-def rotated_band(scene: Scene) -> tuple[float, float]:
-    """The ``rotated`` class's yaw band (rad): ``[½, 1] × max(yaw range, 45°)``."""
-    top = max(float(scene.target_region.orientation_range[2]), np.pi / 4)
+def rotated_band(scene: Scene, top: float | None = None) -> tuple[float, float]:
+    """The ``rotated`` class's yaw band (rad): ``[½, 1] × top``, ``top`` by default
+    ``max(yaw range, 45°)``."""
+    if top is None:
+        top = max(float(scene.target_region.orientation_range[2]), np.pi / 4)
+    if not 0 < top <= np.pi:
+        raise ValueError(f"rotated yaw must be in (0, 180] degrees, got {np.degrees(top):g}")
     return 0.5 * top, top
 
 
@@ -171,17 +175,19 @@ def run_class(
     position_tolerance: float = 0.0,
     orientation_tolerance: float = 0.0,
     progress: Callable[[], None] | None = None,
+    rotated_yaw: float | None = None,
 ) -> list[Call]:
     """``n`` calls of class ``label`` (see the module doc), answered by both pipelines.
 
     ``classical=None`` runs the learned pipeline alone (training validation); chains then
-    continue from the scene's start where the learned answer failed.
+    continue from the scene's start where the learned answer failed. ``rotated_yaw``: the
+    top of the ``rotated`` band (rad; default :func:`rotated_band`'s).
     """
     if label not in CLASSES:
         raise ValueError(f"unknown call class '{label}' (one of {', '.join(CLASSES)})")
     rng = np.random.default_rng([seed, CLASSES.index(label)])
     feasible = Feasibility(scene)
-    rotate = rotated_band(scene) if label == "rotated" else None
+    rotate = rotated_band(scene, rotated_yaw) if label == "rotated" else None
     start = scene.start_configuration.copy()
     calls: list[Call] = []
 
