@@ -38,7 +38,7 @@ def bench_scene(
     progress: bool = True,
     baseline: bool = True,
     rotated_yaw: float | None = None,
-) -> tuple[str, dict[str, dict[str, float]]]:
+) -> tuple[str, dict[str, dict[str, float | str]]]:
     """``(policy name, {class: summary})`` of one scene (``baseline=False``: the learned
     pipeline alone, no RRTConnect columns)."""
     scene = load_scene(scene_name)
@@ -47,21 +47,25 @@ def bench_scene(
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     classical = classical_pipeline(scene) if baseline else None
     learned.warm_up()  # compiled kernels and caches, as the service does at start
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, float | str]] = {}
     with tqdm(total=n * len(classes), desc=scene.name, disable=not progress) as bar:
         for label in classes:
-            calls = run_class(
-                scene,
-                label,
-                n,
-                learned,
-                classical,
-                seed,
-                position_tolerance,
-                orientation_tolerance,
-                progress=lambda: bar.update(1),
-                rotated_yaw=rotated_yaw,
-            )
+            try:
+                calls = run_class(
+                    scene,
+                    label,
+                    n,
+                    learned,
+                    classical,
+                    seed,
+                    position_tolerance,
+                    orientation_tolerance,
+                    progress=lambda: bar.update(1),
+                    rotated_yaw=rotated_yaw,
+                )
+            except ValueError as exc:  # a class with no feasible goal in this cell
+                out[label] = {"queries": 0.0, "note": str(exc)}
+                continue
             out[label] = summarize(calls)
     return learned.default_policy, out
 
@@ -74,7 +78,7 @@ def _num(row: dict[str, float], key: str, fmt: str = ".2f") -> str:
     return format(row[key], fmt) if key in row else "-"
 
 
-def table(results: list[tuple[str, str, dict[str, dict[str, float]]]], n: int) -> str:
+def table(results: list[tuple[str, str, dict[str, dict[str, float | str]]]], n: int) -> str:
     """The Markdown table and its legend."""
     lines = [
         f"{n} feasible queries per class (the service accepts the goal and IK finds a "
@@ -92,6 +96,9 @@ def table(results: list[tuple[str, str, dict[str, dict[str, float]]]], n: int) -
     ]
     for scene, policy, rows in results:
         for label, r in rows.items():
+            if not r["queries"]:
+                lines.append(f"| {scene} | {policy} | {label} | no feasible goals: {r['note']} |")
+                continue
             err = (
                 f"{r['max_position_error_mm']:.2f} / {r['max_orientation_error_mrad']:.1f}"
                 if "max_position_error_mm" in r
