@@ -382,6 +382,16 @@ def test_corrupt_policy_in_a_library_is_skipped_as_unreadable(scene, untrained_p
     pipe = PlanningPipeline(scene, tmp_path)
     assert pipe.default_policy == "good"
     assert "broken" in pipe.skipped and "broken" not in pipe.for_other_scenes
+    # The policy named after the scene wins over "default", which wins over the first name.
+    from urplanner_core.scene.scene import scene_from_dict
+
+    cell = scene_from_dict(scene.to_dict(), None, name="cell", robot=scene.robot)
+    assert cell.content_hash == scene.content_hash  # a name is not content
+    shutil.copy(untrained_policy, tmp_path / "a_first.pt")
+    shutil.copy(untrained_policy, tmp_path / "default.pt")
+    assert PlanningPipeline(cell, tmp_path).default_policy == "default"
+    shutil.copy(untrained_policy, tmp_path / "cell.pt")
+    assert PlanningPipeline(cell, tmp_path).default_policy == "cell"
 
 
 def test_never_returns_a_colliding_trajectory(scene, pipeline):

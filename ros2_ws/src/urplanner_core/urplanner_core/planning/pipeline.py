@@ -410,10 +410,12 @@ class PlanningPipeline:
         return time.perf_counter() - t0
 
     def _pick_default(self) -> str | None:
-        """The policy trained for this scene: ``default`` if it is one, else the first."""
+        """The policy trained for this scene: the one named after it, else ``default``,
+        else the first by name."""
         usable = sorted(self._planners)
-        if "default" in usable:
-            return "default"
+        for name in (self.scene.name, "default"):
+            if name in usable:
+                return name
         return usable[0] if usable else None
 
     # -- validation ----------------------------------------------------------------------
