@@ -19,6 +19,7 @@ from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.exceptions import InvalidParameterValueException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from urplanner_core.config_fields import field_docs  # noqa: E402
 from urplanner_core.execution.replanner import ReplannerConfig  # noqa: E402
 from urplanner_core.planning.pipeline import PipelineConfig  # noqa: E402
 from urplanner_ros import params  # noqa: E402
@@ -96,18 +97,18 @@ def node(context):
 
 
 def test_field_docs_read_the_attributes_section():
-    docs = params.field_docs(_Config)
+    docs = field_docs(_Config)
     assert docs == {
         "gain": "how much (1/s); must be positive.",
         "low": "a band (m).",
         "high": "a band (m).",
         "names": "which ones.",
     }
-    pipeline = params.field_docs(PipelineConfig)
+    pipeline = field_docs(PipelineConfig)
     assert pipeline["min_position_tolerance"] == pipeline["min_orientation_tolerance"]
     assert pipeline["sample_period"].startswith("spacing of the trajectory points (s).")
     assert "MoveIt's TOTG" in pipeline["sample_period"]  # continuation lines joined
-    assert set(params.field_docs(ReplannerConfig)) == {
+    assert set(field_docs(ReplannerConfig)) == {
         "rate_hz",
         "state_timeout",
         "goal_position_tolerance",

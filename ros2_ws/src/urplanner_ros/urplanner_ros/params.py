@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import array
 import dataclasses
-import inspect
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -32,6 +31,8 @@ from rcl_interfaces.msg import (
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from urplanner_core.config_fields import field_default, field_help
 
 #: A parameter value as the nodes read it (arrays as lists).
 ParamValue = bool | int | float | str | list[bool] | list[int] | list[float] | list[str]
@@ -131,35 +132,6 @@ def _numeric(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """Field → its text in the ``Attributes:`` section of ``cls``'s docstring (entries
-    ``name: text`` or ``a, b: text``, continued on more indented lines)."""
-    lines = (inspect.getdoc(cls) or "").splitlines()
-    if "Attributes:" not in lines:
-        return {}
-    out: dict[str, str] = {}
-    names: list[str] = []
-    indent: int | None = None
-    for line in lines[lines.index("Attributes:") + 1 :]:
-        if not line.strip():
-            continue
-        depth = len(line) - len(line.lstrip())
-        indent = depth if indent is None else indent
-        if depth < indent:
-            break
-        if depth == indent:
-            head, sep, text = line.strip().partition(": ")
-            if not sep:
-                break
-            names = [n.strip() for n in head.split(",")]
-            for n in names:
-                out[n] = text
-        else:
-            for n in names:
-                out[n] += " " + line.strip()
-    return out
-
-
 def from_field(
     config: type,
     attr: str,
@@ -177,20 +149,14 @@ def from_field(
     ``default`` / ``description`` replace the dataclass's where the node's differ (e.g. a
     shorter budget for the replanner); ``note`` is appended to the description.
     """
-    fields = {f.name: f for f in dataclasses.fields(config)}
-    if attr not in fields:
-        raise ValueError(f"from_field: {config.__name__} has no field '{attr}'")
-    if default is None:
-        f = fields[attr]
-        value = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        if value is dataclasses.MISSING:
-            raise ValueError(f"from_field: {config.__name__}.{attr} has no default")
-        default = list(value) if isinstance(value, tuple) else value
-    if description is None:
-        text = field_docs(config).get(attr)
-        if not text:
-            raise ValueError(f"from_field: {config.__name__}.{attr} is not documented")
-        description = text[0].upper() + text[1:]
+    try:
+        if default is None:
+            value = field_default(config, attr)
+            default = list(value) if isinstance(value, tuple) else value
+        if description is None:
+            description = field_help(config, attr)
+    except ValueError as exc:
+        raise ValueError(f"from_field: {exc}") from None
     if note:
         description = f"{description} {note}"
     return Param(default, description, low, high, low_open, runtime, config, attr)

@@ -8,11 +8,14 @@ runs the hybrid policy of Eq. 5.5.
 from __future__ import annotations
 
 import argparse
+import builtins
 import json
+from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS
+from urplanner_core.config_fields import field_default, field_help
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training.calls import CallConfig
@@ -20,32 +23,39 @@ from urplanner_core.training.experiment import ExperimentConfig, build_trainer
 from urplanner_core.training.trainer import TrainConfig
 
 
+def _flag(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    flag: str,
+    cls: type,
+    attr: str,
+    type: Callable[[str], object] | None = None,
+    note: str = "",
+    **kwargs: object,
+) -> None:
+    """A flag for dataclass field ``cls.attr``: its default and documentation, once."""
+    default = field_default(cls, attr)
+    convert = type or (None if default is None or "choices" in kwargs else builtins.type(default))
+    text = f"{field_help(cls, attr)} {note}".strip().replace("%", "%%")
+    parser.add_argument(flag, type=convert, default=default, help=text, **kwargs)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``urplanner train``."""
     parser = sub.add_parser("train", help="train a policy in a scene's parameterized space")
     parser.add_argument("--scene", default="default", help="scene name or YAML path")
-    parser.add_argument("--algo", choices=ALGORITHMS, default="ape2")
-    parser.add_argument("--critics", type=int, help="K (APE2: 1 → on DDPG, 2 → TD3, 5 → E3AC)")
-    parser.add_argument("--episodes", type=int, default=300)
-    parser.add_argument("--seed", type=int, default=0)
+    _flag(parser, "--algo", TrainConfig, "algo", choices=ALGORITHMS)
+    _flag(parser, "--critics", TrainConfig, "critics", type=int)
+    _flag(parser, "--episodes", TrainConfig, "episodes")
+    _flag(parser, "--seed", TrainConfig, "seed")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--resume", action="store_true", help="continue from out/checkpoint.pt")
-    parser.add_argument("--checkpoint-every", type=int, default=25)
-    parser.add_argument("--reward", choices=OBSTACLE_REWARDS, default="uoar")
-    parser.add_argument("--max-steps", type=int, help="steps per episode (default: the scene's)")
-    parser.add_argument("--zeta", type=float, default=EnvConfig.zeta, help="ζ of Eq. 3.10")
-    parser.add_argument(
-        "--stop-success",
-        type=float,
-        help="stop once the rolling-100 success rate reaches this (0–1)",
-    )
-    parser.add_argument(
-        "--eval-every",
-        type=int,
-        default=0,
-        help="evaluate on seen goals every N episodes and keep the best as policy_best.pt",
-    )
-    parser.add_argument("--eval-goals", type=int, default=20, help="goals per evaluation")
+    _flag(parser, "--checkpoint-every", TrainConfig, "checkpoint_every")
+    _flag(parser, "--reward", EnvConfig, "obstacle_reward", choices=OBSTACLE_REWARDS)
+    _flag(parser, "--max-steps", EnvConfig, "max_steps", type=int)
+    _flag(parser, "--zeta", EnvConfig, "zeta")
+    _flag(parser, "--stop-success", TrainConfig, "stop_success", type=float)
+    _flag(parser, "--eval-every", TrainConfig, "eval_every")
+    _flag(parser, "--eval-goals", TrainConfig, "eval_goals")
     parser.add_argument(
         "--set",
         action="append",
@@ -53,13 +63,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="FIELD=VALUE",
         help="override an AgentConfig field, e.g. --set batch_size=32",
     )
-    parser.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads for training (0: one per core; default 1, so runs can share a "
-        "machine); the expert memory is built with all cores",
-    )
+    _flag(parser, "--threads", TrainConfig, "threads", note="The expert memory is built with "
+          "all cores.")
     parser.add_argument(
         "--init-from",
         type=Path,
@@ -99,12 +104,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--expert-samples", type=int, default=800, help="trajectories ED2 generates"
     )
     expert.add_argument("--expert-policy", default="default", help="policy rolled out for rl")
-    expert.add_argument(
-        "--expert-period", type=float, default=TrainConfig.expert_period, help="T_B of Eq. 5.6"
-    )
-    expert.add_argument(
-        "--expert-max", type=int, default=TrainConfig.expert_max, help="B_EM_max of Eq. 5.6"
-    )
+    _flag(expert, "--expert-period", TrainConfig, "expert_period")
+    _flag(expert, "--expert-max", TrainConfig, "expert_max")
     expert.add_argument("--bc-phi", type=float, default=0.1, help="φ of Eq. 5.5 (Table I)")
     expert.add_argument(
         "--bc-steps", type=int, help="steps with the BC base action (default: --n-d)"
