@@ -284,3 +284,23 @@ def test_rotated_band(scene, yaw_scene):
     for c in calls:
         rel = scene.target_region.rotation.T @ c.base_T_goal[:3, :3]
         assert np.pi / 4 - 1e-9 <= abs(np.arctan2(rel[1, 0], rel[0, 0])) <= np.pi / 2 + 1e-9
+
+
+def test_validation_skips_a_class_the_cell_cannot_pose(scene, tmp_path, monkeypatch):
+    """A cell with no collision-free jittered start does not stop training: the class is
+    recorded as empty and the others decide."""
+    tiny = {"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16}
+    config = TrainConfig(
+        algo="ape2", critics=1, episodes=2, seed=0, out=tmp_path / "v", eval_every=2,
+        eval_goals=2, env=EnvConfig(max_steps=10), agent_overrides=tiny,
+    )
+
+    def no_jitter(scene_, rng):
+        raise ValueError("no collision-free jittered start in 200 draws")
+
+    monkeypatch.setattr(workcell, "jittered_start", no_jitter)
+    Trainer(scene, config).run(progress=False)
+    best = json.loads((tmp_path / "v" / "policy_best.json").read_text())
+    assert best["classes"]["jittered"]["queries"] == 0
+    assert "jittered start" in best["classes"]["jittered"]["note"]
+    assert best["classes"]["seen"]["queries"] == 2

@@ -458,15 +458,20 @@ class Trainer:
         pipeline = PlanningPipeline(
             self.scene, {policy.name: policy}, PipelineConfig(fallback=False)
         )
-        classes: dict[str, dict[str, float]] = {}
+        classes: dict[str, dict[str, float | str]] = {}
         lengths: list[float] = []
         for label in self.validation_classes():
-            calls = run_class(
-                self.scene, label, self.config.eval_goals, pipeline, None, VALIDATION_SEED
-            )
+            try:
+                calls = run_class(
+                    self.scene, label, self.config.eval_goals, pipeline, None, VALIDATION_SEED
+                )
+            except ValueError as exc:  # the cell has no such calls (e.g. no free jitter)
+                classes[label] = {"queries": 0.0, "note": str(exc)}
+                continue
             classes[label] = summarize(calls)
             lengths += [c.learned.path_length for c in calls if c.learned.success]
-        success = float(np.mean([c["learned_success"] for c in classes.values()]))
+        rates = [c["learned_success"] for c in classes.values() if c["queries"]]
+        success = float(np.mean(rates)) if rates else 0.0
         tcp = float(np.mean(lengths)) if lengths else np.inf
         if (success, -tcp) > best:
             os.replace(tmp, self.out / "policy_best.pt")
