@@ -304,3 +304,18 @@ def test_validation_skips_a_class_the_cell_cannot_pose(scene, tmp_path, monkeypa
     assert best["classes"]["jittered"]["queries"] == 0
     assert "jittered start" in best["classes"]["jittered"]["note"]
     assert best["classes"]["seen"]["queries"] == 2
+
+
+def test_generalization_goals_by_label(scene):
+    from urplanner_core.evaluation.harness import generalization_goals
+
+    every = generalization_goals(scene, 3, 4)
+    seen = generalization_goals(scene, 3, 4, ["seen"])
+    assert list(seen) == ["seen"]
+    assert [g.position.tolist() for g in seen["seen"]] == [
+        g.position.tolist() for g in every["seen"]
+    ]
+    cabinet = load_scene("shelf_cell")  # walls right beside the region: no unseen goals
+    assert len(generalization_goals(cabinet, 3, 0, ["seen"])["seen"]) == 3
+    with pytest.raises(ValueError, match="too few 'unseen"):
+        generalization_goals(cabinet, 3, 0)

@@ -131,9 +131,11 @@ def test_every_goal_has_collision_free_ik(stem):
         assert not in_collision(scene, q[None])[0]
 
 
-@pytest.mark.parametrize("stem", DESIGNED_IDS)
+@pytest.mark.parametrize("stem", [s for s in DESIGNED_IDS if s != "shelf_cell"])
 def test_straight_lines_mostly_collide(stem):
-    """The designed scenes put obstacles in the way (imported problems are what they are)."""
+    """The designed scenes put obstacles in the way (imported problems are what they are;
+    shelf_cell tests the training recipe on a new cell: its cabinet is open toward the
+    start, so straight joint lines into it are mostly free)."""
     scene, solutions = _scene_and_goals(stem)
     q0 = scene.start_configuration
     lines = [np.stack([q0, q]) for q in solutions if q is not None]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -44,13 +45,18 @@ def test_shipped_policy_loads_and_is_documented(path: Path):
 @pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.stem)
 def test_shipped_policy_succeeds_through_the_service(path: Path):
     """Counted as the planner service counts (fallback off, 1 mm / 0.01 rad, timed,
-    exact-checked), not by its rollout; the full numbers are in the policies README."""
+    exact-checked), not by its rollout, on feasible goals (a collision-free IK solution
+    exists: no planner reaches the others); the full numbers are in the policies README."""
     from urplanner_core.evaluation.harness import generalization_goals
     from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
+    from urplanner_core.evaluation.workcell import Feasibility
 
     policy = load_policy(path)
     scene = load_scene(policy.scene_name)
-    goals = generalization_goals(scene, 10, 1000)["seen"]
+    feasible, rng = Feasibility(scene), np.random.default_rng(0)
+    drawn = generalization_goals(scene, 16, 1000, ["seen"])["seen"]
+    goals = [g for g in drawn if feasible(g.in_base(scene), rng)][:10]
+    assert len(goals) == 10
     ev = evaluate_pipeline(scene, policy, goals, seed=1000)
     assert ev.pipeline_success >= 0.9, ev.reasons
     assert ev.position_errors.max() <= 1e-3 and ev.orientation_errors.max() <= 0.01

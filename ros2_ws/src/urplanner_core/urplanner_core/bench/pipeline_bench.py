@@ -51,7 +51,7 @@ def bench_scene(
     if library.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     policy = library.policies[library.default_policy]
-    goal_list = generalization_goals(scene, goals, seed)["seen"]
+    goal_list = generalization_goals(scene, goals, seed, ["seen"])["seen"]
     learned = evaluate_pipeline(
         scene,
         policy,

@@ -75,12 +75,17 @@ def goal_set(scene: Scene, kind: str, seed: int = 0) -> list[Goal]:
     raise ValueError(f"unknown goal set '{kind}'; known: {', '.join(GOAL_SETS)}")
 
 
-def generalization_goals(scene: Scene, per_class: int, seed: int = 0) -> dict[str, list[Goal]]:
+def generalization_goals(
+    scene: Scene, per_class: int, seed: int = 0, labels: Sequence[str] | None = None
+) -> dict[str, list[Goal]]:
     """Goals inside the region (seen) and outside it along y by 0–5 cm and 5–10 cm.
 
     Unseen goals keep a uniform x inside the region and leave it on a random side in y.
     Only goals the planner service accepts are kept (the same rule the trainer samples
-    by); with no refusals the goals are those of the plain draws.
+    by); with no refusals the goals are those of the plain draws. ``labels`` picks the
+    classes returned (default all); the others are still drawn, so a class's goals do not
+    depend on which are asked for, and one the cell cannot pose (e.g. walls right beside
+    the region) fails only when it is asked for.
     """
     if per_class < 1:
         raise ValueError("per_class must be >= 1")
@@ -105,11 +110,13 @@ def generalization_goals(scene: Scene, per_class: int, seed: int = 0) -> dict[st
             if len(goals) == per_class:
                 break
         else:
-            raise ValueError(
-                f"scene '{scene.name}': too few '{label}' goals the planner service accepts"
-            )
+            if labels is None or label in labels:
+                raise ValueError(
+                    f"scene '{scene.name}': too few '{label}' goals the planner service accepts"
+                )
+            continue
         out[label] = goals
-    return out
+    return out if labels is None else {k: v for k, v in out.items() if k in labels}
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ def evaluate_policy(
     defaults (1 mm / 0.01 rad).
     """
     label = GOAL_CLASSES[goals]
-    goal_list = generalization_goals(scene, n, seed)[label]
+    goal_list = generalization_goals(scene, n, seed, [label])[label]
     ev = evaluate_pipeline(
         scene,
         planner.policy,
