@@ -191,7 +191,9 @@ def run_class(
     start = scene.start_configuration.copy()
     calls: list[Call] = []
 
-    def ask(q0: np.ndarray, goal: np.ndarray, pipeline: PlanningPipeline, g: int):
+    def ask(
+        q0: np.ndarray, goal: np.ndarray, pipeline: PlanningPipeline, g: int
+    ) -> PlanningResponse:
         request = PlanningRequest(
             goal,
             q0,

@@ -28,6 +28,7 @@ draws episodes from that distribution:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -142,7 +143,7 @@ class CallSampler:
         scene: Scene,
         config: CallConfig,
         bounds: tuple[np.ndarray, np.ndarray],
-        in_collision: object,
+        in_collision: Callable[[np.ndarray], np.ndarray],
     ) -> None:
         self.scene = scene
         self.config = config
