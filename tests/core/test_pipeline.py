@@ -486,3 +486,104 @@ def test_request_defaults_change_between_requests(scene, goal):
     response = pipe.plan(tight)
     assert response.error_code == errors.INVALID_GOAL_CONSTRAINTS
     assert "0.002 m" in response.message
+
+
+def test_proxy_goal_is_the_nearest_pose_of_the_trained_space(scene, untrained_policy):
+    """Inside the region grown by the policy's goal margin, within the orientation range:
+    no proxy. Outside: the position is clamped into the grown region and the yaw into the
+    range, and nothing farther than ``proxy_max_offset`` gets a proxy."""
+    from scipy.spatial.transform import Rotation
+
+    from urplanner_core.scene.scene import rpy_matrix
+
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, PipelineConfig())
+    region = scene.target_region
+    yaw_limit = float(region.orientation_range[2])
+    assert yaw_limit > 0
+    inside = scene.goal_in_base(region.center, region.rotation @ rpy_matrix(
+        np.array([0.0, 0.0, 0.9 * yaw_limit])))
+    assert pipeline.proxy_goal("untrained", inside) is None
+    turned = region.rotation @ rpy_matrix(np.array([0.0, 0.0, yaw_limit + 0.5]))
+    position = region.center + np.array([0.0, 0.5 * region.size[1] + 0.03, 0.0])
+    proxy = pipeline.proxy_goal("untrained", scene.goal_in_base(position, turned))
+    assert proxy is not None
+    world = np.linalg.inv(scene.base_T_world) @ proxy
+    # The untrained policy file has no call metadata: margin 0, the region's own edge.
+    assert world[1, 3] == pytest.approx(region.center[1] + 0.5 * region.size[1])
+    assert world[0, 3] == pytest.approx(region.center[0])
+    yaw = Rotation.from_matrix(region.rotation.T @ world[:3, :3]).as_euler("xyz")
+    assert yaw == pytest.approx([0.0, 0.0, yaw_limit], abs=1e-9)
+    far = region.center + np.array([0.0, 0.5 * region.size[1] + 0.3, 0.0])
+    assert pipeline.proxy_goal("untrained", scene.goal_in_base(far, region.rotation)) is None
+
+
+def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, untrained_policy):
+    """The rollout aims at the proxy (in its training distribution); the terminal stage,
+    its capture radius widened by the proxy's offset, turns and moves the TCP onto the
+    real goal; the answer is verified against the real goal."""
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+    from urplanner_core.scene.scene import rpy_matrix
+
+    region = scene.target_region
+    turned = region.rotation @ rpy_matrix(
+        np.array([0.0, 0.0, float(region.orientation_range[2]) + 0.4]))
+    goal = scene.goal_in_base(region.center + np.array([0.0, 0.0, 0.03]), turned)
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    proxy = pipeline.proxy_goal("untrained", goal)
+    assert proxy is not None
+    to_proxy = OmplPlanner().plan(
+        scene, proxy, scene.start_configuration, np.random.default_rng(3)).path
+    aimed = []
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            aimed.append(base_T_goal)
+            if np.allclose(base_T_goal, proxy):
+                return PlanResult(to_proxy, "", 0.0)
+            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+proxy: verified")
+    assert np.allclose(aimed[0], goal) and np.allclose(aimed[1], proxy)
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, proxy=False))
+    off._planners["untrained"] = (Rollout(), Rollout())
+    assert not off.plan(request).success
+
+
+def test_home_stage_goes_back_to_the_trained_start(scene, goal, untrained_policy):
+    """From a start the rollouts fail from, a straight joint line to the scene's start
+    configuration and the rollout from there answer; the path begins at the request's
+    start."""
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+
+    home = scene.start_configuration
+    q0 = home + np.array([0.1, -0.1, 0.1, 0.1, -0.1, 0.1, 0.1])
+    from_home = OmplPlanner().plan(scene, goal, home, np.random.default_rng(4)).path
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            if np.allclose(q_start, home):
+                return PlanResult(from_home, "", 0.0)
+            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",))
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    request = PlanningRequest(goal, q0)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+home: verified")
+    assert np.allclose(response.trajectory.positions[0], q0)
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, home=False))
+    off._planners["untrained"] = (Rollout(), Rollout())
+    assert not off.plan(request).success

@@ -164,6 +164,43 @@ def test_terminal_stage_refuses_to_pass_through_an_expanded_obstacle(default_sce
         assert path_is_free(blocked, np.vstack([q0, out.waypoints]))
 
 
+class _JointFloor:
+    """A segment test with one forbidden half-space in joint space: joint ``j`` below
+    ``floor`` (a stand-in for a box that only one arm posture avoids)."""
+
+    def __init__(self, j: int, floor: float) -> None:
+        self.j, self.floor = j, floor
+
+    def segments_free(self, q_from, q_to, step):
+        q_to = np.atleast_2d(q_to)
+        return (q_to[:, self.j] >= self.floor) & (q_from[self.j] >= self.floor)
+
+
+def test_terminal_stage_swings_a_redundant_arm_around_a_blocked_step(default_scene):
+    """The plain servo step would lower the elbow joint into the forbidden region; moved
+    along the Jacobian's null space (same TCP motion, other posture) it stays out and the
+    goal is reached. Without the escapes the same goal is refused."""
+    scene = scene_with_obstacles(default_scene, Boxes.empty())
+    robot = scene.robot
+    q0 = scene.start_configuration.copy()
+    j = 2
+    target = q0.copy()
+    target[j] -= 0.06  # the goal's own posture has joint j lower...
+    goal = robot.tcp_pose(target)
+    checker = _JointFloor(j, q0[j] - 0.01)  # ...than the floor allows
+    plain = terminal_stage(scene, q0, goal, 1e-3, 0.01, TerminalConfig(escape_samples=0),
+                           checker)
+    assert not plain.reached and "refused" in plain.message
+    out = terminal_stage(scene, q0, goal, 1e-3, 0.01, TerminalConfig(), checker)
+    assert out.reached, out.message
+    assert (out.waypoints[:, j] >= checker.floor).all()
+    final = robot.tcp_pose(out.waypoints[-1])
+    assert np.linalg.norm(final[:3, 3] - goal[:3, 3]) <= 1e-3
+    assert rotation_angle(final[:3, :3], goal[:3, :3]) <= 0.01
+    steps = np.abs(np.diff(np.vstack([q0, out.waypoints]), axis=0)).max(axis=1)
+    assert steps.max() <= 3 * TerminalConfig().step_limit + 1e-12  # a step plus its escape
+
+
 def test_terminal_stage_refuses_outside_its_capture_radius(default_scene):
     q = default_scene.start_configuration
     goal = default_scene.robot.tcp_pose(q)

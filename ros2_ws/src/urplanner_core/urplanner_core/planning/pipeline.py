@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.clearance import ExactClearance
@@ -131,6 +132,19 @@ class PipelineConfig:
             (trained from the scene's start and from goal configurations), so a start or a
             goal the policy does not reach directly can still be answered by it; the
             shortcut then removes the detour where it can.
+        proxy: a goal outside the space the policy was trained for (the target region
+            grown by the policy's ``goal_margin``, orientations within
+            ``orientation_range``) is first approached through its *proxy*, the nearest pose
+            of that space (position clamped into the grown region, roll/pitch/yaw relative
+            to the region's orientation clamped into the range): the rollout stays in its
+            training distribution, and the terminal stage covers the rest (a wrist turn, a
+            few centimetres), its capture radius widened by the proxy's offset. Tried after
+            the direct rollouts, before ``via`` (whose last leg then aims at the proxy).
+        home: last learned stage: a straight joint line from the start to the scene's start
+            configuration (checked like every step) and the policy's rollouts from there,
+            the state every policy is trained from. Answers starts the policy does not
+            reach from (a changed cell, a start far from any trained one).
+        proxy_max_offset: a proxy farther than this from the goal (m) is not tried.
     """
 
     velocity_scaling: float = 0.25
@@ -156,8 +170,13 @@ class PipelineConfig:
     shortcut: bool = True
     shortcut_config: ShortcutConfig = field(default_factory=ShortcutConfig)
     via: bool = True
+    proxy: bool = True
+    home: bool = True
+    proxy_max_offset: float = 0.15
 
     def __post_init__(self) -> None:
+        if self.proxy_max_offset < 0:
+            raise ValueError("PipelineConfig: proxy_max_offset must be >= 0")
         if not 0.0 < self.min_scaling <= 1.0:
             raise ValueError("PipelineConfig: min_scaling must be in (0, 1]")
         for label in ("velocity_scaling", "acceleration_scaling"):
@@ -572,11 +591,40 @@ class PlanningPipeline:
                 done = self._finish(result, req, planner.name, attempts, t0, policy, False)
                 if done is not None:
                     return done
+            firsts = rollouts[: len(self.config.rollout_order)]
+            proxy = self.proxy_goal(policy, req.base_T_goal) if self.config.proxy else None
+            terminal = self._terminal_for(proxy, req.base_T_goal)
+            target = req.base_T_goal if proxy is None else proxy
+            if proxy is not None:
+                for planner, planner_rng in firsts:
+                    left = deadline - time.perf_counter()
+                    if left <= 0:
+                        break
+                    result = planner.plan(self.scene, proxy, req.q_start, planner_rng, left)
+                    label = f"{planner.name}+proxy"
+                    done = self._finish(
+                        result, req, label, attempts, t0, policy, False, terminal
+                    )
+                    if done is not None:
+                        return done
             if self.config.via and time.perf_counter() < deadline:
-                for planner, planner_rng in rollouts[: len(self.config.rollout_order)]:
-                    result = self._via(planner, req, planner_rng, deadline)
+                for planner, planner_rng in firsts:
+                    result = self._via(planner, req, target, planner_rng, deadline)
                     label = f"{planner.name}+via"
-                    done = self._finish(result, req, label, attempts, t0, policy, False)
+                    done = self._finish(
+                        result, req, label, attempts, t0, policy, False, terminal
+                    )
+                    if done is not None:
+                        return done
+            if self.config.home and time.perf_counter() < deadline:
+                for planner, planner_rng in firsts:
+                    result = self._home(planner, req, target, planner_rng, deadline)
+                    if result is None:
+                        break
+                    label = f"{planner.name}+home"
+                    done = self._finish(
+                        result, req, label, attempts, t0, policy, False, terminal
+                    )
                     if done is not None:
                         return done
 
@@ -606,15 +654,79 @@ class PlanningPipeline:
         )
         return answer(code, f"no verified trajectory: {summary}", tuple(attempts))
 
+    def proxy_goal(self, policy: str, base_T_goal: np.ndarray) -> np.ndarray | None:
+        """``(4, 4)`` the nearest goal of the space ``policy`` was trained for (base frame;
+        see ``PipelineConfig.proxy``), or ``None`` when ``base_T_goal`` lies in that space
+        or its proxy is more than ``proxy_max_offset`` away."""
+        scene = self.scene
+        region = scene.target_region
+        calls = self.policies[policy].metadata.get("calls")
+        margin = float(calls.get("goal_margin", 0.0)) if isinstance(calls, dict) else 0.0
+        world_T_goal = np.linalg.inv(scene.base_T_world) @ np.asarray(base_T_goal, float)
+        position = world_T_goal[:3, 3]
+        half = 0.5 * region.size + margin
+        clamped = np.clip(position, region.center - half, region.center + half)
+        relative = Rotation.from_matrix(region.rotation.T @ world_T_goal[:3, :3])
+        rpy = relative.as_euler("xyz")
+        limit = region.orientation_range
+        bounded = np.clip(rpy, -limit, limit)
+        offset = float(np.linalg.norm(clamped - position))
+        if offset < 1e-9 and np.abs(rpy - bounded).max() < 1e-9:
+            return None
+        if offset > self.config.proxy_max_offset:
+            return None
+        rotation = region.rotation @ Rotation.from_euler("xyz", bounded).as_matrix()
+        return scene.goal_in_base(clamped, rotation)
+
+    def _terminal_for(self, proxy: np.ndarray | None, base_T_goal: np.ndarray) -> TerminalConfig:
+        """The terminal stage's settings for rollouts aimed at ``proxy`` (``None``: the
+        goal itself): the capture radius grows by the proxy's distance to the goal."""
+        cfg = self.config.terminal
+        if proxy is None:
+            return cfg
+        offset = float(np.linalg.norm(proxy[:3, 3] - np.asarray(base_T_goal)[:3, 3]))
+        return dataclasses.replace(cfg, capture_radius=cfg.capture_radius + offset)
+
+    def _home(
+        self,
+        planner: LearnedPlanner,
+        req: _Resolved,
+        target: np.ndarray,
+        rng: np.random.Generator,
+        deadline: float,
+    ) -> interface.PlanResult | None:
+        """A joint line from the start to the scene's start configuration, then a
+        rollout of ``planner`` to ``target`` (see ``PipelineConfig.home``); ``None`` when
+        the start is the scene's start already or the line is blocked."""
+        t0 = time.perf_counter()
+        home = self.scene.start_configuration
+        if np.abs(req.q_start - home).max() < 1e-3:
+            return None
+        step = self.config.shortcut_config.check_step
+        if not self._segments.segments_free(req.q_start, home[None], step)[0]:
+            return None
+        leg = planner.plan(self.scene, target, home, rng, max(deadline - t0, 1e-3))
+        if leg.path is None:
+            message = f"rollout from the scene's start: {leg.message}"
+            return interface.PlanResult(
+                None, message, time.perf_counter() - t0, interface.PlanStatus.PLANNING_FAILED
+            )
+        elapsed = time.perf_counter() - t0
+        joined = np.vstack([req.q_start[None], leg.path.positions])
+        path = JointPath(leg.path.joint_names, joined, f"{planner.name}+home", elapsed)
+        return interface.PlanResult(path, "", elapsed)
+
     def _via(
         self,
         planner: LearnedPlanner,
         req: _Resolved,
+        target: np.ndarray,
         rng: np.random.Generator,
         deadline: float,
     ) -> interface.PlanResult:
-        """Two rollouts of ``planner``: start → the region's centre → the goal (see
-        ``PipelineConfig.via``); the joined path, or a failure naming the leg."""
+        """Two rollouts of ``planner``: start → the region's centre → ``target`` (the goal
+        or its proxy; see ``PipelineConfig.via``); the joined path, or a failure naming the
+        leg."""
         t0 = time.perf_counter()
         region = self.scene.target_region
         base_T_via = self.scene.goal_in_base(region.center, region.rotation)
@@ -628,7 +740,7 @@ class PlanningPipeline:
             )
         second = planner.plan(
             self.scene,
-            req.base_T_goal,
+            target,
             first.path.end,
             rng,
             max(deadline - time.perf_counter(), 1e-3),
@@ -652,10 +764,12 @@ class PlanningPipeline:
         t0: float,
         policy_used: str,
         used_fallback: bool,
+        terminal_config: TerminalConfig | None = None,
     ) -> PlanningResponse | None:
         """Finish, verify and time one candidate: the response if it passes, else ``None``.
 
-        A learned candidate goes through the terminal stage and the shortcut first.
+        A learned candidate goes through the terminal stage (``terminal_config``, default
+        ``config.terminal``) and the shortcut first.
         """
         if result.path is None:
             attempts.append(f"{label}: {result.message}")
@@ -669,7 +783,7 @@ class PlanningPipeline:
                 req.base_T_goal,
                 req.position_tolerance,
                 req.orientation_tolerance,
-                self.config.terminal,
+                terminal_config or self.config.terminal,
                 self._segments,
             )
             if not terminal.reached:

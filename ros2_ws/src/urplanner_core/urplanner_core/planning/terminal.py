@@ -12,8 +12,10 @@ It computes no goal configuration
 up front: the planner stays IK-free in the sense of the paper; the stage is the last few
 millimetres of the same closed-loop reaching.
 
-It refuses, with a message naming the obstacle, when the next step would enter an
-expanded obstacle, and stops when joint limits leave it no progress.
+A step that would enter an expanded obstacle is moved along the Jacobian's null space
+(a redundant arm keeps the TCP's motion and swings its elbow or wrist clear); when no such
+move is free it refuses, with a message naming the obstacle. It stops when joint limits
+leave it no progress.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ class TerminalConfig:
         check_step: joint resolution (rad) of the parameterized-space check of each step.
         limit_margin: steps keep the joints this far inside the position limits (rad), as
             the environment's steps do (``EnvConfig.limit_margin``).
+        escape_samples: a step that would enter an expanded box is retried moved along the
+            Jacobian's null space (same TCP motion, another posture of a redundant arm),
+            this many random directions at three lengths; 0 refuses at once.
     """
 
     capture_radius: float = 0.05
@@ -61,8 +66,11 @@ class TerminalConfig:
     orientation_weight: float = 0.3
     check_step: float = 0.01
     limit_margin: float = 0.01
+    escape_samples: int = 16
 
     def __post_init__(self) -> None:
+        if self.escape_samples < 0:
+            raise ValueError("TerminalConfig: escape_samples must be >= 0")
         if min(self.capture_radius, self.capture_angle, self.step_limit, self.check_step) <= 0:
             raise ValueError("TerminalConfig: capture radius/angle and steps must be > 0")
         if not 0.0 < self.target_fraction <= 1.0:
@@ -119,6 +127,7 @@ def terminal_stage(
     eye = np.eye(6) * cfg.damping**2
     q = np.asarray(q_start, dtype=float).copy()
     path: list[np.ndarray] = []
+    rng = np.random.default_rng(0)  # the escapes' directions: the same answer every time
 
     def errors_at(qq: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
         e_pos, e_rot, poses = pose_residual(robot, qq[None], goal, tcp_idx)
@@ -179,6 +188,13 @@ def terminal_stage(
                 "the goal (a joint limit or a singularity blocks it)",
             )
         if not checker.segments_free(q, q_new[None], cfg.check_step)[0]:
+            escaped = _null_space_escape(jac, q, q_new, low, high, cfg, checker, rng)
+            if escaped is not None:
+                q_new = escaped
+                err_new, pos_new, rot_new, poses_new = errors_at(q_new)
+                q, err, pos_err, rot_err, poses = q_new, err_new, pos_new, rot_new, poses_new
+                path.append(q.copy())
+                continue
             dense, _ = densify(np.stack([q, q_new]), cfg.check_step)
             ovl, _, _ = overlaps(scene, dense[1:])
             hit = np.argwhere(ovl > 0.0)
@@ -199,3 +215,40 @@ def terminal_stage(
         else f"terminal stage did not converge in {cfg.max_iters} steps ({pos_err:.2e} m / "
         f"{rot_err:.2e} rad left)",
     )
+
+
+def _null_space_escape(
+    jac: np.ndarray,
+    q: np.ndarray,
+    q_new: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    cfg: TerminalConfig,
+    checker: SegmentChecker,
+    rng: np.random.Generator,
+) -> np.ndarray | None:
+    """A blocked servo step ``q → q_new`` moved along the null space of the (weighted)
+    Jacobian ``jac (6, dof)``: the same TCP motion to first order, another arm posture
+    (a redundant arm's elbow swings away from the box). ``cfg.escape_samples`` random
+    null-space directions of ``step_limit × {0.5, 1, 2}``; the free one (segment from
+    ``q`` checked like every step) whose end is farthest from blocking, ``None`` when all
+    are blocked or the arm has no redundancy."""
+    dof = len(q)
+    if cfg.escape_samples == 0 or dof <= jac.shape[0]:
+        return None
+    pinv = np.linalg.pinv(jac, rcond=1e-4)
+    null = np.eye(dof) - pinv @ jac
+    dirs = rng.normal(size=(cfg.escape_samples, dof)) @ null.T
+    scale = np.abs(dirs).max(axis=1, keepdims=True)
+    if float(scale.max()) < 1e-9:
+        return None
+    dirs = dirs / np.maximum(scale, 1e-12) * cfg.step_limit
+    candidates = np.concatenate([q_new + f * dirs for f in (0.5, 1.0, 2.0)])
+    candidates = np.clip(candidates, low, high)
+    free = checker.segments_free(q, candidates, cfg.check_step)
+    if not free.any():
+        return None
+    # Of the free ones, the smallest null-space move: the posture changes no more than the
+    # box demands.
+    moves = np.abs(candidates[free] - q_new).max(axis=1)
+    return candidates[free][int(np.argmin(moves))]

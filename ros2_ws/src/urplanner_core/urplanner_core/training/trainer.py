@@ -78,7 +78,8 @@ class TrainConfig:
         eval_goals: goals of each evaluation.
         init_from: a policy file whose networks the run starts from (transfer learning: same
             robot, algorithm shape and observation; the scene may differ). ``None``: from
-            scratch.
+            scratch. With ``eval_every``, the base policy is validated before the first
+            episode (as episode 0), so ``policy_best.pt`` is never worse than the base.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
             make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
@@ -388,6 +389,10 @@ class Trainer:
         else:
             self.metrics = []
             self._rewrite_metrics()
+            if self.base_metadata and self.config.eval_every:
+                # Transfer: the base policy is validated first, so the kept policy is never
+                # worse on the validation calls than the one the run started from.
+                self.evaluate_and_keep_best()
         bar = tqdm(
             total=self.config.episodes,
             initial=self.episode,
@@ -484,7 +489,8 @@ class Trainer:
             best_json.write_text(json.dumps(record, indent=2) + "\n")
         else:
             tmp.unlink()
-        self.metrics[-1]["eval_success"] = success
+        if self.metrics:
+            self.metrics[-1]["eval_success"] = success
         return success
 
     def _save_policy(self, path: Path) -> None:
