@@ -201,6 +201,32 @@ def test_terminal_stage_swings_a_redundant_arm_around_a_blocked_step(default_sce
     assert steps.max() <= 3 * TerminalConfig().step_limit + 1e-12  # a step plus its escape
 
 
+def test_null_space_recentering_holds_the_tcp_and_leaves_the_limits(default_scene):
+    """The no-progress recovery: a null-space step that moves a joint sitting at its
+    limit back toward the middle of its range while the TCP stays (to first order)."""
+    from urplanner_core.planning.ik import geometric_jacobian, pose_residual
+    from urplanner_core.planning.terminal import _null_space_recenter
+
+    robot = default_scene.robot
+    cfg = TerminalConfig()
+    q = default_scene.start_configuration.copy()
+    q[4] = robot.lower[4] + cfg.limit_margin
+    tcp_idx = robot.chain.frame_index(robot.tcp_frame)
+    poses = pose_residual(robot, q[None], robot.tcp_pose(q), tcp_idx)[2]
+    jac = geometric_jacobian(robot, poses)[0]
+    low, high = robot.lower + cfg.limit_margin, robot.upper - cfg.limit_margin
+    moved = _null_space_recenter(jac, q, robot.lower, robot.upper, low, high, cfg)
+    assert moved is not None
+    middle = 0.5 * (robot.lower + robot.upper)
+    assert np.abs(moved - middle).sum() < np.abs(q - middle).sum()
+    assert np.abs(moved - q).max() == pytest.approx(cfg.step_limit)
+    assert np.linalg.norm(jac @ (moved - q)) < 1e-6
+    assert ((moved >= low - 1e-12) & (moved <= high + 1e-12)).all()
+    six = jac[:, :6]  # no redundancy: no null space to move in
+    assert _null_space_recenter(six, q[:6], robot.lower[:6], robot.upper[:6], low[:6],
+                                high[:6], cfg) is None
+
+
 def test_terminal_stage_refuses_outside_its_capture_radius(default_scene):
     q = default_scene.start_configuration
     goal = default_scene.robot.tcp_pose(q)

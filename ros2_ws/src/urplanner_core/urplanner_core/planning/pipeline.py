@@ -14,8 +14,13 @@ One request goes through these stages, each with the MoveIt error code it can en
    is servoed onto the goal to the request's tolerance (default 1 mm / 0.01 rad), each step
    checked in the parameterized space; then the greedy shortcut
    (:mod:`~urplanner_core.planning.shortcut`) straightens the path;
-4. the classical fallback, IK + OMPL RRTConnect, when every rollout failed verification;
-5. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
+4. when the direct rollouts fail, further learned stages, each a rollout of the same
+   policy kept inside its training distribution (``PipelineConfig.proxy``, ``via``,
+   ``home``): toward the goal's *proxy* (the nearest pose of the space the policy was
+   trained for; the terminal stage covers the rest), through the region's centre, and from
+   the scene's start configuration after a straight joint line back to it;
+5. the classical fallback, IK + OMPL RRTConnect, when every learned candidate failed;
+6. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
    within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
    *timed samples* — the spline the controller will follow, not only the planner's
    waypoints. A shortcut path that fails timing or the exact check is replaced by its

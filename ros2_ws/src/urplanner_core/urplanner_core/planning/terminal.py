@@ -55,6 +55,9 @@ class TerminalConfig:
         escape_samples: a step that would enter an expanded box is retried moved along the
             Jacobian's null space (same TCP motion, another posture of a redundant arm),
             this many random directions at three lengths; 0 refuses at once.
+        limit_recoveries: when no step lowers the error (joints at their limits, a
+            singularity), up to this many null-space steps move the joints toward the middle
+            of their ranges with the TCP held, and the servo goes on from there.
     """
 
     capture_radius: float = 0.05
@@ -67,10 +70,11 @@ class TerminalConfig:
     check_step: float = 0.01
     limit_margin: float = 0.01
     escape_samples: int = 16
+    limit_recoveries: int = 10
 
     def __post_init__(self) -> None:
-        if self.escape_samples < 0:
-            raise ValueError("TerminalConfig: escape_samples must be >= 0")
+        if self.escape_samples < 0 or self.limit_recoveries < 0:
+            raise ValueError("TerminalConfig: escape_samples and limit_recoveries must be >= 0")
         if min(self.capture_radius, self.capture_angle, self.step_limit, self.check_step) <= 0:
             raise ValueError("TerminalConfig: capture radius/angle and steps must be > 0")
         if not 0.0 < self.target_fraction <= 1.0:
@@ -128,6 +132,7 @@ def terminal_stage(
     q = np.asarray(q_start, dtype=float).copy()
     path: list[np.ndarray] = []
     rng = np.random.default_rng(0)  # the escapes' directions: the same answer every time
+    recoveries = 0
 
     def errors_at(qq: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
         e_pos, e_rot, poses = pose_residual(robot, qq[None], goal, tcp_idx)
@@ -182,6 +187,19 @@ def terminal_stage(
                 break
             dq = 0.5 * dq
         else:
+            # No step lowers the error: joints at their limits (clamped out of the
+            # Jacobian) or a singularity. A redundant arm can move those joints back
+            # toward the middle of their range along the full Jacobian's null space (the
+            # TCP stays), and try again from there.
+            moved = None
+            if recoveries < cfg.limit_recoveries:
+                recoveries += 1
+                moved = _null_space_recenter(jac, q, robot.lower, robot.upper, low, high, cfg)
+            if moved is not None and checker.segments_free(q, moved[None], cfg.check_step)[0]:
+                q = moved
+                err, pos_err, rot_err, poses = errors_at(q)
+                path.append(q.copy())
+                continue
             return result(
                 False,
                 f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
@@ -252,3 +270,26 @@ def _null_space_escape(
     # box demands.
     moves = np.abs(candidates[free] - q_new).max(axis=1)
     return candidates[free][int(np.argmin(moves))]
+
+
+def _null_space_recenter(
+    jac: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    cfg: TerminalConfig,
+) -> np.ndarray | None:
+    """A step of at most ``step_limit`` along the null space of ``jac (6, dof)`` toward
+    the middle of the joint ranges (the TCP stays, to first order), within ``[low, high]``;
+    ``None`` when the null space does not move the joints toward the middle."""
+    if len(q) <= jac.shape[0]:
+        return None
+    null = np.eye(len(q)) - np.linalg.pinv(jac, rcond=1e-4) @ jac
+    toward = (0.5 * (lower + upper) - q) / (upper - lower)
+    dq = null @ toward
+    peak = float(np.max(np.abs(dq)))
+    if peak < 1e-9 or float(dq @ toward) <= 0:
+        return None
+    return np.clip(q + dq * (cfg.step_limit / peak), low, high)
