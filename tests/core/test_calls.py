@@ -271,6 +271,22 @@ def test_bench_workcell_writes_its_table(tmp_path, capsys):
     assert [r.split(" | ")[2] for r in rows] == ["seen", "moving"]
     assert main(["bench", "workcell", "--classes", "bogus"]) == 2
     assert "unknown ['bogus']" in capsys.readouterr().err
+    assert main(["bench", "workcell", "--stages", "proxy,warp"]) == 2
+    assert "--stages: unknown ['warp']" in capsys.readouterr().err
+
+
+def test_learned_config_switches_the_optional_stages():
+    from urplanner_core.bench.workcell_bench import STAGES, learned_config
+
+    full = learned_config()
+    assert not full.fallback and full.proxy and full.via and full.home
+    assert full.terminal.escape_samples > 0 and full.terminal.limit_recoveries > 0
+    bare = learned_config(frozenset())
+    assert not (bare.proxy or bare.via or bare.home)
+    assert bare.terminal.escape_samples == 0 and bare.terminal.limit_recoveries == 0
+    assert learned_config(frozenset({"via"})).via and not learned_config(STAGES - {"via"}).via
+    with pytest.raises(ValueError, match="unknown pipeline stages"):
+        learned_config(frozenset({"warp"}))
 
 
 def test_rotated_band(scene, yaw_scene):

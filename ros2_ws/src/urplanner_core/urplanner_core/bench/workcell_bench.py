@@ -12,6 +12,7 @@ p90, and the largest final errors.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +22,33 @@ from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.workcell import CLASSES, classical_pipeline, run_class, summarize
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, frozen_heap
+from urplanner_core.planning.terminal import TerminalConfig
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
+#: The learned pipeline's optional stages (all on in the service): the proxy goal, the
+#: legs through the region's centre, the way back to the scene's start, and the terminal
+#: stage's null-space escapes and recentering.
+STAGES = frozenset({"proxy", "via", "home", "escape"})
+
+
+def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
+    """The service's pipeline with the fallback off and only ``stages`` of :data:`STAGES`
+    on (an ablation of the stages; the service runs them all)."""
+    unknown = sorted(set(stages) - STAGES)
+    if unknown:
+        raise ValueError(f"unknown pipeline stages {unknown} (of {', '.join(sorted(STAGES))})")
+    terminal = TerminalConfig()
+    if "escape" not in stages:
+        terminal = replace(terminal, escape_samples=0, limit_recoveries=0)
+    return PipelineConfig(
+        fallback=False,
+        proxy="proxy" in stages,
+        via="via" in stages,
+        home="home" in stages,
+        terminal=terminal,
+    )
 
 
 def bench_scene(
@@ -38,11 +62,13 @@ def bench_scene(
     progress: bool = True,
     baseline: bool = True,
     rotated_yaw: float | None = None,
+    stages: frozenset[str] = STAGES,
 ) -> tuple[str, dict[str, dict[str, float | str]]]:
     """``(policy name, {class: summary})`` of one scene (``baseline=False``: the learned
-    pipeline alone, no RRTConnect columns)."""
+    pipeline alone, no RRTConnect columns; ``stages``: the learned pipeline's optional
+    stages that are on, see :func:`learned_config`)."""
     scene = load_scene(scene_name)
-    learned = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
+    learned = PlanningPipeline(scene, policies, learned_config(stages))
     if learned.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     classical = classical_pipeline(scene) if baseline else None
@@ -140,6 +166,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-baseline", action="store_true", help="learned only (no IK + RRTConnect runs)"
     )
+    parser.add_argument(
+        "--stages",
+        default=",".join(sorted(STAGES)),
+        help="the learned pipeline's optional stages that are on (comma-separated of "
+        f"{', '.join(sorted(STAGES))}, or 'none'; default all, as the service)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
 
@@ -154,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--classes: unknown {unknown} (choose from {', '.join(CLASSES)})")
     if args.rotated_yaw is not None and not 0 < args.rotated_yaw <= 180:
         raise UserError("--rotated-yaw must be in (0, 180] degrees")
+    stages = frozenset(x.strip() for x in args.stages.split(",") if x.strip()) - {"none"}
+    if stages - STAGES:
+        raise UserError(
+            f"--stages: unknown {sorted(stages - STAGES)} (of {', '.join(sorted(STAGES))})"
+        )
     policies = args.policies or models_dir() / "policies"
     results = []
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
@@ -167,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
                 progress=not args.no_progress,
                 baseline=not args.no_baseline,
                 rotated_yaw=None if args.rotated_yaw is None else np.radians(args.rotated_yaw),
+                stages=stages,
             )
         results.append((name, policy, rows))
     body = table(results, args.n)
@@ -178,6 +216,7 @@ def run(args: argparse.Namespace) -> int:
             + (f" --policies {args.policies}" if args.policies else "")
             + (" --no-baseline" if args.no_baseline else "")
             + (f" --rotated-yaw {args.rotated_yaw:g}" if args.rotated_yaw is not None else "")
+            + (f" --stages {','.join(sorted(stages)) or 'none'}" if stages != STAGES else "")
             + f" --out {args.out} --section {args.section}"
         )
         write_section(args.out, args.section, command, body)
