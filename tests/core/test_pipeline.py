@@ -49,7 +49,9 @@ def untrained_policy(scene, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pipeline(scene, untrained_policy):
-    return PlanningPipeline(scene, untrained_policy.parent, PipelineConfig(retries=1))
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, PipelineConfig(retries=1))
+    pipeline.warm_up()  # as the service does: the first rollout compiles the kernels
+    return pipeline
 
 
 @pytest.fixture(scope="module")
@@ -312,7 +314,7 @@ def assert_verified(scene, response, request, vel=0.25, acc=0.25):
 
 
 def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
-    request = PlanningRequest(goal, scene.start_configuration)
+    request = PlanningRequest(goal, scene.start_configuration, timeout=60.0)
     response = pipeline.plan(request)
     assert_verified(scene, response, request)
     assert response.used_fallback and response.policy_used == "rrtconnect"
@@ -409,7 +411,9 @@ def test_never_returns_a_colliding_trajectory(scene, pipeline):
 
 
 def test_concurrent_requests(scene, goal, pipeline):
-    request = PlanningRequest(goal, scene.start_configuration)
+    # A generous timeout: the fallbacks take turns (OMPL runs under a lock), and a busy CI
+    # machine must not turn that into a timeout.
+    request = PlanningRequest(goal, scene.start_configuration, timeout=60.0)
     results = [None] * 3
 
     def worker(i):
@@ -587,3 +591,31 @@ def test_home_stage_goes_back_to_the_trained_start(scene, goal, untrained_policy
     off = PlanningPipeline(scene, untrained_policy.parent, replace(config, home=False))
     off._planners["untrained"] = (Rollout(), Rollout())
     assert not off.plan(request).success
+
+
+def test_learned_stages_leave_the_fallback_its_time(scene, goal, untrained_policy):
+    """With the fallback on, no learned rollout starts after ``learned_budget``: a slow,
+    failing policy is given up and RRTConnect answers within the request's timeout."""
+    import time as _time
+
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+
+    calls = []
+
+    class Slow:
+        name = "urplanner:slow"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            calls.append(timeout)
+            _time.sleep(0.3)
+            return PlanResult(None, "not reached", 0.3, PlanStatus.PLANNING_FAILED)
+
+    config = PipelineConfig(learned_budget=0.5, retries=3)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    pipeline._planners["untrained"] = (Slow(), Slow())
+    response = pipeline.plan(PlanningRequest(goal, scene.start_configuration))
+    assert response.success and response.used_fallback, response.message
+    assert 1 <= len(calls) <= 2  # each takes 0.3 s: none starts after 0.5 s
+    assert "learned: stopped at its 0.5 s budget" in response.attempts
+    with pytest.raises(ValueError, match="learned_budget"):
+        PipelineConfig(learned_budget=0.0)

@@ -150,6 +150,10 @@ class PipelineConfig:
             the state every policy is trained from. Answers starts the policy does not
             reach from (a changed cell, a start far from any trained one).
         proxy_max_offset: a proxy farther than this from the goal (m) is not tried.
+        learned_budget: with the fallback on, the learned stages start no rollout after
+            this many seconds of the request (s), so the fallback keeps the rest of the
+            timeout (a goal no learned stage reaches still gets RRTConnect's answer); with
+            the fallback off they may use the whole timeout.
     """
 
     velocity_scaling: float = 0.25
@@ -178,10 +182,11 @@ class PipelineConfig:
     proxy: bool = True
     home: bool = True
     proxy_max_offset: float = 0.15
+    learned_budget: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.proxy_max_offset < 0:
-            raise ValueError("PipelineConfig: proxy_max_offset must be >= 0")
+        if self.proxy_max_offset < 0 or self.learned_budget <= 0:
+            raise ValueError("PipelineConfig: proxy_max_offset >= 0 and learned_budget > 0")
         if not 0.0 < self.min_scaling <= 1.0:
             raise ValueError("PipelineConfig: min_scaling must be in (0, 1]")
         for label in ("velocity_scaling", "acceleration_scaling"):
@@ -578,6 +583,11 @@ class PlanningPipeline:
                 return answer(errors.PLANNING_FAILED, self.skipped[request.policy])
         policy = request.policy or self.default_policy
         deadline = t0 + req.timeout
+        # The learned stages stop starting rollouts after ``learned_budget`` when the
+        # fallback is on, so it keeps the rest of the timeout.
+        learned = deadline
+        if self.config.fallback:
+            learned = min(deadline, t0 + self.config.learned_budget)
         attempts: list[str] = []
         if policy is None:
             attempts.append("learned: no policy trained for this scene")
@@ -589,7 +599,7 @@ class PlanningPipeline:
                 for i in range(self.config.retries)
             ]
             for planner, planner_rng in rollouts:
-                left = deadline - time.perf_counter()
+                left = learned - time.perf_counter()
                 if left <= 0:
                     break
                 result = planner.plan(self.scene, req.base_T_goal, req.q_start, planner_rng, left)
@@ -602,7 +612,7 @@ class PlanningPipeline:
             target = req.base_T_goal if proxy is None else proxy
             if proxy is not None:
                 for planner, planner_rng in firsts:
-                    left = deadline - time.perf_counter()
+                    left = learned - time.perf_counter()
                     if left <= 0:
                         break
                     result = planner.plan(self.scene, proxy, req.q_start, planner_rng, left)
@@ -612,18 +622,22 @@ class PlanningPipeline:
                     )
                     if done is not None:
                         return done
-            if self.config.via and time.perf_counter() < deadline:
+            if self.config.via and time.perf_counter() < learned:
                 for planner, planner_rng in firsts:
-                    result = self._via(planner, req, target, planner_rng, deadline)
+                    if time.perf_counter() >= learned:
+                        break
+                    result = self._via(planner, req, target, planner_rng, learned)
                     label = f"{planner.name}+via"
                     done = self._finish(
                         result, req, label, attempts, t0, policy, False, terminal
                     )
                     if done is not None:
                         return done
-            if self.config.home and time.perf_counter() < deadline:
+            if self.config.home and time.perf_counter() < learned:
                 for planner, planner_rng in firsts:
-                    result = self._home(planner, req, target, planner_rng, deadline)
+                    if time.perf_counter() >= learned:
+                        break
+                    result = self._home(planner, req, target, planner_rng, learned)
                     if result is None:
                         break
                     label = f"{planner.name}+home"
@@ -632,6 +646,10 @@ class PlanningPipeline:
                     )
                     if done is not None:
                         return done
+            if learned < deadline and time.perf_counter() >= learned:
+                attempts.append(
+                    f"learned: stopped at its {self.config.learned_budget:g} s budget"
+                )
 
         last_status = interface.PlanStatus.PLANNING_FAILED
         if self.config.fallback and time.perf_counter() < deadline:
