@@ -3,13 +3,14 @@
 <package format="3">
   <name>urplanner_msgs_py</name>
   <version>0.1.0</version>
-  <description>ROS 2 interfaces of URPlanner: the PlanToPose service and the TrainingStatus message.</description>
+  <description>ROS 2 interfaces of URPlanner: the PlanToPose service, the MoveToPose action, the TrainingStatus and ReplannerStatus messages.</description>
   <maintainer email="urplanner@example.com">URPlanner maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
+  <depend>action_msgs</depend>
   <depend>builtin_interfaces</depend>
   <depend>geometry_msgs</depend>
   <depend>sensor_msgs</depend>

@@ -69,6 +69,7 @@ class TrajectoryFollower:
         self.joint_names = tuple(joint_names)
         self._hold = initial.copy()
         self._active: _Active | None = None
+        self._previous: _Active | None = None
         self.commands = 0
 
     def command(
@@ -100,12 +101,17 @@ class TrajectoryFollower:
             pos = np.vstack([q_now, pos])
             vel = None if vel is None else np.vstack([qd_now, vel])
         self._hold = q_now
+        # A command that starts later (a future stamp) lets the current one run until then,
+        # as the controller does; the hold is only for an arm that had no trajectory.
+        self._previous = self._active if start > now else None
         self._active = _Active(start, times, pos, vel)
         self.commands += 1
 
     def state(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """``q, q̇: (dof,)`` at time ``now``."""
         active = self._active
+        if active is not None and now < active.start and self._previous is not None:
+            active = self._previous
         if active is None or now < active.start:
             return self._hold.copy(), np.zeros(len(self.joint_names))
         return sample_trajectory(
