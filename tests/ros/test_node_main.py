@@ -151,17 +151,17 @@ def test_rclpy_signals_wake_a_node_without_a_timer(in_process):
     assert not rclpy.ok()
 
 
-def test_task_executive_exits_1_when_the_service_does_not_appear(tmp_path):
+def test_task_executive_exits_1_when_the_action_does_not_appear(tmp_path):
     exes = Executables(module_domain(__name__), tmp_path)
     proc = exes.start(
-        "task_executive", "--ros-args", "-p", "service:=/nobody/plan",
+        "task_executive", "--ros-args", "-p", "action:=/nobody/move_to_pose",
         "-p", "service_timeout:=0.5", "-p", "goal_count:=1",
     )  # fmt: skip
     try:
         assert proc.wait(120) == 1, exes.log("task_executive")
     finally:
         exes.stop_all()
-    assert "service /nobody/plan did not appear" in exes.log("task_executive")
+    assert "action /nobody/move_to_pose did not appear" in exes.log("task_executive")
 
 
 def test_planner_server_serves_a_robot_description_and_stops_on_sigint(tmp_path):

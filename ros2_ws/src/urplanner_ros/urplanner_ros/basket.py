@@ -30,7 +30,7 @@ PARAMETERS: dict[str, Param] = {
     "fraction": Param(
         0.8, "Fraction of the target region's x-y extent the circle spans.", low=0.0, high=1.0
     ),
-    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the moving goal."),
+    "goal_topic": Param("urplanner/goal", "PoseStamped topic of the moving goal."),
     "start_delay": Param(
         0.0,
         "Seconds between creating the publisher and the first goal (lets recorders subscribe).",

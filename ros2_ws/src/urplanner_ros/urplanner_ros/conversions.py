@@ -192,22 +192,30 @@ def trajectory_to_msg(
     msg = JointTrajectory()
     msg.header.frame_id = frame_id
     msg.joint_names = list(joint_names or trajectory.joint_names)
-    for t, q, v, a in zip(
-        trajectory.times,
-        trajectory.positions,
-        trajectory.velocities,
-        trajectory.accelerations,
-        strict=True,
-    ):
-        msg.points.append(
-            JointTrajectoryPoint(
-                positions=q.tolist(),
-                velocities=v.tolist(),
-                accelerations=a.tolist(),
-                time_from_start=to_duration(float(t)),
-            )
-        )
+    msg.points = trajectory_points(
+        trajectory.times, trajectory.positions, trajectory.velocities, trajectory.accelerations
+    )
     return msg
+
+
+def trajectory_points(
+    times: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray | None = None,
+) -> list[JointTrajectoryPoint]:
+    """JointTrajectoryPoints of ``times (N,)`` and ``(N, dof)`` arrays."""
+    points = []
+    for i, t in enumerate(times):
+        point = JointTrajectoryPoint(
+            positions=np.asarray(positions[i], dtype=float).tolist(),
+            velocities=np.asarray(velocities[i], dtype=float).tolist(),
+            time_from_start=to_duration(float(t)),
+        )
+        if accelerations is not None:
+            point.accelerations = np.asarray(accelerations[i], dtype=float).tolist()
+        points.append(point)
+    return points
 
 
 def _color(r: float, g: float, b: float, a: float) -> ColorRGBA:

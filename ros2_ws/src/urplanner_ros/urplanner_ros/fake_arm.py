@@ -29,7 +29,7 @@ PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path: the robot's joints and start pose."),
     "rate_hz": Param(100.0, "Joint state publishing rate (Hz).", low=0.0, low_open=True),
     "command_topic": Param(
-        "/joint_trajectory_controller/joint_trajectory",
+        "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic to execute.",
     ),
     "initial_positions": Param(
@@ -54,7 +54,7 @@ class FakeArm(Node):
         self.follower = TrajectoryFollower(robot.joint_names, robot.clip(initial))
         self.state_pub = self.create_publisher(
             JointState,
-            "/joint_states",
+            "joint_states",
             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
         )
         self.create_subscription(

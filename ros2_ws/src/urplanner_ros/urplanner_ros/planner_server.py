@@ -35,6 +35,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
@@ -45,9 +46,11 @@ from urplanner_core.planning.pipeline import (
 )
 from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions, params, shutdown
 from urplanner_ros.executors import PooledExecutor
+from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
 
 #: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
@@ -110,6 +113,36 @@ PARAMETERS: dict[str, Param] = {
         "given in FRAME. The scene's world frame is always known.",
     ),
     "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
+    "command_topic": Param(
+        "joint_trajectory_controller/joint_trajectory",
+        "JointTrajectory topic of the controller that executes MoveToPose goals.",
+    ),
+    "path_tolerance": from_field(Tolerances, "path_tolerance", low=0.0),
+    "goal_tolerance": from_field(Tolerances, "goal_tolerance", low=0.0, low_open=True),
+    "stopped_velocity_tolerance": from_field(Tolerances, "stopped_velocity_tolerance", low=0.0),
+    "goal_time_tolerance": from_field(Tolerances, "goal_time_tolerance", low=0.0),
+    "start_delay": Param(
+        0.1,
+        "MoveToPose trajectories (and stop trajectories) are stamped this far in the future (s), "
+        "so controller and monitor agree on their start despite message latency.",
+        low=0.0,
+    ),
+    "stop_deceleration_scaling": Param(
+        1.0,
+        "Fraction of the acceleration limits a canceled or preempted goal brakes with.",
+        low=0.0,
+        high=1.0,
+        low_open=True,
+    ),
+    "state_timeout": Param(
+        0.5,
+        "A MoveToPose goal is aborted when joint states are older than this (s).",
+        low=0.0,
+        low_open=True,
+    ),
+    "feedback_rate": Param(
+        20.0, "MoveToPose feedback (and monitoring) rate (Hz).", low=0.0, low_open=True
+    ),
 }
 
 
@@ -169,7 +202,7 @@ class PlannerServer(Node):
         self._io_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
             JointState,
-            "/joint_states",
+            "joint_states",
             self._on_joint_state,
             qos_profile_sensor_data,
             callback_group=self._io_group,
@@ -191,6 +224,23 @@ class PlannerServer(Node):
         )
         self._publish_trigger = self.create_guard_condition(
             self._publish_pending, callback_group=self._io_group
+        )
+        self.move_action = MoveToPoseServer(
+            self,
+            scene.robot,
+            self.plan,
+            self._fill,
+            self.latest_state,
+            self._state_q,
+            ExecutionSettings(
+                tolerances=params.build(Tolerances, p, PARAMETERS),
+                start_delay=p["start_delay"],
+                stop_deceleration_scaling=p["stop_deceleration_scaling"],
+                state_timeout=p["state_timeout"],
+                feedback_rate=p["feedback_rate"],
+            ),
+            p["command_topic"],
+            self._plan_group,
         )
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
@@ -214,6 +264,17 @@ class PlannerServer(Node):
         with self._state_lock:
             self._latest_state = msg
 
+    def latest_state(self) -> JointState | None:
+        """The latest joint state message (``None`` before the first)."""
+        with self._state_lock:
+            return self._latest_state
+
+    def _state_q(self, msg: JointState) -> np.ndarray:
+        robot = self.scene.robot
+        return conversions.joint_state_to_q(
+            msg, robot.joint_names, self.joint_map, tuple(robot.locked_joints)
+        )
+
     def _start_q(self, msg: JointState) -> np.ndarray:
         """The request's start state, else the latest /joint_states, else the scene's."""
         robot = self.scene.robot
@@ -229,14 +290,7 @@ class PlannerServer(Node):
     def _on_plan(
         self, request: PlanToPose.Request, response: PlanToPose.Response
     ) -> PlanToPose.Response:
-        base_T_goal = None
-        try:
-            base_T_goal, result = self._plan(request)
-        except conversions.ConversionError as exc:
-            result = PlanningResponse(exc.code, str(exc))
-        except Exception as exc:  # the node must answer every request and keep serving
-            self.get_logger().error(f"request failed: {traceback.format_exc()}")
-            result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+        base_T_goal, result = self.plan(request)
         self._fill(result, response)
         if result.success:
             # Published by another callback, so the response does not wait for it.
@@ -248,7 +302,22 @@ class PlannerServer(Node):
             )
         return response
 
-    def _plan(self, request: PlanToPose.Request) -> tuple[np.ndarray, PlanningResponse]:
+    def plan(
+        self, request: PlanToPose.Request | MoveToPose.Goal
+    ) -> tuple[np.ndarray | None, PlanningResponse]:
+        """``base_T_goal`` (``None`` if the goal is unusable) and the answer to a service
+        request or action goal (same fields); never raises."""
+        try:
+            return self._plan(request)
+        except conversions.ConversionError as exc:
+            return None, PlanningResponse(exc.code, str(exc))
+        except Exception as exc:  # the node must answer every request and keep serving
+            self.get_logger().error(f"request failed: {traceback.format_exc()}")
+            return None, PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+
+    def _plan(
+        self, request: PlanToPose.Request | MoveToPose.Goal
+    ) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
         q_start = self._start_q(request.start_state)
         result = self.pipeline.plan(
@@ -265,10 +334,13 @@ class PlannerServer(Node):
         )
         return base_T_goal, result
 
-    def _joint_names_out(self) -> list[str]:
+    def external_joint_names(self) -> list[str]:
+        """The robot's joints as the messages name them (``joint_name_map`` reversed)."""
         return [self.reverse_map.get(n, n) for n in self.scene.robot.joint_names]
 
-    def _fill(self, result: PlanningResponse, response: PlanToPose.Response) -> None:
+    def _fill(
+        self, result: PlanningResponse, response: PlanToPose.Response | MoveToPose.Result
+    ) -> None:
         response.error_code = int(result.error_code)
         response.message = result.message
         response.planning_time = float(result.planning_time)
@@ -276,7 +348,7 @@ class PlannerServer(Node):
         response.used_fallback = bool(result.used_fallback)
         if result.trajectory is not None:
             response.trajectory = conversions.trajectory_to_msg(
-                result.trajectory, self.base_frame, self._joint_names_out()
+                result.trajectory, self.base_frame, self.external_joint_names()
             )
             response.path_length = float(result.path_length)
             response.min_clearance = float(result.min_clearance)

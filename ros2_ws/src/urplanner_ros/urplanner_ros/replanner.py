@@ -93,9 +93,9 @@ PARAMETERS: dict[str, Param] = {
     "fallback_time_limit": from_field(
         PipelineConfig, "fallback_time_limit", default=0.5, low=0.0, low_open=True
     ),
-    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the goal to track."),
+    "goal_topic": Param("urplanner/goal", "PoseStamped topic of the goal to track."),
     "command_topic": Param(
-        "/joint_trajectory_controller/joint_trajectory",
+        "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
     ),
 }
@@ -131,7 +131,7 @@ class ReplannerNode(Node):
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(
-            JointState, "/joint_states", self._on_state, qos_profile_sensor_data
+            JointState, "joint_states", self._on_state, qos_profile_sensor_data
         )
         self.create_subscription(PoseStamped, p["goal_topic"], self._on_goal, reliable)
         self.command_pub = self.create_publisher(JointTrajectory, p["command_topic"], reliable)

@@ -1,10 +1,12 @@
-"""``task_executive``: plans to a list of goals with ``/urplanner/plan`` and executes each.
+"""``task_executive``: moves the arm to a list of goals with the ``MoveToPose`` action.
 
 For ``goal_count`` goals drawn (with ``seed``) from the scene's target region it publishes
-the goal on ``~/goal`` (PoseStamped, base frame; for the record), calls the PlanToPose
-service from the arm's latest ``/joint_states``, sends the trajectory to ``command_topic``
-(stamp 0) and waits until the arm has settled at its last point. Then it prints one line
-per goal and exits (status 0 if every goal succeeded, 1 otherwise).
+the goal on ``~/goal`` (PoseStamped, base frame; for the record) and sends it to the
+planner's ``MoveToPose`` action (``action``, default ``urplanner/move_to_pose``, relative: a
+namespace applies), which plans from the arm's measured state, executes and monitors the
+trajectory. Each result (planning answer, execution outcome, measured final error) is one
+row; then it prints one line per goal and exits (status 0 if every goal was executed,
+1 otherwise).
 """
 
 from __future__ import annotations
@@ -16,43 +18,38 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
+from rclpy.action import ActionClient
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from urplanner_core.execution.goals import region_goals
 from urplanner_core.planning import errors
 from urplanner_core.scene.scene import load_scene
-from urplanner_msgs_py.srv import PlanToPose
+from urplanner_msgs_py.action import MoveToPose
 from urplanner_ros import conversions, params, shutdown
+from urplanner_ros.move_action import OUTCOME_NAMES
 from urplanner_ros.params import Param
 
 PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path (goals come from its target region)."),
     "goal_count": Param(10, "Number of goals.", low=0),
     "seed": Param(0, "Seed of the goal draw.", low=0),
-    "service": Param("/urplanner/plan", "PlanToPose service."),
-    "command_topic": Param(
-        "/joint_trajectory_controller/joint_trajectory",
-        "JointTrajectory topic the arm's controller executes.",
-    ),
+    "action": Param("urplanner/move_to_pose", "MoveToPose action of the planner."),
     "velocity_scaling": Param(
-        0.0, "max_velocity_scaling_factor of the requests (0 = default).", low=0.0, high=1.0
+        0.0, "max_velocity_scaling_factor of the goals (0 = default).", low=0.0, high=1.0
     ),
     "acceleration_scaling": Param(
-        0.0, "max_acceleration_scaling_factor of the requests (0 = default).", low=0.0, high=1.0
+        0.0, "max_acceleration_scaling_factor of the goals (0 = default).", low=0.0, high=1.0
     ),
-    "settle_tolerance": Param(
-        0.01, "Arm counts as arrived when every joint is this close (rad).", low=0.0
+    "goal_timeout": Param(
+        60.0,
+        "Seconds to wait for one goal's result (planning and execution).",
+        low=0.0,
+        low_open=True,
     ),
-    "settle_timeout": Param(
-        5.0, "Extra seconds after the trajectory's duration to arrive.", low=0.0
-    ),
-    "service_timeout": Param(60.0, "Seconds to wait for the service to appear.", low=0.0),
+    "service_timeout": Param(60.0, "Seconds to wait for the action server to appear.", low=0.0),
     "goal_subscribers": Param(
         0,
         "Wait (up to service_timeout) until ~/goal has this many subscribers, e.g. a recorder.",
@@ -63,28 +60,18 @@ PARAMETERS: dict[str, Param] = {
 
 
 class TaskExecutive(Node):
-    """Sequential plan → execute → settle over the goals (see module docs)."""
+    """Sequential MoveToPose goals (see module docs)."""
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("task_executive", **kwargs)
         self.p = params.declare(self, PARAMETERS)
         self.scene = load_scene(self.p["scene"])
-        self.joint_names = self.scene.robot.joint_names
         self.frame = self.scene.robot.base_frame
         self.goals = region_goals(self.scene, int(self.p["goal_count"]), int(self.p["seed"]))
-        self.state: JointState | None = None
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(
-            JointState, "/joint_states", self._on_state, qos_profile_sensor_data
-        )
         self.goal_pub = self.create_publisher(PoseStamped, "~/goal", reliable)
-        self.command_pub = self.create_publisher(
-            JointTrajectory, self.p["command_topic"], reliable
-        )
-        self.client = self.create_client(PlanToPose, self.p["service"])
-
-    def _on_state(self, msg: JointState) -> None:
-        self.state = msg
+        self.client = ActionClient(self, MoveToPose, self.p["action"])
+        self._feedback: list[MoveToPose.Feedback] = []
 
     def _spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -95,20 +82,34 @@ class TaskExecutive(Node):
             rclpy.spin_once(self, timeout_sec=min(0.05, left))
         return True
 
-    def _arrived(self, q_final: np.ndarray) -> Callable[[], bool]:
-        tol = float(self.p["settle_tolerance"])
-        return lambda: float(np.max(np.abs(self._q() - q_final))) <= tol
-
-    def _q(self) -> np.ndarray:
-        return conversions.joint_state_to_q(self.state, self.joint_names)
+    def _move(self, goal: PoseStamped) -> tuple[MoveToPose.Result | None, str]:
+        """Send one goal and wait for its result (``None`` and why, if there is none)."""
+        self._feedback = []
+        request = MoveToPose.Goal(
+            goal=goal,
+            max_velocity_scaling_factor=float(self.p["velocity_scaling"]),
+            max_acceleration_scaling_factor=float(self.p["acceleration_scaling"]),
+        )
+        timeout = float(self.p["goal_timeout"])
+        sent = self.client.send_goal_async(
+            request, feedback_callback=lambda m: self._feedback.append(m.feedback)
+        )
+        if not self._spin_until(sent.done, timeout):
+            return None, f"{self.p['action']} did not answer the goal within {timeout:g} s"
+        handle = sent.result()
+        if not handle.accepted:
+            return None, "goal rejected"
+        result = handle.get_result_async()
+        if not self._spin_until(result.done, timeout):
+            handle.cancel_goal_async()
+            return None, f"no result within {timeout:g} s (goal canceled)"
+        return result.result().result, ""
 
     def run(self) -> list[dict[str, object]]:
-        """Plan and execute every goal; returns one result row per goal."""
+        """Move to every goal; returns one result row per goal."""
         log = self.get_logger()
-        if not self.client.wait_for_service(timeout_sec=float(self.p["service_timeout"])):
-            raise RuntimeError(f"service {self.p['service']} did not appear")
-        if not self._spin_until(lambda: self.state is not None, 10.0):
-            raise RuntimeError("no /joint_states within 10 s")
+        if not self.client.wait_for_server(timeout_sec=float(self.p["service_timeout"])):
+            raise RuntimeError(f"action {self.p['action']} did not appear")
         wanted = int(self.p["goal_subscribers"])
         if not self._spin_until(
             lambda: self.goal_pub.get_subscription_count() >= wanted,
@@ -122,47 +123,42 @@ class TaskExecutive(Node):
             goal.header.frame_id = self.frame
             goal.pose = conversions.matrix_to_pose(base_T_goal)
             self.goal_pub.publish(goal)
-            request = PlanToPose.Request(
-                goal=goal,
-                start_state=JointState(name=list(self.joint_names), position=self._q().tolist()),
-                max_velocity_scaling_factor=float(self.p["velocity_scaling"]),
-                max_acceleration_scaling_factor=float(self.p["acceleration_scaling"]),
-            )
-            future = self.client.call_async(request)
-            rclpy.spin_until_future_complete(self, future, timeout_sec=30.0)
-            response = future.result() if future.done() else None
-            row = {"goal": i, "code": errors.NAMES[errors.TIMED_OUT], "executed": False}
-            if response is None:
-                log.error(f"goal {i}: no answer from {self.p['service']} within 30 s")
+            result, why = self._move(goal)
+            row: dict[str, object] = {
+                "goal": i, "code": errors.NAMES[errors.TIMED_OUT], "executed": False,
+            }  # fmt: skip
+            if result is None:
+                log.error(f"goal {i}: {why}")
                 results.append(row)
                 continue
+            outcome = OUTCOME_NAMES.get(result.outcome, str(result.outcome))
             row.update(
-                code=errors.NAMES.get(response.error_code, str(response.error_code)),
-                planning_time=response.planning_time,
-                path_length=response.path_length,
-                min_clearance=response.min_clearance,
-                policy=response.policy_used,
-                fallback=response.used_fallback,
+                code=errors.NAMES.get(result.error_code, str(result.error_code)),
+                outcome=outcome,
+                executed=result.outcome == MoveToPose.Result.SUCCEEDED,
+                planning_time=result.planning_time,
+                path_length=result.path_length,
+                min_clearance=result.min_clearance,
+                policy=result.policy_used,
+                fallback=result.used_fallback,
+                planned_position_error=result.position_error,
+                final_position_error=result.final_position_error,
+                feedback=len(self._feedback),
             )
-            if response.error_code != PlanToPose.Response.SUCCESS:
-                log.warning(f"goal {i}: {row['code']}: {response.message}")
-                results.append(row)
-                continue
-            traj = response.trajectory
-            traj.header.stamp.sec, traj.header.stamp.nanosec = 0, 0
-            self.command_pub.publish(traj)
-            duration = conversions.from_duration(traj.points[-1].time_from_start)
-            cols = [list(traj.joint_names).index(j) for j in self.joint_names]
-            row["executed"] = self._spin_until(
-                self._arrived(np.array(traj.points[-1].positions)[cols]),
-                duration + float(self.p["settle_timeout"]),
-            )
-            row["duration"] = duration
-            log.info(
-                f"goal {i}: {row['code']} in {response.planning_time * 1e3:.0f} ms "
-                f"({response.policy_used}{', fallback' if response.used_fallback else ''}), "
-                f"{duration:.2f} s trajectory, {'executed' if row['executed'] else 'NOT settled'}"
-            )
+            if result.trajectory.points:
+                row["duration"] = conversions.from_duration(
+                    result.trajectory.points[-1].time_from_start
+                )
+            if result.error_code != errors.SUCCESS:
+                log.warning(f"goal {i}: {row['code']}: {result.message}")
+            else:
+                log.info(
+                    f"goal {i}: {row['code']} in {result.planning_time * 1e3:.0f} ms "
+                    f"({result.policy_used}{', fallback' if result.used_fallback else ''}), "
+                    f"{row.get('duration', 0.0):.2f} s trajectory, {outcome}, final error "
+                    f"{result.final_position_error * 1e3:.2f} mm"
+                    + (f" ({result.message})" if result.message and not row["executed"] else "")
+                )
             results.append(row)
         return results
 
