@@ -19,6 +19,7 @@ pytest.importorskip("urplanner_msgs_py.action", reason="urplanner_msgs_py not bu
 pytest.importorskip("urplanner_ros.move_action", reason="urplanner_ros not built")
 
 from action_msgs.msg import GoalStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -238,3 +239,28 @@ def test_an_unusable_goal_fails_planning_and_sends_nothing(ros):
     for _ in range(10):
         arm.spin()
     assert len(arm.commands) == n
+
+
+def test_the_planner_reports_its_statistics_on_diagnostics(ros):
+    """Requests, shares, percentiles and the last error, per node."""
+    arm = ros["arm1"]
+    assert arm.result(arm.send(GOALS[5])).result.outcome == R.SUCCEEDED
+    unreachable = GOALS[6].copy()
+    unreachable[:3, 3] += [5.0, 0.0, 0.0]
+    assert arm.result(arm.send(unreachable)).result.outcome == R.PLANNING_FAILED
+    reports: list = []
+    arm.node.create_subscription(
+        DiagnosticArray, "/diagnostics", lambda m: reports.extend(m.status), 10
+    )
+    ours = "/arm1/urplanner: planning"
+    assert arm.until(lambda: any(r.name == ours for r in reports)), [r.name for r in reports]
+    report = [r for r in reports if r.name == ours][-1]
+    values = {kv.key: kv.value for kv in report.values}
+    # The policy folder is empty: fallback only, which is a warning saying so.
+    assert report.level == DiagnosticStatus.WARN and "fallback only" in report.message
+    assert values["policy loaded"] == "none" and report.hardware_id == SCENE.robot.name
+    assert int(values["requests (total)"]) >= 2
+    assert float(values["fallback share"]) > 0 and float(values["failed share"]) > 0
+    assert float(values["learned share"]) == 0
+    assert float(values["planning time p95 (ms)"]) >= float(values["planning time p50 (ms)"]) > 0
+    assert values["last error"] != "none"

@@ -16,6 +16,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing")
 pytest.importorskip("urplanner_ros.replanner", reason="urplanner_ros not built")
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -23,16 +24,16 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from ros_processes import Executables, module_domain, wait_for  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from urplanner_core.scene.scene import load_scene  # noqa: E402
+from urplanner_msgs_py.msg import ReplannerStatus  # noqa: E402
 from urplanner_ros.conversions import matrix_to_pose  # noqa: E402
 
 RATE = 50.0
 STATE_TIMEOUT = 0.5
 SCENE = load_scene("default")
-COMMAND = "/joint_trajectory_controller/joint_trajectory"
+COMMAND = "/joint_trajectory_controller/joint_trajectory"  # relative names, no namespace
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,7 @@ def graph(tmp_path_factory):
     node = rclpy.create_node("test_replanner", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    state = {"commands": [], "status": [], "states": []}
+    state = {"commands": [], "status": [], "states": [], "typed": [], "diagnostics": []}
     node.create_subscription(
         JointTrajectory,
         COMMAND,
@@ -56,8 +57,19 @@ def graph(tmp_path_factory):
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
+
+    def on_status(msg: ReplannerStatus) -> None:
+        state["typed"].append(msg)
+        state["status"].append(msg.status)
+
+    node.create_subscription(ReplannerStatus, "/replanner/status", on_status, latched)
     node.create_subscription(
-        String, "/replanner/status", lambda m: state["status"].append(m.data), latched
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: state["diagnostics"].extend(
+            s for s in m.status if s.name.startswith("/replanner")
+        ),
+        10,
     )
     # Every joint state fake_arm publishes (reliable, deep: none is dropped while the test
     # process waits for the CPU), to compare the commands' first points with.
@@ -157,6 +169,17 @@ def test_commands_from_the_measured_state_stale_and_hold(graph):
     assert last.header.stamp.sec == 0 and last.header.stamp.nanosec == 0
     assert last.points[0].time_from_start.sec == 0 and last.points[0].time_from_start.nanosec == 0
     assert list(last.joint_names) == list(SCENE.robot.joint_names)
+
+    # Diagnostics: the rate it holds and the age of the joint states.
+    assert wait_for(lambda: len(state["diagnostics"]) >= 2, 10.0, spin), "no /diagnostics"
+    report = state["diagnostics"][-1]
+    values = {kv.key: kv.value for kv in report.values}
+    assert report.name == "/replanner: tracking" and values["status"] == "tracking"
+    assert values["rate_hz (set)"] == f"{RATE:g}" and float(values["rate (held, Hz)"]) > 0
+    assert values["rate held"] in ("yes", "no") and float(values["state age (s)"]) >= 0
+    assert int(values["plans"]) >= 1
+    tracking = [m for m in state["typed"] if m.status == ReplannerStatus.TRACKING][-1]
+    assert tracking.has_goal and tracking.state_age >= 0 and tracking.header.stamp.sec > 0
 
     # Stale: stop the arm; the replanner reports it and publishes nothing more.
     exes.stop("fake_arm")

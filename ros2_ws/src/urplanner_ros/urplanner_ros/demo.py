@@ -41,6 +41,10 @@ TOPICS = (
     "/task_executive/goal",
     "/replanner/planned_trajectory",
     "/replanner/status",
+    "/urplanner/move_to_pose/_action/feedback",
+    "/urplanner/move_to_pose/_action/status",
+    "/robot_description",
+    "/diagnostics",
 )
 
 

@@ -48,7 +48,7 @@ from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, params, shutdown
+from urplanner_ros import conversions, diagnostics, params, shutdown
 from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
@@ -140,6 +140,9 @@ PARAMETERS: dict[str, Param] = {
         low=0.0,
         low_open=True,
     ),
+    "diagnostics_period": Param(
+        1.0, "Seconds between /diagnostics messages.", low=0.0, low_open=True
+    ),
     "feedback_rate": Param(
         20.0, "MoveToPose feedback (and monitoring) rate (Hz).", low=0.0, low_open=True
     ),
@@ -172,6 +175,7 @@ class PlannerServer(Node):
         )
 
         scene = scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
+        self.robot_source = "robot_description parameter" if p["robot_description"] else "scene"
         self.scene = scene
         self.base_frame = p["base_frame"] or scene.robot.base_frame
         self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
@@ -194,6 +198,7 @@ class PlannerServer(Node):
                 f"no policy for scene '{scene.name}' in {library}: planning with the fallback"
             )
 
+        self.stats = diagnostics.PlanStats()
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
         # Plans to publish once their response has gone out (see _on_plan).
@@ -242,11 +247,44 @@ class PlannerServer(Node):
             p["command_topic"],
             self._plan_group,
         )
+        self.diagnostics_pub = self.create_publisher(
+            diagnostics.DiagnosticArray, diagnostics.TOPIC, 10
+        )
+        self.create_timer(
+            p["diagnostics_period"], self._publish_diagnostics, callback_group=self._io_group
+        )
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
         self.get_logger().info(
             f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
             f"base frame {self.base_frame}) on {self.service.srv_name}"
+        )
+
+    def _policy_note(self) -> str:
+        """Why no learned policy plans ("" when one does)."""
+        if self.pipeline.default_policy is not None:
+            return ""
+        why = "; ".join(self.pipeline.skipped.values())
+        return "no learned policy for this robot and scene: fallback only" + (
+            f" ({why})" if why else ""
+        )
+
+    def _publish_diagnostics(self) -> None:
+        note = self._policy_note()
+        values = {
+            "policy loaded": self.pipeline.default_policy or "none",
+            "robot": self.scene.robot.name,
+            "robot source": self.robot_source,
+            **self.stats.values(),
+        }
+        if note:
+            values["policy note"] = note
+        level = diagnostics.WARN if note else diagnostics.OK
+        message = note or f"policy {self.pipeline.default_policy}"
+        diagnostics.publish(
+            self,
+            self.diagnostics_pub,
+            [diagnostics.status(self, "planning", self.scene.robot.name, level, message, values)],
         )
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
@@ -308,12 +346,20 @@ class PlannerServer(Node):
         """``base_T_goal`` (``None`` if the goal is unusable) and the answer to a service
         request or action goal (same fields); never raises."""
         try:
-            return self._plan(request)
+            base_T_goal, result = self._plan(request)
         except conversions.ConversionError as exc:
-            return None, PlanningResponse(exc.code, str(exc))
+            base_T_goal, result = None, PlanningResponse(exc.code, str(exc))
         except Exception as exc:  # the node must answer every request and keep serving
             self.get_logger().error(f"request failed: {traceback.format_exc()}")
-            return None, PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+            base_T_goal = None
+            result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+        self.stats.add(
+            float(result.planning_time),
+            result.success,
+            bool(result.used_fallback),
+            f"{errors.name(result.error_code)}: {result.message}",
+        )
+        return base_T_goal, result
 
     def _plan(
         self, request: PlanToPose.Request | MoveToPose.Goal

@@ -39,9 +39,15 @@ PARAMETERS: dict[str, Param] = {
 
 
 def message_class(msgtype: str) -> type:
-    """The Python class of ``pkg/msg/Name``."""
+    """The Python class of ``pkg/msg/Name``, or of an action's topic type
+    (``pkg/action/Name_FeedbackMessage``, ``..._Feedback``, ``..._Goal``, ``..._Result``)."""
     package, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    module = importlib.import_module(f"{package}.{kind}")
+    if kind == "action" and not hasattr(module, name) and "_" in name:
+        action, part = name.rsplit("_", 1)
+        cls = getattr(module, action)
+        return getattr(cls.Impl, part) if part == "FeedbackMessage" else getattr(cls, part)
+    return getattr(module, name)
 
 
 class Recorder(Node):

@@ -13,8 +13,10 @@ stamp of the goal message it was planned for (so a recording pairs plan and goal
 
 Joint states older than ``state_timeout`` (by receive time) → publishing stops with a
 warning until they resume; a goal that cannot be planned for → the arm is held where it
-was, the reason is logged and published on ``~/status`` (std_msgs/String, latched:
-``<status>: <message>``); it is retried when the goal moves or after ``retry_period``.
+was, the reason is logged and published on ``~/status`` (``ReplannerStatus``, latched, on
+every change: status, message, state age); it is retried when the goal moves or after
+``retry_period``. ``/diagnostics`` says once a second whether the rate is held and how old
+the joint states are (:mod:`urplanner_ros.diagnostics`).
 Decisions are :class:`urplanner_core.execution.replanner.Replanner`'s.
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
@@ -38,7 +40,6 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from urplanner_core.execution.planner_process import PlannerProcess
@@ -54,7 +55,8 @@ from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest, PlanningResponse
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, params, shutdown
+from urplanner_msgs_py.msg import ReplannerStatus
+from urplanner_ros import conversions, diagnostics, params, shutdown
 from urplanner_ros.params import Param, from_field
 
 
@@ -98,7 +100,13 @@ PARAMETERS: dict[str, Param] = {
         "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
     ),
+    "diagnostics_period": Param(
+        1.0, "Seconds between /diagnostics messages.", low=0.0, low_open=True
+    ),
 }
+
+#: The rate counts as held at this share of rate_hz or more (diagnostics).
+RATE_HELD_SHARE = 0.9
 
 
 class ReplannerNode(Node):
@@ -127,7 +135,10 @@ class ReplannerNode(Node):
         self._lock = threading.Lock()
         self._status = ""
         self._goal_stamp = None
+        self._last_state: float | None = None  # receive time (monotonic)
         self.published = 0
+        self.plans = 0
+        self.steps = diagnostics.RateStats()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(
@@ -141,8 +152,12 @@ class ReplannerNode(Node):
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.status_pub = self.create_publisher(String, "~/status", latched)
+        self.status_pub = self.create_publisher(ReplannerStatus, "~/status", latched)
+        self.diagnostics_pub = self.create_publisher(
+            diagnostics.DiagnosticArray, diagnostics.TOPIC, 10
+        )
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._step)
+        self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"replanner: {p['goal_topic']} → {p['command_topic']} at {p['rate_hz']:g} Hz "
             f"(policy {self.planner.default_policy or 'none'})"
@@ -172,7 +187,8 @@ class ReplannerNode(Node):
             index = {n: i for i, n in enumerate(msg.name)}
             qd = np.array([msg.velocity[index[j]] for j in self.joint_names])
         with self._lock:
-            self.core.on_state(q, qd, time.monotonic())
+            self._last_state = time.monotonic()
+            self.core.on_state(q, qd, self._last_state)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
@@ -186,6 +202,7 @@ class ReplannerNode(Node):
 
     # -- rate loop and planning --------------------------------------------------------
     def _step(self) -> None:
+        self.steps.tick()
         with self._lock:
             step = self.core.step(time.monotonic())
             goal_stamp = self._goal_stamp
@@ -205,6 +222,13 @@ class ReplannerNode(Node):
             return
         self._status = status
         text = f"{status}: {message}" if message else status
+        msg = ReplannerStatus(
+            status=status,
+            message=message,
+            state_age=self._state_age(),
+            has_goal=self._goal_stamp is not None,
+        )
+        msg.header.stamp = self.get_clock().now().to_msg()
         if status == STALE:
             self.get_logger().warning(f"stale joint states, not publishing: {message}")
         elif status == HOLD:
@@ -213,7 +237,47 @@ class ReplannerNode(Node):
             self.get_logger().info("tracking the goal")
         else:
             self.get_logger().info(text)
-        self.status_pub.publish(String(data=text))
+        self.status_pub.publish(msg)
+
+    def _state_age(self) -> float:
+        """Seconds since the latest joint state arrived (-1: none yet)."""
+        last = self._last_state
+        return -1.0 if last is None else time.monotonic() - last
+
+    def _publish_diagnostics(self) -> None:
+        rate = self.steps.rate()
+        wanted = self.core.config.rate_hz
+        held = rate >= RATE_HELD_SHARE * wanted
+        age = self._state_age()
+        status = self._status
+        problems = []
+        if not held:
+            problems.append(f"rate {rate:.1f} Hz of {wanted:g} Hz")
+        if status in (STALE, HOLD):
+            problems.append(status)
+        values = {
+            "status": status,
+            "rate_hz (set)": f"{wanted:g}",
+            "rate (held, Hz)": f"{rate:.2f}",
+            "rate held": "yes" if held else "no",
+            "state age (s)": "none yet" if age < 0 else f"{age:.3f}",
+            "plans": str(self.plans),
+            "commands published": str(self.published),
+        }
+        diagnostics.publish(
+            self,
+            self.diagnostics_pub,
+            [
+                diagnostics.status(
+                    self,
+                    "tracking",
+                    self.scene.robot.name,
+                    diagnostics.WARN if problems else diagnostics.OK,
+                    ", ".join(problems) or f"{status}, rate held",
+                    values,
+                )
+            ],
+        )
 
     def _start_plan(self, request: ReplanRequest, goal_stamp: object) -> None:
         stamp = goal_stamp
@@ -238,6 +302,8 @@ class ReplannerNode(Node):
             message = f"{code}: {response.message}"
         with self._lock:
             self.core.on_plan(request, trajectory, message, time.monotonic())
+        if trajectory is not None:
+            self.plans += 1
         if trajectory is not None and self.context.ok():
             msg = conversions.trajectory_to_msg(trajectory, self.base_frame)
             msg.header.stamp = stamp

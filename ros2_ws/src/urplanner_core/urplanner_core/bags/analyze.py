@@ -8,7 +8,10 @@ killed is recovered, see :mod:`urplanner_core.bags.reader`) and reports:
   peak joint velocity and acceleration as a fraction of the robot's limits, the reached
   pose against the goal in force when it was sent, and success (collision-free, within the
   limits and, where a goal is known, within the scene's tolerances);
-* training curves from ``urplanner_msgs_py/msg/TrainingStatus``.
+* training curves from ``urplanner_msgs_py/msg/TrainingStatus``;
+* per executed MoveToPose goal (its action feedback topic, ``*/_action/feedback``): the
+  outcome and the measured final tool error beside the plan's own (the last feedback of
+  a goal carries both).
 
 Trajectory topics: those named ``*planned_trajectory`` or ``*episode_trajectory`` if the bag
 has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides.
@@ -20,7 +23,7 @@ subscribed) has an unknown goal, noted "goal not in bag". Otherwise a trajectory
 latest goal not newer than it, comparing header stamps (the recording time where a stamp is
 zero): the planner service's plans (stamp zero) follow their request. Outputs: the table
 on stdout, ``trajectories.csv``, ``training.csv``, ``trajectories.png`` and ``training.png``
-in ``--out``.
+in ``--out``, and ``executions.csv`` when the bag has action feedback.
 """
 
 from __future__ import annotations
@@ -30,13 +33,13 @@ import bisect
 import csv
 import dataclasses
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from urplanner_core.bags.reader import open_bag
-from urplanner_core.bags.types import TRAINING_STATUS, deserialize_cdr
+from urplanner_core.bags.types import MOVE_FEEDBACK_MESSAGE, TRAINING_STATUS, deserialize_cdr
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning.path import JointPath
 from urplanner_core.scene.scene import Scene, load_scene
@@ -71,14 +74,40 @@ class TrajectoryReport:
     note: str = ""
 
 
+@dataclass(frozen=True, kw_only=True)
+class ExecutionReport:
+    """One MoveToPose goal as its feedback recorded it (SI units).
+
+    Attributes:
+        topic: the feedback topic; goal: the goal's index on it (in order of first feedback).
+        time: seconds from the bag's start to the goal's last feedback.
+        outcome: the last feedback's phase ("succeeded", "aborted", "canceled", "preempted";
+            an earlier phase if the recording ended first).
+        planned_position_error: the plan's final tool position error (m).
+        executed_position_error, executed_orientation_error: measured at the end (m, rad).
+        feedback: feedback messages of the goal.
+    """
+
+    topic: str
+    goal: int
+    time: float
+    outcome: str
+    planned_position_error: float
+    executed_position_error: float
+    executed_orientation_error: float
+    feedback: int
+
+
 @dataclass(frozen=True)
 class BagAnalysis:
-    """All of a bag's reports: trajectories, training rows and the topic inventory."""
+    """All of a bag's reports: trajectories, training rows, the topic inventory, and the
+    executed action goals."""
 
     trajectories: list[TrajectoryReport]
     training: list[dict[str, object]]
     topics: dict[str, tuple[str, int]]
     start_time: float
+    executions: list[ExecutionReport] = field(default_factory=list)
 
 
 def _pose_matrix(pose: object) -> np.ndarray:
@@ -273,7 +302,7 @@ def analyze_bag(
             c
             for c in reader.connections
             if c.topic in chosen
-            or c.msgtype == TRAINING_STATUS
+            or c.msgtype in (TRAINING_STATUS, MOVE_FEEDBACK_MESSAGE)
             or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
         ]
         start = reader.start_time if reader.message_count else 0
@@ -284,6 +313,7 @@ def analyze_bag(
         counters: dict[str, int] = {}
         reports: list[TrajectoryReport] = []
         training: list[dict[str, object]] = []
+        executions: dict[tuple[str, bytes], ExecutionReport] = {}
         for conn, stamp, raw in reader.messages(connections=wanted):
             t = (stamp - start) * 1e-9
             msg = deserialize_cdr(reader.typestore, conn.msgtype, raw)
@@ -294,6 +324,21 @@ def analyze_bag(
                 goal_by_stamp[_stamp(msg, stamp)] = goals[at]
             elif conn.msgtype == TRAINING_STATUS:
                 training.append(_training_row(msg, t))
+            elif conn.msgtype == MOVE_FEEDBACK_MESSAGE:
+                key = (conn.topic, bytes(msg.goal_id.uuid))
+                previous = executions.get(key)
+                goal = sum(k[0] == conn.topic for k in executions) if previous is None else 0
+                fb = msg.feedback
+                executions[key] = ExecutionReport(
+                    topic=conn.topic,
+                    goal=goal if previous is None else previous.goal,
+                    time=t,
+                    outcome=fb.phase,
+                    planned_position_error=fb.planned_position_error,
+                    executed_position_error=fb.position_distance,
+                    executed_orientation_error=fb.orientation_distance,
+                    feedback=1 if previous is None else previous.feedback + 1,
+                )
             else:
                 index = counters.get(conn.topic, 0)
                 counters[conn.topic] = index + 1
@@ -310,7 +355,7 @@ def analyze_bag(
             goal = goals[at - 1] if at else None
         report = analyze_trajectory(scene, topic, index, t, msg, goal)
         reports.append(dataclasses.replace(report, note=note) if note else report)
-    return BagAnalysis(reports, training, inventory, start * 1e-9)
+    return BagAnalysis(reports, training, inventory, start * 1e-9, list(executions.values()))
 
 
 # -- output --------------------------------------------------------------------------------
@@ -346,6 +391,7 @@ def format_table(analysis: BagAnalysis) -> str:
     n = len(analysis.trajectories)
     ok = sum(r.success for r in analysis.trajectories)
     lines.append(f"trajectories: {n}, successful: {ok}")
+    lines += _execution_lines(analysis.executions)
     if analysis.training:
         last = analysis.training[-1]
         lines.append(
@@ -354,6 +400,34 @@ def format_table(analysis: BagAnalysis) -> str:
             f"{last['total_episodes']}, rolling success {last['rolling_success_rate']:.2f}"
         )
     return "\n".join(lines)
+
+
+def _execution_lines(executions: list[ExecutionReport]) -> list[str]:
+    """The executed goals: one row each, then outcome counts and executed vs planned error."""
+    if not executions:
+        return []
+    lines = [f"{'goal':>4} {'outcome':<10} {'t_s':>7} {'planned_mm':>10} {'executed_mm':>11} fb"]
+    for e in executions:
+        lines.append(
+            f"{e.goal:>4} {e.outcome:<10} {e.time:>7.2f} "
+            f"{_fmt(e.planned_position_error, 1e3):>10} "
+            f"{_fmt(e.executed_position_error, 1e3):>11} {e.feedback}"
+        )
+    counts: dict[str, int] = {}
+    for e in executions:
+        counts[e.outcome] = counts.get(e.outcome, 0) + 1
+    done = [e for e in executions if e.outcome == "succeeded"]
+    text = ", ".join(f"{n} {outcome}" for outcome, n in counts.items())
+    line = f"executions: {len(executions)} goals ({text})"
+    if done:
+        gap = [e.executed_position_error - e.planned_position_error for e in done]
+        line += (
+            f"; succeeded: executed final error mean "
+            f"{_fmt(float(np.mean([e.executed_position_error for e in done])), 1e3)} mm vs "
+            f"planned {_fmt(float(np.mean([e.planned_position_error for e in done])), 1e3)} mm "
+            f"(largest excess {_fmt(max(gap), 1e3)} mm)"
+        )
+    return [*lines, line]
 
 
 def write_csv(rows: list[dict[str, object]], path: Path) -> Path:
@@ -458,6 +532,10 @@ def write_outputs(
     if analysis.trajectories:
         paths["trajectories.png"] = plot_trajectories(
             scene, analysis, bag, out / "trajectories.png"
+        )
+    if analysis.executions:
+        paths["executions.csv"] = write_csv(
+            [asdict(e) for e in analysis.executions], out / "executions.csv"
         )
     if analysis.training:
         paths["training.csv"] = write_csv(analysis.training, out / "training.csv")

@@ -1,6 +1,7 @@
-"""The message types the bags use: ROS 2 Jazzy's plus ``urplanner_msgs_py/msg/TrainingStatus``.
+"""The message types the bags use: ROS 2 Jazzy's plus URPlanner's (TrainingStatus,
+ReplannerStatus and the MoveToPose action's feedback).
 
-The TrainingStatus definition is read from its ``.msg`` file (the source tree, or the
+Their definitions are read from the interface files (the source tree, or the
 ``share/urplanner_msgs_py/msg`` folder of a prefix on ``AMENT_PREFIX_PATH``), so the bag's
 embedded schema is exactly the interface package's.
 """
@@ -8,6 +9,7 @@ embedded schema is exactly the interface package's.
 from __future__ import annotations
 
 import os
+import re
 from functools import lru_cache
 from pathlib import Path
 
@@ -23,27 +25,46 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 TRAINING_STATUS = "urplanner_msgs_py/msg/TrainingStatus"
-CUSTOM_MSGS = {TRAINING_STATUS: "TrainingStatus.msg"}
+REPLANNER_STATUS = "urplanner_msgs_py/msg/ReplannerStatus"
+MOVE_FEEDBACK = "urplanner_msgs_py/action/MoveToPose_Feedback"
+#: The type of the MoveToPose action's feedback topic (``.../_action/feedback``).
+MOVE_FEEDBACK_MESSAGE = "urplanner_msgs_py/action/MoveToPose_FeedbackMessage"
+#: type → (interface folder, file, section): the section of a ``.action`` file is 0 goal,
+#: 1 result, 2 feedback; ``None`` is the whole file.
+CUSTOM_MSGS: dict[str, tuple[str, str, int | None]] = {
+    TRAINING_STATUS: ("msg", "TrainingStatus.msg", None),
+    REPLANNER_STATUS: ("msg", "ReplannerStatus.msg", None),
+    MOVE_FEEDBACK: ("action", "MoveToPose.action", 2),
+}
+#: Types defined from the ones above (the action's wrapped feedback), in registration order.
+DERIVED_MSGS = {
+    MOVE_FEEDBACK_MESSAGE: f"unique_identifier_msgs/UUID goal_id\n{MOVE_FEEDBACK} feedback\n",
+}
 
 
-def _msg_dirs() -> list[Path]:
-    src = Path(__file__).resolve().parents[3] / "urplanner_msgs_py" / "msg"
+def _msg_dirs(kind: str = "msg") -> list[Path]:
+    src = Path(__file__).resolve().parents[3] / "urplanner_msgs_py" / kind
     dirs = [src]
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         if prefix:
-            dirs.append(Path(prefix) / "share" / "urplanner_msgs_py" / "msg")
+            dirs.append(Path(prefix) / "share" / "urplanner_msgs_py" / kind)
     return dirs
 
 
 def msg_definition(msgtype: str) -> str:
-    """The ``.msg`` text of one of :data:`CUSTOM_MSGS`."""
-    name = CUSTOM_MSGS[msgtype]
-    for folder in _msg_dirs():
+    """The ``.msg`` text of one of :data:`CUSTOM_MSGS` (or :data:`DERIVED_MSGS`)."""
+    if msgtype in DERIVED_MSGS:
+        return DERIVED_MSGS[msgtype]
+    kind, name, section = CUSTOM_MSGS[msgtype]
+    for folder in _msg_dirs(kind):
         path = folder / name
         if path.is_file():
-            return path.read_text()
+            text = path.read_text()
+            if section is None:
+                return text
+            return re.split(r"^---\s*$", text, flags=re.MULTILINE)[section]
     raise FileNotFoundError(
-        f"{name} not found in {', '.join(map(str, _msg_dirs()))}: build and source the "
+        f"{name} not found in {', '.join(map(str, _msg_dirs(kind)))}: build and source the "
         "workspace (ros2_ws/install/setup.bash)"
     )
 
@@ -52,7 +73,7 @@ def msg_definition(msgtype: str) -> str:
 def typestore() -> Typestore:
     """ROS 2 Jazzy message types plus the URPlanner interfaces (cached)."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    for msgtype in CUSTOM_MSGS:
+    for msgtype in (*CUSTOM_MSGS, *DERIVED_MSGS):
         store.register(get_types_from_msg(msg_definition(msgtype), msgtype))
     return store
 
