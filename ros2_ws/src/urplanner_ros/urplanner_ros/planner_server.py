@@ -44,11 +44,18 @@ from urplanner_core.planning.pipeline import (
     PlanningResponse,
     frozen_heap,
 )
-from urplanner_core.robot.model import models_dir, robot_from_urdf
-from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import load_scene
 from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions, diagnostics, params, shutdown
+from urplanner_ros import description as robot_description
+from urplanner_ros.description import (  # noqa: F401  (re-exported: the robot_description API)
+    ROBOT_DESCRIPTION_REF,
+    robot_differences,
+    scene_with_robot,
+    wait_for_description,
+)
 from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
@@ -74,9 +81,11 @@ PARAMETERS: dict[str, Param] = {
     ),
     "robot_description": Param(
         "",
-        "URDF text replacing the scene's robot (segments from the joint origins; meshes "
-        "resolve against the scene robot's package folders). Policies must match it.",
+        "URDF text replacing the scene's robot (the robot_description topic wins when both "
+        "exist). With the scene robot's joints and frames it keeps its spec (segments, TCP); "
+        "policies plan only if joints, position limits and kinematics match their robot.",
     ),
+    "robot_description_timeout": robot_description.TIMEOUT_PARAM,
     "policy": Param(
         "",
         "Policy file or folder of *.pt policies (empty = models/policies). Requests name a "
@@ -149,22 +158,6 @@ PARAMETERS: dict[str, Param] = {
 }
 
 
-#: :attr:`~urplanner_core.scene.scene.Scene.robot_ref` of a robot from ``robot_description``.
-ROBOT_DESCRIPTION_REF = "robot_description"
-
-
-def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
-    """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
-    its meshes resolve against the package folders of the robot it replaces). Built from
-    the text, no file: the exact check reads the same text."""
-    if robot:
-        scene = scene.with_robot(robot)
-    if robot_description:
-        model = robot_from_urdf(robot_description, package_dirs=scene.robot.package_dirs)
-        scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
-    return scene
-
-
 class PlannerServer(Node):
     """Serves PlanToPose on ``~/plan``; publishes plans and markers (see module docs)."""
 
@@ -174,8 +167,17 @@ class PlannerServer(Node):
             self, PARAMETERS, self._apply_parameters, applied="from the next request"
         )
 
-        scene = scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
-        self.robot_source = "robot_description parameter" if p["robot_description"] else "scene"
+        scene_robot = scene_with_robot(load_scene(p["scene"]), p["robot"], "")
+        topic_text = wait_for_description(self, p["robot_description_timeout"])
+        text = topic_text or p["robot_description"]
+        self.robot_source = (
+            "robot_description topic"
+            if topic_text
+            else "robot_description parameter"
+            if text
+            else "scene"
+        )
+        scene = scene_with_robot(scene_robot, "", text)
         self.scene = scene
         self.base_frame = p["base_frame"] or scene.robot.base_frame
         self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
@@ -193,7 +195,16 @@ class PlannerServer(Node):
                 self.get_logger().info(f"policy {name} is for another workcell: {why}")
             else:
                 self.get_logger().warning(f"policy {name} not used: {why}")
-        if self.pipeline.default_policy is None:
+        self.description_note = ""
+        if text and self.pipeline.default_policy is None and self.pipeline.for_other_scenes:
+            differences = robot_differences(scene_robot.robot, scene.robot)
+            self.description_note = (
+                f"the {self.robot_source} differs from the robot the policies were trained "
+                f"for ({'; '.join(differences) or 'robot model'}): learned planning disabled, "
+                "planning with the fallback"
+            )
+            self.get_logger().warning(self.description_note)
+        elif self.pipeline.default_policy is None:
             self.get_logger().warning(
                 f"no policy for scene '{scene.name}' in {library}: planning with the fallback"
             )
@@ -264,6 +275,8 @@ class PlannerServer(Node):
         """Why no learned policy plans ("" when one does)."""
         if self.pipeline.default_policy is not None:
             return ""
+        if self.description_note:
+            return self.description_note
         why = "; ".join(self.pipeline.skipped.values())
         return "no learned policy for this robot and scene: fallback only" + (
             f" ({why})" if why else ""
