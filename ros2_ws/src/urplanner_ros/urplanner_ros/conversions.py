@@ -99,7 +99,8 @@ def goal_to_base(
     """``base_T_goal (4, 4)`` of a goal; ``frames`` maps known frames to ``base_T_frame``.
 
     An empty ``header.frame_id`` means the base frame; any frame outside ``frames`` is a
-    FRAME_TRANSFORM_FAILURE (the node has no TF listener, only configured transforms).
+    FRAME_TRANSFORM_FAILURE (:class:`urplanner_ros.frames.FrameResolver` asks tf2 first
+    where it is installed).
     """
     frame = msg.header.frame_id or base_frame
     frame_goal = pose_to_matrix(msg.pose)

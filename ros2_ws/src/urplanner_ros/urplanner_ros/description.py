@@ -7,7 +7,8 @@ to ``robot_description_timeout`` s at start-up. A description that arrives later
 changes, is logged with a warning: the nodes build their robot once (the planner's
 policies, collision model and worker process depend on it); restart them to use it.
 
-:func:`scene_with_robot` builds the robot from URDF text keeping the scene robot's spec
+:func:`scene_with_robot` builds the robot from URDF text
+(:func:`~urplanner_core.robot.model.robot_from_description`) keeping the scene robot's spec
 (segments, link radius, TCP, acceleration limits) when the URDF has its joints and frames:
 the same URDF then gives the same robot, so the policies trained for it still plan, while a
 URDF whose joints, position limits or kinematics differ changes the scene's content hash,
@@ -26,8 +27,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from urplanner_core.robot.model import RobotModel, RobotModelError, robot_from_urdf
-from urplanner_core.scene.scene import Scene
+from urplanner_core.robot.model import RobotModel, RobotModelError, robot_from_description
+from urplanner_core.scene.scene import Scene, SceneError
 from urplanner_ros.params import Param
 
 #: The topic robot_state_publisher publishes (relative: a namespace applies).
@@ -48,30 +49,6 @@ TIMEOUT_PARAM = Param(
 )
 
 
-def robot_from_description(base: RobotModel, text: str) -> RobotModel:
-    """The robot of URDF ``text``: with ``base``'s spec (name, joints, frames, segments,
-    radius, acceleration limits) if the URDF has its joints and frames, else bare (segments
-    from the joint origins). Meshes resolve against ``base``'s package folders."""
-    try:
-        return robot_from_urdf(
-            text,
-            name=base.name,
-            joint_names=base.joint_names,
-            base_frame=base.base_frame,
-            tcp_frame=base.tcp_frame,
-            locked_joints=base.locked_joints,
-            segments=base.segments,
-            link_radius=base.link_radius,
-            acceleration_limits=base.acceleration_limits,
-            package_dirs=base.package_dirs,
-            collision=base.collision,
-        )
-    except RobotModelError as exc:
-        if "cannot parse URDF" in str(exc):
-            raise
-        return robot_from_urdf(text, package_dirs=base.package_dirs)
-
-
 def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
     """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
     see :func:`robot_from_description`). Built from the text, no file: the exact check
@@ -82,6 +59,24 @@ def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
         model = robot_from_description(scene.robot, robot_description)
         scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
     return scene
+
+
+def resolve(node: Node, scene: Scene, parameter: str, timeout: float) -> tuple[Scene, str, str]:
+    """``scene`` with the robot of the ``robot_description`` topic (waited for up to
+    ``timeout`` s), else of the ``parameter`` text, else its own; also the URDF text used
+    ("" = none) and where the robot came from ("robot_description topic", "robot_description
+    parameter", "scene"). A topic description that does not build a robot (or does not suit
+    the scene's start) is logged as an error and skipped; a bad parameter raises, as any
+    bad parameter does at start-up."""
+    topic = wait_for_description(node, timeout)
+    if topic:
+        try:
+            return scene_with_robot(scene, "", topic), topic, "robot_description topic"
+        except (RobotModelError, SceneError) as exc:
+            node.get_logger().error(f"robot_description topic not used: {exc}")
+    if parameter:
+        return scene_with_robot(scene, "", parameter), parameter, "robot_description parameter"
+    return scene, "", "scene"
 
 
 def robot_differences(a: RobotModel, b: RobotModel) -> list[str]:

@@ -21,12 +21,16 @@ from trajectory_msgs.msg import JointTrajectory
 
 from urplanner_core.execution.follower import TrajectoryFollower
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, params, shutdown
+from urplanner_ros import conversions, description, params, shutdown
 from urplanner_ros.params import Param
 
 #: name → parameter (all read at start-up).
 PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path: the robot's joints and start pose."),
+    "robot_description": Param(
+        "", "URDF text replacing the scene's robot (the robot_description topic wins)."
+    ),
+    "robot_description_timeout": description.TIMEOUT_PARAM,
     "rate_hz": Param(100.0, "Joint state publishing rate (Hz).", low=0.0, low_open=True),
     "command_topic": Param(
         "joint_trajectory_controller/joint_trajectory",
@@ -45,7 +49,9 @@ class FakeArm(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("fake_arm", **kwargs)
         p = params.declare(self, PARAMETERS)
-        scene = load_scene(p["scene"])
+        scene, _, source = description.resolve(
+            self, load_scene(p["scene"]), p["robot_description"], p["robot_description_timeout"]
+        )
         robot = scene.robot
         initial = np.asarray(p["initial_positions"], dtype=float)
         if len(initial) != robot.dof:
@@ -65,8 +71,9 @@ class FakeArm(Node):
         )
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._publish)
         self.get_logger().info(
-            f"fake arm {robot.name}: executing {p['command_topic']}, /joint_states at "
-            f"{p['rate_hz']:g} Hz"
+            f"fake arm {robot.name} (robot from the {source}): executing "
+            f"{self.resolve_topic_name(p['command_topic'])}, "
+            f"{self.resolve_topic_name('joint_states')} at {p['rate_hz']:g} Hz"
         )
 
     def _on_command(self, msg: JointTrajectory) -> None:

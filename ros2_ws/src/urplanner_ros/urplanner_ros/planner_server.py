@@ -57,6 +57,7 @@ from urplanner_ros.description import (  # noqa: F401  (re-exported: the robot_d
     wait_for_description,
 )
 from urplanner_ros.executors import PooledExecutor
+from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
 
@@ -119,8 +120,10 @@ PARAMETERS: dict[str, Param] = {
     "static_transforms": Param(
         [""],
         "Entries 'FRAME x y z qx qy qz qw': FRAME's pose in the base frame, so goals may be "
-        "given in FRAME. The scene's world frame is always known.",
+        "given in FRAME. The scene's world frame is always known; other frames come from tf2 "
+        "where tf2_ros is installed.",
     ),
+    "tf_timeout": TF_TIMEOUT_PARAM,
     "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
     "command_topic": Param(
         "joint_trajectory_controller/joint_trajectory",
@@ -168,22 +171,18 @@ class PlannerServer(Node):
         )
 
         scene_robot = scene_with_robot(load_scene(p["scene"]), p["robot"], "")
-        topic_text = wait_for_description(self, p["robot_description_timeout"])
-        text = topic_text or p["robot_description"]
-        self.robot_source = (
-            "robot_description topic"
-            if topic_text
-            else "robot_description parameter"
-            if text
-            else "scene"
+        scene, text, self.robot_source = robot_description.resolve(
+            self, scene_robot, p["robot_description"], p["robot_description_timeout"]
         )
-        scene = scene_with_robot(scene_robot, "", text)
         self.scene = scene
         self.base_frame = p["base_frame"] or scene.robot.base_frame
         self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
         self.reverse_map = {v: k for k, v in self.joint_map.items()}
         self.frames = conversions.parse_static_transforms([e for e in p["static_transforms"] if e])
         self.frames.setdefault(scene.frame_id, scene.base_T_world)
+        self.resolver = FrameResolver(
+            self.base_frame, self.frames, tf_buffer(self), p["tf_timeout"]
+        )
         config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
@@ -377,7 +376,7 @@ class PlannerServer(Node):
     def _plan(
         self, request: PlanToPose.Request | MoveToPose.Goal
     ) -> tuple[np.ndarray, PlanningResponse]:
-        base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
+        base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
         result = self.pipeline.plan(
             PlanningRequest(

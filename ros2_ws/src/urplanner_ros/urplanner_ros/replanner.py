@@ -56,7 +56,8 @@ from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest, Pl
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 from urplanner_msgs_py.msg import ReplannerStatus
-from urplanner_ros import conversions, diagnostics, params, shutdown
+from urplanner_ros import conversions, description, diagnostics, params, shutdown
+from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.params import Param, from_field
 
 
@@ -70,6 +71,13 @@ def _tracking(attr: str, low_open: bool) -> Param:
 #: process started with the PipelineConfig ones, which are fixed.
 PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path."),
+    "robot_description": Param(
+        "", "URDF text replacing the scene's robot (the robot_description topic wins)."
+    ),
+    "robot_description_timeout": description.TIMEOUT_PARAM,
+    "joint_name_map": Param(
+        [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
+    ),
     "policy": Param("", "Policy file or folder of *.pt policies (empty = models/policies)."),
     "rate_hz": _tracking("rate_hz", True),
     "state_timeout": _tracking("state_timeout", True),
@@ -96,6 +104,7 @@ PARAMETERS: dict[str, Param] = {
         PipelineConfig, "fallback_time_limit", default=0.5, low=0.0, low_open=True
     ),
     "goal_topic": Param("urplanner/goal", "PoseStamped topic of the goal to track."),
+    "tf_timeout": TF_TIMEOUT_PARAM,
     "command_topic": Param(
         "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
@@ -115,10 +124,18 @@ class ReplannerNode(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("replanner", **kwargs)
         p = params.declare(self, PARAMETERS, self._apply_parameters, applied="from the next step")
-        self.scene = scene = load_scene(p["scene"])
+        self.scene, text, _ = description.resolve(
+            self, load_scene(p["scene"]), p["robot_description"], p["robot_description_timeout"]
+        )
+        scene = self.scene
         self.joint_names = scene.robot.joint_names
+        self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
+        reverse = {v: k for k, v in self.joint_map.items()}
+        self.external_names = [reverse.get(n, n) for n in self.joint_names]
         self.base_frame = scene.robot.base_frame
-        self.frames = {scene.frame_id: scene.base_T_world}
+        self.resolver = FrameResolver(
+            self.base_frame, {scene.frame_id: scene.base_T_world}, tf_buffer(self), p["tf_timeout"]
+        )
         self.core = Replanner(self.joint_names, params.build(ReplannerConfig, p, PARAMETERS))
         library = p["policy"] or str(models_dir() / "policies")
         self.planner = PlannerProcess(
@@ -131,7 +148,13 @@ class ReplannerNode(Node):
                 retries=1,
                 fallback_time_limit=min(p["fallback_time_limit"], p["planning_timeout"]),
             ),
+            robot_description=text,
         )
+        if text and self.planner.default_policy is None:
+            self.get_logger().warning(
+                "no policy matches the robot_description's robot (joints, position limits, "
+                "kinematics): tracking with the fallback planner only"
+            )
         self._lock = threading.Lock()
         self._status = ""
         self._goal_stamp = None
@@ -177,14 +200,15 @@ class ReplannerNode(Node):
 
     # -- inputs ----------------------------------------------------------------------
     def _on_state(self, msg: JointState) -> None:
+        locked = tuple(self.scene.robot.locked_joints)
         try:
-            q = conversions.joint_state_to_q(msg, self.joint_names)
+            q = conversions.joint_state_to_q(msg, self.joint_names, self.joint_map, locked)
         except conversions.ConversionError as exc:
             self.get_logger().warning(f"joint state ignored: {exc}", throttle_duration_sec=5.0)
             return
         qd = None
         if len(msg.velocity) == len(msg.name):
-            index = {n: i for i, n in enumerate(msg.name)}
+            index = {self.joint_map.get(n, n): i for i, n in enumerate(msg.name)}
             qd = np.array([msg.velocity[index[j]] for j in self.joint_names])
         with self._lock:
             self._last_state = time.monotonic()
@@ -192,7 +216,7 @@ class ReplannerNode(Node):
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
-            base_T_goal = conversions.goal_to_base(msg, self.base_frame, self.frames)
+            base_T_goal = self.resolver.to_base(msg)
         except conversions.ConversionError as exc:
             self.get_logger().warning(f"goal ignored: {exc}", throttle_duration_sec=5.0)
             return
@@ -209,7 +233,9 @@ class ReplannerNode(Node):
         if step.request is not None:
             self._start_plan(step.request, goal_stamp)
         if step.command is not None:
-            self.command_pub.publish(conversions.trajectory_to_msg(step.command, self.base_frame))
+            self.command_pub.publish(
+                conversions.trajectory_to_msg(step.command, self.base_frame, self.external_names)
+            )
             self.published += 1
         self._report(step.status, step.message)
 
@@ -305,7 +331,7 @@ class ReplannerNode(Node):
         if trajectory is not None:
             self.plans += 1
         if trajectory is not None and self.context.ok():
-            msg = conversions.trajectory_to_msg(trajectory, self.base_frame)
+            msg = conversions.trajectory_to_msg(trajectory, self.base_frame, self.external_names)
             msg.header.stamp = stamp
             self.plan_pub.publish(msg)
 

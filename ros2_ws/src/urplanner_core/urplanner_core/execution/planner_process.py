@@ -24,15 +24,22 @@ from urplanner_core.planning.pipeline import (
     PlanningResponse,
     frozen_heap,
 )
+from urplanner_core.robot.model import robot_from_description
 from urplanner_core.scene.scene import load_scene
 
 _PIPELINE: PlanningPipeline | None = None
 
 
-def _init(scene: str, policies: str | None, config: PipelineConfig) -> None:
+def _init(
+    scene: str, policies: str | None, config: PipelineConfig, robot_description: str
+) -> None:
     global _PIPELINE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _PIPELINE = PlanningPipeline(load_scene(scene), policies, config)
+    loaded = load_scene(scene)
+    if robot_description:
+        robot = robot_from_description(loaded.robot, robot_description)
+        loaded = loaded.with_robot("robot_description", robot)
+    _PIPELINE = PlanningPipeline(loaded, policies, config)
     _PIPELINE.warm_up()
     # The worker lives as long as its pool: its heap stays frozen (see frozen_heap) until
     # the interpreter exits.
@@ -56,18 +63,26 @@ class PlannerProcess:
         scene: scene name or YAML path (loaded in the worker).
         policies: policy file or folder, or ``None`` for the fallback alone.
         config: pipeline settings.
+        robot_description: URDF text replacing the scene's robot
+            (:func:`~urplanner_core.robot.model.robot_from_description`); "" = the scene's.
 
     The constructor waits until the worker has loaded the scene and the policies, so the
     first plan is not slowed by start-up; :attr:`default_policy` and :attr:`skipped`
     report what it loaded.
     """
 
-    def __init__(self, scene: str, policies: str | None, config: PipelineConfig) -> None:
+    def __init__(
+        self,
+        scene: str,
+        policies: str | None,
+        config: PipelineConfig,
+        robot_description: str = "",
+    ) -> None:
         self._pool = ProcessPoolExecutor(
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init,
-            initargs=(scene, policies, config),
+            initargs=(scene, policies, config, robot_description),
         )
         self.default_policy, self.skipped = self._pool.submit(_describe).result()
 

@@ -452,6 +452,30 @@ def robot_from_urdf(
     )
 
 
+def robot_from_description(base: RobotModel, text: str) -> RobotModel:
+    """The robot of URDF ``text``: with ``base``'s spec (name, joints, frames, segments,
+    radius, acceleration limits) if the URDF has its joints and frames, else bare (segments
+    from the joint origins). Meshes resolve against ``base``'s package folders."""
+    try:
+        return robot_from_urdf(
+            text,
+            name=base.name,
+            joint_names=base.joint_names,
+            base_frame=base.base_frame,
+            tcp_frame=base.tcp_frame,
+            locked_joints=base.locked_joints,
+            segments=base.segments,
+            link_radius=base.link_radius,
+            acceleration_limits=base.acceleration_limits,
+            package_dirs=base.package_dirs,
+            collision=base.collision,
+        )
+    except RobotModelError as exc:
+        if "cannot parse URDF" in str(exc):
+            raise
+        return robot_from_urdf(text, package_dirs=base.package_dirs)
+
+
 def _root_link(tree: ET.Element) -> str | None:
     children = {
         j.find("child").get("link") for j in tree.iter("joint") if j.find("child") is not None
