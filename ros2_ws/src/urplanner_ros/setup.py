@@ -30,6 +30,7 @@ setup(
             "recorder = urplanner_ros.recorder:main",
             "urplanner_demo = urplanner_ros.demo:main",
             "planner_server = urplanner_ros.planner_server:main",
+            "description_publisher = urplanner_ros.description_publisher:main",
         ],
     },
 )

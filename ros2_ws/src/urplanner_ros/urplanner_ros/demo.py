@@ -1,9 +1,10 @@
 """``urplanner_demo``: the whole ROS demo as subprocesses, then the bag analysis.
 
-1. ``recorder`` (every demo topic → a rosbag2 MCAP bag), ``planner_server`` and
-   ``fake_arm`` start;
-2. ``task_executive`` plans (``/urplanner/plan``) and executes ``--goals`` goals from the
-   scene's target region;
+1. ``recorder`` (every demo topic → a rosbag2 MCAP bag, ``/robot_description``,
+   ``/diagnostics`` and the action's feedback included), ``description_publisher`` (the
+   robot on the latched ``/robot_description``), ``planner_server`` and ``fake_arm`` start;
+2. ``task_executive`` sends ``--goals`` goals from the scene's target region to the
+   ``/urplanner/move_to_pose`` action, which plans, executes and monitors each;
 3. ``basket`` moves a goal around the region and ``replanner`` tracks it for
    ``--basket-seconds``;
 4. everything stops cleanly: SIGINT, then SIGTERM after a timeout, SIGKILL as the last
@@ -197,6 +198,8 @@ def run_demo(args: argparse.Namespace) -> int:
     status = 0
     try:
         procs.start("recorder", ros_args({"topics": list(TOPICS), "output": str(bag)}))
+        # The robot for every node, as robot_state_publisher offers it (latched).
+        procs.start("description_publisher", ros_args({"scene": args.scene}))
         procs.start("planner_server", ros_args({"scene": args.scene}))
         procs.start("fake_arm", ros_args({"scene": args.scene}))
         # Idle without a goal; started now so that its start-up overlaps the first phase.
@@ -244,6 +247,7 @@ def run_demo(args: argparse.Namespace) -> int:
         procs.stop("replanner")
         procs.stop("fake_arm")
         procs.stop("planner_server")
+        procs.stop("description_publisher")
         recorder_code = procs.stop("recorder")
         print(
             f"[{time.monotonic() - t0:5.1f} s] all nodes stopped (recorder exit "

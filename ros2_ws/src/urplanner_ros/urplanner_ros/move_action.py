@@ -23,6 +23,7 @@ aborted with outcome PREEMPTED; the new goal is planned from where the arm came 
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from collections.abc import Callable
@@ -98,8 +99,8 @@ class MoveToPoseServer:
     Args:
         node: the planner node.
         robot: the planning robot (joint order of every array here).
-        plan: goal → (base_T_goal, planning response), as the service plans a request.
-        fill: copies a planning response into a result (the service's response filler).
+        answer: plans a goal into a result (as the service answers a request): returns
+            ``base_T_goal`` and the planning response.
         latest_state: the latest joint state message, or ``None``.
         to_q: a JointState → ``q (dof,)`` (names mapped; ConversionError if unusable).
         settings: the execution parameters.
@@ -111,8 +112,7 @@ class MoveToPoseServer:
         self,
         node: Node,
         robot: RobotModel,
-        plan: Callable[[MoveToPose.Goal], tuple[np.ndarray, PlanningResponse]],
-        fill: Callable[[PlanningResponse, R], None],
+        answer: Callable[[MoveToPose.Goal, R], tuple[np.ndarray | None, PlanningResponse]],
         latest_state: Callable[[], JointState | None],
         to_q: Callable[[JointState], np.ndarray],
         settings: ExecutionSettings,
@@ -121,7 +121,7 @@ class MoveToPoseServer:
     ) -> None:
         self.node = node
         self.robot = robot
-        self._plan, self._fill = plan, fill
+        self._answer = answer
         self._latest_state, self._to_q = latest_state, to_q
         self.settings = settings
         self._lock = threading.Lock()
@@ -168,8 +168,7 @@ class MoveToPoseServer:
     def _run(self, run: _Run) -> R:
         handle, result = run.handle, R()
         self._feedback(handle, "planning")
-        base_T_goal, planned = self._plan(handle.request)
-        self._fill(planned, result)
+        base_T_goal, planned = self._answer(handle.request, result)
         if not planned.success:
             result.outcome = R.PLANNING_FAILED
             return self._end(handle, result)
@@ -184,8 +183,8 @@ class MoveToPoseServer:
         positions = np.array([p.positions for p in trajectory.points])[:, cols]
         velocities = np.array([p.velocities for p in trajectory.points])[:, cols]
         monitor = mon.ExecutionMonitor(times, positions, velocities, self.settings.tolerances)
+        result.trajectory = trajectory = copy.deepcopy(trajectory)  # (the plan is published)
         start = self._send(trajectory, self.settings.start_delay)
-        result.trajectory = trajectory
         sent_at = time.monotonic()
         period = 1.0 / self.settings.feedback_rate
         planned_error = float(planned.position_error)

@@ -243,8 +243,7 @@ class PlannerServer(Node):
         self.move_action = MoveToPoseServer(
             self,
             scene.robot,
-            self.plan,
-            self._fill,
+            self.answer,
             self.latest_state,
             self._state_q,
             ExecutionSettings(
@@ -340,6 +339,17 @@ class PlannerServer(Node):
     def _on_plan(
         self, request: PlanToPose.Request, response: PlanToPose.Response
     ) -> PlanToPose.Response:
+        self.answer(request, response)
+        return response
+
+    def answer(
+        self,
+        request: PlanToPose.Request | MoveToPose.Goal,
+        response: PlanToPose.Response | MoveToPose.Result,
+    ) -> tuple[np.ndarray | None, PlanningResponse]:
+        """Plan a service request or action goal into its response (same fields); a plan
+        also goes to ``~/planned_trajectory`` and the markers. Returns ``base_T_goal``
+        (``None`` if unusable) and the pipeline's answer; never raises."""
         base_T_goal, result = self.plan(request)
         self._fill(result, response)
         if result.success:
@@ -350,7 +360,7 @@ class PlannerServer(Node):
             self.get_logger().info(
                 f"request answered {errors.name(result.error_code)}: {result.message}"
             )
-        return response
+        return base_T_goal, result
 
     def plan(
         self, request: PlanToPose.Request | MoveToPose.Goal

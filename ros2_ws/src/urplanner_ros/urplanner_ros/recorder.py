@@ -96,7 +96,7 @@ class Recorder(Node):
                     for i in infos
                 ]
                 self.bag.add_topic(topic, msgtype, offered)
-            except (ImportError, AttributeError, KeyError, ValueError) as exc:
+            except Exception as exc:  # one unrecordable type must not stop the recording
                 self.get_logger().error(f"cannot record {topic} ({msgtype}): {exc}")
                 self.subscriptions_by_topic[topic] = None
                 continue

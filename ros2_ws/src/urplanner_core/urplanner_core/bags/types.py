@@ -26,7 +26,9 @@ from rosbags.typesys.store import Typestore
 
 TRAINING_STATUS = "urplanner_msgs_py/msg/TrainingStatus"
 REPLANNER_STATUS = "urplanner_msgs_py/msg/ReplannerStatus"
-MOVE_FEEDBACK = "urplanner_msgs_py/action/MoveToPose_Feedback"
+#: The feedback inside it. Named as a message type: rosbags writes nested types of a schema
+#: only as ``pkg/msg/Name`` (the CDR layout, all a reader uses, is the same).
+MOVE_FEEDBACK = "urplanner_msgs_py/msg/MoveToPose_Feedback"
 #: The type of the MoveToPose action's feedback topic (``.../_action/feedback``).
 MOVE_FEEDBACK_MESSAGE = "urplanner_msgs_py/action/MoveToPose_FeedbackMessage"
 #: type → (interface folder, file, section): the section of a ``.action`` file is 0 goal,
