@@ -7,13 +7,29 @@
   <maintainer email="urplanner@example.com">URPlanner maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Everything the nodes, the demo and the launch file import (tests/ros/test_deployment.py
+       checks the list against the imports). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>urplanner_core</exec_depend>
   <exec_depend>urplanner_msgs_py</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <!-- Goals in any frame where it is installed (optional at runtime). -->
+  <exec_depend>tf2_ros_py</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
+  <!-- The demo launch file's optional RViz. -->
+  <exec_depend>rviz2</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/launch", ["launch/demo.launch.py"]),
-        (f"share/{package_name}/config", ["config/planner_server.yaml"]),
+        (f"share/{package_name}/config", ["config/planner_server.yaml", "config/demo.rviz"]),
     ],
     install_requires=["setuptools"],
     python_requires=">=3.11",

@@ -6,6 +6,7 @@ urplanner:
     scene: default                  # models/scenes/<name>.yaml or a scene YAML path
     robot: ""                       # robot spec replacing the scene's ("" = the scene's)
     robot_description: ""           # URDF text replacing the scene's robot
+    robot_description_timeout: 1.0  # s to wait for the latched robot_description topic (wins)
     policy: ""                      # policy file or folder ("" = models/policies)
     base_frame: ""                  # "" = the robot's base frame (panda_link0)
     default_velocity_scaling: 0.25  # as MoveIt's default set-up in the paper
@@ -23,4 +24,16 @@ urplanner:
     shortcut: true                  # straighten learned paths before timing
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
+    tf_timeout: 0.2                 # s per tf2 lookup of another goal frame (full installs)
     threads: 4                      # executor threads
+    diagnostics_period: 1.0         # s between /diagnostics messages
+    # MoveToPose action: execution on the controller, monitored like joint_trajectory_controller
+    command_topic: joint_trajectory_controller/joint_trajectory   # relative: in the namespace
+    path_tolerance: 0.1             # rad, largest joint deviation while moving (0 = unchecked)
+    goal_tolerance: 0.01            # rad, at the last point
+    stopped_velocity_tolerance: 0.05  # rad/s
+    goal_time_tolerance: 2.0        # s after the trajectory's end to meet goal_tolerance
+    start_delay: 0.1                # s, trajectories are stamped this far ahead
+    stop_deceleration_scaling: 1.0  # of the acceleration limits, on cancel / preemption
+    state_timeout: 0.5              # s, older joint states abort a goal
+    feedback_rate: 20.0             # Hz

@@ -49,6 +49,11 @@ TOPICS = (
 )
 
 
+def run_bag_path(root: str = "out/bags") -> str:
+    """A bag directory of its own for one run (the recorder refuses an existing one)."""
+    return f"{root}/urplanner_demo_{datetime.now():%Y%m%d-%H%M%S_%f}"
+
+
 def find_executable(name: str) -> Path:
     """``<prefix>/lib/urplanner_ros/<name>`` of the first prefix on AMENT_PREFIX_PATH."""
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
