@@ -31,6 +31,7 @@ setup(
             "urplanner_demo = urplanner_ros.demo:main",
             "planner_server = urplanner_ros.planner_server:main",
             "description_publisher = urplanner_ros.description_publisher:main",
+            "urplanner_move = urplanner_ros.move_client:main",
         ],
     },
 )

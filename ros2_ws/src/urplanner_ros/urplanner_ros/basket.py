@@ -1,7 +1,7 @@
 """``basket``: publishes a goal pose moving around the scene's target region.
 
 A basket on a conveyor-like circle (:func:`urplanner_core.execution.goals.basket_goal`):
-``/urplanner/goal`` (geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``. With
+``urplanner/goal`` (relative; geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``. With
 ``min_subscribers`` it waits (up to ``subscriber_timeout``) until that many subscriptions
 have matched before the basket starts moving, so a recorder misses none of its goals.
 """

@@ -1,11 +1,13 @@
 """``fake_arm``: an ideal arm that executes JointTrajectory commands (like mock hardware).
 
-Subscribes ``~command`` (default ``/joint_trajectory_controller/joint_trajectory``, the
-topic interface of ros2_control's joint_trajectory_controller): each message replaces the
-trajectory in progress; a zero stamp starts it now, a later stamp at that time. Publishes
-``/joint_states`` at ``rate_hz`` (default 100) with the positions and velocities the
-trajectory prescribes (:class:`urplanner_core.execution.follower.TrajectoryFollower`), as
-ros2_control's mock hardware with joint_state_broadcaster does.
+Subscribes ``command_topic`` (default ``joint_trajectory_controller/joint_trajectory``,
+relative, the topic interface of ros2_control's joint_trajectory_controller): each message
+replaces the trajectory in progress; a zero stamp starts it now, a later stamp at that time
+(the running one continues until then). The robot comes from ``robot_description``
+(:mod:`urplanner_ros.description`) or the scene. Publishes ``joint_states`` at ``rate_hz``
+(default 100) with the positions and velocities the trajectory prescribes
+(:class:`urplanner_core.execution.follower.TrajectoryFollower`), as ros2_control's mock
+hardware with joint_state_broadcaster does.
 """
 
 from __future__ import annotations

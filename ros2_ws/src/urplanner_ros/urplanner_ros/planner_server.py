@@ -1,16 +1,23 @@
-"""``planner_server``: the URPlanner service node (``urplanner``, ``/urplanner/plan``).
+"""``planner_server``: the URPlanner node (``urplanner``): ``~/plan`` and ``~/move_to_pose``.
 
 A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the core's
 :class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The service has its
 own reentrant callback group on a multi-threaded executor
 (:class:`~urplanner_ros.executors.PooledExecutor`), so concurrent requests run side by side
-and a slow one blocks neither the others nor the /joint_states subscription. The
+and a slow one blocks neither the others nor the joint_states subscription. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
 topic; the scene's markers are built once and each plan adds its TCP path and goal.
 Both are published by a guard-condition callback after the response has been sent, so
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
+
+The ``MoveToPose`` action (:mod:`urplanner_ros.move_action`) plans a goal the same way,
+executes it on ``command_topic`` and monitors it. The robot comes from the latched
+``robot_description`` topic, else the parameter, else the scene
+(:mod:`urplanner_ros.description`); goals in other frames go through
+:mod:`urplanner_ros.frames` (tf2 where installed); ``/diagnostics`` reports the policy and
+the planning statistics (:mod:`urplanner_ros.diagnostics`). Topic names are relative.
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
 request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
@@ -325,7 +332,7 @@ class PlannerServer(Node):
         )
 
     def _start_q(self, msg: JointState) -> np.ndarray:
-        """The request's start state, else the latest /joint_states, else the scene's."""
+        """The request's start state, else the latest joint_states, else the scene's."""
         robot = self.scene.robot
         ignored = tuple(robot.locked_joints)
         if msg.name or msg.position:

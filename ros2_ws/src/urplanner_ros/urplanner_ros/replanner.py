@@ -1,9 +1,12 @@
 """``replanner``: tracks a moving goal by re-planning from the measured joint state.
 
-Subscribes ``/joint_states`` (sensor-data QoS) and ``goal_topic`` (``/urplanner/goal``,
-PoseStamped in the base frame or the scene's world frame). At ``rate_hz`` (default 20) it
-publishes on ``command_topic`` (default ``/joint_trajectory_controller/joint_trajectory``)
-the not-yet-executed trajectory: stamp 0 ("start now"), first point = the measured state.
+Subscribes ``joint_states`` (sensor-data QoS, names through ``joint_name_map``) and
+``goal_topic`` (``urplanner/goal``, PoseStamped in the base frame, the scene's world frame
+or, with tf2, any frame; :mod:`urplanner_ros.frames`); topic names are relative, so a
+namespace applies. The robot comes from ``robot_description`` or the scene. At ``rate_hz``
+(default 20) it publishes on ``command_topic`` (default
+``joint_trajectory_controller/joint_trajectory``) the not-yet-executed trajectory: stamp 0
+("start now"), first point = the measured state.
 It re-plans with :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (no service
 round trip) when the goal moved or the arm deviated from the plan. The pipeline runs in a
 worker process (:class:`~urplanner_core.execution.planner_process.PlannerProcess`): in a
