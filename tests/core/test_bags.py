@@ -22,7 +22,14 @@ from urplanner_core.bags.analyze import (
     write_outputs,
 )
 from urplanner_core.bags.reader import is_complete, open_bag, recover_mcap
-from urplanner_core.bags.types import TRAINING_STATUS, exact_cdr, qos, typestore
+from urplanner_core.bags.types import (
+    MOVE_FEEDBACK,
+    MOVE_FEEDBACK_MESSAGE,
+    TRAINING_STATUS,
+    exact_cdr,
+    qos,
+    typestore,
+)
 from urplanner_core.bags.writer import BagWriter
 from urplanner_core.scene.scene import load_scene
 
@@ -243,3 +250,42 @@ def test_unmeasurable_trajectories_are_reported_by_field():
     assert all(math.isnan(v) for v in measured)
     with pytest.raises(TypeError):
         TrajectoryReport("/t", 0, 0.0, 0, *[0.0] * 7, True, True, True)  # keywords only
+
+
+def _feedback(goal: int, phase: str, distance: float, planned: float) -> object:
+    uuid = np.zeros(16, dtype=np.uint8)
+    uuid[0] = goal
+    return T[MOVE_FEEDBACK_MESSAGE](
+        goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=uuid),
+        feedback=T[MOVE_FEEDBACK](
+            phase=phase, time_left=0.0, position_distance=distance, orientation_distance=0.01,
+            planned_position_error=planned,
+        ),
+    )  # fmt: skip
+
+
+def test_executions_from_the_action_feedback(tmp_path):
+    """Each goal's last feedback is its outcome: executed vs planned final error."""
+    topic = "/urplanner/move_to_pose/_action/feedback"
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic(topic, MOVE_FEEDBACK_MESSAGE, qos())
+        for i, (goal, phase, distance, planned) in enumerate(
+            [
+                (1, "planning", 0.0, 0.0),
+                (1, "executing", 0.30, 0.0002),
+                (1, "succeeded", 0.0005, 0.0002),
+                (2, "executing", 0.20, 0.0001),
+                (2, "canceled", 0.10, 0.0001),
+            ]
+        ):
+            bag.write_message(topic, (i + 1) * 10**9, _feedback(goal, phase, distance, planned))
+    analysis = analyze_bag(tmp_path / "bag", load_scene("default"))
+    first, second = analysis.executions
+    assert (first.goal, first.outcome, first.feedback) == (0, "succeeded", 3)
+    assert first.executed_position_error == 0.0005 and first.planned_position_error == 0.0002
+    assert (second.goal, second.outcome, second.feedback) == (1, "canceled", 2)
+    table = format_table(analysis)
+    assert "executions: 2 goals (1 succeeded, 1 canceled)" in table
+    assert "executed final error mean 0.50 mm vs planned 0.20 mm" in table
+    paths = write_outputs(load_scene("default"), analysis, tmp_path / "bag", tmp_path / "out")
+    assert paths["executions.csv"].read_text().count("\n") == 3

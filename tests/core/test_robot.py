@@ -180,3 +180,23 @@ def test_spec_dh_table_matches_urdf(name, flange_frame):
     np.testing.assert_allclose(
         dh.frame_pose(q, last)[:, :3, 3], flange.tcp_pose(q)[:, :3, 3], atol=1e-9
     )
+
+
+def test_robot_from_description_keeps_the_spec_for_the_same_urdf():
+    """The same URDF text gives the same robot as the spec (so its policies apply); changed
+    limits give another; a URDF without the spec's frames is built bare."""
+    from urplanner_core.robot.model import robot_from_description
+    from urplanner_core.scene.scene import robot_content
+
+    panda = load_robot("panda")
+    same = robot_from_description(panda, panda.urdf_xml)
+    assert robot_content(same) == robot_content(panda) and same.urdf_path is None
+    np.testing.assert_array_equal(same.acceleration_limits, panda.acceleration_limits)
+    changed_xml = panda.urdf_xml.replace('lower="-2.8973"', 'lower="-2.5"', 1)
+    changed = robot_from_description(panda, changed_xml)
+    assert changed.lower[0] == -2.5 and robot_content(changed) != robot_content(panda)
+    bare_xml = panda.urdf_xml.replace(panda.tcp_frame, "renamed_tcp")
+    bare = robot_from_description(panda, bare_xml)
+    assert bare.tcp_frame != panda.tcp_frame and bare.joint_names == panda.joint_names
+    with pytest.raises(RobotModelError, match="cannot parse URDF"):
+        robot_from_description(panda, "<robot")
