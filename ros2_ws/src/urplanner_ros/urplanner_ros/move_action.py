@@ -14,7 +14,7 @@ Cancel: the arm is stopped by a decelerating trajectory
 (:func:`~urplanner_core.execution.monitor.stop_trajectory`) that continues from the
 commanded state ``start_delay`` s later and brakes every joint at ``stop_deceleration_scaling``
 of its acceleration limit: the arm is at rest ``start_delay + max_j |q̇_j| / a_j`` s after the
-cancel is handled (0.16 s for the default 0.25 velocity scaling on the panda), the result
+cancel is handled (at most 0.17 s at the default 0.25 velocity scaling on the panda), the result
 says CANCELED. A cancel while planning takes effect when the plan returns (nothing is sent).
 
 Concurrent goals: a new goal preempts the running one, which is stopped the same way and

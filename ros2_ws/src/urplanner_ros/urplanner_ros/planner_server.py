@@ -42,6 +42,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from urplanner_core.agents.policy import Policy, PolicyError
 from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
@@ -52,7 +53,7 @@ from urplanner_core.planning.pipeline import (
     frozen_heap,
 )
 from urplanner_core.robot.model import models_dir
-from urplanner_core.scene.scene import load_scene
+from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions, diagnostics, params, shutdown
@@ -168,6 +169,15 @@ PARAMETERS: dict[str, Param] = {
 }
 
 
+def _fits(policy: Policy, scene: Scene) -> bool:
+    """Whether ``policy`` was trained for ``scene`` (robot and workcell)."""
+    try:
+        policy.check_scene(scene)
+    except PolicyError:
+        return False
+    return True
+
+
 class PlannerServer(Node):
     """Serves PlanToPose on ``~/plan``; publishes plans and markers (see module docs)."""
 
@@ -202,11 +212,13 @@ class PlannerServer(Node):
             else:
                 self.get_logger().warning(f"policy {name} not used: {why}")
         self.description_note = ""
-        if text and self.pipeline.default_policy is None and self.pipeline.for_other_scenes:
+        trained = [n for n, pol in self.pipeline.policies.items() if _fits(pol, scene_robot)]
+        if text and self.pipeline.default_policy is None and trained:
             differences = robot_differences(scene_robot.robot, scene.robot)
             self.description_note = (
-                f"the {self.robot_source} differs from the robot the policies were trained "
-                f"for ({'; '.join(differences) or 'robot model'}): learned planning disabled, "
+                f"the {self.robot_source} differs from the robot policy "
+                f"{', '.join(sorted(trained))} was trained for "
+                f"({'; '.join(differences) or 'robot model'}): learned planning disabled, "
                 "planning with the fallback"
             )
             self.get_logger().warning(self.description_note)
