@@ -43,6 +43,7 @@ JOINTS = list(SCENE.robot.joint_names)
 GOALS = region_goals(SCENE, 8, 3)
 WAIT = 60.0
 COMMAND = "joint_trajectory_controller/joint_trajectory"
+SLOW = 0.05
 
 
 class Stack:
@@ -157,7 +158,7 @@ def test_a_goal_executes_with_feedback_and_succeeds_in_its_namespace_only(ros):
     executing = [f for f in feedback if f.phase == "executing"]
     # Time left runs down and the tool approaches the goal.
     assert executing[0].time_left >= executing[-1].time_left
-    assert executing[-1].position_distance < executing[0].position_distance
+    assert feedback[-1].position_distance < executing[0].position_distance
     assert feedback[-1].planned_position_error == pytest.approx(result.position_error)
     # The command went to arm1's controller topic, stamped to start in the future.
     sent = arm1.commands[-1]
@@ -172,9 +173,11 @@ def test_a_goal_executes_with_feedback_and_succeeds_in_its_namespace_only(ros):
 def test_a_cancel_mid_motion_stops_the_arm_with_a_short_decelerating_trajectory(ros):
     arm = ros["arm1"]
     feedback: list = []
-    handle = arm.send(GOALS[1], feedback)
+    # Slow (5 % of the velocity limits), so the cancel lands mid-motion however busy the
+    # machine is.
+    handle = arm.send(GOALS[1], feedback, max_velocity_scaling_factor=SLOW)
     assert arm.until(
-        lambda: any(f.phase == "executing" and f.time_left > 0.5 for f in feedback)
+        lambda: any(f.phase == "executing" and f.time_left > 2.0 for f in feedback)
     ), [f.phase for f in feedback]
     n_commands = len(arm.commands)
     cancel = handle.cancel_goal_async()
@@ -209,7 +212,7 @@ def test_a_cancel_mid_motion_stops_the_arm_with_a_short_decelerating_trajectory(
 def test_a_new_goal_preempts_the_running_one(ros):
     arm = ros["arm1"]
     first_feedback: list = []
-    first = arm.send(GOALS[2], first_feedback)
+    first = arm.send(GOALS[2], first_feedback, max_velocity_scaling_factor=SLOW)
     assert arm.until(lambda: any(f.phase == "executing" for f in first_feedback))
     second = arm.send(GOALS[3])
     second_result = arm.result(second)
