@@ -1,7 +1,7 @@
 """``basket``: publishes a goal pose moving around the scene's target region.
 
 A basket on a conveyor-like circle (:func:`urplanner_core.execution.goals.basket_goal`):
-``/urplanner/goal`` (geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``. With
+``urplanner/goal`` (relative; geometry_msgs/PoseStamped, robot base frame) at ``rate_hz``. With
 ``min_subscribers`` it waits (up to ``subscriber_timeout``) until that many subscriptions
 have matched before the basket starts moving, so a recorder misses none of its goals.
 """
@@ -30,7 +30,7 @@ PARAMETERS: dict[str, Param] = {
     "fraction": Param(
         0.8, "Fraction of the target region's x-y extent the circle spans.", low=0.0, high=1.0
     ),
-    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the moving goal."),
+    "goal_topic": Param("urplanner/goal", "PoseStamped topic of the moving goal."),
     "start_delay": Param(
         0.0,
         "Seconds between creating the publisher and the first goal (lets recorders subscribe).",

@@ -99,7 +99,8 @@ def goal_to_base(
     """``base_T_goal (4, 4)`` of a goal; ``frames`` maps known frames to ``base_T_frame``.
 
     An empty ``header.frame_id`` means the base frame; any frame outside ``frames`` is a
-    FRAME_TRANSFORM_FAILURE (the node has no TF listener, only configured transforms).
+    FRAME_TRANSFORM_FAILURE (:class:`urplanner_ros.frames.FrameResolver` asks tf2 first
+    where it is installed).
     """
     frame = msg.header.frame_id or base_frame
     frame_goal = pose_to_matrix(msg.pose)
@@ -192,22 +193,30 @@ def trajectory_to_msg(
     msg = JointTrajectory()
     msg.header.frame_id = frame_id
     msg.joint_names = list(joint_names or trajectory.joint_names)
-    for t, q, v, a in zip(
-        trajectory.times,
-        trajectory.positions,
-        trajectory.velocities,
-        trajectory.accelerations,
-        strict=True,
-    ):
-        msg.points.append(
-            JointTrajectoryPoint(
-                positions=q.tolist(),
-                velocities=v.tolist(),
-                accelerations=a.tolist(),
-                time_from_start=to_duration(float(t)),
-            )
-        )
+    msg.points = trajectory_points(
+        trajectory.times, trajectory.positions, trajectory.velocities, trajectory.accelerations
+    )
     return msg
+
+
+def trajectory_points(
+    times: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray | None = None,
+) -> list[JointTrajectoryPoint]:
+    """JointTrajectoryPoints of ``times (N,)`` and ``(N, dof)`` arrays."""
+    points = []
+    for i, t in enumerate(times):
+        point = JointTrajectoryPoint(
+            positions=np.asarray(positions[i], dtype=float).tolist(),
+            velocities=np.asarray(velocities[i], dtype=float).tolist(),
+            time_from_start=to_duration(float(t)),
+        )
+        if accelerations is not None:
+            point.accelerations = np.asarray(accelerations[i], dtype=float).tolist()
+        points.append(point)
+    return points
 
 
 def _color(r: float, g: float, b: float, a: float) -> ColorRGBA:

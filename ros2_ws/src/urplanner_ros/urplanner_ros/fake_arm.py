@@ -1,11 +1,13 @@
 """``fake_arm``: an ideal arm that executes JointTrajectory commands (like mock hardware).
 
-Subscribes ``~command`` (default ``/joint_trajectory_controller/joint_trajectory``, the
-topic interface of ros2_control's joint_trajectory_controller): each message replaces the
-trajectory in progress; a zero stamp starts it now, a later stamp at that time. Publishes
-``/joint_states`` at ``rate_hz`` (default 100) with the positions and velocities the
-trajectory prescribes (:class:`urplanner_core.execution.follower.TrajectoryFollower`), as
-ros2_control's mock hardware with joint_state_broadcaster does.
+Subscribes ``command_topic`` (default ``joint_trajectory_controller/joint_trajectory``,
+relative, the topic interface of ros2_control's joint_trajectory_controller): each message
+replaces the trajectory in progress; a zero stamp starts it now, a later stamp at that time
+(the running one continues until then). The robot comes from ``robot_description``
+(:mod:`urplanner_ros.description`) or the scene. Publishes ``joint_states`` at ``rate_hz``
+(default 100) with the positions and velocities the trajectory prescribes
+(:class:`urplanner_core.execution.follower.TrajectoryFollower`), as ros2_control's mock
+hardware with joint_state_broadcaster does.
 """
 
 from __future__ import annotations
@@ -21,15 +23,19 @@ from trajectory_msgs.msg import JointTrajectory
 
 from urplanner_core.execution.follower import TrajectoryFollower
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, params, shutdown
+from urplanner_ros import conversions, description, params, shutdown
 from urplanner_ros.params import Param
 
 #: name → parameter (all read at start-up).
 PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path: the robot's joints and start pose."),
+    "robot_description": Param(
+        "", "URDF text replacing the scene's robot (the robot_description topic wins)."
+    ),
+    "robot_description_timeout": description.TIMEOUT_PARAM,
     "rate_hz": Param(100.0, "Joint state publishing rate (Hz).", low=0.0, low_open=True),
     "command_topic": Param(
-        "/joint_trajectory_controller/joint_trajectory",
+        "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic to execute.",
     ),
     "initial_positions": Param(
@@ -45,7 +51,9 @@ class FakeArm(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("fake_arm", **kwargs)
         p = params.declare(self, PARAMETERS)
-        scene = load_scene(p["scene"])
+        scene, _, source = description.resolve(
+            self, load_scene(p["scene"]), p["robot_description"], p["robot_description_timeout"]
+        )
         robot = scene.robot
         initial = np.asarray(p["initial_positions"], dtype=float)
         if len(initial) != robot.dof:
@@ -54,7 +62,7 @@ class FakeArm(Node):
         self.follower = TrajectoryFollower(robot.joint_names, robot.clip(initial))
         self.state_pub = self.create_publisher(
             JointState,
-            "/joint_states",
+            "joint_states",
             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
         )
         self.create_subscription(
@@ -65,8 +73,9 @@ class FakeArm(Node):
         )
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._publish)
         self.get_logger().info(
-            f"fake arm {robot.name}: executing {p['command_topic']}, /joint_states at "
-            f"{p['rate_hz']:g} Hz"
+            f"fake arm {robot.name} (robot from the {source}): executing "
+            f"{self.resolve_topic_name(p['command_topic'])}, "
+            f"{self.resolve_topic_name('joint_states')} at {p['rate_hz']:g} Hz"
         )
 
     def _on_command(self, msg: JointTrajectory) -> None:

@@ -1,16 +1,23 @@
-"""``planner_server``: the URPlanner service node (``urplanner``, ``/urplanner/plan``).
+"""``planner_server``: the URPlanner node (``urplanner``): ``~/plan`` and ``~/move_to_pose``.
 
 A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the core's
 :class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The service has its
 own reentrant callback group on a multi-threaded executor
 (:class:`~urplanner_ros.executors.PooledExecutor`), so concurrent requests run side by side
-and a slow one blocks neither the others nor the /joint_states subscription. The
+and a slow one blocks neither the others nor the joint_states subscription. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
 topic; the scene's markers are built once and each plan adds its TCP path and goal.
 Both are published by a guard-condition callback after the response has been sent, so
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
+
+The ``MoveToPose`` action (:mod:`urplanner_ros.move_action`) plans a goal the same way,
+executes it on ``command_topic`` and monitors it. The robot comes from the latched
+``robot_description`` topic, else the parameter, else the scene
+(:mod:`urplanner_ros.description`); goals in other frames go through
+:mod:`urplanner_ros.frames` (tf2 where installed); ``/diagnostics`` reports the policy and
+the planning statistics (:mod:`urplanner_ros.diagnostics`). Topic names are relative.
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
 request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
@@ -35,6 +42,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from urplanner_core.agents.policy import Policy, PolicyError
+from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
@@ -43,11 +52,21 @@ from urplanner_core.planning.pipeline import (
     PlanningResponse,
     frozen_heap,
 )
-from urplanner_core.robot.model import models_dir, robot_from_urdf
+from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, params, shutdown
+from urplanner_ros import conversions, diagnostics, params, shutdown
+from urplanner_ros import description as robot_description
+from urplanner_ros.description import (  # noqa: F401  (re-exported: the robot_description API)
+    ROBOT_DESCRIPTION_REF,
+    robot_differences,
+    scene_with_robot,
+    wait_for_description,
+)
 from urplanner_ros.executors import PooledExecutor
+from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
+from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
 
 #: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
@@ -71,9 +90,11 @@ PARAMETERS: dict[str, Param] = {
     ),
     "robot_description": Param(
         "",
-        "URDF text replacing the scene's robot (segments from the joint origins; meshes "
-        "resolve against the scene robot's package folders). Policies must match it.",
+        "URDF text replacing the scene's robot (the robot_description topic wins when both "
+        "exist). With the scene robot's joints and frames it keeps its spec (segments, TCP); "
+        "policies plan only if joints, position limits and kinematics match their robot.",
     ),
+    "robot_description_timeout": robot_description.TIMEOUT_PARAM,
     "policy": Param(
         "",
         "Policy file or folder of *.pt policies (empty = models/policies). Requests name a "
@@ -107,26 +128,54 @@ PARAMETERS: dict[str, Param] = {
     "static_transforms": Param(
         [""],
         "Entries 'FRAME x y z qx qy qz qw': FRAME's pose in the base frame, so goals may be "
-        "given in FRAME. The scene's world frame is always known.",
+        "given in FRAME. The scene's world frame is always known; other frames come from tf2 "
+        "where tf2_ros is installed.",
     ),
+    "tf_timeout": TF_TIMEOUT_PARAM,
     "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
+    "command_topic": Param(
+        "joint_trajectory_controller/joint_trajectory",
+        "JointTrajectory topic of the controller that executes MoveToPose goals.",
+    ),
+    "path_tolerance": from_field(Tolerances, "path_tolerance", low=0.0),
+    "goal_tolerance": from_field(Tolerances, "goal_tolerance", low=0.0, low_open=True),
+    "stopped_velocity_tolerance": from_field(Tolerances, "stopped_velocity_tolerance", low=0.0),
+    "goal_time_tolerance": from_field(Tolerances, "goal_time_tolerance", low=0.0),
+    "start_delay": Param(
+        0.1,
+        "MoveToPose trajectories (and stop trajectories) are stamped this far in the future (s), "
+        "so controller and monitor agree on their start despite message latency.",
+        low=0.0,
+    ),
+    "stop_deceleration_scaling": Param(
+        1.0,
+        "Fraction of the acceleration limits a canceled or preempted goal brakes with.",
+        low=0.0,
+        high=1.0,
+        low_open=True,
+    ),
+    "state_timeout": Param(
+        0.5,
+        "A MoveToPose goal is aborted when joint states are older than this (s).",
+        low=0.0,
+        low_open=True,
+    ),
+    "diagnostics_period": Param(
+        1.0, "Seconds between /diagnostics messages.", low=0.0, low_open=True
+    ),
+    "feedback_rate": Param(
+        20.0, "MoveToPose feedback (and monitoring) rate (Hz).", low=0.0, low_open=True
+    ),
 }
 
 
-#: :attr:`~urplanner_core.scene.scene.Scene.robot_ref` of a robot from ``robot_description``.
-ROBOT_DESCRIPTION_REF = "robot_description"
-
-
-def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
-    """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
-    its meshes resolve against the package folders of the robot it replaces). Built from
-    the text, no file: the exact check reads the same text."""
-    if robot:
-        scene = scene.with_robot(robot)
-    if robot_description:
-        model = robot_from_urdf(robot_description, package_dirs=scene.robot.package_dirs)
-        scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
-    return scene
+def _fits(policy: Policy, scene: Scene) -> bool:
+    """Whether ``policy`` was trained for ``scene`` (robot and workcell)."""
+    try:
+        policy.check_scene(scene)
+    except PolicyError:
+        return False
+    return True
 
 
 class PlannerServer(Node):
@@ -138,13 +187,19 @@ class PlannerServer(Node):
             self, PARAMETERS, self._apply_parameters, applied="from the next request"
         )
 
-        scene = scene_with_robot(load_scene(p["scene"]), p["robot"], p["robot_description"])
+        scene_robot = scene_with_robot(load_scene(p["scene"]), p["robot"], "")
+        scene, text, self.robot_source = robot_description.resolve(
+            self, scene_robot, p["robot_description"], p["robot_description_timeout"]
+        )
         self.scene = scene
         self.base_frame = p["base_frame"] or scene.robot.base_frame
         self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
         self.reverse_map = {v: k for k, v in self.joint_map.items()}
         self.frames = conversions.parse_static_transforms([e for e in p["static_transforms"] if e])
         self.frames.setdefault(scene.frame_id, scene.base_T_world)
+        self.resolver = FrameResolver(
+            self.base_frame, self.frames, tf_buffer(self), p["tf_timeout"]
+        )
         config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
@@ -156,11 +211,23 @@ class PlannerServer(Node):
                 self.get_logger().info(f"policy {name} is for another workcell: {why}")
             else:
                 self.get_logger().warning(f"policy {name} not used: {why}")
-        if self.pipeline.default_policy is None:
+        self.description_note = ""
+        trained = [n for n, pol in self.pipeline.policies.items() if _fits(pol, scene_robot)]
+        if text and self.pipeline.default_policy is None and trained:
+            differences = robot_differences(scene_robot.robot, scene.robot)
+            self.description_note = (
+                f"the {self.robot_source} differs from the robot policy "
+                f"{', '.join(sorted(trained))} was trained for "
+                f"({'; '.join(differences) or 'robot model'}): learned planning disabled, "
+                "planning with the fallback"
+            )
+            self.get_logger().warning(self.description_note)
+        elif self.pipeline.default_policy is None:
             self.get_logger().warning(
                 f"no policy for scene '{scene.name}' in {library}: planning with the fallback"
             )
 
+        self.stats = diagnostics.PlanStats()
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
         # Plans to publish once their response has gone out (see _on_plan).
@@ -169,7 +236,7 @@ class PlannerServer(Node):
         self._io_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
             JointState,
-            "/joint_states",
+            "joint_states",
             self._on_joint_state,
             qos_profile_sensor_data,
             callback_group=self._io_group,
@@ -192,11 +259,62 @@ class PlannerServer(Node):
         self._publish_trigger = self.create_guard_condition(
             self._publish_pending, callback_group=self._io_group
         )
+        self.move_action = MoveToPoseServer(
+            self,
+            scene.robot,
+            self.answer,
+            self.latest_state,
+            self._state_q,
+            ExecutionSettings(
+                tolerances=params.build(Tolerances, p, PARAMETERS),
+                start_delay=p["start_delay"],
+                stop_deceleration_scaling=p["stop_deceleration_scaling"],
+                state_timeout=p["state_timeout"],
+                feedback_rate=p["feedback_rate"],
+            ),
+            p["command_topic"],
+            self._plan_group,
+        )
+        self.diagnostics_pub = self.create_publisher(
+            diagnostics.DiagnosticArray, diagnostics.TOPIC, 10
+        )
+        self.create_timer(
+            p["diagnostics_period"], self._publish_diagnostics, callback_group=self._io_group
+        )
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
         self.get_logger().info(
             f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
             f"base frame {self.base_frame}) on {self.service.srv_name}"
+        )
+
+    def _policy_note(self) -> str:
+        """Why no learned policy plans ("" when one does)."""
+        if self.pipeline.default_policy is not None:
+            return ""
+        if self.description_note:
+            return self.description_note
+        why = "; ".join(self.pipeline.skipped.values())
+        return "no learned policy for this robot and scene: fallback only" + (
+            f" ({why})" if why else ""
+        )
+
+    def _publish_diagnostics(self) -> None:
+        note = self._policy_note()
+        values = {
+            "policy loaded": self.pipeline.default_policy or "none",
+            "robot": self.scene.robot.name,
+            "robot source": self.robot_source,
+            **self.stats.values(),
+        }
+        if note:
+            values["policy note"] = note
+        level = diagnostics.WARN if note else diagnostics.OK
+        message = note or f"policy {self.pipeline.default_policy}"
+        diagnostics.publish(
+            self,
+            self.diagnostics_pub,
+            [diagnostics.status(self, "planning", self.scene.robot.name, level, message, values)],
         )
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
@@ -214,8 +332,19 @@ class PlannerServer(Node):
         with self._state_lock:
             self._latest_state = msg
 
+    def latest_state(self) -> JointState | None:
+        """The latest joint state message (``None`` before the first)."""
+        with self._state_lock:
+            return self._latest_state
+
+    def _state_q(self, msg: JointState) -> np.ndarray:
+        robot = self.scene.robot
+        return conversions.joint_state_to_q(
+            msg, robot.joint_names, self.joint_map, tuple(robot.locked_joints)
+        )
+
     def _start_q(self, msg: JointState) -> np.ndarray:
-        """The request's start state, else the latest /joint_states, else the scene's."""
+        """The request's start state, else the latest joint_states, else the scene's."""
         robot = self.scene.robot
         ignored = tuple(robot.locked_joints)
         if msg.name or msg.position:
@@ -229,14 +358,18 @@ class PlannerServer(Node):
     def _on_plan(
         self, request: PlanToPose.Request, response: PlanToPose.Response
     ) -> PlanToPose.Response:
-        base_T_goal = None
-        try:
-            base_T_goal, result = self._plan(request)
-        except conversions.ConversionError as exc:
-            result = PlanningResponse(exc.code, str(exc))
-        except Exception as exc:  # the node must answer every request and keep serving
-            self.get_logger().error(f"request failed: {traceback.format_exc()}")
-            result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+        self.answer(request, response)
+        return response
+
+    def answer(
+        self,
+        request: PlanToPose.Request | MoveToPose.Goal,
+        response: PlanToPose.Response | MoveToPose.Result,
+    ) -> tuple[np.ndarray | None, PlanningResponse]:
+        """Plan a service request or action goal into its response (same fields); a plan
+        also goes to ``~/planned_trajectory`` and the markers. Returns ``base_T_goal``
+        (``None`` if unusable) and the pipeline's answer; never raises."""
+        base_T_goal, result = self.plan(request)
         self._fill(result, response)
         if result.success:
             # Published by another callback, so the response does not wait for it.
@@ -246,10 +379,33 @@ class PlannerServer(Node):
             self.get_logger().info(
                 f"request answered {errors.name(result.error_code)}: {result.message}"
             )
-        return response
+        return base_T_goal, result
 
-    def _plan(self, request: PlanToPose.Request) -> tuple[np.ndarray, PlanningResponse]:
-        base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
+    def plan(
+        self, request: PlanToPose.Request | MoveToPose.Goal
+    ) -> tuple[np.ndarray | None, PlanningResponse]:
+        """``base_T_goal`` (``None`` if the goal is unusable) and the answer to a service
+        request or action goal (same fields); never raises."""
+        try:
+            base_T_goal, result = self._plan(request)
+        except conversions.ConversionError as exc:
+            base_T_goal, result = None, PlanningResponse(exc.code, str(exc))
+        except Exception as exc:  # the node must answer every request and keep serving
+            self.get_logger().error(f"request failed: {traceback.format_exc()}")
+            base_T_goal = None
+            result = PlanningResponse(errors.FAILURE, f"internal error: {exc!r}")
+        self.stats.add(
+            float(result.planning_time),
+            result.success,
+            bool(result.used_fallback),
+            f"{errors.name(result.error_code)}: {result.message}",
+        )
+        return base_T_goal, result
+
+    def _plan(
+        self, request: PlanToPose.Request | MoveToPose.Goal
+    ) -> tuple[np.ndarray, PlanningResponse]:
+        base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
         result = self.pipeline.plan(
             PlanningRequest(
@@ -265,10 +421,13 @@ class PlannerServer(Node):
         )
         return base_T_goal, result
 
-    def _joint_names_out(self) -> list[str]:
+    def external_joint_names(self) -> list[str]:
+        """The robot's joints as the messages name them (``joint_name_map`` reversed)."""
         return [self.reverse_map.get(n, n) for n in self.scene.robot.joint_names]
 
-    def _fill(self, result: PlanningResponse, response: PlanToPose.Response) -> None:
+    def _fill(
+        self, result: PlanningResponse, response: PlanToPose.Response | MoveToPose.Result
+    ) -> None:
         response.error_code = int(result.error_code)
         response.message = result.message
         response.planning_time = float(result.planning_time)
@@ -276,7 +435,7 @@ class PlannerServer(Node):
         response.used_fallback = bool(result.used_fallback)
         if result.trajectory is not None:
             response.trajectory = conversions.trajectory_to_msg(
-                result.trajectory, self.base_frame, self._joint_names_out()
+                result.trajectory, self.base_frame, self.external_joint_names()
             )
             response.path_length = float(result.path_length)
             response.min_clearance = float(result.min_clearance)

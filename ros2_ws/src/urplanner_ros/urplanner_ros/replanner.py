@@ -1,9 +1,12 @@
 """``replanner``: tracks a moving goal by re-planning from the measured joint state.
 
-Subscribes ``/joint_states`` (sensor-data QoS) and ``goal_topic`` (``/urplanner/goal``,
-PoseStamped in the base frame or the scene's world frame). At ``rate_hz`` (default 20) it
-publishes on ``command_topic`` (default ``/joint_trajectory_controller/joint_trajectory``)
-the not-yet-executed trajectory: stamp 0 ("start now"), first point = the measured state.
+Subscribes ``joint_states`` (sensor-data QoS, names through ``joint_name_map``) and
+``goal_topic`` (``urplanner/goal``, PoseStamped in the base frame, the scene's world frame
+or, with tf2, any frame; :mod:`urplanner_ros.frames`); topic names are relative, so a
+namespace applies. The robot comes from ``robot_description`` or the scene. At ``rate_hz``
+(default 20) it publishes on ``command_topic`` (default
+``joint_trajectory_controller/joint_trajectory``) the not-yet-executed trajectory: stamp 0
+("start now"), first point = the measured state.
 It re-plans with :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (no service
 round trip) when the goal moved or the arm deviated from the plan. The pipeline runs in a
 worker process (:class:`~urplanner_core.execution.planner_process.PlannerProcess`): in a
@@ -13,8 +16,10 @@ stamp of the goal message it was planned for (so a recording pairs plan and goal
 
 Joint states older than ``state_timeout`` (by receive time) → publishing stops with a
 warning until they resume; a goal that cannot be planned for → the arm is held where it
-was, the reason is logged and published on ``~/status`` (std_msgs/String, latched:
-``<status>: <message>``); it is retried when the goal moves or after ``retry_period``.
+was, the reason is logged and published on ``~/status`` (``ReplannerStatus``, latched, on
+every change: status, message, state age); it is retried when the goal moves or after
+``retry_period``. ``/diagnostics`` says once a second whether the rate is held and how old
+the joint states are (:mod:`urplanner_ros.diagnostics`).
 Decisions are :class:`urplanner_core.execution.replanner.Replanner`'s.
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
@@ -38,7 +43,6 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from urplanner_core.execution.planner_process import PlannerProcess
@@ -54,7 +58,9 @@ from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest, PlanningResponse
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
-from urplanner_ros import conversions, params, shutdown
+from urplanner_msgs_py.msg import ReplannerStatus
+from urplanner_ros import conversions, description, diagnostics, params, shutdown
+from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.params import Param, from_field
 
 
@@ -68,6 +74,13 @@ def _tracking(attr: str, low_open: bool) -> Param:
 #: process started with the PipelineConfig ones, which are fixed.
 PARAMETERS: dict[str, Param] = {
     "scene": Param("default", "Scene name or YAML path."),
+    "robot_description": Param(
+        "", "URDF text replacing the scene's robot (the robot_description topic wins)."
+    ),
+    "robot_description_timeout": description.TIMEOUT_PARAM,
+    "joint_name_map": Param(
+        [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
+    ),
     "policy": Param("", "Policy file or folder of *.pt policies (empty = models/policies)."),
     "rate_hz": _tracking("rate_hz", True),
     "state_timeout": _tracking("state_timeout", True),
@@ -93,12 +106,19 @@ PARAMETERS: dict[str, Param] = {
     "fallback_time_limit": from_field(
         PipelineConfig, "fallback_time_limit", default=0.5, low=0.0, low_open=True
     ),
-    "goal_topic": Param("/urplanner/goal", "PoseStamped topic of the goal to track."),
+    "goal_topic": Param("urplanner/goal", "PoseStamped topic of the goal to track."),
+    "tf_timeout": TF_TIMEOUT_PARAM,
     "command_topic": Param(
-        "/joint_trajectory_controller/joint_trajectory",
+        "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic the arm's controller executes.",
     ),
+    "diagnostics_period": Param(
+        1.0, "Seconds between /diagnostics messages.", low=0.0, low_open=True
+    ),
 }
+
+#: The rate counts as held at this share of rate_hz or more (diagnostics).
+RATE_HELD_SHARE = 0.9
 
 
 class ReplannerNode(Node):
@@ -107,10 +127,18 @@ class ReplannerNode(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("replanner", **kwargs)
         p = params.declare(self, PARAMETERS, self._apply_parameters, applied="from the next step")
-        self.scene = scene = load_scene(p["scene"])
+        self.scene, text, _ = description.resolve(
+            self, load_scene(p["scene"]), p["robot_description"], p["robot_description_timeout"]
+        )
+        scene = self.scene
         self.joint_names = scene.robot.joint_names
+        self.joint_map = conversions.parse_joint_name_map([e for e in p["joint_name_map"] if e])
+        reverse = {v: k for k, v in self.joint_map.items()}
+        self.external_names = [reverse.get(n, n) for n in self.joint_names]
         self.base_frame = scene.robot.base_frame
-        self.frames = {scene.frame_id: scene.base_T_world}
+        self.resolver = FrameResolver(
+            self.base_frame, {scene.frame_id: scene.base_T_world}, tf_buffer(self), p["tf_timeout"]
+        )
         self.core = Replanner(self.joint_names, params.build(ReplannerConfig, p, PARAMETERS))
         library = p["policy"] or str(models_dir() / "policies")
         self.planner = PlannerProcess(
@@ -123,15 +151,24 @@ class ReplannerNode(Node):
                 retries=1,
                 fallback_time_limit=min(p["fallback_time_limit"], p["planning_timeout"]),
             ),
+            robot_description=text,
         )
+        if text and self.planner.default_policy is None:
+            self.get_logger().warning(
+                "no policy matches the robot_description's robot (joints, position limits, "
+                "kinematics): tracking with the fallback planner only"
+            )
         self._lock = threading.Lock()
         self._status = ""
         self._goal_stamp = None
+        self._last_state: float | None = None  # receive time (monotonic)
         self.published = 0
+        self.plans = 0
+        self.steps = diagnostics.RateStats()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(
-            JointState, "/joint_states", self._on_state, qos_profile_sensor_data
+            JointState, "joint_states", self._on_state, qos_profile_sensor_data
         )
         self.create_subscription(PoseStamped, p["goal_topic"], self._on_goal, reliable)
         self.command_pub = self.create_publisher(JointTrajectory, p["command_topic"], reliable)
@@ -141,8 +178,12 @@ class ReplannerNode(Node):
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.status_pub = self.create_publisher(String, "~/status", latched)
+        self.status_pub = self.create_publisher(ReplannerStatus, "~/status", latched)
+        self.diagnostics_pub = self.create_publisher(
+            diagnostics.DiagnosticArray, diagnostics.TOPIC, 10
+        )
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._step)
+        self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"replanner: {p['goal_topic']} → {p['command_topic']} at {p['rate_hz']:g} Hz "
             f"(policy {self.planner.default_policy or 'none'})"
@@ -162,21 +203,23 @@ class ReplannerNode(Node):
 
     # -- inputs ----------------------------------------------------------------------
     def _on_state(self, msg: JointState) -> None:
+        locked = tuple(self.scene.robot.locked_joints)
         try:
-            q = conversions.joint_state_to_q(msg, self.joint_names)
+            q = conversions.joint_state_to_q(msg, self.joint_names, self.joint_map, locked)
         except conversions.ConversionError as exc:
             self.get_logger().warning(f"joint state ignored: {exc}", throttle_duration_sec=5.0)
             return
         qd = None
         if len(msg.velocity) == len(msg.name):
-            index = {n: i for i, n in enumerate(msg.name)}
+            index = {self.joint_map.get(n, n): i for i, n in enumerate(msg.name)}
             qd = np.array([msg.velocity[index[j]] for j in self.joint_names])
         with self._lock:
-            self.core.on_state(q, qd, time.monotonic())
+            self._last_state = time.monotonic()
+            self.core.on_state(q, qd, self._last_state)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
-            base_T_goal = conversions.goal_to_base(msg, self.base_frame, self.frames)
+            base_T_goal = self.resolver.to_base(msg)
         except conversions.ConversionError as exc:
             self.get_logger().warning(f"goal ignored: {exc}", throttle_duration_sec=5.0)
             return
@@ -186,13 +229,16 @@ class ReplannerNode(Node):
 
     # -- rate loop and planning --------------------------------------------------------
     def _step(self) -> None:
+        self.steps.tick()
         with self._lock:
             step = self.core.step(time.monotonic())
             goal_stamp = self._goal_stamp
         if step.request is not None:
             self._start_plan(step.request, goal_stamp)
         if step.command is not None:
-            self.command_pub.publish(conversions.trajectory_to_msg(step.command, self.base_frame))
+            self.command_pub.publish(
+                conversions.trajectory_to_msg(step.command, self.base_frame, self.external_names)
+            )
             self.published += 1
         self._report(step.status, step.message)
 
@@ -205,6 +251,13 @@ class ReplannerNode(Node):
             return
         self._status = status
         text = f"{status}: {message}" if message else status
+        msg = ReplannerStatus(
+            status=status,
+            message=message,
+            state_age=self._state_age(),
+            has_goal=self._goal_stamp is not None,
+        )
+        msg.header.stamp = self.get_clock().now().to_msg()
         if status == STALE:
             self.get_logger().warning(f"stale joint states, not publishing: {message}")
         elif status == HOLD:
@@ -213,7 +266,47 @@ class ReplannerNode(Node):
             self.get_logger().info("tracking the goal")
         else:
             self.get_logger().info(text)
-        self.status_pub.publish(String(data=text))
+        self.status_pub.publish(msg)
+
+    def _state_age(self) -> float:
+        """Seconds since the latest joint state arrived (-1: none yet)."""
+        last = self._last_state
+        return -1.0 if last is None else time.monotonic() - last
+
+    def _publish_diagnostics(self) -> None:
+        rate = self.steps.rate()
+        wanted = self.core.config.rate_hz
+        held = rate >= RATE_HELD_SHARE * wanted
+        age = self._state_age()
+        status = self._status
+        problems = []
+        if not held:
+            problems.append(f"rate {rate:.1f} Hz of {wanted:g} Hz")
+        if status in (STALE, HOLD):
+            problems.append(status)
+        values = {
+            "status": status,
+            "rate_hz (set)": f"{wanted:g}",
+            "rate (held, Hz)": f"{rate:.2f}",
+            "rate held": "yes" if held else "no",
+            "state age (s)": "none yet" if age < 0 else f"{age:.3f}",
+            "plans": str(self.plans),
+            "commands published": str(self.published),
+        }
+        diagnostics.publish(
+            self,
+            self.diagnostics_pub,
+            [
+                diagnostics.status(
+                    self,
+                    "tracking",
+                    self.scene.robot.name,
+                    diagnostics.WARN if problems else diagnostics.OK,
+                    ", ".join(problems) or f"{status}, rate held",
+                    values,
+                )
+            ],
+        )
 
     def _start_plan(self, request: ReplanRequest, goal_stamp: object) -> None:
         stamp = goal_stamp
@@ -238,8 +331,10 @@ class ReplannerNode(Node):
             message = f"{code}: {response.message}"
         with self._lock:
             self.core.on_plan(request, trajectory, message, time.monotonic())
+        if trajectory is not None:
+            self.plans += 1
         if trajectory is not None and self.context.ok():
-            msg = conversions.trajectory_to_msg(trajectory, self.base_frame)
+            msg = conversions.trajectory_to_msg(trajectory, self.base_frame, self.external_names)
             msg.header.stamp = stamp
             self.plan_pub.publish(msg)
 
