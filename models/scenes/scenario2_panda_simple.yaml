@@ -15,5 +15,9 @@ target_region:
   center: [0.50, 0.10, 0.25]
   size: [0.3, 0.3, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
+  # TCP down, any yaw within ±45° about the tool axis: a top-down grasp of an object
+  # lying at any heading up to 45° off the nominal one (a square part is symmetric under
+  # 90° turns, so ±45° covers every heading of it).
+  orientation_range: [0.0, 0.0, 0.7854]
 start_configuration: [-0.349, 0.525, -0.821, -1.319, 0.378, 1.686, -0.358]
 tolerances: {position: 0.02, orientation: 0.1}
