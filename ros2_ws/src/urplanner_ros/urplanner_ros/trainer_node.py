@@ -35,6 +35,7 @@ from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training import cli as train_cli
 from urplanner_core.training.experiment import build_trainer
+from urplanner_core.training.trainer import check_out
 from urplanner_msgs_py.msg import TrainingStatus
 from urplanner_ros import conversions, shutdown
 
@@ -76,6 +77,8 @@ class TrainerNode(Node):
         if args.sample_every < 1:
             raise ValueError("trainer: --sample-every must be >= 1")
         self.args = args
+        # Refuse a run directory the run may not use before the bag is opened in it.
+        check_out(Path(args.out), args.resume, getattr(args, "overwrite", False))
         self.scene = load_scene(args.scene)
         # The same Trainer as `urplanner train`, with --expert's memory or BC hybrid.
         self.trainer = build_trainer(
@@ -129,7 +132,11 @@ class TrainerNode(Node):
 
     def run(self) -> None:
         """Train (blocking); returns when done or raises ``_Stopped`` after a shutdown."""
-        self.trainer.run(resume=self.args.resume, progress=not self.args.no_progress)
+        self.trainer.run(
+            resume=self.args.resume,
+            progress=not self.args.no_progress,
+            overwrite=getattr(self.args, "overwrite", False),
+        )
 
     def _on_episode(self, row: dict[str, object]) -> None:
         if not self.context.ok():

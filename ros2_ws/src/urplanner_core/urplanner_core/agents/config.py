@@ -105,6 +105,8 @@ def algorithm_config(algo: str, critics: int | None = None, **overrides: object)
     1 → APE2:1C on DDPG, 2 → APE2:2C on TD3, otherwise APE2:KC on E3AC.
     """
     algo = algo.lower()
+    if critics is not None and (isinstance(critics, bool) or critics < 1):
+        raise ValueError(f"critics must be >= 1 (None: the algorithm's default), got {critics}")
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm '{algo}': choose one of {', '.join(ALGORITHMS)}")
     base_name = {"ddpg": "ddpg", "td3": "td3", "e3ac": "e3ac"}.get(algo)
@@ -128,7 +130,7 @@ def algorithm_config(algo: str, critics: int | None = None, **overrides: object)
     if k is not None and algo != "ape2":
         cfg = replace(cfg, critics=k)
     if algo == "ape2":
-        cfg = replace(cfg, critics=k or cfg.critics, ape2=True, actor_q="mean")
+        cfg = replace(cfg, critics=cfg.critics if k is None else k, ape2=True, actor_q="mean")
         cfg = replace(cfg, name=f"APE2:{cfg.critics}C")
     elif k is not None:
         cfg = replace(cfg, name=f"{cfg.name}:{cfg.critics}C")

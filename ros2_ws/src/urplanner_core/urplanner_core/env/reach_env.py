@@ -13,10 +13,12 @@ term (UOAR by default; PLR / CAR / COR for the Sec. VII-B1 comparison).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from urplanner_core.config_fields import check_ranges, in_range
 from urplanner_core.env import kernels
 from urplanner_core.geometry.pose import angle_of, euler_of, relative_rotation
 from urplanner_core.geometry.rewards import (
@@ -77,16 +79,18 @@ class EnvConfig:
     """
 
     obstacle_reward: str = "uoar"
-    max_steps: int | None = None
-    max_joint_step: float | None = None
-    position_scale: float = 1.0
-    zeta: float = 1.0
-    hold_steps: int = 5
+    max_steps: int | None = field(default=None, metadata=in_range(1, 100_000))
+    max_joint_step: float | None = field(
+        default=None, metadata=in_range(0, math.pi, low_open=True)
+    )
+    position_scale: float = field(default=1.0, metadata=in_range(0, low_open=True))
+    zeta: float = field(default=1.0, metadata=in_range(0))
+    hold_steps: int = field(default=5, metadata=in_range(1))
     collision_voids_goal: bool = True
     terminate_on_collision: bool = False
-    d_safe: float | None = None
-    plr_spacing: float = 0.04
-    limit_margin: float = 0.01
+    d_safe: float | None = field(default=None, metadata=in_range(0))
+    plr_spacing: float = field(default=0.04, metadata=in_range(0, low_open=True))
+    limit_margin: float = field(default=0.01, metadata=in_range(0, 0.1, high_open=True))
 
     def __post_init__(self) -> None:
         if self.obstacle_reward not in OBSTACLE_REWARDS:
@@ -102,6 +106,7 @@ class EnvConfig:
             raise ValueError("max_joint_step must be > 0")
         if not 0.0 <= self.limit_margin < 0.1:
             raise ValueError("limit_margin must be in [0, 0.1) rad")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

@@ -10,17 +10,19 @@ from __future__ import annotations
 import argparse
 import builtins
 import json
+import math
 from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
 
-from urplanner_core.agents.config import ALGORITHMS
-from urplanner_core.config_fields import field_default, field_help
+from urplanner_core.agents.config import ALGORITHMS, AgentConfig, algorithm_config
+from urplanner_core.config_fields import field_default, field_help, flag_type
+from urplanner_core.errors import UserError
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer
-from urplanner_core.training.trainer import TrainConfig
+from urplanner_core.training.trainer import TrainConfig, check_out
 
 
 def _flag(
@@ -32,9 +34,12 @@ def _flag(
     note: str = "",
     **kwargs: object,
 ) -> None:
-    """A flag for dataclass field ``cls.attr``: its default and documentation, once."""
+    """A flag for dataclass field ``cls.attr``: its default and documentation, once; a
+    numeric value outside the field's declared range is refused at parse time."""
     default = field_default(cls, attr)
     convert = type or (None if default is None or "choices" in kwargs else builtins.type(default))
+    if convert is not None:
+        convert = flag_type(cls, attr, convert)
     text = f"{field_help(cls, attr)} {note}".strip().replace("%", "%%")
     parser.add_argument(flag, type=convert, default=default, help=text, **kwargs)
 
@@ -48,7 +53,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     _flag(parser, "--episodes", TrainConfig, "episodes")
     _flag(parser, "--seed", TrainConfig, "seed")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--resume", action="store_true", help="continue from out/checkpoint.pt")
+    runs = parser.add_mutually_exclusive_group()
+    runs.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from out/checkpoint.pt (every setting that shapes the run must match "
+        "the checkpoint's)",
+    )
+    runs.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run already in --out (without it, or --resume, an existing run "
+        "is refused)",
+    )
     _flag(parser, "--checkpoint-every", TrainConfig, "checkpoint_every")
     _flag(parser, "--reward", EnvConfig, "obstacle_reward", choices=OBSTACLE_REWARDS)
     _flag(parser, "--max-steps", EnvConfig, "max_steps", type=int)
@@ -117,12 +134,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _overrides(items: list[str]) -> dict[str, object]:
+def _overrides(items: list[str], flag: str = "--set") -> dict[str, object]:
     out: dict[str, object] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
-            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+            raise UserError(f"{flag} {item!r}: expected FIELD=VALUE")
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -135,18 +152,47 @@ def _overrides(items: list[str]) -> dict[str, object]:
 def call_config(args: argparse.Namespace) -> CallConfig:
     """The CallConfig of ``--calls`` and ``--call FIELD=VALUE``."""
     base = CallConfig.paper() if getattr(args, "calls", "workcell") == "paper" else CallConfig()
-    values = _overrides(getattr(args, "call", []))
+    values = _overrides(getattr(args, "call", []), "--call")
     known = {f.name for f in fields(CallConfig)}
     for key, value in values.items():
         if key not in known:
-            raise ValueError(f"--call {key}: not a CallConfig field ({', '.join(sorted(known))})")
+            raise UserError(f"--call {key}: not a CallConfig field ({', '.join(sorted(known))})")
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"--call {key}={value!r}: expected a number")
-    return replace(base, **values)
+            raise UserError(f"--call {key}={value!r}: expected a number")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UserError(f"--call {key}={value!r}: must be finite")
+    try:
+        return replace(base, **values)
+    except ValueError as exc:
+        raise UserError(f"--call: {exc}") from None
+
+
+def agent_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """``--set FIELD=VALUE`` as AgentConfig overrides, checked by building the config."""
+    values = _overrides(getattr(args, "set", []))
+    known = {f.name for f in fields(AgentConfig)}
+    for key in values:
+        if key not in known:
+            raise UserError(f"--set {key}: not an AgentConfig field ({', '.join(sorted(known))})")
+        if key in ("name", "critics"):
+            raise UserError(f"--set {key}: chosen by --algo and --critics")
+    try:
+        algorithm_config(args.algo, args.critics, **values)
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"--set {', '.join(getattr(args, 'set', []))}: {exc}") from None
+    return values
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
-    """The TrainConfig that ``urplanner train``'s options describe."""
+    """The TrainConfig that ``urplanner train``'s options describe (:class:`UserError` for
+    a combination the configs refuse)."""
+    try:
+        return _train_config(args)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _train_config(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(
         calls=call_config(args),
         algo=args.algo,
@@ -156,7 +202,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         out=args.out,
         checkpoint_every=args.checkpoint_every,
         env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta, max_steps=args.max_steps),
-        agent_overrides=_overrides(args.set),
+        agent_overrides=agent_overrides(args),
         stop_success=args.stop_success,
         eval_every=getattr(args, "eval_every", 0),
         eval_goals=getattr(args, "eval_goals", 20),
@@ -197,9 +243,15 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Train and print where the outputs are."""
+    # Every check before anything is built or written: the run directory, the options, the
+    # scene (an expert memory takes minutes to build).
+    check_out(args.out, args.resume, args.overwrite)
+    experiment = experiment_config(args)
     scene = load_scene(args.scene)
-    trainer = build_trainer(scene, experiment_config(args), progress=not args.no_progress)
-    metrics = trainer.run(resume=args.resume, progress=not args.no_progress)
+    trainer = build_trainer(scene, experiment, progress=not args.no_progress)
+    metrics = trainer.run(
+        resume=args.resume, progress=not args.no_progress, overwrite=args.overwrite
+    )
     last = metrics[-1] if metrics else {}
     print(
         f"{trainer.agent.config.name} on {scene.name}: {trainer.episode} episodes, "

@@ -10,12 +10,21 @@ B_EM = clip(⌊t/T_B⌋, 0, B_EM_max) expert rows (data compensation, Eq. 5.6); 
 the policy file carries the hybrid. ``resume=True`` continues from the checkpoint,
 dropping metrics rows written after it, so a run killed at any point (even SIGKILL)
 resumes to exactly the metrics of an uninterrupted run.
+
+Nothing of a run is lost or silently changed: a directory that already holds a run is
+refused unless the run is resumed or explicitly overwritten (:func:`check_out`); resuming
+refuses settings that differ from the checkpoint's (naming each differing field); a metrics
+line that does not parse is reported and moved to ``metrics.corrupt.jsonl``, never
+dropped; every file is written atomically (a temporary file renamed over the target).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,12 +38,91 @@ from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixed
 from urplanner_core.agents.config import AgentConfig, algorithm_config
 from urplanner_core.agents.policy import save_policy
+from urplanner_core.config_fields import check_ranges, in_range
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
+from urplanner_core.errors import UserError
 from urplanner_core.scene.scene import Scene
 from urplanner_core.training.calls import CallConfig, CallSampler
 
 CHECKPOINT_FORMAT = "urplanner-checkpoint"
+#: Files whose presence makes a directory a training run.
+RUN_MARKERS = ("metrics.jsonl", "checkpoint.pt", "policy.pt")
+#: Everything a run writes in its directory (``overwrite`` removes these first; the
+#: expert cache ``expert/`` and bags are kept).
+RUN_FILES = (
+    *RUN_MARKERS,
+    "metrics.corrupt.jsonl",
+    "policy_best.pt",
+    "policy_best.json",
+    "summary.json",
+    "training.png",
+)
+#: Settings keys → the ``urplanner train`` flag that sets them (for resume mismatches).
+SETTING_FLAGS = {
+    "algorithm": "--algo/--critics",
+    "seed": "--seed",
+    "env.zeta": "--zeta",
+    "env.obstacle_reward": "--reward",
+    "env.max_steps": "--max-steps",
+    "expert": "--expert",
+    "use": "--use",
+    "init_from": "--init-from",
+}
+
+
+class RunError(UserError, ValueError):
+    """A run cannot start or resume as asked (output directory, checkpoint, settings)."""
+
+
+def check_out(out: Path, resume: bool, overwrite: bool = False) -> None:
+    """Refuse an output directory a run may not use, before anything is built or written.
+
+    ``out`` must be (or become) a writable directory. Without ``resume`` it must not hold a
+    run (:data:`RUN_MARKERS`) unless ``overwrite``; with ``resume`` it must hold
+    ``checkpoint.pt``. Raises :class:`RunError`; creates ``out`` if missing.
+    """
+    out = Path(out)
+    if resume and overwrite:
+        raise RunError("--resume and --overwrite exclude each other")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out}: --out exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise RunError(f"{out}: cannot write the output directory: {exc.strerror or exc}") from None
+    found = [name for name in RUN_MARKERS if (out / name).exists()]
+    if resume:
+        if not (out / "checkpoint.pt").exists():
+            raise RunError(f"{out / 'checkpoint.pt'}: no checkpoint to resume from")
+    elif found and not overwrite:
+        raise RunError(
+            f"{out}: already holds a training run ({', '.join(found)}); pass --resume to "
+            "continue it, --overwrite to replace it, or choose another --out"
+        )
+
+
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file renamed over it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    if isinstance(data, str):
+        tmp.write_text(data)
+    else:
+        tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _flat(value: object, prefix: str = "") -> dict[str, object]:
+    """Nested mappings → ``{"a.b": leaf}``."""
+    if isinstance(value, dict):
+        out: dict[str, object] = {}
+        for key, item in value.items():
+            out.update(_flat(item, f"{prefix}.{key}" if prefix else str(key)))
+        return out
+    return {prefix: value}
 
 
 @dataclass(frozen=True)
@@ -86,25 +174,25 @@ class TrainConfig:
     """
 
     algo: str = "ape2"
-    critics: int | None = None
-    episodes: int = 300
-    seed: int = 0
+    critics: int | None = field(default=None, metadata=in_range(1, 64))
+    episodes: int = field(default=300, metadata=in_range(1, 10_000_000))
+    seed: int = field(default=0, metadata=in_range(0, 2**32 - 1))
     out: Path = Path("runs/train")
-    checkpoint_every: int = 25
+    checkpoint_every: int = field(default=25, metadata=in_range(1))
     env: EnvConfig = field(default_factory=EnvConfig)
     calls: CallConfig = field(default_factory=CallConfig)
     agent_overrides: dict[str, object] = field(default_factory=dict)
-    stop_success: float | None = None
-    rolling_window: int = 100
-    expert_period: float = 2e3
-    expert_max: int = 32
+    stop_success: float | None = field(default=None, metadata=in_range(0, 1, low_open=True))
+    rolling_window: int = field(default=100, metadata=in_range(1))
+    expert_period: float = field(default=2e3, metadata=in_range(0, low_open=True))
+    expert_max: int = field(default=32, metadata=in_range(0))
     expert: str | None = None
     use: str = "dc"
-    demos_per_area: int = 1
+    demos_per_area: int = field(default=1, metadata=in_range(1))
     expert_info: dict[str, object] = field(default_factory=dict)
-    eval_every: int = 0
-    eval_goals: int = 20
-    threads: int = 1
+    eval_every: int = field(default=0, metadata=in_range(0))
+    eval_goals: int = field(default=20, metadata=in_range(1, 100_000))
+    threads: int = field(default=1, metadata=in_range(0, 1024))
     init_from: Path | None = None
 
     def __post_init__(self) -> None:
@@ -120,6 +208,7 @@ class TrainConfig:
             )
         if self.eval_every < 0 or self.eval_goals < 1:
             raise ValueError("TrainConfig: eval_every must be >= 0 and eval_goals >= 1")
+        check_ranges(self)
 
     def agent_config(self) -> AgentConfig:
         """The AgentConfig this run trains."""
@@ -193,6 +282,10 @@ class Trainer:
         self.total_steps = 0
         self.elapsed = 0.0
         self.metrics: list[dict[str, object]] = []
+        #: Where run notes go (a resume's recovered metrics lines); default: stderr.
+        self.note: Callable[[str], None] = lambda text: print(
+            f"urplanner: train: {text}", file=sys.stderr
+        )
 
     def _init_from(self, path: Path) -> None:
         from urplanner_core.agents.policy import PolicyError, load_policy
@@ -222,6 +315,67 @@ class Trainer:
         """``out/metrics.jsonl``."""
         return self.out / "metrics.jsonl"
 
+    @property
+    def corrupt_metrics_path(self) -> Path:
+        """``out/metrics.corrupt.jsonl``: metrics lines a resume could not parse."""
+        return self.out / "metrics.corrupt.jsonl"
+
+    def settings(self) -> dict[str, object]:
+        """Every setting that shapes the run's episodes and updates, as JSON data: recorded
+        in each checkpoint, and a resume must match it (:meth:`load_checkpoint`). Not the
+        episode count, checkpoint period, early stop, validation or threads."""
+        cfg = self.config
+        agent = {
+            f.name: list(v) if isinstance(v := getattr(self.agent.config, f.name), tuple) else v
+            for f in dataclasses.fields(self.agent.config)
+        }
+        return {
+            "algorithm": self.agent.config.name,
+            "agent": agent,
+            "seed": cfg.seed,
+            "env": dataclasses.asdict(cfg.env),
+            "calls": cfg.calls.as_dict(),
+            "rolling_window": cfg.rolling_window,
+            "expert": cfg.expert,
+            "use": cfg.use,
+            "demos_per_area": cfg.demos_per_area,
+            "expert_period": cfg.expert_period,
+            "expert_max": cfg.expert_max,
+            "expert_transitions": self.expert.size() if self.expert is not None else 0,
+            "hybrid": (
+                {"phi": self.hybrid.phi, "n_d": self.hybrid.n_d} if self.hybrid else None
+            ),
+            "init_from": str(cfg.init_from) if cfg.init_from is not None else None,
+        }
+
+    def _check_settings(self, recorded: object) -> None:
+        """Refuse a resume whose settings differ from the checkpoint's, naming them."""
+        where = self.checkpoint_path
+        if not isinstance(recorded, str):
+            raise RunError(
+                f"{where}: the checkpoint records no run settings (written by an older "
+                "version), so a resume cannot be checked; start a new run"
+            )
+        try:
+            then = _flat(json.loads(recorded))
+        except json.JSONDecodeError:
+            raise RunError(f"{where}: the checkpoint's run settings are corrupt") from None
+        now = _flat(json.loads(json.dumps(self.settings())))
+        differ = []
+        for key in sorted(set(then) | set(now)):
+            if then.get(key, "(unset)") != now.get(key, "(unset)"):
+                flag = SETTING_FLAGS.get(key)
+                differ.append(
+                    f"{key} {then.get(key, '(unset)')!r} → {now.get(key, '(unset)')!r}"
+                    + (f" ({flag})" if flag else "")
+                )
+        if differ:
+            raise RunError(
+                f"{where}: --resume with settings that differ from the checkpoint's: "
+                f"{'; '.join(differ)}. Resume with the run's settings, or start a new run "
+                "(--overwrite or another --out)"
+            )
+
     def save_checkpoint(self) -> None:
         """Write the full training state atomically."""
         memory = {
@@ -232,6 +386,7 @@ class Trainer:
             "format": CHECKPOINT_FORMAT,
             "scene_hash": self.scene.content_hash,
             "algorithm": self.agent.config.name,
+            "settings": json.dumps(self.settings(), sort_keys=True),
             "episode": self.episode,
             "total_steps": self.total_steps,
             "elapsed": self.elapsed,
@@ -249,22 +404,36 @@ class Trainer:
         os.replace(tmp, self.checkpoint_path)
 
     def load_checkpoint(self) -> None:
-        """Restore :meth:`save_checkpoint` output and the metrics rows it covers."""
+        """Restore :meth:`save_checkpoint` output and the metrics rows it covers.
+
+        Raises :class:`RunError` for a missing, unreadable or foreign checkpoint, or one
+        whose run settings differ from this run's (:meth:`settings`). Metrics lines that do
+        not parse are moved to :attr:`corrupt_metrics_path` and reported.
+        """
+        where = self.checkpoint_path
         try:
-            state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
+            state = torch.load(where, map_location="cpu", weights_only=True)
         except FileNotFoundError:
-            raise ValueError(f"{self.checkpoint_path}: no checkpoint to resume from") from None
-        except Exception as exc:
-            raise ValueError(f"{self.checkpoint_path}: unreadable checkpoint ({exc})") from None
+            raise RunError(f"{where}: no checkpoint to resume from") from None
+        except Exception as exc:  # torch raises many types for truncated/corrupt archives
+            raise RunError(f"{where}: unreadable checkpoint ({exc})") from None
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{self.checkpoint_path}: not a URPlanner checkpoint")
-        if state["scene_hash"] != self.scene.content_hash:
-            raise ValueError(f"{self.checkpoint_path}: checkpoint is for another scene")
-        if state["algorithm"] != self.agent.config.name:
-            raise ValueError(
-                f"{self.checkpoint_path}: checkpoint trains {state['algorithm']}, not "
-                f"{self.agent.config.name}"
+            raise RunError(f"{where}: not a URPlanner checkpoint")
+        if state.get("scene_hash") != self.scene.content_hash:
+            raise RunError(f"{where}: checkpoint is for another scene")
+        if state.get("algorithm") != self.agent.config.name:
+            raise RunError(
+                f"{where}: checkpoint trains {state.get('algorithm')}, not "
+                f"{self.agent.config.name} (--algo/--critics)"
             )
+        self._check_settings(state.get("settings"))
+        try:
+            self._restore(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise RunError(f"{where}: malformed checkpoint ({exc})") from None
+        self._recover_metrics()
+
+    def _restore(self, state: dict[str, object]) -> None:
         self.agent.load_state_dict(state["agent"])
         self.memory.load_state_dict(
             {
@@ -282,22 +451,52 @@ class Trainer:
         self.episode = int(state["episode"])
         self.total_steps = int(state["total_steps"])
         self.elapsed = float(state["elapsed"])
-        rows = []
+
+    def _recover_metrics(self) -> None:
+        """The metrics rows up to the checkpoint's episode; rows after it are run again
+        (reported), lines that do not parse go to :attr:`corrupt_metrics_path`."""
+        rows: list[dict[str, object]] = []
+        corrupt: list[str] = []
+        numbers: list[int] = []
+        later = 0
+        text = ""
         if self.metrics_path.exists():
-            for line in self.metrics_path.read_text().splitlines():
-                try:
-                    row = json.loads(line)
-                except json.JSONDecodeError:
-                    break  # a line cut short by the kill
-                if row["episode"] <= self.episode:
-                    rows.append(row)
+            text = self.metrics_path.read_bytes().decode("utf-8", errors="replace")
+        for number, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                row = None
+            episode = row.get("episode") if isinstance(row, dict) else None
+            if isinstance(episode, bool) or not isinstance(episode, int):
+                corrupt.append(line)
+                numbers.append(number)
+            elif episode <= self.episode:
+                rows.append(row)
+            else:
+                later += 1
+        if corrupt:
+            kept = ""
+            if self.corrupt_metrics_path.exists():
+                kept = self.corrupt_metrics_path.read_bytes().decode("utf-8", errors="replace")
+            write_atomic(self.corrupt_metrics_path, kept + "".join(c + "\n" for c in corrupt))
+            shown = ", ".join(str(n) for n in numbers[:10]) + (", …" if len(numbers) > 10 else "")
+            self.note(
+                f"{self.metrics_path}: {len(corrupt)} unreadable line(s) (line {shown}) moved "
+                f"to {self.corrupt_metrics_path}"
+            )
+        if later:
+            self.note(
+                f"{self.metrics_path}: {later} row(s) after the checkpoint's episode "
+                f"{self.episode} are trained again"
+            )
         self.metrics = rows[: self.episode]
         self._rewrite_metrics()
 
     def _rewrite_metrics(self) -> None:
-        tmp = self.metrics_path.with_name("metrics.jsonl.tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in self.metrics))
-        os.replace(tmp, self.metrics_path)
+        write_atomic(self.metrics_path, "".join(json.dumps(r) + "\n" for r in self.metrics))
 
     # -- training ----------------------------------------------------------------------
     def _batch_expert_rows(self) -> int:
@@ -378,14 +577,22 @@ class Trainer:
             row["expert_rows"] = self._batch_expert_rows()
         return row
 
-    def run(self, resume: bool = False, progress: bool = True) -> list[dict[str, object]]:
-        """Train ``config.episodes`` episodes (continuing a checkpoint with ``resume``)."""
+    def run(
+        self, resume: bool = False, progress: bool = True, overwrite: bool = False
+    ) -> list[dict[str, object]]:
+        """Train ``config.episodes`` episodes (continuing a checkpoint with ``resume``).
+
+        An output directory holding a run is refused (:class:`RunError`) unless
+        ``resume`` (continue it) or ``overwrite`` (remove its :data:`RUN_FILES` first).
+        """
         from tqdm import tqdm
 
-        self.out.mkdir(parents=True, exist_ok=True)
+        check_out(self.out, resume, overwrite)
         if resume:
             self.load_checkpoint()
         else:
+            for name in RUN_FILES:
+                (self.out / name).unlink(missing_ok=True)
             self.metrics = []
             self._rewrite_metrics()
         bar = tqdm(
@@ -450,8 +657,11 @@ class Trainer:
         best_json = self.out / "policy_best.json"
         best = (-1.0, -np.inf)
         if best_json.exists():
-            record = json.loads(best_json.read_text())
-            best = (record["success_rate"], -(record.get("tcp_length_m") or np.inf))
+            try:
+                record = json.loads(best_json.read_text())
+                best = (float(record["success_rate"]), -(record.get("tcp_length_m") or np.inf))
+            except (ValueError, KeyError, TypeError) as exc:
+                raise RunError(f"{best_json}: unreadable ({exc})") from None
         tmp = self.out / "policy_eval.pt.tmp"
         self._save_policy(tmp)
         policy = load_policy(tmp, self.scene)
@@ -481,7 +691,7 @@ class Trainer:
                 "tcp_length_m": tcp if np.isfinite(tcp) else None,
                 "classes": classes,
             }
-            best_json.write_text(json.dumps(record, indent=2) + "\n")
+            write_atomic(best_json, json.dumps(record, indent=2) + "\n")
         else:
             tmp.unlink()
         self.metrics[-1]["eval_success"] = success
@@ -524,8 +734,10 @@ class Trainer:
             **self.base_metadata,
             **self._expert_metadata(),
         }
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        plot_training(self.metrics, self.out / "training.png", title=summary["algorithm"])
+        write_atomic(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        plot_tmp = self.out / ".training.tmp.png"
+        plot_training(self.metrics, plot_tmp, title=summary["algorithm"])
+        os.replace(plot_tmp, self.out / "training.png")
 
     def _expert_metadata(self) -> dict[str, object]:
         """Where the expert data came from and how it was used (empty without any)."""
