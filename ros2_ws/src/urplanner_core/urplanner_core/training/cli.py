@@ -17,8 +17,8 @@ from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS, AgentConfig, algorithm_config
 from urplanner_core.config_fields import field_default, field_help, flag_type
-from urplanner_core.errors import UserError
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
+from urplanner_core.errors import UserError
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer

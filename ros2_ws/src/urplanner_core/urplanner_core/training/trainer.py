@@ -92,7 +92,8 @@ def check_out(out: Path, resume: bool, overwrite: bool = False) -> None:
         with tempfile.TemporaryFile(dir=out):
             pass
     except OSError as exc:
-        raise RunError(f"{out}: cannot write the output directory: {exc.strerror or exc}") from None
+        why = exc.strerror or exc
+        raise RunError(f"{out}: cannot write the output directory: {why}") from None
     found = [name for name in RUN_MARKERS if (out / name).exists()]
     if resume:
         if not (out / "checkpoint.pt").exists():
