@@ -13,12 +13,22 @@ fields), ``robot`` (name), ``joint_names`` (list), ``scene`` (name), ``scene_has
 optional ``hybrid`` (policies trained with the BC hybrid of Eq. 5.5: ``bc`` (μ_BC state
 dict), ``hidden``, ``phi``, ``n_d``; see :class:`~urplanner_core.agents.bc.HybridPolicy`,
 which the learned planner applies at rollout as the trainer did).
+
+Loading validates the contents, not only the keys: every tensor finite (a NaN weight is
+refused, not rolled out), ``obs_scale`` nonzero, ``act_dim`` the number of joints, the
+tolerances and ``max_joint_step`` finite and positive. ``scene`` is only a name (``urplanner
+eval`` looks it up among the shipped scenes, never as a path). :meth:`Policy.
+check_scene` also refuses a file whose ``max_joint_step`` is not the action bound its
+rollout uses in the scene (``env_config.max_joint_step``, else the scene's, which the scene
+hash covers).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,6 +84,14 @@ class Policy:
                 f"policy {self.name}: trained for scene '{self.scene_name}' "
                 f"(hash {self.scene_hash[:12]}), not '{scene.name}' "
                 f"(hash {scene.content_hash[:12]}); retrain or pick the matching scene"
+            )
+        step = self.env_config.max_joint_step or scene.max_joint_step
+        if abs(step - self.max_joint_step) > 1e-9:
+            raise PolicyError(
+                f"policy {self.name}: records max_joint_step {self.max_joint_step} rad, but its "
+                f"rollout in scene '{scene.name}' would step {step} rad (env_config "
+                f"{self.env_config.max_joint_step}, scene {scene.max_joint_step}); the file "
+                "is inconsistent: retrain"
             )
 
 
@@ -186,6 +204,41 @@ def load_policy(path: str | os.PathLike[str], scene: Scene | None = None) -> Pol
         raise
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyError(f"{source}: malformed policy file ({exc})") from None
+    _check_contents(source, data, policy)
     if scene is not None:
         policy.check_scene(scene)
     return policy
+
+
+def _tensors(value: object, key: str) -> list[tuple[str, torch.Tensor]]:
+    """Every tensor in nested dicts / lists, with its key path."""
+    if isinstance(value, torch.Tensor):
+        return [(key, value)]
+    if isinstance(value, Mapping):
+        return [t for k, v in value.items() for t in _tensors(v, f"{key}.{k}")]
+    if isinstance(value, list | tuple):
+        return [t for i, v in enumerate(value) for t in _tensors(v, f"{key}[{i}]")]
+    return []
+
+
+def _check_contents(source: Path, data: Mapping[str, object], policy: Policy) -> None:
+    """Refuse a policy file whose values are not usable (see the module docstring)."""
+    for key, tensor in _tensors(
+        {k: data.get(k) for k in ("obs_offset", "obs_scale", "actor", "critics", "hybrid")}, ""
+    ):
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise PolicyError(
+                f"{source}: corrupt policy: {key.lstrip('.')} has {bad} non-finite values"
+            )
+    if bool((policy.agent.normalizer.scale == 0).any()):
+        raise PolicyError(f"{source}: corrupt policy: obs_scale has zeros")
+    if policy.agent.act_dim != len(policy.joint_names):
+        raise PolicyError(
+            f"{source}: corrupt policy: act_dim {policy.agent.act_dim} but "
+            f"{len(policy.joint_names)} joint_names"
+        )
+    for name in ("position_tolerance", "orientation_tolerance", "max_joint_step"):
+        value = getattr(policy, name)
+        if not (math.isfinite(value) and value > 0):
+            raise PolicyError(f"{source}: corrupt policy: {name} must be > 0, got {value}")

@@ -150,6 +150,15 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
 
+    def reach(self) -> tuple[np.ndarray, float]:
+        """Joint 1's origin ``(3,)`` (on its axis, so fixed) and an upper bound (m) of the
+        TCP's distance from it: the summed lengths of the chain of joint origins to the
+        TCP. A point farther away is out of reach for every configuration."""
+        q0 = self.clip(np.zeros(self.dof))
+        origins = self.joint_origins(q0)
+        chain = np.vstack([origins[1:], self.tcp_pose(q0)[:3, 3]])
+        return origins[1], float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
+
     def clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the position limits (same shape)."""
         return np.clip(q, self.lower, self.upper)

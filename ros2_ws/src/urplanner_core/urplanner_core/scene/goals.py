@@ -37,14 +37,8 @@ class GoalCheck:
     """The service's goal acceptance rule for one scene (see the module docstring)."""
 
     def __init__(self, scene: Scene) -> None:
-        robot = scene.robot
-        q0 = robot.clip(np.zeros(robot.dof))
-        origins = robot.joint_origins(q0)
-        tcp = robot.tcp_pose(q0)[:3, 3]
-        chain = np.vstack([origins[1:], tcp])
         #: Joint 1's origin (on its axis, so fixed) and an upper bound of its TCP distance.
-        self.shoulder = origins[1]
-        self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
+        self.shoulder, self.reach = scene.robot.reach()
         self._real = scene.obstacles.transformed(scene.base_T_world)
         self._expanded = scene.expanded_obstacles
         self._real_inv = self._real.box_T_world

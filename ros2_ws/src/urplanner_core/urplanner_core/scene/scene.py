@@ -2,15 +2,19 @@
 
 The YAML format is documented in ``models/scenes/README.md``. Loading is all-or-nothing:
 a malformed file raises :class:`SceneError` naming the file and the key, and no partial
-scene is returned.
+scene is returned. Files are read strictly (:mod:`urplanner_core.yaml_input`: UTF-8, no
+duplicate keys), unknown keys are refused (with the nearest known one), and a loaded file
+is also checked for sense (:func:`check_scene_semantics`: a start free of the expanded
+obstacles and a target region with at least one goal the planner service accepts).
 """
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -19,10 +23,36 @@ import numpy as np
 import yaml
 
 from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from urplanner_core.geometry.slab import segment_box_overlap
 from urplanner_core.robot.model import RobotModel, RobotModelError, load_robot, models_dir
+from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: Default number of policy steps per episode / rollout.
 DEFAULT_MAX_STEPS = 200
+#: Largest ``max_steps`` a scene may ask for (as ``EnvConfig.max_steps``).
+MAX_STEPS_LIMIT = 100_000
+
+#: The keys of each mapping of the scene format (``models/scenes/README.md``).
+SCENE_KEYS = (
+    "name",
+    "frame_id",
+    "robot",
+    "base_pose",
+    "safety_offset",
+    "obstacles",
+    "target_region",
+    "start_configuration",
+    "tolerances",
+    "max_steps",
+    "max_joint_step",
+)
+POSE_KEYS = ("position", "orientation")
+OBSTACLE_KEYS = ("name", "center", "size", "orientation")
+REGION_KEYS = ("center", "size", "orientation", "orientation_range")
+TOLERANCE_KEYS = ("position", "orientation")
+#: Goals drawn from a target region (after its centre and corners) before
+#: :func:`check_scene_semantics` decides that the service accepts none of it.
+REGION_CHECK_SAMPLES = 256
 
 
 class SceneError(ValueError):
@@ -296,6 +326,19 @@ class _Reader:
     def error(self, key: str, why: str) -> SceneError:
         return SceneError(f"{self.source}: key '{key}': {why}")
 
+    def known(self, data: object, path: str, keys: Collection[str]) -> None:
+        """Refuse keys of mapping ``data`` (at ``path``) outside ``keys``, suggesting the
+        nearest known key (a misspelled ``obstacle:`` would otherwise be ignored)."""
+        if not isinstance(data, Mapping):
+            return  # get() reports the type
+        for key in data:
+            if key in keys:
+                continue
+            full = f"{path}.{key}" if path else str(key)
+            near = difflib.get_close_matches(str(key), list(keys), n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise self.error(full, f"unknown key{hint}; known: {', '.join(keys)}")
+
     def get(self, data: Mapping[str, object], key: str, path: str) -> object:
         if not isinstance(data, Mapping):
             raise self.error(path, "must be a mapping")
@@ -308,7 +351,11 @@ class _Reader:
     ) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"must be a number, got {type(value).__name__}")
-        out = float(value)
+        try:
+            out = float(value)
+        except OverflowError:
+            digits = len(str(value))
+            raise self.error(key, f"must be finite, got a {digits}-digit number") from None
         if not np.isfinite(out):
             raise self.error(key, "must be finite")
         if positive and out <= 0:
@@ -366,6 +413,7 @@ def scene_from_dict(
     reader = _Reader(str(source) if source else "<scene>")
     if not isinstance(data, Mapping):
         raise SceneError(f"{reader.source}: a scene must be a YAML mapping")
+    reader.known(data, "", SCENE_KEYS)
     frame_id = reader.get(data, "frame_id", "")
     if not isinstance(frame_id, str) or not frame_id:
         raise reader.error("frame_id", "must be a non-empty string")
@@ -376,6 +424,7 @@ def scene_from_dict(
         robot = _resolve_robot(robot_ref, source, reader)
 
     base = reader.get(data, "base_pose", "")
+    reader.known(base, "base_pose", POSE_KEYS)
     base_pos = reader.vector(reader.get(base, "position", "base_pose"), "base_pose.position", 3)
     base_quat = reader.quaternion(
         reader.get(base, "orientation", "base_pose"), "base_pose.orientation"
@@ -386,13 +435,19 @@ def scene_from_dict(
     if not isinstance(obstacles_raw, list):
         raise reader.error("obstacles", "must be a list of boxes")
     names, centers, sizes, quats = [], [], [], []
+    first_index: dict[str, int] = {}
     for i, box in enumerate(obstacles_raw):
         key = f"obstacles[{i}]"
         box_name = reader.get(box, "name", key)
+        reader.known(box, key, OBSTACLE_KEYS)
         if not isinstance(box_name, str) or not box_name:
             raise reader.error(f"{key}.name", "must be a non-empty string")
-        if box_name in names:
-            raise reader.error(f"{key}.name", f"duplicate obstacle name '{box_name}'")
+        if box_name in first_index:
+            raise reader.error(
+                f"{key}.name",
+                f"duplicate obstacle name '{box_name}' (also obstacles[{first_index[box_name]}])",
+            )
+        first_index[box_name] = i
         centers.append(reader.vector(reader.get(box, "center", key), f"{key}.center", 3))
         size = reader.vector(reader.get(box, "size", key), f"{key}.size", 3)
         if np.any(size <= 0):
@@ -410,6 +465,7 @@ def scene_from_dict(
     )
 
     region_raw = reader.get(data, "target_region", "")
+    reader.known(region_raw, "target_region", REGION_KEYS)
     region_center = reader.vector(
         reader.get(region_raw, "center", "target_region"), "target_region.center", 3
     )
@@ -440,6 +496,7 @@ def scene_from_dict(
         raise reader.error("start_configuration", "outside joint limits: " + "; ".join(bad))
 
     tol = reader.get(data, "tolerances", "")
+    reader.known(tol, "tolerances", TOLERANCE_KEYS)
     pos_tol = reader.number(
         reader.get(tol, "position", "tolerances"), "tolerances.position", positive=True
     )
@@ -449,9 +506,13 @@ def scene_from_dict(
     max_steps = data.get("max_steps", DEFAULT_MAX_STEPS)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0:
         raise reader.error("max_steps", "must be a positive integer")
+    if max_steps > MAX_STEPS_LIMIT:
+        raise reader.error("max_steps", f"must be <= {MAX_STEPS_LIMIT}, got {max_steps}")
     max_joint_step = reader.number(
         data.get("max_joint_step", 0.05), "max_joint_step", positive=True
     )
+    if max_joint_step > np.pi:
+        raise reader.error("max_joint_step", f"must be <= pi rad, got {max_joint_step}")
     scene_name = name or str(data.get("name") or (source.stem if source else "scene"))
     return Scene(
         name=scene_name,
@@ -477,14 +538,105 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
     if not source.suffix and not source.exists():
         source = models_dir() / "scenes" / f"{source}.yaml"
     try:
-        text = source.read_text()
-    except OSError as exc:
-        raise SceneError(f"{source}: cannot read scene: {exc.strerror or exc}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SceneError(f"{source}: invalid YAML: {exc}") from exc
-    return scene_from_dict(data, source.resolve())
+        data = read_yaml(source, "scene")
+    except YamlInputError as exc:
+        raise SceneError(str(exc)) from None
+    scene = scene_from_dict(data, source.resolve())
+    check_scene_semantics(scene)
+    return scene
+
+
+def check_scene_semantics(scene: Scene) -> None:
+    """Raise :class:`SceneError` for a scene that parses but cannot be planned in.
+
+    - the start configuration overlaps an obstacle expanded by a_r + a_o (the message
+      gives the obstacle, the segment and how far it runs inside);
+    - the planner service accepts no goal of the target region (its centre, 8 corners and
+      :data:`REGION_CHECK_SAMPLES` drawn goals are all beyond the arm's reach, inside an
+      obstacle or within its safety margin; the message gives the distances). A region
+      that merely touches or partly overlaps obstacles (a shelf) is accepted;
+      ``urplanner scene check`` reports the accepted share.
+    """
+    where = str(scene.source) if scene.source else f"scene '{scene.name}'"
+    robot, expanded = scene.robot, scene.expanded_obstacles
+    if expanded.count:
+        p_start, p_end, _ = robot.segment_points(scene.start_configuration)
+        overlap = segment_box_overlap(p_start, p_end, expanded)  # (S, G)
+        if np.any(overlap > 0.0):
+            seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
+            hits = int(np.count_nonzero(np.any(overlap > 0.0, axis=0)))
+            margin = robot.link_radius + scene.safety_offset
+            raise SceneError(
+                f"{where}: key 'start_configuration': in collision: link segment {seg} runs "
+                f"{overlap[seg, box]:.3f} m inside obstacle '{expanded.names[box]}' expanded "
+                f"by a_r + a_o = {margin:.3f} m"
+                + (f" (and {hits - 1} more obstacles)" if hits > 1 else "")
+            )
+    region = scene.target_region
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    first = np.vstack([region.center[None], region.center + 0.5 * signs * region.size])
+    drawn, _ = region.sample(np.random.default_rng(0), REGION_CHECK_SAMPLES)
+    shoulder, reach = robot.reach()
+    real = scene.obstacles.transformed(scene.base_T_world)
+    spans, depth_real, depth_margin = [], [], []
+    for chunk in (first, *np.array_split(drawn, max(1, REGION_CHECK_SAMPLES // 32))):
+        p = chunk @ scene.base_T_world[:3, :3].T + scene.base_T_world[:3, 3]
+        span = np.linalg.norm(p - shoulder, axis=1)
+        d_real, d_margin = _inside_depth(real, p), _inside_depth(expanded, p)
+        if np.any((span <= reach) & (d_real <= 0.0) & (d_margin <= 0.0)):
+            return  # the service accepts a goal of the region
+        spans.append(span)
+        depth_real.append(d_real)
+        depth_margin.append(d_margin)
+    span, d_real = np.concatenate(spans), np.concatenate(depth_real)
+    d_margin = np.concatenate(depth_margin)
+    parts = []
+    far = span > reach
+    if far.any():
+        parts.append(
+            f"{np.count_nonzero(far)} beyond the arm's reach (nearest {span.min():.3f} m from "
+            f"the shoulder, reach {reach:.3f} m)"
+        )
+    inside = ~far & (d_real > 0.0)
+    if inside.any():
+        names = _names_containing(real, scene, first)
+        parts.append(
+            f"{np.count_nonzero(inside)} inside an obstacle ({names}least depth "
+            f"{d_real[inside].min():.3f} m)"
+        )
+    near = ~far & ~inside
+    if near.any():
+        margin = robot.link_radius + scene.safety_offset
+        parts.append(
+            f"{np.count_nonzero(near)} within the safety margin a_r + a_o = {margin:.3f} m of "
+            f"an obstacle (least depth {d_margin[near].min():.3f} m)"
+        )
+    raise SceneError(
+        f"{where}: key 'target_region': the planner service accepts no goal of it: of its "
+        f"centre, 8 corners and {REGION_CHECK_SAMPLES} sampled goals, {'; '.join(parts)}"
+    )
+
+
+def _inside_depth(boxes: Boxes, p: np.ndarray) -> np.ndarray:
+    """``(B,)`` how far (m) each point ``(B, 3)`` lies inside the box containing it most
+    deeply (its distance to that box's nearest face); ``<= 0`` where none contains it."""
+    if boxes.count == 0:
+        return np.zeros(len(p))
+    inv = boxes.box_T_world
+    local = np.einsum("gij,bj->bgi", inv[:, :3, :3], p) + inv[None, :, :3, 3]
+    depth = (boxes.half_extents[None] - np.abs(local)).min(axis=2)  # (B, G)
+    return depth.max(axis=1)
+
+
+def _names_containing(real: Boxes, scene: Scene, points: np.ndarray) -> str:
+    """``"'box', 'shelf': "`` the real obstacles containing the region's centre or corners
+    (world ``points``), or ``""``."""
+    p = points @ scene.base_T_world[:3, :3].T + scene.base_T_world[:3, 3]
+    inv = real.box_T_world
+    local = np.einsum("gij,bj->bgi", inv[:, :3, :3], p) + inv[None, :, :3, 3]
+    hit = np.all(np.abs(local) < real.half_extents[None], axis=2).any(axis=0)
+    names = [f"'{real.names[i]}'" for i in np.flatnonzero(hit)[:5]]
+    return f"{', '.join(names)}: " if names else ""
 
 
 def available_scenes() -> list[str]:

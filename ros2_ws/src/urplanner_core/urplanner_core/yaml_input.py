@@ -1,0 +1,70 @@
+"""Reading YAML input files strictly: UTF-8 text, safe tags only, no duplicate keys.
+
+``yaml.safe_load`` lets the second of two equal keys silently win (a scene with two
+``safety_offset`` lines uses the last) and reports undecodable bytes as a
+``UnicodeDecodeError``. :func:`read_yaml` refuses both with a message naming the line, so
+every YAML input (scenes, MoveIt messages) is parsed the same way. Imports nothing of the
+core.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import yaml
+from yaml.constructor import ConstructorError
+from yaml.nodes import MappingNode
+
+
+class YamlInputError(ValueError):
+    """A YAML file is unreadable, not UTF-8 text, invalid YAML or has a duplicate key;
+    the message starts with the file."""
+
+
+class StrictSafeLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a mapping with the same key twice."""
+
+    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict[object, object]:
+        seen: dict[object, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.get(key)
+            except TypeError:  # an unhashable key: SafeLoader reports it
+                break
+            if first is not None:
+                raise ConstructorError(
+                    "while constructing a mapping",
+                    node.start_mark,
+                    f"found duplicate key {key!r} (first on line {first + 1})",
+                    key_node.start_mark,
+                )
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
+
+
+def parse_yaml(text: str) -> object:
+    """``text`` parsed with :class:`StrictSafeLoader` (``yaml.YAMLError`` when invalid)."""
+    return yaml.load(text, Loader=StrictSafeLoader)
+
+
+def read_yaml(path: str | os.PathLike[str], what: str = "YAML") -> object:
+    """Read and parse a YAML file strictly; :class:`YamlInputError` names the file and,
+    for invalid YAML or a duplicate key, the line. ``what`` names the kind of file."""
+    source = Path(path)
+    try:
+        raw = source.read_bytes()
+    except OSError as exc:
+        raise YamlInputError(f"{source}: cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise YamlInputError(
+            f"{source}: {what} is not UTF-8 text (byte {exc.start}: "
+            f"{raw[exc.start : exc.start + 1]!r})"
+        ) from None
+    try:
+        return parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise YamlInputError(f"{source}: invalid YAML ({what}): {exc}") from None
