@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from urplanner_core.bags.reader import open_bag
+from urplanner_core.bags.reader import Recovery, metadata_counts, open_bag
 from urplanner_core.bags.types import TRAINING_STATUS, deserialize_cdr
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning.path import JointPath
@@ -73,12 +73,28 @@ class TrajectoryReport:
 
 @dataclass(frozen=True)
 class BagAnalysis:
-    """All of a bag's reports: trajectories, training rows and the topic inventory."""
+    """All of a bag's reports: trajectories, training rows and the topic inventory.
+
+    ``recovered``: the storage files that had to be recovered (cut short or never closed);
+    ``missing``: topic → messages its ``metadata.yaml`` lists that the bag no longer holds.
+    """
 
     trajectories: list[TrajectoryReport]
     training: list[dict[str, object]]
     topics: dict[str, tuple[str, int]]
     start_time: float
+    recovered: tuple[Recovery, ...] = ()
+    missing: dict[str, tuple[int, int]] = dataclasses.field(default_factory=dict)
+
+    def integrity_lines(self) -> list[str]:
+        """What was lost, one line each (none for an intact bag)."""
+        lines = [r.line() for r in self.recovered]
+        for topic, (found, listed) in sorted(self.missing.items()):
+            lines.append(
+                f"{topic}: {listed - found} of the {listed} messages metadata.yaml lists are "
+                f"missing (the bag was truncated); {found} analysed"
+            )
+        return lines
 
 
 def _pose_matrix(pose: object) -> np.ndarray:
@@ -257,8 +273,11 @@ def analyze_bag(
     topics: list[str] | None = None,
     goal_topics: list[str] | None = None,
 ) -> BagAnalysis:
-    """Read the bag once and measure every trajectory and training status in it."""
-    with open_bag(path) as reader:
+    """Read the bag once and measure every trajectory and training status in it; a
+    recovered (truncated) bag says so, with the messages lost (:class:`BagAnalysis`)."""
+    recoveries: list[Recovery] = []
+    listed = metadata_counts(Path(path))
+    with open_bag(path, recoveries=recoveries) as reader:
         inventory: dict[str, tuple[str, int]] = {}
         for conn in reader.connections:
             old = inventory.get(conn.topic, (conn.msgtype, 0))
@@ -310,7 +329,14 @@ def analyze_bag(
             goal = goals[at - 1] if at else None
         report = analyze_trajectory(scene, topic, index, t, msg, goal)
         reports.append(dataclasses.replace(report, note=note) if note else report)
-    return BagAnalysis(reports, training, inventory, start * 1e-9)
+    missing = {
+        topic: (inventory.get(topic, ("", 0))[1], count)
+        for topic, count in (listed or {}).items()
+        if inventory.get(topic, ("", 0))[1] < count
+    }
+    return BagAnalysis(
+        reports, training, inventory, start * 1e-9, tuple(recoveries), missing
+    )
 
 
 # -- output --------------------------------------------------------------------------------
@@ -500,6 +526,8 @@ def run(args: argparse.Namespace) -> int:
             f"{t} ({m.rsplit('/', 1)[-1]}, {n})" for t, (m, n) in sorted(analysis.topics.items())
         )
     )
+    for line in analysis.integrity_lines():
+        print(f"warning: {line}")
     print(format_table(analysis))
     out = args.out if args.out is not None else default_out(args.path)
     for name, path in write_outputs(scene, analysis, args.path, out).items():

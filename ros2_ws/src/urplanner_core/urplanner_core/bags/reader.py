@@ -5,7 +5,9 @@
 writer died before ``close()``; our :class:`~urplanner_core.bags.writer.BagWriter` avoids
 this, ``ros2 bag record`` and rosbags' own writer do not) is first recovered into a
 temporary copy by :func:`recover_mcap`, which keeps every complete top-level record, the
-same repair as ``mcap recover``.
+same repair as ``mcap recover``; each such repair is recorded as a :class:`Recovery`, so the
+caller can say what was lost. A file that is not MCAP, or that rosbags cannot read, raises
+:class:`BagError` naming it.
 """
 
 from __future__ import annotations
@@ -14,17 +16,78 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import ReaderError
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
 
 from urplanner_core.bags.types import typestore as default_typestore
 from urplanner_core.bags.writer import MCAP_MAGIC, PROVISIONAL_TAIL
+from urplanner_core.errors import UserError
 
 _FOOTER_PREFIX = b"\x02" + (20).to_bytes(8, "little")
 _MAX_OPCODE = 0x10
+
+
+class BagError(UserError, ValueError):
+    """A bag cannot be read: not MCAP, unreadable metadata or records."""
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """A storage file :func:`open_bag` recovered (its writer did not close it, or it was
+    cut short).
+
+    Attributes:
+        file: the storage file.
+        size: its size (bytes).
+        kept_records: complete top-level MCAP records kept.
+        dropped_bytes: bytes after the last complete record (lost).
+    """
+
+    file: Path
+    size: int
+    kept_records: int
+    dropped_bytes: int
+
+    def line(self) -> str:
+        """``F: recovered: kept 12 complete records, dropped 4,311 of 90,112 bytes``."""
+        return (
+            f"{self.file}: recovered (not closed or cut short): kept {self.kept_records} "
+            f"complete records, dropped {self.dropped_bytes:,} of {self.size:,} bytes"
+        )
+
+
+def _read_metadata(path: Path) -> dict[str, object]:
+    meta = path / "metadata.yaml"
+    try:
+        info = YAML(typ="safe").load(meta.read_text(encoding="utf-8"))
+        info = info["rosbag2_bagfile_information"]
+        if not isinstance(info, dict):
+            raise TypeError("not a mapping")
+    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError) as exc:
+        raise BagError(f"{meta}: unreadable rosbag2 metadata ({exc})") from None
+    return info
+
+
+def metadata_counts(path: Path) -> dict[str, int] | None:
+    """Messages per topic that a bag directory's ``metadata.yaml`` lists (``None``: no
+    metadata, e.g. a bare ``.mcap``)."""
+    if not (path.is_dir() and (path / "metadata.yaml").is_file()):
+        return None
+    info = _read_metadata(path)
+    out: dict[str, int] = {}
+    try:
+        for entry in info.get("topics_with_message_count") or []:
+            topic = str(entry["topic_metadata"]["name"])
+            out[topic] = out.get(topic, 0) + int(entry["message_count"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BagError(f"{path / 'metadata.yaml'}: malformed topic counts ({exc})") from None
+    return out
 
 
 def storage_files(path: Path) -> list[Path]:
@@ -33,10 +96,13 @@ def storage_files(path: Path) -> list[Path]:
         return [path]
     meta = path / "metadata.yaml"
     if meta.is_file():
-        info = YAML(typ="safe").load(meta.read_text())["rosbag2_bagfile_information"]
+        info = _read_metadata(path)
         if info.get("storage_identifier") != "mcap":
-            raise ValueError(f"{path}: storage {info.get('storage_identifier')!r} is not mcap")
-        return [path / name for name in info["relative_file_paths"]]
+            raise BagError(f"{path}: storage {info.get('storage_identifier')!r} is not mcap")
+        names = info.get("relative_file_paths")
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise BagError(f"{meta}: relative_file_paths must be a list of file names")
+        return [path / name for name in names]
     files = sorted(path.glob("*.mcap"))
     if not files:
         raise FileNotFoundError(f"{path}: no metadata.yaml and no .mcap file")
@@ -58,12 +124,12 @@ def is_complete(mcap: Path) -> bool:
 def recover_mcap(src: Path, dst: Path) -> int:
     """Copy the complete top-level records of ``src`` to ``dst`` and close it validly.
 
-    Returns the number of records kept. Raises ``ValueError`` when ``src`` is not MCAP.
+    Returns the number of records kept. Raises :class:`BagError` when ``src`` is not MCAP.
     """
     with src.open("rb") as f:
         data = f.read()
     if not data.startswith(MCAP_MAGIC):
-        raise ValueError(f"{src}: not an MCAP file")
+        raise BagError(f"{src}: not an MCAP file (no MCAP magic at its start)")
     pos, kept = len(MCAP_MAGIC), 0
     while pos + 9 <= len(data):
         op = data[pos]
@@ -78,14 +144,25 @@ def recover_mcap(src: Path, dst: Path) -> int:
     return kept
 
 
+def _recover(src: Path, dst: Path) -> Recovery:
+    kept = recover_mcap(src, dst)
+    size = src.stat().st_size
+    kept_bytes = dst.stat().st_size - len(PROVISIONAL_TAIL)
+    return Recovery(src, size, kept, size - kept_bytes)
+
+
 @contextmanager
 def open_bag(
-    path: str | os.PathLike[str], typestore: Typestore | None = None
+    path: str | os.PathLike[str],
+    typestore: Typestore | None = None,
+    recoveries: list[Recovery] | None = None,
 ) -> Iterator[AnyReader]:
     """An open :class:`rosbags.highlevel.AnyReader` over the bag (recovering if needed).
 
     Messages deserialize with ``typestore`` (Jazzy + TrainingStatus by default) when the
     bag carries no definitions; definitions embedded in the bag are registered as well.
+    Each storage file recovered is appended to ``recoveries`` (when given). rosbags'
+    errors while opening or reading raise :class:`BagError`.
     """
     path = Path(path)
     if not path.exists():
@@ -108,9 +185,14 @@ def open_bag(
                     sources.append(file)
                 else:
                     fixed = Path(tmp) / file.name
-                    recover_mcap(file, fixed)
+                    recovery = _recover(file, fixed)
+                    if recoveries is not None:
+                        recoveries.append(recovery)
                     sources.append(fixed)
             if not sources:
                 raise FileNotFoundError(f"{path}: none of its storage files exists")
-        with AnyReader(sources, default_typestore=store) as reader:
-            yield reader
+        try:
+            with AnyReader(sources, default_typestore=store) as reader:
+                yield reader
+        except (AnyReaderError, ReaderError) as exc:
+            raise BagError(f"{path}: unreadable bag ({exc})") from None

@@ -10,18 +10,53 @@ rest.
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from urplanner_core.agents.policy import load_policy
+from urplanner_core.agents.policy import Policy, load_policy
+from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import GENERALIZATION, generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
 from urplanner_core.planning.learned import SELECTIONS, LearnedPlanner
-from urplanner_core.scene.scene import Scene, load_scene
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import Scene, available_scenes, load_scene
 
 #: CLI names of the goal classes of :data:`GENERALIZATION`.
 GOAL_CLASSES = dict(zip(("seen", "unseen5", "unseen10"), GENERALIZATION, strict=True))
+#: Most goals per class ``urplanner eval --n`` accepts.
+MAX_GOALS = 100_000
+
+
+def _bounded(kind: type, low: float, high: float | None = None) -> Callable[[str], object]:
+    """An argparse type: ``kind`` (int / float), finite, in ``[low, high]``."""
+
+    def parse(text: str) -> object:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {kind.__name__} value: {text!r}") from None
+        if not math.isfinite(value) or value < low or (high is not None and value > high):
+            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def policy_scene(policy: Policy) -> Scene:
+    """The shipped scene a policy names. Its ``scene`` field is only ever a name looked up
+    in ``models/scenes``, never a path that gets opened (:class:`UserError` otherwise)."""
+    name = policy.scene_name
+    if name not in available_scenes():
+        raise UserError(
+            f"policy {policy.name}: its scene {name[:80]!r} is not a shipped scene "
+            "(models/scenes); pass --scene with the scene's name or YAML"
+        )
+    return load_scene(models_dir() / "scenes" / f"{name}.yaml")
 
 
 def evaluate_policy(
@@ -74,18 +109,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy", type=Path, required=True)
     parser.add_argument("--scene", help="scene name or YAML (default: the policy's scene)")
     parser.add_argument("--goals", choices=tuple(GOAL_CLASSES), default="seen", nargs="+")
-    parser.add_argument("--n", type=int, default=50, help="goals per class")
+    parser.add_argument(
+        "--n", type=_bounded(int, 1, MAX_GOALS), default=50, help="goals per class"
+    )
     parser.add_argument("--select", choices=SELECTIONS, default="actor")
-    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--seed", type=_bounded(int, 0, 2**32 - 1), default=1000)
     parser.add_argument(
         "--position-tolerance",
-        type=float,
+        type=_bounded(float, 0.0),
         default=0.0,
         help="request tolerance (m; 0 = the service's default, 1 mm)",
     )
     parser.add_argument(
         "--orientation-tolerance",
-        type=float,
+        type=_bounded(float, 0.0),
         default=0.0,
         help="request tolerance (rad; 0 = the service's default, 0.01 rad)",
     )
@@ -95,7 +132,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print one line per goal class."""
     policy = load_policy(args.policy)
-    scene = load_scene(args.scene or policy.scene_name)
+    scene = load_scene(args.scene) if args.scene else policy_scene(policy)
     policy.check_scene(scene)
     planner = LearnedPlanner(policy, args.select)
     classes = [args.goals] if isinstance(args.goals, str) else args.goals

@@ -122,6 +122,8 @@ def _write_scene(scene: Scene, path: Path) -> None:
     """Write ``scene`` to ``path`` all-or-nothing: a temporary file next to it is written,
     re-loaded and compared, then renamed over ``path``; on any error it is removed."""
     target = Path(path)
+    if target.is_dir():
+        raise SceneError(f"{target}: --out is a directory; give the scene YAML file to write")
     if not target.parent.is_dir():
         raise SceneError(f"{target}: cannot write scene: directory {target.parent} missing")
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")

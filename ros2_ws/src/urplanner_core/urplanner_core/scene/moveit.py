@@ -15,12 +15,18 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from urplanner_core.robot.model import load_robot
 from urplanner_core.scene.goals import REFUSALS, GoalCheck, region_acceptance
-from urplanner_core.scene.scene import Scene, SceneError, TargetRegion, scene_from_dict
+from urplanner_core.scene.scene import (
+    Scene,
+    SceneError,
+    TargetRegion,
+    check_scene_semantics,
+    scene_from_dict,
+)
+from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: shape_msgs/SolidPrimitive type constants.
 _BOX, _SPHERE, _CYLINDER, _CONE = 1, 2, 3, 4
@@ -36,12 +42,43 @@ CHECK_SEED = 0
 
 def _read_yaml(path: Path) -> Mapping[str, object]:
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise SceneError(f"{path}: cannot read MoveIt YAML: {exc}") from exc
+        data = read_yaml(path, "MoveIt YAML")
+    except YamlInputError as exc:
+        raise SceneError(str(exc)) from None
     if not isinstance(data, Mapping):
         raise SceneError(f"{path}: a MoveIt message YAML must be a mapping")
     return data
+
+
+def _numbers(value: object, source: Path, key: str, n: int | None = None) -> np.ndarray:
+    """A list of ``n`` finite numbers, else :class:`SceneError` naming ``source`` and ``key``."""
+    if not isinstance(value, list | tuple) or any(
+        isinstance(v, bool) or not isinstance(v, int | float) for v in value
+    ):
+        raise SceneError(f"{source}: key '{key}': must be a list of numbers, got {value!r:.80}")
+    if n is not None and len(value) != n:
+        raise SceneError(f"{source}: key '{key}': must have {n} numbers, got {len(value)}")
+    try:
+        out = np.array([float(v) for v in value])
+    except OverflowError:
+        raise SceneError(f"{source}: key '{key}': a number is too large") from None
+    if not np.all(np.isfinite(out)):
+        raise SceneError(f"{source}: key '{key}': must be finite, got {out.tolist()}")
+    return out
+
+
+def _xyz(value: object, source: Path, key: str, names: str) -> object:
+    """A ``{x: .., y: .., z: ..}`` mapping (geometry_msgs style) as a list; every one of
+    ``names`` is required (a partial mapping is refused, not filled with zeros)."""
+    if not isinstance(value, Mapping):
+        return value
+    missing = [n for n in names if n not in value]
+    unknown = [str(k) for k in value if k not in names]
+    if missing or unknown:
+        what = [f"missing {', '.join(missing)}"] if missing else []
+        what += [f"unknown {', '.join(unknown)}"] if unknown else []
+        raise SceneError(f"{source}: key '{key}': needs {', '.join(names)} ({'; '.join(what)})")
+    return [value[n] for n in names]
 
 
 def _primitive_type(value: object, source: Path, key: str) -> int:
@@ -55,16 +92,10 @@ def _primitive_type(value: object, source: Path, key: str) -> int:
 def _pose(pose: object, source: Path, key: str) -> np.ndarray:
     if not isinstance(pose, Mapping) or "position" not in pose or "orientation" not in pose:
         raise SceneError(f"{source}: key '{key}': needs position and orientation")
-    pos, quat = pose["position"], pose["orientation"]
-    if isinstance(pos, Mapping):
-        pos = [pos.get("x", 0.0), pos.get("y", 0.0), pos.get("z", 0.0)]
-    if isinstance(quat, Mapping):
-        quat = [quat.get("x", 0.0), quat.get("y", 0.0), quat.get("z", 0.0), quat.get("w", 1.0)]
-    try:
-        p = np.asarray(pos, dtype=float).reshape(3)
-        q = np.asarray(quat, dtype=float).reshape(4)
-    except (TypeError, ValueError):
-        raise SceneError(f"{source}: key '{key}': malformed pose") from None
+    pos = _xyz(pose["position"], source, f"{key}.position", "xyz")
+    quat = _xyz(pose["orientation"], source, f"{key}.orientation", "xyzw")
+    p = _numbers(pos, source, f"{key}.position", 3)
+    q = _numbers(quat, source, f"{key}.orientation", 4)
     norm = np.linalg.norm(q)
     if abs(norm - 1.0) > 1e-3:
         raise SceneError(f"{source}: key '{key}.orientation': quaternion not unit ({norm:.6f})")
@@ -100,12 +131,7 @@ def _planning_scene_objects(source: Path) -> list[tuple[str, list[dict[str, obje
             if not isinstance(prim, Mapping):
                 raise SceneError(f"{source}: key '{pkey}': must be a mapping")
             kind = _primitive_type(prim.get("type"), source, f"{pkey}.type")
-            try:
-                dims = np.asarray(prim.get("dimensions", []), dtype=float)
-            except (TypeError, ValueError):
-                raise SceneError(
-                    f"{source}: key '{pkey}.dimensions': must be a list of numbers"
-                ) from None
+            dims = _numbers(prim.get("dimensions", []), source, f"{pkey}.dimensions")
             if kind == _BOX and dims.shape == (3,):
                 size = dims
             elif kind == _CYLINDER and dims.shape == (2,):
@@ -136,8 +162,56 @@ def planning_scene_boxes(path: str | os.PathLike[str]) -> list[dict[str, object]
     return [box for _, boxes in _planning_scene_objects(Path(path)) for box in boxes]
 
 
-def _joint_map(names: Sequence[object], values: Sequence[object]) -> dict[str, float]:
-    return {str(n): float(v) for n, v in zip(names, values, strict=True)}
+def _joint_values(
+    mapping: Mapping[str, float], joints: Sequence[str], source: Path, key: str
+) -> np.ndarray:
+    """``mapping``'s values for ``joints``, in order (:class:`SceneError` naming a missing
+    joint)."""
+    missing = [j for j in joints if j not in mapping]
+    if missing:
+        raise SceneError(
+            f"{source}: key '{key}': no value for joint{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(missing)} (has {', '.join(mapping) or 'none'})"
+        )
+    return np.array([mapping[j] for j in joints])
+
+
+def _request_joints(
+    req: Mapping[str, object], joints: Sequence[str], source: Path
+) -> tuple[np.ndarray, np.ndarray]:
+    """Start and joint-space goal of a MotionPlanRequest, every value checked and named."""
+
+    def get(data: object, key: str, path: str) -> object:
+        if not isinstance(data, Mapping) or key not in data:
+            raise SceneError(f"{source}: key '{path}{key}': missing in MotionPlanRequest")
+        return data[key]
+
+    js = get(get(req, "start_state", ""), "joint_state", "start_state.")
+    names = get(js, "name", "start_state.joint_state.")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise SceneError(f"{source}: key 'start_state.joint_state.name': must be joint names")
+    key = "start_state.joint_state.position"
+    positions = _numbers(get(js, "position", "start_state.joint_state."), source, key)
+    if len(positions) != len(names):
+        raise SceneError(
+            f"{source}: key '{key}': {len(positions)} positions for {len(names)} joint names"
+        )
+    start = _joint_values(dict(zip(names, positions, strict=True)), joints, source, key)
+    goals = get(req, "goal_constraints", "")
+    if not isinstance(goals, list) or not goals:
+        raise SceneError(f"{source}: key 'goal_constraints': must be a non-empty list")
+    constraints = get(goals[0], "joint_constraints", "goal_constraints[0].")
+    if not isinstance(constraints, list):
+        raise SceneError(f"{source}: key 'goal_constraints[0].joint_constraints': must be a list")
+    goal_map: dict[str, float] = {}
+    for i, c in enumerate(constraints):
+        ckey = f"goal_constraints[0].joint_constraints[{i}]"
+        name = get(c, "joint_name", f"{ckey}.")
+        if not isinstance(name, str):
+            raise SceneError(f"{source}: key '{ckey}.joint_name': must be a joint name")
+        goal_map[name] = float(_numbers([get(c, "position", f"{ckey}.")], source, ckey)[0])
+    goal = _joint_values(goal_map, joints, source, "goal_constraints[0].joint_constraints")
+    return start, goal
 
 
 # --- what the planner service accepts of a target region -------------------------------
@@ -435,15 +509,7 @@ def import_moveit(
     if request_path is not None:
         req_source = Path(request_path)
         req = _read_yaml(req_source)
-        try:
-            js = req["start_state"]["joint_state"]
-            start_map = _joint_map(js["name"], js["position"])
-            start = np.array([start_map[j] for j in model.joint_names])
-            goal = req["goal_constraints"][0]["joint_constraints"]
-            goal_map = {str(c["joint_name"]): float(c["position"]) for c in goal}
-            q_goal = np.array([goal_map[j] for j in model.joint_names])
-        except (KeyError, IndexError, TypeError, ValueError) as exc:
-            raise SceneError(f"{req_source}: key {exc}: missing in MotionPlanRequest") from None
+        start, q_goal = _request_joints(req, model.joint_names, req_source)
         start = model.clip(start)
         tcp = model.tcp_pose(q_goal)  # base frame = world frame (base at the origin)
         center = tcp[:3, 3] - (distance or 0.0) * tcp[:3, 2]
@@ -485,6 +551,7 @@ def import_moveit(
         distance = found
         data["target_region"]["center"] = (tcp[:3, 3] - distance * tcp[:3, 2]).tolist()
         scene = scene_from_dict(data, source)
+    check_scene_semantics(scene)  # the start (clipped from the request) must be free
     report = region_report(scene)
     if not report.fully_accepted:
         what = "the target region"
