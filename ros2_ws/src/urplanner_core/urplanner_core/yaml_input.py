@@ -22,8 +22,14 @@ class YamlInputError(ValueError):
     the message starts with the file."""
 
 
-class StrictSafeLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a mapping with the same key twice."""
+#: libyaml's parser where PyYAML was built with it (4x faster on a 100k-box scene), with
+#: the same safe constructor and resolver as ``yaml.SafeLoader``.
+_SAFE_LOADER: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class StrictSafeLoader(_SAFE_LOADER):
+    """``yaml.SafeLoader`` (libyaml's where available) that refuses a mapping with the same
+    key twice."""
 
     def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict[object, object]:
         seen: dict[object, int] = {}

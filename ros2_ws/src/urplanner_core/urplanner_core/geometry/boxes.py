@@ -99,6 +99,18 @@ def _check_rigid(a_T_b: np.ndarray, what: str) -> None:
         raise ValueError(f"{what}: last row must be [0, 0, 0, 1]")
 
 
+def _first_not_rigid(a_T_b: np.ndarray) -> int | None:
+    """Index of the first transform of ``(G, 4, 4)`` that :func:`_check_rigid` refuses
+    (vectorized: a scene of 100k boxes validates in milliseconds), else ``None``."""
+    rot = a_T_b[:, :3, :3]
+    gram = np.einsum("gki,gkj->gij", rot, rot)
+    ok = np.isclose(gram, np.eye(3), atol=_RIGID_TOL).all(axis=(1, 2))
+    ok &= np.isclose(np.linalg.det(rot), 1.0, atol=_RIGID_TOL)
+    ok &= np.isclose(a_T_b[:, 3, :], [0.0, 0.0, 0.0, 1.0]).all(axis=1)
+    bad = np.flatnonzero(~ok)
+    return int(bad[0]) if bad.size else None
+
+
 def _readonly(array: np.ndarray) -> np.ndarray:
     array = np.array(array, dtype=float)
     array.setflags(write=False)
@@ -135,12 +147,17 @@ class Boxes:
             raise ValueError(f"world_T_box must be ({count}, 4, 4), got {world_T_box.shape}")
         if half.shape != (count, 3):
             raise ValueError(f"half_extents must be ({count}, 3), got {half.shape}")
-        for g, name in enumerate(names):
-            if not np.all(np.isfinite(world_T_box[g])) or not np.all(np.isfinite(half[g])):
-                raise ValueError(f"box {name!r}: pose and extents must be finite")
-            if np.any(half[g] <= 0.0):
-                raise ValueError(f"box {name!r}: half extents must be > 0, got {half[g]}")
-            _check_rigid(world_T_box[g], f"box {name!r}")
+        finite = np.isfinite(world_T_box).all(axis=(1, 2)) & np.isfinite(half).all(axis=1)
+        positive = (half > 0.0).all(axis=1)
+        bad = np.flatnonzero(~(finite & positive))
+        if bad.size:
+            g = int(bad[0])
+            if not finite[g]:
+                raise ValueError(f"box {names[g]!r}: pose and extents must be finite")
+            raise ValueError(f"box {names[g]!r}: half extents must be > 0, got {half[g]}")
+        g = _first_not_rigid(world_T_box) if count else None
+        if g is not None:
+            _check_rigid(world_T_box[g], f"box {names[g]!r}")  # raises with the reason
         box_T_world = _invert_rigid(world_T_box)
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "world_T_box", _readonly(world_T_box))

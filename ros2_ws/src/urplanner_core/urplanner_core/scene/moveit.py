@@ -551,7 +551,7 @@ def import_moveit(
         distance = found
         data["target_region"]["center"] = (tcp[:3, 3] - distance * tcp[:3, 2]).tolist()
         scene = scene_from_dict(data, source)
-    check_scene_semantics(scene)  # the start (clipped from the request) must be free
+    check_scene_semantics(scene, region=False)  # the start (clipped from the request) must be free
     report = region_report(scene)
     if not report.fully_accepted:
         what = "the target region"

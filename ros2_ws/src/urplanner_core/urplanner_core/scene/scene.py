@@ -546,7 +546,7 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
     return scene
 
 
-def check_scene_semantics(scene: Scene) -> None:
+def check_scene_semantics(scene: Scene, region: bool = True) -> None:
     """Raise :class:`SceneError` for a scene that parses but cannot be planned in.
 
     - the start configuration overlaps an obstacle expanded by a_r + a_o (the message
@@ -555,7 +555,8 @@ def check_scene_semantics(scene: Scene) -> None:
       :data:`REGION_CHECK_SAMPLES` drawn goals are all beyond the arm's reach, inside an
       obstacle or within its safety margin; the message gives the distances). A region
       that merely touches or partly overlaps obstacles (a shelf) is accepted;
-      ``urplanner scene check`` reports the accepted share.
+      ``urplanner scene check`` reports the accepted share. ``region=False`` checks the
+      start only (the MoveIt import reports the region in more detail itself).
     """
     where = str(scene.source) if scene.source else f"scene '{scene.name}'"
     robot, expanded = scene.robot, scene.expanded_obstacles
@@ -572,10 +573,12 @@ def check_scene_semantics(scene: Scene) -> None:
                 f"by a_r + a_o = {margin:.3f} m"
                 + (f" (and {hits - 1} more obstacles)" if hits > 1 else "")
             )
-    region = scene.target_region
+    if not region:
+        return
+    target = scene.target_region
     signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-    first = np.vstack([region.center[None], region.center + 0.5 * signs * region.size])
-    drawn, _ = region.sample(np.random.default_rng(0), REGION_CHECK_SAMPLES)
+    first = np.vstack([target.center[None], target.center + 0.5 * signs * target.size])
+    drawn, _ = target.sample(np.random.default_rng(0), REGION_CHECK_SAMPLES)
     shoulder, reach = robot.reach()
     real = scene.obstacles.transformed(scene.base_T_world)
     spans, depth_real, depth_margin = [], [], []

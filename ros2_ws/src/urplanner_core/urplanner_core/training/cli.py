@@ -243,10 +243,10 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Train and print where the outputs are."""
-    # Every check before anything is built or written: the run directory, the options, the
+    # Every check before anything is built or written: the options, the run directory, the
     # scene (an expert memory takes minutes to build).
-    check_out(args.out, args.resume, args.overwrite)
     experiment = experiment_config(args)
+    check_out(args.out, args.resume, args.overwrite)
     scene = load_scene(args.scene)
     trainer = build_trainer(scene, experiment, progress=not args.no_progress)
     metrics = trainer.run(

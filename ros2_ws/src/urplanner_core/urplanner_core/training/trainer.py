@@ -78,22 +78,27 @@ class RunError(UserError, ValueError):
 def check_out(out: Path, resume: bool, overwrite: bool = False) -> None:
     """Refuse an output directory a run may not use, before anything is built or written.
 
-    ``out`` must be (or become) a writable directory. Without ``resume`` it must not hold a
-    run (:data:`RUN_MARKERS`) unless ``overwrite``; with ``resume`` it must hold
-    ``checkpoint.pt``. Raises :class:`RunError`; creates ``out`` if missing.
+    ``out`` must be a writable directory, or one that can be created (its nearest existing
+    ancestor a writable directory). Without ``resume`` it must not hold a run
+    (:data:`RUN_MARKERS`) unless ``overwrite``; with ``resume`` it must hold
+    ``checkpoint.pt``. Raises :class:`RunError`; changes nothing on disk.
     """
     out = Path(out)
     if resume and overwrite:
         raise RunError("--resume and --overwrite exclude each other")
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: --out exists and is not a directory")
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise RunError(f"{out}: cannot create the output directory: {existing} is a file")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
+        with tempfile.TemporaryFile(dir=existing):
             pass
     except OSError as exc:
         why = exc.strerror or exc
-        raise RunError(f"{out}: cannot write the output directory: {why}") from None
+        raise RunError(f"{out}: cannot write the output directory ({existing}): {why}") from None
     found = [name for name in RUN_MARKERS if (out / name).exists()]
     if resume:
         if not (out / "checkpoint.pt").exists():
@@ -589,6 +594,7 @@ class Trainer:
         from tqdm import tqdm
 
         check_out(self.out, resume, overwrite)
+        self.out.mkdir(parents=True, exist_ok=True)
         if resume:
             self.load_checkpoint()
         else:

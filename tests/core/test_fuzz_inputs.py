@@ -1,0 +1,577 @@
+"""Bad inputs at every boundary: a clear refusal (the message, exit status 2), never a
+traceback, and nothing changed on disk.
+
+One section per class of issue 17: runs that lose data, inputs that are silently wrong,
+inputs that used to end in a traceback. Each case checks the message and that the files
+involved are byte for byte what they were (:func:`_snapshot`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from urplanner_core.agents.policy import PolicyError, load_policy
+from urplanner_core.bags.analyze import analyze_bag
+from urplanner_core.bags.writer import BagWriter
+from urplanner_core.cli import main
+from urplanner_core.scene.scene import SceneError, load_scene, scene_from_dict
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_SCENE = REPO / "models" / "scenes" / "default.yaml"
+DEFAULT_POLICY = REPO / "models" / "policies" / "default.pt"
+JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+Q_START = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+Q_GOAL = [0.3, -0.2, 0.0, -2.2, 0.0, 2.0, 0.8]
+#: A tiny run: 4 episodes of 5 steps, a checkpoint after each.
+RUN = ["--episodes", "4", "--max-steps", "5", "--critics", "1", "--checkpoint-every", "1"]
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` (relative path → bytes); ``{}`` if it does not exist."""
+    if root.is_file():
+        return {root.name: root.read_bytes()}
+    if not root.exists():
+        return {}
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def _main(argv: list[object]) -> int:
+    return main([str(a) for a in argv])
+
+
+def _refused(argv: list[object], capsys: pytest.CaptureFixture[str], *fragments: str) -> str:
+    """``urplanner ARGV`` exits 2 (a message or an argparse error, no traceback) and its
+    stderr holds every fragment."""
+    try:
+        status = _main(argv)
+    except SystemExit as exc:  # argparse refuses the value at parse time
+        status = exc.code
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in err, f"{fragment!r} not in {err!r}"
+    return err
+
+
+def _scene_file(tmp_path: Path, data: dict[str, object], name: str = "cell.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _default_dict() -> dict[str, object]:
+    return yaml.safe_load(DEFAULT_SCENE.read_text())
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished 4-episode run (checkpoint at episode 4), copied by the tests that use it."""
+    out = tmp_path_factory.mktemp("run") / "run"
+    assert _main(["train", *RUN, "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture
+def run_copy(trained_run: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "run"
+    shutil.copytree(trained_run, out)
+    return out
+
+
+def _episodes(run: Path) -> list[int]:
+    return [json.loads(line)["episode"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+# --- data loss --------------------------------------------------------------------------
+
+
+def test_existing_run_is_refused_without_resume(run_copy, capsys):
+    before = _snapshot(run_copy)
+    _refused(
+        ["train", *RUN, "--out", run_copy, "--no-progress"],
+        capsys,
+        f"{run_copy}: already holds a training run (metrics.jsonl, checkpoint.pt, policy.pt); "
+        "pass --resume to continue it, --overwrite to replace it, or choose another --out",
+    )
+    assert _snapshot(run_copy) == before
+
+
+def test_overwrite_replaces_the_run_explicitly(run_copy, capsys):
+    (run_copy / "metrics.corrupt.jsonl").write_text("{old\n")
+    assert _main(["train", *RUN, "--episodes", "2", "--out", run_copy, "--overwrite",
+                 "--no-progress"]) == 0  # fmt: skip
+    assert _episodes(run_copy) == [1, 2]
+    assert not (run_copy / "metrics.corrupt.jsonl").exists()
+
+
+def test_resume_keeps_every_intact_row_and_sets_the_corrupt_one_aside(run_copy, capsys):
+    lines = (run_copy / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 4
+    torn = lines[1][: len(lines[1]) // 2]
+    lines[1] = torn
+    (run_copy / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    assert _main(["train", *RUN, "--episodes", "5", "--out", run_copy, "--resume",
+                 "--no-progress"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert (
+        f"{run_copy / 'metrics.jsonl'}: 1 unreadable line(s) (line 2) moved to "
+        f"{run_copy / 'metrics.corrupt.jsonl'}"
+    ) in err
+    assert _episodes(run_copy) == [1, 3, 4, 5]  # rows after the torn one are kept
+    assert (run_copy / "metrics.corrupt.jsonl").read_text() == torn + "\n"
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "expected"),
+    [
+        ("--zeta", "5", "env.zeta 1.0 → 5.0 (--zeta)"),
+        ("--reward", "car", "env.obstacle_reward 'uoar' → 'car' (--reward)"),
+        ("--seed", "3", "seed 0 → 3 (--seed)"),
+        ("--max-steps", "6", "env.max_steps 5 → 6 (--max-steps)"),
+    ],
+)
+def test_resume_refuses_other_settings_naming_them(run_copy, capsys, flag, value, expected):
+    before = _snapshot(run_copy)
+    _refused(
+        ["train", *RUN, flag, value, "--episodes", "6", "--out", run_copy, "--resume"],
+        capsys,
+        f"{run_copy / 'checkpoint.pt'}: --resume with settings that differ from the "
+        f"checkpoint's: {expected}. Resume with the run's settings",
+    )
+    assert _snapshot(run_copy) == before
+
+
+def test_unreadable_checkpoint_is_a_message(run_copy, capsys):
+    (run_copy / "checkpoint.pt").write_bytes(b"PK\x03\x04 not a zip")
+    before = _snapshot(run_copy)
+    _refused(
+        ["train", *RUN, "--episodes", "5", "--out", run_copy, "--resume"],
+        capsys,
+        f"{run_copy / 'checkpoint.pt'}: unreadable checkpoint",
+    )
+    assert _snapshot(run_copy) == before
+
+
+def test_resume_and_overwrite_exclude_each_other(run_copy, capsys):
+    before = _snapshot(run_copy)
+    _refused(["train", "--out", run_copy, "--resume", "--overwrite"], capsys, "not allowed with")
+    assert _snapshot(run_copy) == before
+
+
+def test_checkpoint_every_zero_is_refused_before_training(tmp_path, capsys):
+    _refused(
+        ["train", "--checkpoint-every", "0", "--out", tmp_path / "r"],
+        capsys,
+        "argument --checkpoint-every: must be >= 1, got 0",
+    )
+    assert not (tmp_path / "r").exists()
+
+
+def _moveit_files(tmp_path: Path, pose: object = None, start: list[object] | None = None):
+    pose = pose or {"position": [-1.0, -1.0, 0.5], "orientation": [0.0, 0.0, 0.0, 1.0]}
+    box = {
+        "id": "wall",
+        "primitives": [{"type": "box", "dimensions": [0.1, 0.1, 1.0]}],
+        "primitive_poses": [pose],
+    }
+    scene = tmp_path / "ps.yaml"
+    scene.write_text(yaml.safe_dump({"world": {"collision_objects": [box]}}))
+    request = tmp_path / "req.yaml"
+    constraints = [{"joint_name": j, "position": q} for j, q in zip(JOINTS, Q_GOAL, strict=True)]
+    request.write_text(
+        yaml.safe_dump(
+            {
+                "start_state": {"joint_state": {"name": JOINTS, "position": start or Q_START}},
+                "goal_constraints": [{"joint_constraints": constraints}],
+            }
+        )
+    )
+    return scene, request
+
+
+def test_import_moveit_into_an_existing_directory(tmp_path, capsys):
+    scene, request = _moveit_files(tmp_path)
+    (tmp_path / "out").mkdir()
+    before = _snapshot(tmp_path)
+    _refused(
+        ["scene", "import-moveit", scene, "--request", request, "--out", tmp_path / "out"],
+        capsys,
+        f"{tmp_path / 'out'}: --out is a directory; give the scene YAML file to write",
+    )
+    assert _snapshot(tmp_path) == before  # no *.tmp left behind
+    assert _main(["scene", "import-moveit", scene, "--request", request, "--out",
+                 tmp_path / "out" / "cell.yaml"]) == 0  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["cell.yaml"]
+
+
+# --- silently wrong: scenes -------------------------------------------------------------
+
+
+def _start_in_collision() -> dict[str, object]:
+    """The default scene with a small box on the middle of the start's forearm."""
+    scene = load_scene("default")
+    p_start, p_end, _ = scene.robot.segment_points(scene.start_configuration)
+    lengths = np.linalg.norm(p_end - p_start, axis=1)
+    seg = int(np.argmax(lengths))
+    centre = scene.world_T_base[:3, :3] @ (0.5 * (p_start[seg] + p_end[seg]))
+    data = _default_dict()
+    data["obstacles"].append(
+        {"name": "intruder", "center": (centre + scene.world_T_base[:3, 3]).tolist(),
+         "size": [0.02, 0.02, 0.02]}
+    )  # fmt: skip
+    return data
+
+
+def _region_in_box() -> dict[str, object]:
+    data = _default_dict()
+    centre = data["target_region"]["center"]
+    data["obstacles"].append({"name": "block", "center": centre, "size": [0.3, 0.3, 0.1]})
+    return data
+
+
+def _region_out_of_reach() -> dict[str, object]:
+    data = _default_dict()
+    data["target_region"]["center"] = [3.0, 0.0, 0.5]
+    return data
+
+
+@pytest.mark.parametrize(
+    ("build", "fragments"),
+    [
+        (
+            _start_in_collision,
+            ["key 'start_configuration': in collision: link segment",
+             "m inside obstacle 'intruder' expanded by a_r + a_o = 0.115 m"],
+        ),
+        (
+            _region_in_box,
+            ["key 'target_region': the planner service accepts no goal of it: of its centre, "
+             "8 corners and 256 sampled goals, 265 inside an obstacle ('block': least depth"],
+        ),
+        (
+            _region_out_of_reach,
+            ["key 'target_region': the planner service accepts no goal of it",
+             "265 beyond the arm's reach (nearest 2.", "reach 1.090 m)"],
+        ),
+    ],
+    ids=["start-in-collision", "region-inside-obstacle", "region-out-of-reach"],
+)  # fmt: skip
+def test_scene_that_cannot_be_planned_in_is_refused(tmp_path, capsys, build, fragments):
+    path = _scene_file(tmp_path, build())
+    before = _snapshot(tmp_path)
+    _refused(["scene", "check", path], capsys, str(path), *fragments)
+    _refused(["train", "--scene", path, "--out", tmp_path / "run"], capsys, *fragments)
+    assert _snapshot(tmp_path) == before
+
+
+def test_region_partly_inside_an_obstacle_is_accepted(tmp_path, capsys):
+    data = _default_dict()
+    centre = data["target_region"]["center"]
+    data["obstacles"].append(
+        {"name": "shelf", "center": [centre[0] + 0.1, centre[1], centre[2]],
+         "size": [0.1, 0.4, 0.1]}
+    )  # fmt: skip
+    assert _main(["scene", "check", _scene_file(tmp_path, data)]) == 0
+    assert "refused:" in capsys.readouterr().out
+
+
+def test_every_shipped_scene_passes_the_checks():
+    for path in sorted((REPO / "models" / "scenes").glob("*.yaml")):
+        load_scene(path)
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda t: t + "safety_offset: 0.5\n",
+         "found duplicate key 'safety_offset' (first on line 8)"),
+        (lambda t: t.replace("obstacles:", "obstacle:"),
+         "key 'obstacle': unknown key (did you mean 'obstacles'?)"),
+        (lambda t: t.replace("size: [1.3", "sise: [1.3"),
+         "key 'obstacles[0].sise': unknown key (did you mean 'size'?)"),
+        (lambda t: t.replace("tolerances: {position", "tolerances: {positon"),
+         "key 'tolerances.positon': unknown key (did you mean 'position'?)"),
+        (lambda t: t.replace("safety_offset: 0.05", "safety_offset: " + "9" * 400),
+         "key 'safety_offset': must be finite, got a 400-digit number"),
+        (lambda t: t.replace("safety_offset: 0.05", "safety_offset: .nan"),
+         "key 'safety_offset': must be finite"),
+        (lambda t: t + "max_steps: 1000000000\n", "key 'max_steps': must be <= 100000"),
+    ],
+    ids=["duplicate", "obstacle", "sise", "positon", "400-digits", "nan", "max-steps"],
+)  # fmt: skip
+def test_scene_key_errors_name_the_key(tmp_path, capsys, edit, fragment):
+    path = tmp_path / "cell.yaml"
+    path.write_text(edit(DEFAULT_SCENE.read_text()))
+    before = _snapshot(tmp_path)
+    _refused(["scene", "check", path], capsys, f"{path}: ", fragment)
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (lambda: os.urandom(64).replace(b"\x00", b"\xff") + b"\xff\xfe",
+         "scene is not UTF-8 text"),
+        (lambda: DEFAULT_SCENE.read_text().encode("utf-16"), "scene is not UTF-8 text (byte 0"),
+        (lambda: b"name: [unclosed\n", "invalid YAML (scene)"),
+        (lambda: b"!!python/object/apply:os.system ['true']\n", "invalid YAML (scene)"),
+    ],
+    ids=["binary", "utf-16", "invalid", "python-tag"],
+)  # fmt: skip
+def test_unreadable_scene_files(tmp_path, capsys, content, fragment):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(content())
+    _refused(["scene", "check", path], capsys, f"{path}: ", fragment)
+
+
+def test_hundred_thousand_obstacles_validate_and_name_the_duplicate():
+    data = _default_dict()
+    far = [{"name": f"b{i}", "center": [5.0 + 1e-3 * i, 5.0, 0.0], "size": [1e-3] * 3}
+           for i in range(100_000)]  # fmt: skip
+    data["obstacles"] = far
+    assert scene_from_dict(data).obstacles.count == 100_000
+    data["obstacles"] = [*far, {**far[7], "center": [9.0, 9.0, 0.0]}]
+    with pytest.raises(SceneError, match=r"obstacles\[100000\].name': duplicate obstacle name "
+                       r"'b7' \(also obstacles\[7\]\)"):  # fmt: skip
+        scene_from_dict(data)
+
+
+# --- silently wrong: options ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--critics", "0"], "argument --critics: must be in [1, 64], got 0"),
+        (["--episodes", "0"], "argument --episodes: must be in [1, 10000000], got 0"),
+        (["--stop-success", "nan"], "argument --stop-success: must be finite, got nan"),
+        (["--stop-success", "1.5"], "argument --stop-success: must be in (0, 1], got 1.5"),
+        (["--zeta", "nan"], "argument --zeta: must be finite, got nan"),
+        (["--zeta", "inf"], "argument --zeta: must be finite, got inf"),
+        (["--max-steps", "0"], "argument --max-steps: must be in [1, 100000], got 0"),
+        (["--threads", "-1"], "argument --threads: must be in [0, 1024], got -1"),
+        (["--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
+        (["--eval-goals", "0"], "argument --eval-goals: must be in [1, 100000], got 0"),
+        (["--set", "bogus=1"], "--set bogus: not an AgentConfig field (actor_q, ape2,"),
+        (["--set", "batch_size=0"], "--set batch_size=0: AgentConfig.memory_capacity must be"),
+        (["--set", "critics=3"], "--set critics: chosen by --algo and --critics"),
+        (["--call", "moving_share=NaN"], "--call moving_share=nan: must be finite"),
+        (["--call", "moving_share=x"], "--call moving_share='x': expected a number"),
+    ],
+)
+def test_train_options_are_refused_at_the_boundary(tmp_path, capsys, argv, fragment):
+    _refused(["train", *argv, "--out", tmp_path / "r"], capsys, fragment)
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("out", "fragment"),
+    [
+        (lambda d: d / "file", "--out exists and is not a directory"),
+        (lambda d: d / "file" / "run", "cannot create the output directory:"),
+    ],
+)
+def test_out_that_cannot_be_a_run_directory(tmp_path, capsys, out, fragment):
+    (tmp_path / "file").write_text("keep me")
+    target = out(tmp_path)
+    _refused(["train", "--out", target], capsys, f"{target}: {fragment}")
+    assert (tmp_path / "file").read_text() == "keep me"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_unwritable_out_is_a_message(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        _refused(["train", "--out", locked / "run"], capsys, "cannot write the output directory")
+    finally:
+        locked.chmod(0o700)
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--n", "0"], "argument --n: must be in [1, 100000], got 0"),
+        (["--n", "1000000000"], "argument --n: must be in [1, 100000], got 1000000000"),
+        (["--n", "1e9"], "argument --n: invalid int value: '1e9'"),
+        (["--position-tolerance", "nan"], "argument --position-tolerance: must be >= 0.0"),
+    ],
+)
+def test_eval_options_are_refused_before_any_work(capsys, argv, fragment):
+    _refused(["eval", "--policy", DEFAULT_POLICY, *argv], capsys, fragment)
+
+
+# --- silently wrong: policies -----------------------------------------------------------
+
+
+def _policy(tmp_path: Path, change: dict[str, object]) -> Path:
+    payload = torch.load(DEFAULT_POLICY, map_location="cpu", weights_only=True)
+    payload.update(change)
+    path = tmp_path / "policy.pt"
+    torch.save(payload, path)
+    return path
+
+
+def test_nan_weights_are_refused(tmp_path, capsys):
+    payload = torch.load(DEFAULT_POLICY, map_location="cpu", weights_only=True)
+    actor = dict(payload["actor"])
+    key = next(k for k in actor if k.endswith("weight"))
+    actor[key] = actor[key].clone()
+    actor[key][0, 0] = math.nan
+    path = _policy(tmp_path, {"actor": actor})
+    with pytest.raises(PolicyError, match=rf"corrupt policy: actor\.{key} has 1 non-finite"):
+        load_policy(path)
+    _refused(["eval", "--policy", path, "--n", "1"], capsys, "non-finite values")
+
+
+def test_max_joint_step_that_the_rollout_would_not_use_is_refused(tmp_path):
+    path = _policy(tmp_path, {"max_joint_step": 0.1})
+    with pytest.raises(PolicyError, match=r"records max_joint_step 0\.1 rad, but its rollout in "
+                       r"scene 'default' would step 0\.05 rad"):  # fmt: skip
+        load_policy(path, load_scene("default"))
+
+
+def test_max_joint_step_is_in_the_scene_hash():
+    data = _default_dict()
+    base = scene_from_dict(data).content_hash
+    assert scene_from_dict({**data, "max_joint_step": 0.04}).content_hash != base
+
+
+def test_policy_scene_is_a_name_never_a_path(tmp_path, capsys):
+    secret = tmp_path / "secret.yaml"
+    secret.write_text("SECRET-CONTENT: [\n")
+    path = _policy(tmp_path, {"scene": str(secret)})
+    err = _refused(
+        ["eval", "--policy", path, "--n", "1"],
+        capsys,
+        f"policy policy: its scene '{secret}' is not a shipped scene (models/scenes); "
+        "pass --scene",
+    )
+    assert "SECRET" not in err
+
+
+# --- silently wrong: MoveIt import ------------------------------------------------------
+
+
+def test_partial_pose_mapping_is_refused(tmp_path, capsys):
+    pose = {"position": {"x": 0.5}, "orientation": [0.0, 0.0, 0.0, 1.0]}
+    scene, request = _moveit_files(tmp_path, pose=pose)
+    _refused(
+        ["scene", "import-moveit", scene, "--request", request, "--out", tmp_path / "c.yaml"],
+        capsys,
+        f"{scene}: key 'world.collision_objects[0].primitive_poses[0].position': needs x, y, "
+        "z (missing y, z)",
+    )
+    assert not (tmp_path / "c.yaml").exists()
+
+
+@pytest.mark.parametrize(
+    ("start", "fragment"),
+    [
+        ([*Q_START[:6], math.nan], "key 'start_state.joint_state.position': must be finite"),
+        (Q_START[:6], "key 'start_state.joint_state.position': 6 positions for 7 joint names"),
+        ([*Q_START[:6], "a"], "key 'start_state.joint_state.position': must be a list of num"),
+    ],
+    ids=["nan", "short", "string"],
+)
+def test_request_errors_name_the_request_file(tmp_path, capsys, start, fragment):
+    scene, request = _moveit_files(tmp_path, start=start)
+    _refused(
+        ["scene", "import-moveit", scene, "--request", request, "--out", tmp_path / "c.yaml"],
+        capsys,
+        f"{request}: {fragment}",
+    )
+    assert not (tmp_path / "c.yaml").exists()
+
+
+def test_utf16_moveit_file_is_a_message(tmp_path, capsys):
+    scene, request = _moveit_files(tmp_path)
+    scene.write_bytes(scene.read_text().encode("utf-16"))
+    _refused(
+        ["scene", "import-moveit", scene, "--out", tmp_path / "c.yaml"],
+        capsys,
+        f"{scene}: MoveIt YAML is not UTF-8 text",
+    )
+
+
+# --- bags -------------------------------------------------------------------------------
+
+
+def _trajectory_bag(path: Path, count: int) -> None:
+    with BagWriter(path) as bag:
+        types = bag.typestore.types
+        bag.add_topic("/x/planned_trajectory", "trajectory_msgs/msg/JointTrajectory")
+        scene = load_scene("default")
+        header = types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""
+        )
+        points = [
+            types["trajectory_msgs/msg/JointTrajectoryPoint"](
+                positions=scene.start_configuration + 0.01 * t, velocities=np.zeros(0),
+                accelerations=np.zeros(0), effort=np.zeros(0),
+                time_from_start=types["builtin_interfaces/msg/Duration"](
+                    sec=t, nanosec=0),
+            )
+            for t in range(3)
+        ]  # fmt: skip
+        msg = types["trajectory_msgs/msg/JointTrajectory"](
+            header=header, joint_names=list(scene.robot.joint_names), points=points
+        )
+        for i in range(count):
+            bag.write_message("/x/planned_trajectory", 100 + i, msg)
+            if i % 10 == 9:
+                bag.checkpoint()
+
+
+def test_truncated_bag_says_what_was_lost(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    _trajectory_bag(bag, 88)
+    mcap = bag / "bag.mcap"
+    os.truncate(mcap, int(mcap.stat().st_size * 0.6))
+    before = _snapshot(bag)
+    analysis = analyze_bag(bag, load_scene("default"))
+    found, listed = analysis.missing["/x/planned_trajectory"]
+    assert listed == 88 and 0 < found < 88
+    assert len(analysis.trajectories) == found
+    (recovery,) = analysis.recovered
+    assert recovery.file == mcap and recovery.dropped_bytes > 0
+    assert _main(["bag", "analyze", bag, "--out", tmp_path / "a"]) == 0
+    out = capsys.readouterr().out
+    assert f"warning: {mcap}: recovered (not closed or cut short): kept " in out
+    assert (
+        f"warning: /x/planned_trajectory: {88 - found} of the 88 messages metadata.yaml lists "
+        f"are missing (the bag was truncated); {found} analysed"
+    ) in out
+    assert _snapshot(bag) == before
+
+
+def test_intact_bag_has_no_warning(tmp_path):
+    _trajectory_bag(tmp_path / "bag", 12)
+    analysis = analyze_bag(tmp_path / "bag", load_scene("default"))
+    assert analysis.integrity_lines() == [] and len(analysis.trajectories) == 12
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (b"\x00\x01garbage" * 100, "not an MCAP file (no MCAP magic at its start)"),
+        (b"\x89MCAP0\r\n" + bytes(range(256)) * 8, "unreadable bag"),
+    ],
+    ids=["random", "magic-then-garbage"],
+)
+def test_non_mcap_bag_is_a_message(tmp_path, capsys, content, fragment):
+    path = tmp_path / "x.mcap"
+    path.write_bytes(content)
+    _refused(["bag", "analyze", path, "--out", tmp_path / "a"], capsys, f"{path}: {fragment}")
+    assert path.read_bytes() == content
