@@ -89,7 +89,8 @@ def run_copy(trained_run: Path, tmp_path: Path) -> Path:
 
 
 def _episodes(run: Path) -> list[int]:
-    return [json.loads(line)["episode"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    return [json.loads(line)["episode"] for line in lines]
 
 
 # --- data loss --------------------------------------------------------------------------

@@ -148,6 +148,32 @@ def check_ranges(config: object) -> None:
                 raise ValueError(f"{type(config).__name__}.{f.name} {why}")
 
 
+def bounded(
+    convert: Callable[[str], object],
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+) -> Callable[[str], object]:
+    """An argparse ``type`` for a flag without a config field: ``convert`` (``int`` /
+    ``float``), then finite and in the :class:`Range` ``low``..``high``."""
+    declared = Range(low, high, low_open)
+
+    def parse(text: str) -> object:
+        try:
+            value = convert(text)
+        except (TypeError, ValueError, OverflowError):
+            name = getattr(convert, "__name__", "value")
+            raise argparse.ArgumentTypeError(f"invalid {name} value: {text!r}") from None
+        why = declared.problem(value)
+        if why:
+            raise argparse.ArgumentTypeError(why)
+        return value
+
+    parse.__name__ = getattr(convert, "__name__", "value")
+    return parse
+
+
 def flag_type(
     cls: type, attr: str, convert: Callable[[str], object], flag: str | None = None
 ) -> Callable[[str], object]:

@@ -10,13 +10,12 @@ rest.
 from __future__ import annotations
 
 import argparse
-import math
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from urplanner_core.agents.policy import Policy, load_policy
+from urplanner_core.config_fields import bounded
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import GENERALIZATION, generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
@@ -28,23 +27,6 @@ from urplanner_core.scene.scene import Scene, available_scenes, load_scene
 GOAL_CLASSES = dict(zip(("seen", "unseen5", "unseen10"), GENERALIZATION, strict=True))
 #: Most goals per class ``urplanner eval --n`` accepts.
 MAX_GOALS = 100_000
-
-
-def _bounded(kind: type, low: float, high: float | None = None) -> Callable[[str], object]:
-    """An argparse type: ``kind`` (int / float), finite, in ``[low, high]``."""
-
-    def parse(text: str) -> object:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid {kind.__name__} value: {text!r}") from None
-        if not math.isfinite(value) or value < low or (high is not None and value > high):
-            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
-            raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
 
 
 def policy_scene(policy: Policy) -> Scene:
@@ -110,19 +92,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--scene", help="scene name or YAML (default: the policy's scene)")
     parser.add_argument("--goals", choices=tuple(GOAL_CLASSES), default="seen", nargs="+")
     parser.add_argument(
-        "--n", type=_bounded(int, 1, MAX_GOALS), default=50, help="goals per class"
+        "--n", type=bounded(int, 1, MAX_GOALS), default=50, help="goals per class"
     )
     parser.add_argument("--select", choices=SELECTIONS, default="actor")
-    parser.add_argument("--seed", type=_bounded(int, 0, 2**32 - 1), default=1000)
+    parser.add_argument("--seed", type=bounded(int, 0, 2**32 - 1), default=1000)
     parser.add_argument(
         "--position-tolerance",
-        type=_bounded(float, 0.0),
+        type=bounded(float, 0),
         default=0.0,
         help="request tolerance (m; 0 = the service's default, 1 mm)",
     )
     parser.add_argument(
         "--orientation-tolerance",
-        type=_bounded(float, 0.0),
+        type=bounded(float, 0),
         default=0.0,
         help="request tolerance (rad; 0 = the service's default, 0.01 rad)",
     )

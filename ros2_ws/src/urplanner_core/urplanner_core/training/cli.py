@@ -16,7 +16,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 from urplanner_core.agents.config import ALGORITHMS, AgentConfig, algorithm_config
-from urplanner_core.config_fields import field_default, field_help, flag_type
+from urplanner_core.config_fields import bounded, field_default, field_help, flag_type
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.errors import UserError
 from urplanner_core.scene.scene import load_scene
@@ -114,20 +114,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     expert.add_argument(
         "--demos-per-area",
-        type=int,
+        type=bounded(int, 1),
         help="k demonstrations per sub-area (ed2, default 1) / rollouts (rl, default 32)",
     )
     expert.add_argument(
-        "--expert-samples", type=int, default=800, help="trajectories ED2 generates"
+        "--expert-samples", type=bounded(int, 1), default=800, help="trajectories ED2 generates"
     )
     expert.add_argument("--expert-policy", default="default", help="policy rolled out for rl")
     _flag(expert, "--expert-period", TrainConfig, "expert_period")
     _flag(expert, "--expert-max", TrainConfig, "expert_max")
-    expert.add_argument("--bc-phi", type=float, default=0.1, help="φ of Eq. 5.5 (Table I)")
     expert.add_argument(
-        "--bc-steps", type=int, help="steps with the BC base action (default: --n-d)"
+        "--bc-phi", type=bounded(float, 0), default=0.1, help="φ of Eq. 5.5 (Table I)"
     )
-    expert.add_argument("--bc-train-steps", type=int, default=3000, help="BC gradient steps")
+    expert.add_argument(
+        "--bc-steps", type=bounded(int, 0), help="steps with the BC base action (default: --n-d)"
+    )
+    expert.add_argument(
+        "--bc-train-steps", type=bounded(int, 1), default=3000, help="BC gradient steps"
+    )
     from urplanner_core.diffusion.cli import add_ed2_options
 
     add_ed2_options(expert)
