@@ -406,7 +406,8 @@ def test_unwritable_out_is_a_message(tmp_path, capsys):
         (["--n", "0"], "argument --n: must be in [1, 100000], got 0"),
         (["--n", "1000000000"], "argument --n: must be in [1, 100000], got 1000000000"),
         (["--n", "1e9"], "argument --n: invalid int value: '1e9'"),
-        (["--position-tolerance", "nan"], "argument --position-tolerance: must be >= 0.0"),
+        (["--position-tolerance", "nan"], "--position-tolerance: must be finite, got nan"),
+        (["--orientation-tolerance", "-1"], "--orientation-tolerance: must be >= 0, got -1.0"),
     ],
 )
 def test_eval_options_are_refused_before_any_work(capsys, argv, fragment):
