@@ -281,8 +281,9 @@ def test_learned_config_switches_the_optional_stages():
     full = learned_config()
     assert not full.fallback and full.proxy and full.via and full.home
     assert full.terminal.escape_samples > 0 and full.terminal.limit_recoveries > 0
+    assert full.retreat and full.servo_radius > 0
     bare = learned_config(frozenset())
-    assert not (bare.proxy or bare.via or bare.home)
+    assert not (bare.proxy or bare.via or bare.home or bare.retreat) and bare.servo_radius == 0
     assert bare.terminal.escape_samples == 0 and bare.terminal.limit_recoveries == 0
     assert learned_config(frozenset({"via"})).via and not learned_config(STAGES - {"via"}).via
     with pytest.raises(ValueError, match="unknown pipeline stages"):

@@ -12,6 +12,7 @@ from urplanner_core.agents.agent import ActorCriticAgent
 from urplanner_core.agents.config import algorithm_config
 from urplanner_core.agents.policy import save_policy
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.env.space import in_collision
 from urplanner_core.planning import errors, interface
 from urplanner_core.planning.ompl_planner import OmplPlanner
 from urplanner_core.planning.pipeline import (
@@ -619,3 +620,72 @@ def test_learned_stages_leave_the_fallback_its_time(scene, goal, untrained_polic
     assert "learned: stopped at its 0.5 s budget" in response.attempts
     with pytest.raises(ValueError, match="learned_budget"):
         PipelineConfig(learned_budget=0.0)
+
+
+class _Never:
+    name = "urplanner:fake"
+
+    def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+        from urplanner_core.planning.interface import PlanResult, PlanStatus
+
+        return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+
+def test_servo_stage_answers_a_short_move_the_rollouts_miss(scene, untrained_policy):
+    """A goal 8 cm from the start's TCP (beyond the rollouts' 5 cm capture): the terminal
+    stage's checked servo from the start itself answers; with ``servo_radius=0`` nothing
+    does."""
+    q0 = scene.start_configuration
+    goal = scene.robot.tcp_pose(q0)
+    goal[:3, 3] += np.array([0.0, 0.0, 0.08])
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False,
+                            home=False, retreat=False)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    pipeline._planners["untrained"] = (_Never(), _Never())
+    request = PlanningRequest(goal, q0)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+servo: verified")
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, servo_radius=0.0))
+    off._planners["untrained"] = (_Never(), _Never())
+    assert not off.plan(request).success
+
+
+def test_retreat_stage_backs_off_along_the_tool_axis_first(scene, goal, untrained_policy):
+    """From a start the rollouts fail from, the TCP backs off 5 cm along its tool axis
+    (checked servo) and the rollout from there answers; the path starts at the request's
+    start."""
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+
+    robot = scene.robot
+    q0 = scene.start_configuration
+    tcp = robot.tcp_pose(q0)
+    back = tcp[:3, 3] - 0.05 * tcp[:3, 2]
+    rrt = OmplPlanner()
+    starts = []
+
+    class FromBackedOff:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            starts.append(np.array(q_start))
+            if np.linalg.norm(robot.tcp_pose(q_start)[:3, 3] - back) < 0.006:
+                return rrt.plan(scene, base_T_goal, q_start, np.random.default_rng(5))
+            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    pipeline._planners["untrained"] = (FromBackedOff(), FromBackedOff())
+    request = PlanningRequest(goal, q0)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+retreat: verified")
+    assert np.allclose(response.trajectory.positions[0], q0)
+    # The last rollout started from the backed-off state (the shortcut may then drop it).
+    assert np.linalg.norm(robot.tcp_pose(starts[-1])[:3, 3] - back) < 0.006
+    assert not in_collision(scene, starts[-1][None])[0]
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, retreat=False))
+    off._planners["untrained"] = (FromBackedOff(), FromBackedOff())
+    assert not off.plan(request).success

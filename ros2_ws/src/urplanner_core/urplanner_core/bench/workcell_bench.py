@@ -27,10 +27,11 @@ from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
-#: The learned pipeline's optional stages (all on in the service): the proxy goal, the
-#: legs through the region's centre, the way back to the scene's start, and the terminal
-#: stage's null-space escapes and recentering.
-STAGES = frozenset({"proxy", "via", "home", "escape"})
+#: The learned pipeline's optional stages (all on in the service): the servo from the
+#: start, the proxy goal, the legs through the region's centre, the way back to the
+#: scene's start, the back-off along the tool axis, and the terminal stage's null-space
+#: escapes and recentering.
+STAGES = frozenset({"servo", "proxy", "via", "home", "retreat", "escape"})
 
 
 def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
@@ -47,6 +48,8 @@ def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
         proxy="proxy" in stages,
         via="via" in stages,
         home="home" in stages,
+        retreat="retreat" in stages,
+        servo_radius=PipelineConfig.servo_radius if "servo" in stages else 0.0,
         terminal=terminal,
     )
 

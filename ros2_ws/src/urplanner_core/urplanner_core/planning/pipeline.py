@@ -18,7 +18,8 @@ One request goes through these stages, each with the MoveIt error code it can en
    policy kept inside its training distribution (``PipelineConfig.proxy``, ``via``,
    ``home``): toward the goal's *proxy* (the nearest pose of the space the policy was
    trained for; the terminal stage covers the rest), through the region's centre, and from
-   the scene's start configuration after a straight joint line back to it;
+   the scene's start configuration after a straight joint line back to it, and after
+   backing the TCP off along its tool axis (``retreat``);
 5. the classical fallback, IK + OMPL RRTConnect, when every learned candidate failed;
 6. for each candidate path: final pose within the request's tolerances, TOPP-RA timing
    within the scaled limits, then the exact check (pinocchio + coal, real boxes) of the
@@ -149,6 +150,16 @@ class PipelineConfig:
             configuration (checked like every step) and the policy's rollouts from there,
             the state every policy is trained from. Answers starts the policy does not
             reach from (a changed cell, a start far from any trained one).
+        servo_radius: after the direct rollouts, a goal within this distance (m) of the
+            start's TCP is tried by the terminal stage's checked servo from the start itself
+            (a short move, e.g. toward a basket that moved a few centimetres, or out of a
+            start beside a wall that the rollouts' first steps collide from); 0 = never.
+        retreat: after ``home``: the TCP first backs off along its tool axis by each of
+            ``retreat_distances`` (the way a grasp is left: up, for a top-down grasp), with
+            the terminal stage's checked servo, and the policy's rollouts start from there.
+            Answers starts next to an obstacle (the end of a previous plan at a goal beside
+            a wall), where the first step of a rollout enters the expanded box.
+        retreat_distances: the back-off distances tried (m).
         proxy_max_offset: a proxy farther than this from the goal (m) is not tried.
         learned_budget: with the fallback on, the learned stages start no rollout after
             this many seconds of the request (s), so the fallback keeps the rest of the
@@ -181,10 +192,15 @@ class PipelineConfig:
     via: bool = True
     proxy: bool = True
     home: bool = True
+    servo_radius: float = 0.15
+    retreat: bool = True
+    retreat_distances: tuple[float, ...] = (0.05, 0.1)
     proxy_max_offset: float = 0.15
     learned_budget: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.servo_radius < 0 or min(self.retreat_distances, default=1.0) <= 0:
+            raise ValueError("PipelineConfig: servo_radius >= 0 and retreat_distances > 0")
         if self.proxy_max_offset < 0 or self.learned_budget <= 0:
             raise ValueError("PipelineConfig: proxy_max_offset >= 0 and learned_budget > 0")
         if not 0.0 < self.min_scaling <= 1.0:
@@ -607,6 +623,15 @@ class PlanningPipeline:
                 if done is not None:
                     return done
             firsts = rollouts[: len(self.config.rollout_order)]
+            servo = self._servo(req)
+            if servo is not None:
+                wide = dataclasses.replace(
+                    self.config.terminal, capture_radius=self.config.servo_radius
+                )
+                label = f"{actor.name}+servo"
+                done = self._finish(servo, req, label, attempts, t0, policy, False, wide)
+                if done is not None:
+                    return done
             proxy = self.proxy_goal(policy, req.base_T_goal) if self.config.proxy else None
             terminal = self._terminal_for(proxy, req.base_T_goal)
             target = req.base_T_goal if proxy is None else proxy
@@ -646,6 +671,22 @@ class PlanningPipeline:
                     )
                     if done is not None:
                         return done
+            if self.config.retreat:
+                for distance in self.config.retreat_distances:
+                    for planner, planner_rng in firsts:
+                        if time.perf_counter() >= learned:
+                            break
+                        result = self._retreat(
+                            planner, req, target, planner_rng, learned, distance
+                        )
+                        if result is None:
+                            break
+                        label = f"{planner.name}+retreat"
+                        done = self._finish(
+                            result, req, label, attempts, t0, policy, False, terminal
+                        )
+                        if done is not None:
+                            return done
             if learned < deadline and time.perf_counter() >= learned:
                 attempts.append(
                     f"learned: stopped at its {self.config.learned_budget:g} s budget"
@@ -737,6 +778,52 @@ class PlanningPipeline:
         elapsed = time.perf_counter() - t0
         joined = np.vstack([req.q_start[None], leg.path.positions])
         path = JointPath(leg.path.joint_names, joined, f"{planner.name}+home", elapsed)
+        return interface.PlanResult(path, "", elapsed)
+
+    def _servo(self, req: _Resolved) -> interface.PlanResult | None:
+        """The start alone as a "rollout" for the terminal stage to finish, when the goal is
+        within ``servo_radius`` of the start's TCP (``None`` otherwise); ``_finish`` runs
+        the servo with its capture radius widened to that distance."""
+        radius = self.config.servo_radius
+        if radius <= 0:
+            return None
+        tcp = self.scene.robot.tcp_pose(req.q_start)[:3, 3]
+        gap = float(np.linalg.norm(tcp - req.base_T_goal[:3, 3]))
+        if gap > radius:
+            return None
+        path = JointPath(self.scene.robot.joint_names, req.q_start[None], "servo", 0.0)
+        return interface.PlanResult(path, "", 0.0)
+
+    def _retreat(
+        self,
+        planner: LearnedPlanner,
+        req: _Resolved,
+        target: np.ndarray,
+        rng: np.random.Generator,
+        deadline: float,
+        distance: float,
+    ) -> interface.PlanResult | None:
+        """The TCP backed off ``distance`` along its tool axis by the checked servo, then a
+        rollout of ``planner`` to ``target`` (see ``PipelineConfig.retreat``); ``None`` when
+        the servo cannot back off (blocked, limits)."""
+        t0 = time.perf_counter()
+        robot = self.scene.robot
+        base_T_tcp = robot.tcp_pose(req.q_start)
+        back = base_T_tcp.copy()
+        back[:3, 3] -= distance * base_T_tcp[:3, 2]
+        servo = dataclasses.replace(self.config.terminal, capture_radius=distance + 0.01)
+        off = terminal_stage(self.scene, req.q_start, back, 0.005, 0.05, servo, self._segments)
+        if not off.reached or len(off.waypoints) == 0:
+            return None
+        leg = planner.plan(self.scene, target, off.waypoints[-1], rng, max(deadline - t0, 1e-3))
+        if leg.path is None:
+            message = f"rollout after backing off {distance:g} m: {leg.message}"
+            return interface.PlanResult(
+                None, message, time.perf_counter() - t0, interface.PlanStatus.PLANNING_FAILED
+            )
+        elapsed = time.perf_counter() - t0
+        joined = np.vstack([req.q_start[None], off.waypoints, leg.path.positions[1:]])
+        path = JointPath(leg.path.joint_names, joined, f"{planner.name}+retreat", elapsed)
         return interface.PlanResult(path, "", elapsed)
 
     def _via(
