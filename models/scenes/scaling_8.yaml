@@ -20,5 +20,6 @@ target_region:
   center: [0.55, 0.0, 0.22]
   size: [0.2, 0.2, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
+  orientation_range: [0.0, 0.0, 0.7854]
 start_configuration: [-0.349, 0.525, -0.821, -1.319, 0.378, 1.686, -0.358]
 tolerances: {position: 0.02, orientation: 0.1}

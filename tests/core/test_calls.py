@@ -291,7 +291,8 @@ def test_learned_config_switches_the_optional_stages():
 
 
 def test_rotated_band(scene, yaw_scene):
-    assert workcell.rotated_band(scene) == pytest.approx((np.pi / 8, np.pi / 4))  # 45° floor
+    # The default scene's range is ±45° (0.7854 rad), the floor's value too.
+    assert workcell.rotated_band(scene) == pytest.approx((np.pi / 8, np.pi / 4), abs=1e-5)
     assert workcell.rotated_band(yaw_scene) == pytest.approx((0.7854, 1.5708))
     assert workcell.rotated_band(scene, np.pi / 2) == pytest.approx((np.pi / 4, np.pi / 2))
     with pytest.raises(ValueError, match="rotated yaw"):

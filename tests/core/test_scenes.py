@@ -310,7 +310,7 @@ def test_valid_variant_loads(tmp_path):
     assert scene.content_hash == load_scene("default").content_hash
     assert scene.max_steps == 200
     assert scene.max_joint_step == pytest.approx(0.05)
-    np.testing.assert_array_equal(scene.target_region.orientation_range, np.zeros(3))
+    np.testing.assert_array_equal(scene.target_region.orientation_range, [0.0, 0.0, 0.7854])
 
 
 # --- copies of a scene ----------------------------------------------------------------
