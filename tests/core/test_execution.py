@@ -111,5 +111,15 @@ def test_demo_goals_in_region():
     world = scene.world_T_base @ goals
     assert goals.shape == (10, 4, 4)
     assert np.all(np.abs(world[:, :3, 3] - region.center) <= region.size / 2 + 1e-9)
+    # Only feasible goals (a collision-free configuration reaches each); the draws without
+    # the filter are the region's plain samples.
+    from urplanner_core.evaluation.workcell import Feasibility
+
+    check = Feasibility(scene)
+    assert all(check(g, np.random.default_rng(0)) for g in goals)
+    plain = region_goals(scene, 10, seed=1, feasible=False)
+    assert plain.shape == (10, 4, 4)
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        region_goals(scene, 0)
     a, b = basket_goal(scene, 0.0), basket_goal(scene, 3.0, period=12.0)
     assert np.linalg.norm(a[:3, 3] - b[:3, 3]) > 0.05

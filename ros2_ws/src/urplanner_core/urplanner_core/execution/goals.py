@@ -7,12 +7,33 @@ import numpy as np
 from urplanner_core.scene.scene import Scene
 
 
-def region_goals(scene: Scene, n: int, seed: int = 0) -> np.ndarray:
-    """``(n, 4, 4)`` base_T_goal drawn uniformly from the scene's target region."""
+def region_goals(scene: Scene, n: int, seed: int = 0, feasible: bool = True) -> np.ndarray:
+    """``(n, 4, 4)`` base_T_goal drawn uniformly from the scene's target region (its
+    orientation range included).
+
+    ``feasible``: only goals some collision-free configuration reaches (the workcell
+    benchmark's :class:`~urplanner_core.evaluation.workcell.Feasibility`): a task executive
+    asks for grasps of parts that are there to be grasped, and a hand turned 45° beside a
+    bin wall may have none. ``ValueError`` when 50 × ``n`` draws give fewer.
+    """
     if n < 1:
         raise ValueError("region_goals: n must be >= 1")
-    positions, rotations = scene.target_region.sample(np.random.default_rng(seed), n)
-    return scene.goal_in_base(positions, rotations)
+    rng = np.random.default_rng(seed)
+    if not feasible:
+        positions, rotations = scene.target_region.sample(rng, n)
+        return scene.goal_in_base(positions, rotations)
+    from urplanner_core.evaluation.workcell import Feasibility
+
+    check = Feasibility(scene)
+    goals: list[np.ndarray] = []
+    for _ in range(50 * n):
+        position, rotation = scene.target_region.sample(rng, 1)
+        goal = scene.goal_in_base(position[0], rotation[0])
+        if check(goal, rng):
+            goals.append(goal)
+            if len(goals) == n:
+                return np.stack(goals)
+    raise ValueError(f"region_goals: only {len(goals)} of {n} feasible goals in {50 * n} draws")
 
 
 def basket_goal(scene: Scene, t: float, period: float = 12.0, fraction: float = 0.8) -> np.ndarray:
