@@ -1,0 +1,311 @@
+"""Policy library: containment edge cases, applicability, retrieval order, the manifest,
+obstacle updates (all or nothing) and the live planner's atomic scene swap."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import yaml
+
+from urplanner_core.agents.agent import ActorCriticAgent
+from urplanner_core.agents.config import algorithm_config
+from urplanner_core.agents.policy import save_policy
+from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.geometry.boxes import Boxes
+from urplanner_core.library.library import LibraryError, PolicyLibrary
+from urplanner_core.library.live import LivePlanner
+from urplanner_core.library.occupancy import containment, uncovered
+from urplanner_core.library.updates import ObstacleUpdate, SceneUpdateError, apply_updates
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
+from urplanner_core.scene.scene import load_scene, scene_from_dict
+from urplanner_core.verify import check_path
+
+QUARTER_Z = [0.0, 0.0, np.sin(np.pi / 8), np.cos(np.pi / 8)]  # 45° about z
+
+
+def _box(center, size, quat=None, name="b"):
+    return Boxes.from_center_size([name], [center], [size], None if quat is None else [quat])
+
+
+# -- containment -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("inner", "expected"),
+    [
+        (_box([0, 0, 0], [0.2, 0.2, 0.2]), True),  # well inside
+        (_box([0.4, 0, 0], [0.2, 0.2, 0.2]), True),  # flush with the +x face (touching)
+        (_box([0, 0, 0], [1.0, 1.0, 1.0]), True),  # the same box
+        (_box([0.6, 0, 0], [0.2, 0.2, 0.2]), False),  # touching from outside
+        (_box([0.45, 0, 0], [0.2, 0.2, 0.2]), False),  # partly outside
+        (_box([0, 0, 0], [1.0, 1.0, 1.0 + 1e-4]), False),  # 50 µm too tall
+        (_box([0, 0, 0], [0.6, 0.6, 0.2], QUARTER_Z), True),  # rotated, corners inside
+        (_box([0, 0, 0], [0.8, 0.8, 0.2], QUARTER_Z), False),  # rotated, corners poke out
+    ],
+)
+def test_containment_edge_cases(inner, expected):
+    outer = _box([0, 0, 0], [1.0, 1.0, 1.0])
+    assert bool(containment(inner, outer)[0, 0]) is expected
+
+
+def test_rotated_occupancy_and_single_box_rule():
+    # An axis-aligned cube inside a rotated one only if its corners are.
+    rotated = _box([0, 0, 0], [1.0, 1.0, 1.0], QUARTER_Z)
+    assert containment(_box([0, 0, 0], [0.7, 0.7, 0.5]), rotated)[0, 0]
+    assert not containment(_box([0, 0, 0], [0.75, 0.75, 0.5]), rotated)[0, 0]
+    # Two adjacent occupancy boxes: a box across both is in their union but in neither.
+    pair = Boxes.from_center_size(["l", "r"], [[-0.5, 0, 0], [0.5, 0, 0]], [[1, 1, 1]] * 2)
+    across = _box([0, 0, 0], [0.2, 0.2, 0.2], name="across")
+    assert uncovered(across, pair) == ["across"]
+    assert uncovered(_box([0.5, 0, 0], [0.2, 0.2, 0.2]), pair) == []
+
+
+# -- library fixtures --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("default")
+
+
+def _with(scene, extra, name, region=None, safety_offset=None):
+    """``scene`` with extra obstacles (dicts), optionally another target region / a_o."""
+    data = scene.to_dict()
+    data["obstacles"] = data["obstacles"] + extra
+    if region is not None:
+        data["target_region"] = {**data["target_region"], **region}
+    if safety_offset is not None:
+        data["safety_offset"] = safety_offset
+    return scene_from_dict(data, scene.source, name=name, robot=scene.robot)
+
+
+def _policy(scene, path):
+    env = ReachEnv(scene, EnvConfig(), np.random.default_rng(0))
+    offset, scale = env.observation_normalization()
+    config = algorithm_config("ape2", 1, hidden=(16,))
+    agent = ActorCriticAgent(env.obs_dim, env.action_dim, config, 0, offset, scale)
+    return save_policy(path, agent, scene, EnvConfig(), env.max_joint_step)
+
+
+BLOCK = {"name": "block", "center": [0.3, -0.45, 0.15], "size": [0.2, 0.2, 0.3]}
+BIG_BLOCK = {"name": "big_block", "center": [0.3, -0.45, 0.2], "size": [0.3, 0.3, 0.4]}
+
+
+@pytest.fixture(scope="module")
+def library(scene, tmp_path_factory):
+    """Entries: ``tight`` (default + block), ``loose`` (default + a larger block around it),
+    ``elsewhere`` (default + block, target region moved 30 cm)."""
+    root = tmp_path_factory.mktemp("library")
+    lib = PolicyLibrary.load(root, create=True)
+    cells = {
+        "tight": _with(scene, [BLOCK], "tight"),
+        "loose": _with(scene, [BIG_BLOCK], "loose"),
+        "elsewhere": _with(scene, [BLOCK], "elsewhere", {"center": [0.55, 0.0, 0.52]}),
+    }
+    for name, cell in cells.items():
+        lib.add(name, _policy(cell, root / "src" / f"{name}.pt"), cell)
+    return lib
+
+
+def _goal(scene, offset=(0.0, 0.0, 0.0), rot=None):
+    region = scene.target_region
+    return scene.goal_in_base(region.center + np.asarray(offset), region.rotation if rot is None else rot)
+
+
+# -- applicability and retrieval ----------------------------------------------------------
+
+
+def test_retrieval_picks_tightest_applicable(scene, library):
+    small = {"name": "new_box", "center": [0.3, -0.45, 0.1], "size": [0.1, 0.1, 0.1]}
+    current = _with(scene, [small], "current")
+    best, judged = library.retrieve(current, _goal(current))
+    assert best is not None and best.name == "tight"
+    assert [j.entry.name for j in judged if j.applies] == ["tight", "loose"]
+    assert "outside the target region" in next(j for j in judged if not j.applies).reason
+
+
+def test_box_only_the_loose_entry_covers(scene, library):
+    # Inside big_block, but 5 cm above block: only ``loose`` covers it.
+    box = {"name": "tall", "center": [0.3, -0.45, 0.3], "size": [0.1, 0.1, 0.1]}
+    best, judged = library.retrieve(_with(scene, [box], "c"), _goal(scene))
+    assert best.name == "loose"
+    tight = next(j for j in judged if j.entry.name == "tight")
+    assert not tight.applies and "'tall' outside its occupancy" in tight.reason
+
+
+def test_no_entry_for_a_box_outside_every_occupancy(scene, library):
+    box = {"name": "stray", "center": [0.0, 0.5, 0.3], "size": [0.1, 0.1, 0.1]}
+    best, judged = library.retrieve(_with(scene, [box], "c"), _goal(scene))
+    assert best is None and len(judged) == 3 and not any(j.applies for j in judged)
+
+
+def test_target_space_edges(scene, library):
+    entry = next(e for e in library.entries if e.name == "tight")
+    half = scene.target_region.size / 2 + entry.goal_margin
+    inside = _goal(scene, (half[0] - 1e-4, 0.0, 0.0))
+    outside = _goal(scene, (half[0] + 1e-3, 0.0, 0.0))
+    assert entry.goal_refusal(scene, inside) is None
+    assert "along x" in entry.goal_refusal(scene, outside)
+    # Zero orientation range: a 0.005 rad yaw is within the slack, 0.05 rad is not.
+    for angle, ok in ((0.005, True), (0.05, False)):
+        c, s = np.cos(angle), np.sin(angle)
+        yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        refusal = entry.goal_refusal(scene, _goal(scene, rot=scene.target_region.rotation @ yaw))
+        assert (refusal is None) is ok
+
+
+def test_safety_offset_enters_through_the_expansion(scene, library):
+    # The training obstacles themselves, but a larger a_o now: every expanded box pokes
+    # out of its training box by 1 cm, so no entry applies.
+    current = _with(scene, [BLOCK], "c", safety_offset=scene.safety_offset + 0.01)
+    best, judged = library.retrieve(current, _goal(current))
+    assert best is None
+    assert "'table'" in next(j for j in judged if j.entry.name == "tight").reason
+    # A smaller a_o: everything fits again.
+    current = _with(scene, [BLOCK], "c", safety_offset=scene.safety_offset - 0.01)
+    assert library.retrieve(current, _goal(current))[0].name == "tight"
+
+
+def test_other_robot_never_applies(library):
+    kuka = load_scene("scenario1_kuka")
+    region = kuka.target_region
+    best, judged = library.retrieve(kuka, kuka.goal_in_base(region.center, region.rotation))
+    assert best is None and all("trained for robot" in j.reason for j in judged)
+
+
+# -- manifest ------------------------------------------------------------------------------
+
+
+def test_manifest_round_trip_and_corruption(library, tmp_path):
+    again = PolicyLibrary.load(library.root)
+    assert again.names() == ["tight", "loose", "elsewhere"]
+    data = yaml.safe_load((library.root / "library.yaml").read_text())
+    assert data["entries"][0]["occupancy"][-1] == "block"
+    # A manifest whose scene hash disagrees with the scene file is refused.
+    data["entries"][0]["scene_hash"] = "0" * 64
+    (tmp_path / "library.yaml").write_text(yaml.safe_dump(data))
+    for name in ("tight", "loose", "elsewhere"):
+        for ext in ("pt", "yaml"):
+            (tmp_path / f"{name}.{ext}").write_bytes((library.root / f"{name}.{ext}").read_bytes())
+    with pytest.raises(LibraryError, match="scene_hash does not match"):
+        PolicyLibrary.load(tmp_path)
+    (tmp_path / "library.yaml").write_text("format: something-else\n")
+    with pytest.raises(LibraryError, match="not a policy library manifest"):
+        PolicyLibrary.load(tmp_path)
+
+
+def test_add_refuses_a_policy_of_another_scene(scene, library, tmp_path):
+    before = (library.root / "library.yaml").read_text()
+    other = _with(scene, [BLOCK], "other", {"center": [0.5, 0.1, 0.3]})
+    with pytest.raises(LibraryError, match="trained for scene"):
+        library.add("bad", library.root / "tight.pt", other)
+    assert (library.root / "library.yaml").read_text() == before
+    assert not (library.root / "bad.pt").exists()
+
+
+# -- obstacle updates ------------------------------------------------------------------------
+
+
+def test_updates_add_move_remove_and_cylinder(scene):
+    updated = apply_updates(
+        scene,
+        [
+            ObstacleUpdate("add", "crate", "box", (0.1, 0.2, 0.3), (0.3, 0.4, 0.2)),
+            ObstacleUpdate("add", "post", "cylinder", (0.4, 0.05), (0.2, -0.4, 0.2)),
+            ObstacleUpdate("move", "crate", position=(0.3, 0.45, 0.2)),
+            ObstacleUpdate("remove", "bin_left"),
+        ],
+    )
+    names = updated.obstacles.names
+    assert "bin_left" not in names and names[-2:] == ("crate", "post")
+    crate, post = names.index("crate"), names.index("post")
+    np.testing.assert_allclose(updated.obstacles.half_extents[crate], [0.05, 0.1, 0.15])
+    np.testing.assert_allclose(updated.obstacles.world_T_box[crate][:3, 3], [0.3, 0.45, 0.2])
+    np.testing.assert_allclose(updated.obstacles.half_extents[post], [0.05, 0.05, 0.2])
+    assert scene.obstacles.count == 5  # the original is unchanged
+
+
+@pytest.mark.parametrize(
+    ("update", "match"),
+    [
+        (ObstacleUpdate("add", "x", "box", (0.1, float("nan"), 0.1)), "NaN"),
+        (ObstacleUpdate("add", "x", "box", (0.1, 0.0, 0.1)), "must be > 0"),
+        (ObstacleUpdate("add", "x", "box", (0.1, 0.1)), "needs 3 dimensions"),
+        (ObstacleUpdate("add", "x", "sphere", (0.1,)), "not supported"),
+        (ObstacleUpdate("add", "x", "box", (0.1,) * 3, orientation=(0, 0, 0, 2)), "norm"),
+        (ObstacleUpdate("move", "x", position=(float("inf"), 0, 0)), "no obstacle"),
+        (ObstacleUpdate("move", "table", position=(float("inf"), 0, 0)), "NaN or inf"),
+        (ObstacleUpdate("remove", "nothing_here"), "no obstacle of that name"),
+        (ObstacleUpdate("paint", "table"), "unknown operation"),
+        (ObstacleUpdate("add", " ", "box", (0.1,) * 3), "non-empty name"),
+    ],
+)
+def test_refused_updates_change_nothing(scene, update, match):
+    planner = LivePlanner(scene, None, PipelineConfig(retries=0))
+    good = ObstacleUpdate("add", "fine", "box", (0.1, 0.1, 0.1), (0.3, 0.5, 0.3))
+    with pytest.raises(SceneUpdateError, match=match):
+        planner.update([good, update])  # the good one is not applied either
+    assert planner.version == 0 and planner.scene is scene
+
+
+# -- live planner --------------------------------------------------------------------------
+
+
+def test_live_update_retrieval_and_exact_check(scene, library):
+    planner = LivePlanner(scene, None, PipelineConfig(retries=0), library=library)
+    box = ObstacleUpdate("add", "new_box", "box", (0.1, 0.1, 0.1), (0.3, -0.45, 0.1))
+    result = planner.update([box])
+    assert result.version == 1 and result.obstacles == 6
+    request = PlanningRequest(_goal(scene), scene.start_configuration, timeout=20.0)
+    response = planner.plan(request, np.random.default_rng(0))
+    assert "sub-policy 'tight' retrieved" in response.message
+    assert "[scene version 1]" in response.message
+    assert response.success, response.message  # the untrained policy fails: the fallback
+    assert response.used_fallback and "answered by the fallback" in response.message
+    # Verified against the updated scene's real boxes, new box included.
+    assert check_path(planner.scene, response.path.positions).min_distance > 0.0
+    stray = ObstacleUpdate("add", "stray", "box", (0.1, 0.1, 0.1), (0.0, 0.5, 0.4))
+    planner.update([stray])
+    response = planner.plan(request, np.random.default_rng(0))
+    assert "no sub-policy applies" in response.message and response.policy_used == "rrtconnect"
+
+
+def test_request_during_update_sees_old_or_new_scene(scene, library, monkeypatch):
+    """A request that starts while an update builds its state plans (and is verified) in the
+    old scene; the update swaps the whole state at once; the next request plans in the new
+    one."""
+    from urplanner_core.planning import pipeline as pipeline_module
+
+    cls = pipeline_module.PlanningPipeline
+    planner = LivePlanner(scene, None, PipelineConfig(retries=0), library=library)
+    seen: list[tuple[str, ...]] = []
+    building, release = threading.Event(), threading.Event()
+    original_warm_up, original_plan = cls.warm_up, cls.plan
+
+    def slow_warm_up(self):
+        building.set()
+        release.wait(30)
+        return original_warm_up(self)
+
+    def recording_plan(self, request, rng=None):
+        seen.append(self.scene.obstacles.names)
+        return original_plan(self, request, rng)
+
+    monkeypatch.setattr(cls, "warm_up", slow_warm_up)
+    monkeypatch.setattr(cls, "plan", recording_plan)
+    box = ObstacleUpdate("add", "stray", "box", (0.1, 0.1, 0.1), (0.0, 0.5, 0.4))
+    updater = threading.Thread(target=planner.update, args=([box],))
+    updater.start()
+    assert building.wait(30)
+    request = PlanningRequest(_goal(scene), scene.start_configuration, timeout=20.0)
+    during = planner.plan(request, np.random.default_rng(0))
+    release.set()
+    updater.join(30)
+    assert seen == [scene.obstacles.names] and "[scene version 0]" in during.message
+    assert "sub-policy 'tight' retrieved" in during.message  # retrieval: the old scene too
+    assert planner.version == 1 and "stray" in planner.scene.obstacles.names
+    after = planner.plan(request, np.random.default_rng(0))
+    assert seen[-1] == planner.scene.obstacles.names and "[scene version 1]" in after.message
+    assert "no sub-policy applies" in after.message
