@@ -111,7 +111,9 @@ def library(scene, tmp_path_factory):
 
 def _goal(scene, offset=(0.0, 0.0, 0.0), rot=None):
     region = scene.target_region
-    return scene.goal_in_base(region.center + np.asarray(offset), region.rotation if rot is None else rot)
+    return scene.goal_in_base(
+        region.center + np.asarray(offset), region.rotation if rot is None else rot
+    )
 
 
 # -- applicability and retrieval ----------------------------------------------------------
