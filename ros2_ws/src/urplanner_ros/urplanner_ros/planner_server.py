@@ -11,6 +11,9 @@ Both are published by a guard-condition callback after the response has been sen
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
+``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests,
+and with the ``library`` parameter a policy library answers scenes no policy was trained
+for (:mod:`urplanner_ros.scene_updates`, :mod:`urplanner_core.library.live`).
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
 request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
@@ -38,15 +41,14 @@ from visualization_msgs.msg import MarkerArray
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
-    PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
     frozen_heap,
 )
 from urplanner_core.robot.model import models_dir, robot_from_urdf
 from urplanner_core.scene.scene import Scene, load_scene
-from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, params, shutdown
+from urplanner_msgs_py.srv import PlanToPose, UpdateScene
+from urplanner_ros import conversions, params, scene_updates, shutdown
 from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.params import Param, from_field
 
@@ -110,6 +112,8 @@ PARAMETERS: dict[str, Param] = {
         "given in FRAME. The scene's world frame is always known.",
     ),
     "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
+    # Live scene updates and the policy library (urplanner_ros.scene_updates).
+    **scene_updates.PARAMETERS,
 }
 
 
@@ -148,7 +152,11 @@ class PlannerServer(Node):
         config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
-        self.pipeline = PlanningPipeline(scene, policies, config)
+        # The live planner (urplanner_ros.scene_updates): scene updates, library retrieval.
+        self.live = scene_updates.live_planner(
+            scene, policies, config, p, self.get_logger().info
+        )
+        self.pipeline = self.live.pipeline
         warm = self.pipeline.warm_up()
         self.get_logger().debug(f"pipeline warmed up in {warm * 1e3:.0f} ms")
         for name, why in self.pipeline.skipped.items():
@@ -189,6 +197,12 @@ class PlannerServer(Node):
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
         )
+        self.update_service = self.create_service(
+            UpdateScene,
+            "~/update_scene",
+            self._on_update_scene,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
         self._publish_trigger = self.create_guard_condition(
             self._publish_pending, callback_group=self._io_group
         )
@@ -201,7 +215,7 @@ class PlannerServer(Node):
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
         """The request defaults (``runtime`` parameters), from the next request on."""
-        config = self.pipeline.set_request_defaults(
+        config = self.live.set_request_defaults(
             **params.field_values(PipelineConfig, changes, PARAMETERS)
         )
         self.get_logger().info(
@@ -251,7 +265,7 @@ class PlannerServer(Node):
     def _plan(self, request: PlanToPose.Request) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = conversions.goal_to_base(request.goal, self.base_frame, self.frames)
         q_start = self._start_q(request.start_state)
-        result = self.pipeline.plan(
+        result = self.live.plan(
             PlanningRequest(
                 base_T_goal=base_T_goal,
                 q_start=q_start,
@@ -264,6 +278,19 @@ class PlannerServer(Node):
             )
         )
         return base_T_goal, result
+
+    def _on_update_scene(
+        self, request: UpdateScene.Request, response: UpdateScene.Response
+    ) -> UpdateScene.Response:
+        """Obstacle updates between requests (:func:`urplanner_ros.scene_updates.handle`)."""
+        scene_updates.handle(self.live, request, response, self.base_frame, self.frames)
+        self.get_logger().info(response.message)
+        if response.success:
+            self._scene_markers = conversions.scene_markers(
+                self.live.scene, self.base_frame
+            ).markers
+            self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
+        return response
 
     def _joint_names_out(self) -> list[str]:
         return [self.reverse_map.get(n, n) for n in self.scene.robot.joint_names]
