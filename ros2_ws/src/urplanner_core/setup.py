@@ -11,6 +11,8 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
     ],
     install_requires=["numpy", "numba"],
+    # Library builds on a Ray cluster (urplanner library build --ray ADDRESS).
+    extras_require={"ray": ["ray>=2.9"]},
     python_requires=">=3.11",
     zip_safe=True,
     maintainer="URPlanner maintainers",

@@ -70,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
         pipeline_bench,
         planner_bench,
         train_bench,
+        transfer_bench,
         workcell_bench,
     )
     from urplanner_core.diffusion import cli as ed2_cli
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ROS_BENCHMARKS:
         _add_ros_benchmark(bench_sub, name)
     workcell_bench.add_parser(bench_sub)
+    transfer_bench.add_parser(bench_sub)
     return parser
 
 

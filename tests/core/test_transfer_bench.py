@@ -1,0 +1,41 @@
+"""``urplanner bench transfer``: the case scenes and the time-to-stable rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from urplanner_core.bench.transfer_bench import case_scene, time_to_stable
+from urplanner_core.scene.scene import load_scene
+
+
+def test_case_scenes():
+    base = load_scene("default")
+    raised, lowered = case_scene(base, "raised"), case_scene(base, "lowered")
+    dz = raised.target_region.center - base.target_region.center
+    np.testing.assert_allclose(dz, [0, 0, 0.1])
+    np.testing.assert_allclose(lowered.target_region.center[2], base.target_region.center[2] - 0.1)
+    table = base.obstacles.names.index("table")
+    wall = base.obstacles.names.index("divider")
+    smaller, larger = case_scene(base, "smaller"), case_scene(base, "larger")
+    np.testing.assert_allclose(
+        smaller.obstacles.half_extents[table], base.obstacles.half_extents[table]
+    )
+    np.testing.assert_allclose(
+        smaller.obstacles.half_extents[wall], 0.8 * base.obstacles.half_extents[wall]
+    )
+    h0, h1 = base.obstacles.half_extents[wall, 2], larger.obstacles.half_extents[wall, 2]
+    assert h1 == pytest.approx(1.3 * h0)
+    bottom = lambda s: s.obstacles.world_T_box[wall][2, 3] - s.obstacles.half_extents[wall, 2]  # noqa: E731
+    assert bottom(larger) == pytest.approx(bottom(base))  # stretched upwards
+    with pytest.raises(ValueError, match="unknown transfer case"):
+        case_scene(base, "sideways")
+
+
+def test_time_to_stable_needs_every_later_evaluation():
+    rows = [{"episode": e, "wall_time": 2.0 * e} for e in range(1, 9)]
+    for episode, success in ((2, 0.95), (4, 0.5), (6, 0.92), (8, 1.0)):
+        rows[episode - 1]["eval_success"] = success
+    assert time_to_stable(rows, 0.9) == {"time_s": 12.0, "episode": 6, "last_success": 1.0}
+    rows[7]["eval_success"] = 0.8  # the last evaluation drops: never stable
+    assert time_to_stable(rows, 0.9)["time_s"] is None
