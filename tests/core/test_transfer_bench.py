@@ -39,3 +39,22 @@ def test_time_to_stable_needs_every_later_evaluation():
     assert time_to_stable(rows, 0.9) == {"time_s": 12.0, "episode": 6, "last_success": 1.0}
     rows[7]["eval_success"] = 0.8  # the last evaluation drops: never stable
     assert time_to_stable(rows, 0.9)["time_s"] is None
+
+
+def test_desk_layouts_fit_the_other_regions_volumes():
+    from urplanner_core.bench.library_bench import random_layout
+    from urplanner_core.library.build import load_workcell
+    from urplanner_core.library.occupancy import uncovered
+    from urplanner_core.robot.model import models_dir
+
+    workcell = load_workcell(models_dir() / "workcells" / "desk.yaml")
+    rng = np.random.default_rng(0)
+    for goal_region in range(3):
+        layout = random_layout(workcell, goal_region, rng, "l")
+        # Covered by the goal region's sub-policy cell (the other volumes as occupancy) ...
+        cell = workcell.cell(workcell.regions[goal_region])
+        assert uncovered(layout.expanded_obstacles, cell.expanded_obstacles) == []
+        # ... and no box stands in the goal region's own volume.
+        own = workcell.regions[goal_region].name
+        extra = layout.obstacles.names[workcell.scene.obstacles.count :]
+        assert extra and not any(n.startswith(own) for n in extra)

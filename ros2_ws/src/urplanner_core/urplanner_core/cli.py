@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.bench import (
         ed2_bench,
         env_bench,
+        library_bench,
         pipeline_bench,
         planner_bench,
         train_bench,
@@ -103,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_ros_benchmark(bench_sub, name)
     workcell_bench.add_parser(bench_sub)
     transfer_bench.add_parser(bench_sub)
+    library_bench.add_parser(bench_sub)
     return parser
 
 
