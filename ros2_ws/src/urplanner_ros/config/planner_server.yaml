@@ -24,3 +24,7 @@ urplanner:
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
     threads: 4                      # executor threads
+    library: ""                     # policy library folder ("" = none; see README)
+    auto_train: true                # train a sub-policy when none applies (needs library)
+    auto_train_episodes: 300        # episodes of each background training
+    auto_train_dir: ""              # "" = <library>/auto_runs

@@ -149,5 +149,5 @@ def run(args: argparse.Namespace) -> int:
     print(body)
     if args.out is not None:
         command = "urplanner bench library " + " ".join(sys.argv[3:])
-        write_section(args.out, "bench-library", command.strip(), body)
+        write_section(args.out, "bench library", command.strip(), body)
     return 0

@@ -184,5 +184,5 @@ def run(args: argparse.Namespace) -> int:
     print(body)
     if args.out is not None:
         command = "urplanner bench transfer " + " ".join(sys.argv[3:])
-        write_section(args.out, "bench-transfer", command.strip(), body)
+        write_section(args.out, "bench transfer", command.strip(), body)
     return 0

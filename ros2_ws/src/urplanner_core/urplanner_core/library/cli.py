@@ -117,8 +117,9 @@ def run_build(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
 
     def progress(job: TrainJob, done: int, total: int) -> None:
-        state = "done" if job.done else f"{done}/{total} episodes"
-        print(f"  {job.name}: {state}", flush=True)
+        if job.done or done % 25 == 0:
+            state = "done" if job.done else f"{done}/{total} episodes"
+            print(f"  {job.name}: {state}", flush=True)
 
     try:
         library = build_library(workcell, args.out, args.ray, args.parallel, progress)
