@@ -311,3 +311,37 @@ def test_request_during_update_sees_old_or_new_scene(scene, library, monkeypatch
     after = planner.plan(request, np.random.default_rng(0))
     assert seen[-1] == planner.scene.obstacles.names and "[scene version 1]" in after.message
     assert "no sub-policy applies" in after.message
+
+
+# -- CLI -----------------------------------------------------------------------------------
+
+
+def test_cli_list_check_and_errors(library, tmp_path, capsys):
+    from urplanner_core.cli import main
+
+    assert main(["library", "list", str(library.root)]) == 0
+    assert "3 sub-policies" in capsys.readouterr().out
+    # The default scene, its target centre: 'tight' (default + block) is the tightest.
+    code = main(
+        [
+            "library",
+            "check",
+            str(library.root),
+            "--scene",
+            "default",
+            "--goal",
+            "0.55",
+            "0",
+            "0.22",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert code == 0 and "retrieved: tight" in out and "elsewhere: goal is" in out
+    code = main(
+        ["library", "check", str(library.root), "--scene", "default", "--goal", "0", "0", "0.9"]
+    )
+    assert code == 1 and "retrieved: none" in capsys.readouterr().out
+    assert main(["library", "list", str(tmp_path)]) == 2
+    assert "not a policy library" in capsys.readouterr().err
+    assert main(["library", "check", str(library.root), "--scene", "default"]) == 2
+    assert "go together" in capsys.readouterr().err

@@ -34,7 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.agents.policy import Policy
-from urplanner_core.library.library import LibraryEntry, LibraryError, PolicyLibrary
+from urplanner_core.library.library import (
+    DEFAULT_GOAL_MARGIN,
+    ORIENTATION_SLACK,
+    LibraryEntry,
+    LibraryError,
+    PolicyLibrary,
+    rotation_rpy,
+)
 from urplanner_core.library.updates import ObstacleUpdate, apply_updates, describe
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
@@ -288,14 +295,16 @@ class SubPolicyTrainer:
 
     def _cell(self, scene: Scene, base_T_goal: np.ndarray) -> tuple[str, Path]:
         """The training cell: ``scene`` with a target region holding the goal (the scene's
-        region if the goal is in it, grown by 5 cm; else one of its size centred on the
-        goal, with the goal's orientation), saved as YAML."""
+        region if the goal is in its target space, grown by 5 cm; else one of its size
+        centred on the goal, with the goal's orientation), saved as YAML."""
         data = scene.to_dict()
         region = dict(data["target_region"])
         world_T_goal = scene.world_T_base @ np.asarray(base_T_goal, dtype=float)
         centre = np.asarray(region["center"])
-        half = np.asarray(region["size"]) / 2.0 + 0.05
-        if np.any(np.abs(world_T_goal[:3, 3] - centre) > half):
+        half = np.asarray(region["size"]) / 2.0 + DEFAULT_GOAL_MARGIN
+        rpy = rotation_rpy(scene.target_region.rotation.T @ world_T_goal[:3, :3])
+        turned = np.abs(rpy) > scene.target_region.orientation_range + ORIENTATION_SLACK
+        if np.any(np.abs(world_T_goal[:3, 3] - centre) > half) or np.any(turned):
             from urplanner_core.geometry.boxes import matrix_to_quat_xyzw
 
             region["center"] = world_T_goal[:3, 3].tolist()
