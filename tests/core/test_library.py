@@ -345,3 +345,21 @@ def test_cli_list_check_and_errors(library, tmp_path, capsys):
     assert "not a policy library" in capsys.readouterr().err
     assert main(["library", "check", str(library.root), "--scene", "default"]) == 2
     assert "go together" in capsys.readouterr().err
+
+
+def test_background_cell_holds_the_goal(scene, library, tmp_path):
+    from urplanner_core.library.live import SubPolicyTrainer
+
+    trainer = SubPolicyTrainer(library, tmp_path)
+    name, path = trainer._cell(scene, _goal(scene, (0.05, 0.0, 0.0)))
+    cell = load_scene(path)
+    np.testing.assert_allclose(cell.target_region.center, scene.target_region.center)
+    assert name.startswith("auto_") and cell.content_hash != scene.content_hash
+    far = _goal(scene, (0.0, 0.3, 0.2))
+    _, path = trainer._cell(scene, far)
+    moved = load_scene(path)
+    np.testing.assert_allclose(
+        moved.target_region.center, scene.target_region.center + [0, 0.3, 0.2]
+    )
+    # The cell's own sub-policy would apply to that goal (same obstacles, goal inside).
+    assert uncovered(scene.expanded_obstacles, moved.expanded_obstacles) == []
