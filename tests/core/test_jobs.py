@@ -113,3 +113,22 @@ def test_ray_build_gives_the_same_manifest(built, tmp_path):
     ours = yaml.safe_load((library.root / "library.yaml").read_text())
     theirs = yaml.safe_load((ray_library.root / "library.yaml").read_text())
     assert ours == theirs
+
+
+def test_a_running_job_is_not_started_twice(tmp_path):
+    import fcntl
+    import os
+
+    from urplanner_core.training.jobs import LOCK_FILE
+
+    out = tmp_path / "run"
+    out.mkdir()
+    job = TrainJob("busy", DEFAULT, out, ("--episodes", "1", *TINY))
+    held = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(JobError, match="still running in another process"):
+            run_job(job)
+    finally:
+        os.close(held)
+    assert not (out / "metrics.jsonl").exists()

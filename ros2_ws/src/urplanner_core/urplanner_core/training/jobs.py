@@ -9,7 +9,8 @@ outputs. On a Ray cluster the output folders must be on a filesystem every node 
 Resumable: a finished job leaves ``OUT/job.json`` (``status: done``) and is skipped by a
 later :func:`run_jobs`; a job killed mid-run restarts with ``--resume`` from its last
 checkpoint (``urplanner train`` resumes to the metrics of an uninterrupted run), or from
-scratch when it had written none.
+scratch when it had written none. ``OUT/job.lock`` is locked while a job's child runs, so
+a rerun never trains into a folder an orphaned child still writes.
 
 Progress: while jobs run, :func:`run_jobs` reads each job's ``metrics.jsonl`` every
 ``poll_s`` and reports ``(job, episodes done, episodes asked)`` on a change.
@@ -17,6 +18,7 @@ Progress: while jobs run, :func:`run_jobs` reads each job's ``metrics.jsonl`` ev
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import subprocess
@@ -29,6 +31,8 @@ from pathlib import Path
 
 #: The marker a finished job writes into its output folder.
 DONE_FILE = "job.json"
+#: Held (``flock``) by a running job and its child process.
+LOCK_FILE = "job.lock"
 
 
 class JobError(RuntimeError):
@@ -112,10 +116,29 @@ def run_job(job: TrainJob) -> JobResult:
         return JobResult(job, job.policy, float(record.get("training_time_s", 0.0)), False)
     job.out.mkdir(parents=True, exist_ok=True)
     log = job.out / "job.log"
-    with log.open("a") as fh:
-        proc = subprocess.run(
-            job.command(), stdout=fh, stderr=subprocess.STDOUT, env=_child_env(), check=False
-        )
+    # The lock's file description is shared with the child, so it is held while either
+    # lives: a rerun after the caller was killed does not start a second writer of OUT
+    # while the orphaned child still trains.
+    lock = os.open(job.out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise JobError(
+                f"job {job.name}: still running in another process ({job.out / LOCK_FILE} "
+                "is locked); wait for it, or stop it and run again to resume"
+            ) from None
+        with log.open("a") as fh:
+            proc = subprocess.run(
+                job.command(),
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                env=_child_env(),
+                check=False,
+                pass_fds=(lock,),
+            )
+    finally:
+        os.close(lock)
     if proc.returncode != 0:
         tail = log.read_text()[-2000:]
         raise JobError(f"job {job.name}: urplanner train exited {proc.returncode}:\n{tail}")
