@@ -2,7 +2,7 @@
 # regionN's target and the other two regions' volumes (0.3 x 0.3 x 0.2 m blocks standing
 # on the desk) as obstacles. Format: urplanner_core/library/build.py.
 name: desk
-scene: ../scenes/desk.yaml
+scene: desk_scene.yaml
 train: [--critics, "1", --zeta, "5", --episodes, "300", --eval-every, "50", --eval-goals, "15",
         --threads, "1"]
 regions:

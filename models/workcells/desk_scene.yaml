@@ -1,7 +1,8 @@
 # The desk of the paper's Fig. 8.3: a Panda behind a desk whose workspace is split into
 # three regions along y (models/workcells/desk.yaml). This base scene holds only the desk
-# top; `urplanner library build models/workcells/desk.yaml` adds, for each region's
-# sub-policy, the other two regions' obstacle volumes. Its own target region is region 2's.
+# top (it lives here, not in models/scenes: alone it is no planning problem); `urplanner
+# library build models/workcells/desk.yaml` adds, for each region's sub-policy, the other
+# two regions' obstacle volumes. Its own target region is region 2's.
 name: desk
 frame_id: world
 robot: panda
