@@ -58,3 +58,21 @@ def test_desk_layouts_fit_the_other_regions_volumes():
         own = workcell.regions[goal_region].name
         extra = layout.obstacles.names[workcell.scene.obstacles.count :]
         assert extra and not any(n.startswith(own) for n in extra)
+
+
+def test_shipped_desk_library_retrieves_the_goal_regions_sub_policy():
+    from urplanner_core.bench.library_bench import random_layout
+    from urplanner_core.library.build import load_workcell
+    from urplanner_core.library.library import PolicyLibrary
+    from urplanner_core.robot.model import models_dir
+
+    library = PolicyLibrary.load(models_dir() / "libraries" / "desk")
+    assert library.names() == ["desk_region1", "desk_region2", "desk_region3"]
+    workcell = load_workcell(models_dir() / "workcells" / "desk.yaml")
+    rng = np.random.default_rng(1)
+    for k, region in enumerate(workcell.regions):
+        layout = random_layout(workcell, k, rng, "l")
+        goal = layout.goal_in_base(layout.target_region.center, layout.target_region.rotation)
+        best, judged = library.retrieve(layout, goal)
+        assert best is not None and best.name == f"desk_{region.name}"
+        assert sum(j.applies for j in judged) == 1
