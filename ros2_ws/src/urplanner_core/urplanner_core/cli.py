@@ -67,13 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.bench import (
         ed2_bench,
         env_bench,
+        library_bench,
         pipeline_bench,
         planner_bench,
         train_bench,
+        transfer_bench,
         workcell_bench,
     )
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
+    from urplanner_core.library import cli as library_cli
     from urplanner_core.scene import cli as scene_cli
     from urplanner_core.training import cli as train_cli
 
@@ -89,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     policy_eval.add_parser(sub)
     ed2_cli.add_parser(sub)
     bag_analyze.add_parser(sub)
+    library_cli.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)
@@ -99,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ROS_BENCHMARKS:
         _add_ros_benchmark(bench_sub, name)
     workcell_bench.add_parser(bench_sub)
+    transfer_bench.add_parser(bench_sub)
+    library_bench.add_parser(bench_sub)
     return parser
 
 

@@ -37,3 +37,7 @@ urplanner:
     stop_deceleration_scaling: 1.0  # of the acceleration limits, on cancel / preemption
     state_timeout: 0.5              # s, older joint states abort a goal
     feedback_rate: 20.0             # Hz
+    library: ""                     # policy library folder ("" = none; see README)
+    auto_train: true                # train a sub-policy when none applies (needs library)
+    auto_train_episodes: 300        # episodes of each background training
+    auto_train_dir: ""              # "" = <library>/auto_runs

@@ -11,6 +11,9 @@ Both are published by a guard-condition callback after the response has been sen
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
+``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests,
+and with the ``library`` parameter a policy library answers scenes no policy was trained
+for (:mod:`urplanner_ros.scene_updates`, :mod:`urplanner_core.library.live`).
 
 The ``MoveToPose`` action (:mod:`urplanner_ros.move_action`) plans a goal the same way,
 executes it on ``command_topic`` and monitors it. The robot comes from the latched
@@ -47,7 +50,6 @@ from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
-    PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
     frozen_heap,
@@ -55,8 +57,8 @@ from urplanner_core.planning.pipeline import (
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.action import MoveToPose
-from urplanner_msgs_py.srv import PlanToPose
-from urplanner_ros import conversions, diagnostics, params, shutdown
+from urplanner_msgs_py.srv import PlanToPose, UpdateScene
+from urplanner_ros import conversions, diagnostics, params, scene_updates, shutdown
 from urplanner_ros import description as robot_description
 from urplanner_ros.description import (  # noqa: F401  (re-exported: the robot_description API)
     ROBOT_DESCRIPTION_REF,
@@ -166,6 +168,8 @@ PARAMETERS: dict[str, Param] = {
     "feedback_rate": Param(
         20.0, "MoveToPose feedback (and monitoring) rate (Hz).", low=0.0, low_open=True
     ),
+    # Live scene updates and the policy library (urplanner_ros.scene_updates).
+    **scene_updates.PARAMETERS,
 }
 
 
@@ -203,7 +207,11 @@ class PlannerServer(Node):
         config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
-        self.pipeline = PlanningPipeline(scene, policies, config)
+        # The live planner (urplanner_ros.scene_updates): scene updates, library retrieval.
+        self.live = scene_updates.live_planner(
+            scene, policies, config, p, self.get_logger().info
+        )
+        self.pipeline = self.live.pipeline
         warm = self.pipeline.warm_up()
         self.get_logger().debug(f"pipeline warmed up in {warm * 1e3:.0f} ms")
         for name, why in self.pipeline.skipped.items():
@@ -255,6 +263,12 @@ class PlannerServer(Node):
             self._on_plan,
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
+        )
+        self.update_service = self.create_service(
+            UpdateScene,
+            "~/update_scene",
+            self._on_update_scene,
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self._publish_trigger = self.create_guard_condition(
             self._publish_pending, callback_group=self._io_group
@@ -319,7 +333,7 @@ class PlannerServer(Node):
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
         """The request defaults (``runtime`` parameters), from the next request on."""
-        config = self.pipeline.set_request_defaults(
+        config = self.live.set_request_defaults(
             **params.field_values(PipelineConfig, changes, PARAMETERS)
         )
         self.get_logger().info(
@@ -407,7 +421,7 @@ class PlannerServer(Node):
     ) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
-        result = self.pipeline.plan(
+        result = self.live.plan(
             PlanningRequest(
                 base_T_goal=base_T_goal,
                 q_start=q_start,
@@ -420,6 +434,19 @@ class PlannerServer(Node):
             )
         )
         return base_T_goal, result
+
+    def _on_update_scene(
+        self, request: UpdateScene.Request, response: UpdateScene.Response
+    ) -> UpdateScene.Response:
+        """Obstacle updates between requests (:func:`urplanner_ros.scene_updates.handle`)."""
+        scene_updates.handle(self.live, request, response, self.base_frame, self.frames)
+        self.get_logger().info(response.message)
+        if response.success:
+            self._scene_markers = conversions.scene_markers(
+                self.live.scene, self.base_frame
+            ).markers
+            self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
+        return response
 
     def external_joint_names(self) -> list[str]:
         """The robot's joints as the messages name them (``joint_name_map`` reversed)."""

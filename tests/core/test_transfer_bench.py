@@ -1,0 +1,78 @@
+"""``urplanner bench transfer``: the case scenes and the time-to-stable rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from urplanner_core.bench.transfer_bench import case_scene, time_to_stable
+from urplanner_core.scene.scene import load_scene
+
+
+def test_case_scenes():
+    base = load_scene("default")
+    raised, lowered = case_scene(base, "raised"), case_scene(base, "lowered")
+    dz = raised.target_region.center - base.target_region.center
+    np.testing.assert_allclose(dz, [0, 0, 0.1])
+    np.testing.assert_allclose(lowered.target_region.center[2], base.target_region.center[2] - 0.1)
+    table = base.obstacles.names.index("table")
+    wall = base.obstacles.names.index("divider")
+    smaller, larger = case_scene(base, "smaller"), case_scene(base, "larger")
+    np.testing.assert_allclose(
+        smaller.obstacles.half_extents[table], base.obstacles.half_extents[table]
+    )
+    np.testing.assert_allclose(
+        smaller.obstacles.half_extents[wall], 0.8 * base.obstacles.half_extents[wall]
+    )
+    h0, h1 = base.obstacles.half_extents[wall, 2], larger.obstacles.half_extents[wall, 2]
+    assert h1 == pytest.approx(1.3 * h0)
+    bottom = lambda s: s.obstacles.world_T_box[wall][2, 3] - s.obstacles.half_extents[wall, 2]  # noqa: E731
+    assert bottom(larger) == pytest.approx(bottom(base))  # stretched upwards
+    with pytest.raises(ValueError, match="unknown transfer case"):
+        case_scene(base, "sideways")
+
+
+def test_time_to_stable_needs_every_later_evaluation():
+    rows = [{"episode": e, "wall_time": 2.0 * e} for e in range(1, 9)]
+    for episode, success in ((2, 0.95), (4, 0.5), (6, 0.92), (8, 1.0)):
+        rows[episode - 1]["eval_success"] = success
+    assert time_to_stable(rows, 0.9) == {"time_s": 12.0, "episode": 6, "last_success": 1.0}
+    rows[7]["eval_success"] = 0.8  # the last evaluation drops: never stable
+    assert time_to_stable(rows, 0.9)["time_s"] is None
+
+
+def test_desk_layouts_fit_the_other_regions_volumes():
+    from urplanner_core.bench.library_bench import random_layout
+    from urplanner_core.library.build import load_workcell
+    from urplanner_core.library.occupancy import uncovered
+    from urplanner_core.robot.model import models_dir
+
+    workcell = load_workcell(models_dir() / "workcells" / "desk.yaml")
+    rng = np.random.default_rng(0)
+    for goal_region in range(3):
+        layout = random_layout(workcell, goal_region, rng, "l")
+        # Covered by the goal region's sub-policy cell (the other volumes as occupancy) ...
+        cell = workcell.cell(workcell.regions[goal_region])
+        assert uncovered(layout.expanded_obstacles, cell.expanded_obstacles) == []
+        # ... and no box stands in the goal region's own volume.
+        own = workcell.regions[goal_region].name
+        extra = layout.obstacles.names[workcell.scene.obstacles.count :]
+        assert extra and not any(n.startswith(own) for n in extra)
+
+
+def test_shipped_desk_library_retrieves_the_goal_regions_sub_policy():
+    from urplanner_core.bench.library_bench import random_layout
+    from urplanner_core.library.build import load_workcell
+    from urplanner_core.library.library import PolicyLibrary
+    from urplanner_core.robot.model import models_dir
+
+    library = PolicyLibrary.load(models_dir() / "libraries" / "desk")
+    assert library.names() == ["desk_region1", "desk_region2", "desk_region3"]
+    workcell = load_workcell(models_dir() / "workcells" / "desk.yaml")
+    rng = np.random.default_rng(1)
+    for k, region in enumerate(workcell.regions):
+        layout = random_layout(workcell, k, rng, "l")
+        goal = layout.goal_in_base(layout.target_region.center, layout.target_region.rotation)
+        best, judged = library.retrieve(layout, goal)
+        assert best is not None and best.name == f"desk_{region.name}"
+        assert sum(j.applies for j in judged) == 1
