@@ -89,8 +89,8 @@ def _policy(scene, path):
     return save_policy(path, agent, scene, EnvConfig(), env.max_joint_step)
 
 
-BLOCK = {"name": "block", "center": [0.3, -0.45, 0.15], "size": [0.2, 0.2, 0.3]}
-BIG_BLOCK = {"name": "big_block", "center": [0.3, -0.45, 0.2], "size": [0.3, 0.3, 0.4]}
+BLOCK = {"name": "block", "center": [0.3, 0.45, 0.15], "size": [0.2, 0.2, 0.3]}
+BIG_BLOCK = {"name": "big_block", "center": [0.3, 0.45, 0.2], "size": [0.3, 0.3, 0.4]}
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +120,7 @@ def _goal(scene, offset=(0.0, 0.0, 0.0), rot=None):
 
 
 def test_retrieval_picks_tightest_applicable(scene, library):
-    small = {"name": "new_box", "center": [0.3, -0.45, 0.1], "size": [0.1, 0.1, 0.1]}
+    small = {"name": "new_box", "center": [0.3, 0.45, 0.1], "size": [0.1, 0.1, 0.1]}
     current = _with(scene, [small], "current")
     best, judged = library.retrieve(current, _goal(current))
     assert best is not None and best.name == "tight"
@@ -130,7 +130,7 @@ def test_retrieval_picks_tightest_applicable(scene, library):
 
 def test_box_only_the_loose_entry_covers(scene, library):
     # Inside big_block, but 5 cm above block: only ``loose`` covers it.
-    box = {"name": "tall", "center": [0.3, -0.45, 0.3], "size": [0.1, 0.1, 0.1]}
+    box = {"name": "tall", "center": [0.3, 0.45, 0.3], "size": [0.1, 0.1, 0.1]}
     best, judged = library.retrieve(_with(scene, [box], "c"), _goal(scene))
     assert best.name == "loose"
     tight = next(j for j in judged if j.entry.name == "tight")
@@ -150,8 +150,9 @@ def test_target_space_edges(scene, library):
     outside = _goal(scene, (half[0] + 1e-3, 0.0, 0.0))
     assert entry.goal_refusal(scene, inside) is None
     assert "along x" in entry.goal_refusal(scene, outside)
-    # Zero orientation range: a 0.005 rad yaw is within the slack, 0.05 rad is not.
-    for angle, ok in ((0.005, True), (0.05, False)):
+    # The range's edge: 0.005 rad beyond the yaw range is within the slack, 0.05 rad is not.
+    edge = float(scene.target_region.orientation_range[2])
+    for angle, ok in ((edge + 0.005, True), (edge + 0.05, False)):
         c, s = np.cos(angle), np.sin(angle)
         yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
         refusal = entry.goal_refusal(scene, _goal(scene, rot=scene.target_region.rotation @ yaw))
@@ -257,7 +258,7 @@ def test_refused_updates_change_nothing(scene, update, match):
 
 def test_live_update_retrieval_and_exact_check(scene, library):
     planner = LivePlanner(scene, None, PipelineConfig(retries=0), library=library)
-    box = ObstacleUpdate("add", "new_box", "box", (0.1, 0.1, 0.1), (0.3, -0.45, 0.1))
+    box = ObstacleUpdate("add", "new_box", "box", (0.1, 0.1, 0.1), (0.3, 0.45, 0.1))
     result = planner.update([box])
     assert result.version == 1 and result.obstacles == 6
     request = PlanningRequest(_goal(scene), scene.start_configuration, timeout=20.0)
