@@ -320,20 +320,23 @@ def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
     assert_verified(scene, response, request)
     assert response.used_fallback and response.policy_used == "rrtconnect"
     assert pipeline.default_policy == "untrained"
-    # The actor's rollout, APE2's and one APE2 retry, then both through the region's centre
-    # were tried first, each with its reason.
-    assert len(response.attempts) == 6
+    # The actor's rollout, APE2's and one APE2 retry, both through the region's centre,
+    # both after backing off 5 and 10 cm (the start is the scene's: no home stage; the goal
+    # is in the trained space: no proxy) were tried first, each with its reason.
+    assert len(response.attempts) == 10
     assert response.attempts[0].startswith("urplanner:untrained:")
     assert "+ape2" in response.attempts[1]
     assert "+ape2" in response.attempts[2]
     assert response.attempts[3].startswith("urplanner:untrained+via: leg to the region")
     assert response.attempts[4].startswith("urplanner:untrained+ape2+via: leg to the region")
+    assert all("+retreat: rollout after backing off" in a for a in response.attempts[5:9])
+    assert response.attempts[9] == "rrtconnect: verified"
 
 
 def test_rollout_order_is_configurable(scene, goal, untrained_policy):
-    config = PipelineConfig(rollout_order=("ape2",), retries=0, via=False)
+    config = PipelineConfig(rollout_order=("ape2",), retries=0, via=False, retreat=False)
     response = PlanningPipeline(scene, untrained_policy.parent, config).plan(
-        PlanningRequest(goal, scene.start_configuration)
+        PlanningRequest(goal, scene.start_configuration, timeout=60.0)
     )
     assert response.success and response.used_fallback
     assert len(response.attempts) == 2 and "+ape2" in response.attempts[0]

@@ -50,8 +50,11 @@ class TerminalConfig:
         damping: λ of the damped least squares ``Jᵀ(JJᵀ + λ²I)⁻¹ e``.
         orientation_weight: weight of the rotation error (m/rad) in the stacked error.
         check_step: joint resolution (rad) of the parameterized-space check of each step.
-        limit_margin: steps keep the joints this far inside the position limits (rad), as
-            the environment's steps do (``EnvConfig.limit_margin``).
+        limit_margin: steps keep the joints this far inside the position limits (rad).
+            Tighter than the environment's 0.01 rad (``EnvConfig.limit_margin``): a goal
+            whose posture puts a joint within 0.01 rad of its limit is still reached (with
+            0.01, 2 of 30 bookshelf goals stalled 1–3 mm short), and the timing keeps the
+            spline within the limits (PCHIP where the cubic would overshoot).
         escape_samples: a step that would enter an expanded box is retried moved along the
             Jacobian's null space (same TCP motion, another posture of a redundant arm),
             this many random directions at three lengths; 0 refuses at once.
@@ -68,7 +71,7 @@ class TerminalConfig:
     damping: float = 0.01
     orientation_weight: float = 0.3
     check_step: float = 0.01
-    limit_margin: float = 0.01
+    limit_margin: float = 0.002
     escape_samples: int = 16
     limit_recoveries: int = 10
 
