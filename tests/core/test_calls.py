@@ -258,6 +258,42 @@ def test_init_from_starts_with_the_base_networks_and_records_it(scene, tmp_path)
         Trainer(scene, replace(base_cfg, critics=2, init_from=base))
 
 
+def test_transfer_critic_warmup_keeps_the_base_actor(scene, tmp_path):
+    """During ``critic_warmup`` updates of a transfer run only the critics learn: the
+    actor is still the base's afterwards; with no warm-up the actor moves. A run from
+    scratch ignores the setting."""
+    import torch
+
+    tiny = {"warmup_steps": 16, "hidden": (32, 32), "batch_size": 16}
+    base_cfg = TrainConfig(
+        algo="ape2", critics=1, episodes=2, seed=0, out=tmp_path / "base",
+        env=EnvConfig(max_steps=10), agent_overrides=tiny,
+    )
+    Trainer(scene, base_cfg).run(progress=False)
+    base = torch.load(tmp_path / "base" / "policy.pt", weights_only=True)
+    runs = {}
+    for warmup in (10_000, 0):
+        cfg = replace(base_cfg, out=tmp_path / f"w{warmup}", seed=3,
+                      init_from=tmp_path / "base" / "policy.pt", critic_warmup=warmup)
+        trainer = Trainer(scene, cfg)
+        critic_before = {k: v.clone() for k, v in trainer.agent.critics.state_dict().items()}
+        trainer.run(progress=False)
+        assert trainer.agent.updates > 0
+        runs[warmup] = trainer
+        moved = any(not torch.equal(critic_before[k], v)
+                    for k, v in trainer.agent.critics.state_dict().items())
+        assert moved  # the critics learn either way
+    warm, cold = runs[10_000].agent.actor.state_dict(), runs[0].agent.actor.state_dict()
+    for key, value in base["actor"].items():
+        torch.testing.assert_close(warm[key], value)
+    assert any(not torch.equal(cold[k], v) for k, v in base["actor"].items())
+    scratch = Trainer(scene, replace(base_cfg, out=tmp_path / "s", critic_warmup=10_000))
+    initial = {k: v.clone() for k, v in scratch.agent.actor.state_dict().items()}
+    scratch.run(progress=False)
+    assert any(not torch.equal(scratch.agent.actor.state_dict()[k], v)
+               for k, v in initial.items())
+
+
 def test_bench_workcell_writes_its_table(tmp_path, capsys):
     from urplanner_core.cli import main
 

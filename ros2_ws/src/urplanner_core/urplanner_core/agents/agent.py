@@ -182,14 +182,20 @@ class ActorCriticAgent:
         q_used = q[0] if self.config.actor_q == "first" else q.mean(0)
         return -q_used.mean()
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One critic update; actor and soft target updates every ``policy_delay``."""
+    def update(self, batch: Batch, actor: bool = True) -> dict[str, float]:
+        """One critic update; actor and soft target updates every ``policy_delay``.
+
+        ``actor=False``: the critics alone (their targets follow), the actor is kept: the
+        critic warm-up of a transfer run, which fits the critics to a changed cell before
+        their gradients move a policy that already works."""
         loss, info = self.critic_loss(batch)
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
         self.updates += 1
-        if self.updates % self.config.policy_delay == 0:
+        if not actor:
+            soft_update(self.critics_target, self.critics, self.config.tau)
+        elif self.updates % self.config.policy_delay == 0:
             self.critics.requires_grad_(False)
             actor_loss = self.actor_loss(batch)
             self.actor_opt.zero_grad(set_to_none=True)

@@ -87,6 +87,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=Path,
         help="start from this policy's networks (transfer learning; same robot and shape)",
     )
+    _flag(parser, "--critic-warmup", TrainConfig, "critic_warmup")
     parser.add_argument("--no-progress", action="store_true")
     calls = parser.add_argument_group("call distribution (urplanner_core.training.calls)")
     calls.add_argument(
@@ -217,6 +218,7 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
         demos_per_area=getattr(args, "demos_per_area", None) or 1,
         threads=getattr(args, "threads", 1),
         init_from=getattr(args, "init_from", None),
+        critic_warmup=getattr(args, "critic_warmup", TrainConfig.critic_warmup),
     )
 
 

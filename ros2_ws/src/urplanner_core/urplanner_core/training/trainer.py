@@ -174,6 +174,11 @@ class TrainConfig:
             robot, algorithm shape and observation; the scene may differ). ``None``: from
             scratch. With ``eval_every``, the base policy is validated before the first
             episode (as episode 0), so ``policy_best.pt`` is never worse than the base.
+        critic_warmup: with ``init_from``, the first this many updates train the critics
+            alone (the actor stays the base's): the base's critics valued another cell, and
+            full actor updates through them undo a policy that already works (a transfer
+            run without it fell from 93 % to 40 % validation by episode 75). 0 = none;
+            without ``init_from`` it does nothing.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
             make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
@@ -201,6 +206,7 @@ class TrainConfig:
     eval_goals: int = field(default=20, metadata=in_range(1, 100_000))
     threads: int = field(default=1, metadata=in_range(0, 1024))
     init_from: Path | None = None
+    critic_warmup: int = field(default=2000, metadata=in_range(0))
 
     def __post_init__(self) -> None:
         if self.threads < 0:
@@ -353,6 +359,7 @@ class Trainer:
                 {"phi": self.hybrid.phi, "n_d": self.hybrid.n_d} if self.hybrid else None
             ),
             "init_from": str(cfg.init_from) if cfg.init_from is not None else None,
+            "critic_warmup": cfg.critic_warmup if cfg.init_from is not None else 0,
         }
 
     def _check_settings(self, recorded: object) -> None:
@@ -551,7 +558,11 @@ class Trainer:
                         cfg.batch_size,
                         self._batch_expert_rows(),
                     )
-                    info = agent.update(batch)
+                    warm = (
+                        self.config.init_from is not None
+                        and agent.updates < self.config.critic_warmup
+                    )
+                    info = agent.update(batch, actor=not warm)
                     critic_losses.append(info["critic_loss"])
                     if "actor_loss" in info:
                         actor_losses.append(info["actor_loss"])
