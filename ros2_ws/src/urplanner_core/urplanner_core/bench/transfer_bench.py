@@ -96,7 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``urplanner bench transfer``."""
     parser = sub.add_parser("transfer", help="time to a stable policy: transfer vs scratch")
     parser.add_argument("--scene", default="default", help="base scene")
-    parser.add_argument("--base", default="models/policies/default_calls.pt")
+    parser.add_argument("--base", default="models/policies/default.pt")
     parser.add_argument("--cases", default=",".join(CASES))
     parser.add_argument("--shift", type=float, default=0.10)
     parser.add_argument("--shrink", type=float, default=0.8)
