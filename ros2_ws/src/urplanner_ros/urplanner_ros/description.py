@@ -28,7 +28,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from urplanner_core.robot.model import RobotModel, RobotModelError, robot_from_description
-from urplanner_core.scene.scene import Scene, SceneError
+from urplanner_core.scene.scene import (  # noqa: F401  (re-exported)
+    ROBOT_DESCRIPTION_REF,
+    Scene,
+    SceneError,
+    scene_with_robot,
+)
 from urplanner_ros.params import Param
 
 #: The topic robot_state_publisher publishes (relative: a namespace applies).
@@ -37,8 +42,6 @@ TOPIC = "robot_description"
 QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
-#: :attr:`~urplanner_core.scene.scene.Scene.robot_ref` of a robot from ``robot_description``.
-ROBOT_DESCRIPTION_REF = "robot_description"
 
 #: The parameter every node that builds the robot declares.
 TIMEOUT_PARAM = Param(
@@ -47,18 +50,6 @@ TIMEOUT_PARAM = Param(
     "it replaces the robot_description parameter and the scene's robot. 0 = do not listen.",
     low=0.0,
 )
-
-
-def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
-    """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
-    see :func:`robot_from_description`). Built from the text, no file: the exact check
-    reads the same text."""
-    if robot:
-        scene = scene.with_robot(robot)
-    if robot_description:
-        model = robot_from_description(scene.robot, robot_description)
-        scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
-    return scene
 
 
 def resolve(node: Node, scene: Scene, parameter: str, timeout: float) -> tuple[Scene, str, str]:

@@ -1,10 +1,15 @@
 """``planner_server``: the URPlanner node (``urplanner``): ``~/plan`` and ``~/move_to_pose``.
 
 A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the core's
-:class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The service has its
-own reentrant callback group on a multi-threaded executor
-(:class:`~urplanner_ros.executors.PooledExecutor`), so concurrent requests run side by side
-and a slow one blocks neither the others nor the joint_states subscription. The
+:class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The pipeline runs
+in ``workers`` processes (:class:`~urplanner_core.execution.planner_pool.PlannerPool`, each
+rebuilt from the same scene, robot, robot_description text, policies and settings), so
+concurrent requests use every core; the service has its own reentrant callback group on a
+multi-threaded executor (:class:`~urplanner_ros.executors.PooledExecutor`) of ``threads``
+threads, each of which waits for a worker without holding the GIL, so up to ``threads``
+requests are in flight at once and a slow one blocks neither the others nor the
+joint_states subscription. A worker that dies mid-request gives that request a FAILURE
+answer; a replacement starts and the node keeps serving. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
 topic; the scene's markers are built once and each plan adds its TCP path and goal.
 Both are published by a guard-condition callback after the response has been sent, so
@@ -22,8 +27,8 @@ the planning statistics (:mod:`urplanner_ros.diagnostics`). Topic names are rela
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
 request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
 ``min_*_tolerance``) may be changed while it serves (``ros2 param set``), validated as
-``PipelineConfig`` does and used from the next request; a change to any other parameter is
-refused with the reason (they are read at start-up).
+``PipelineConfig`` does and used from the next request, in every worker; a change to any
+other parameter is refused with the reason (they are read at start-up).
 """
 
 from __future__ import annotations
@@ -44,13 +49,15 @@ from visualization_msgs.msg import MarkerArray
 
 from urplanner_core.agents.policy import Policy, PolicyError
 from urplanner_core.execution.monitor import Tolerances
+from urplanner_core.execution.planner_pool import PlannerPool, default_workers
+from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
-    PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
     frozen_heap,
+    load_policy_library,
 )
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
@@ -132,7 +139,18 @@ PARAMETERS: dict[str, Param] = {
         "where tf2_ros is installed.",
     ),
     "tf_timeout": TF_TIMEOUT_PARAM,
-    "threads": Param(4, "Threads of the executor that runs the callbacks (main() only).", low=1),
+    "workers": Param(
+        0,
+        "Planner worker processes, each planning one request at a time (0 = one per CPU core "
+        "this process may use).",
+        low=0,
+    ),
+    "threads": Param(
+        16,
+        "Threads of the executor that runs the callbacks (main() only): up to this many "
+        "requests and MoveToPose goals are in flight at once, the rest wait in the queue.",
+        low=1,
+    ),
     "command_topic": Param(
         "joint_trajectory_controller/joint_trajectory",
         "JointTrajectory topic of the controller that executes MoveToPose goals.",
@@ -203,17 +221,29 @@ class PlannerServer(Node):
         config = params.build(PipelineConfig, p, PARAMETERS)
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
-        self.pipeline = PlanningPipeline(scene, policies, config)
-        warm = self.pipeline.warm_up()
-        self.get_logger().debug(f"pipeline warmed up in {warm * 1e3:.0f} ms")
-        for name, why in self.pipeline.skipped.items():
-            if name in self.pipeline.for_other_scenes:
+        spec = PipelineSpec(p["scene"], policies, config, p["robot"], text)
+        self.planner = PlannerPool(spec, p["workers"] or default_workers())
+        info = self.planner.info
+        if info.content_hash != scene.content_hash:  # the same arguments, another scene
+            self.planner.close()
+            raise RuntimeError(
+                f"the planner workers built scene hash {info.content_hash[:12]} with robot "
+                f"{info.robot}, not {scene.content_hash[:12]} ({scene.robot.name})"
+            )
+        self.get_logger().debug(
+            f"{self.planner.size} planner workers, warmed up in {info.warm_up * 1e3:.0f} ms"
+        )
+        for name, why in info.skipped.items():
+            if name in info.for_other_scenes:
                 self.get_logger().info(f"policy {name} is for another workcell: {why}")
             else:
                 self.get_logger().warning(f"policy {name} not used: {why}")
         self.description_note = ""
-        trained = [n for n, pol in self.pipeline.policies.items() if _fits(pol, scene_robot)]
-        if text and self.pipeline.default_policy is None and trained:
+        trained = []
+        if text and info.default_policy is None and policies is not None:
+            library, _ = load_policy_library(policies)
+            trained = [n for n, pol in library.items() if _fits(pol, scene_robot)]
+        if trained:
             differences = robot_differences(scene_robot.robot, scene.robot)
             self.description_note = (
                 f"the {self.robot_source} differs from the robot policy "
@@ -222,7 +252,7 @@ class PlannerServer(Node):
                 "planning with the fallback"
             )
             self.get_logger().warning(self.description_note)
-        elif self.pipeline.default_policy is None:
+        elif info.default_policy is None:
             self.get_logger().warning(
                 f"no policy for scene '{scene.name}' in {library}: planning with the fallback"
             )
@@ -284,33 +314,57 @@ class PlannerServer(Node):
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
         self.get_logger().info(
-            f"serving scene '{scene.name}' (policy: {self.pipeline.default_policy or 'none'}, "
-            f"base frame {self.base_frame}) on {self.service.srv_name}"
+            f"serving scene '{scene.name}' (policy: {info.default_policy or 'none'}, "
+            f"base frame {self.base_frame}, {self.planner.size} planner workers) on "
+            f"{self.service.srv_name}"
         )
+
+    def close(self) -> None:
+        """Stop the planner workers (also done by :meth:`destroy_node`)."""
+        self.planner.close()
+
+    def destroy_node(self) -> None:
+        """Stop the planner workers, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+    @property
+    def default_policy(self) -> str | None:
+        """The policy the workers plan with by default (``None``: the fallback alone)."""
+        return self.planner.info.default_policy
 
     def _policy_note(self) -> str:
         """Why no learned policy plans ("" when one does)."""
-        if self.pipeline.default_policy is not None:
+        if self.default_policy is not None:
             return ""
         if self.description_note:
             return self.description_note
-        why = "; ".join(self.pipeline.skipped.values())
+        why = "; ".join(self.planner.info.skipped.values())
         return "no learned policy for this robot and scene: fallback only" + (
             f" ({why})" if why else ""
         )
 
     def _publish_diagnostics(self) -> None:
         note = self._policy_note()
+        pool = self.planner.status()
         values = {
-            "policy loaded": self.pipeline.default_policy or "none",
+            "policy loaded": self.default_policy or "none",
             "robot": self.scene.robot.name,
             "robot source": self.robot_source,
             **self.stats.values(),
+            "planner workers": f"{pool.running} of {pool.size} ({pool.busy} planning)",
+            "worker restarts": pool.restarts,
         }
+        if pool.last_failure:
+            values["last worker failure"] = pool.last_failure
         if note:
             values["policy note"] = note
+        if pool.running < pool.size:
+            note = f"{pool.running} of {pool.size} planner workers running" + (
+                f"; {note}" if note else ""
+            )
         level = diagnostics.WARN if note else diagnostics.OK
-        message = note or f"policy {self.pipeline.default_policy}"
+        message = note or f"policy {self.default_policy}"
         diagnostics.publish(
             self,
             self.diagnostics_pub,
@@ -319,7 +373,7 @@ class PlannerServer(Node):
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
         """The request defaults (``runtime`` parameters), from the next request on."""
-        config = self.pipeline.set_request_defaults(
+        config = self.planner.set_request_defaults(
             **params.field_values(PipelineConfig, changes, PARAMETERS)
         )
         self.get_logger().info(
@@ -407,7 +461,7 @@ class PlannerServer(Node):
     ) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
-        result = self.pipeline.plan(
+        result = self.planner.plan(
             PlanningRequest(
                 base_T_goal=base_T_goal,
                 q_start=q_start,

@@ -6,6 +6,10 @@ torch calls) and the rate loop starves (measured: 37 Hz of 50 on two cores). Run
 pipeline in a spawned worker process keeps the caller's threads free: requests and
 responses are pickled through a pipe (about a millisecond).
 
+The planner service runs several such workers side by side
+(:class:`~urplanner_core.execution.planner_pool.PlannerPool`, built from the same
+:class:`PipelineSpec`).
+
 The worker ignores SIGINT (a terminal's Ctrl-C reaches the whole process group; the parent
 decides when to stop) and exits when the parent closes it or dies.
 """
@@ -16,6 +20,7 @@ import atexit
 import multiprocessing
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
 
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
@@ -24,23 +29,44 @@ from urplanner_core.planning.pipeline import (
     PlanningResponse,
     frozen_heap,
 )
-from urplanner_core.robot.model import robot_from_description
-from urplanner_core.scene.scene import load_scene
+from urplanner_core.scene.scene import load_scene, scene_with_robot
+
+
+@dataclass(frozen=True)
+class PipelineSpec:
+    """What a worker process needs to rebuild the caller's pipeline: plain, picklable data
+    (the scene, robot and policies are loaded again in the worker, not sent).
+
+    Attributes:
+        scene: scene name or YAML path.
+        policies: policy file or folder, or ``None`` for the fallback alone.
+        config: pipeline settings.
+        robot: robot spec name replacing the scene's ("" = the scene's).
+        robot_description: URDF text replacing the robot ("" = none), applied after
+            ``robot`` (:func:`~urplanner_core.scene.scene.scene_with_robot`).
+    """
+
+    scene: str
+    policies: str | None
+    config: PipelineConfig
+    robot: str = ""
+    robot_description: str = ""
+
+    def build(self) -> PlanningPipeline:
+        """The pipeline, warmed up (:meth:`PlanningPipeline.warm_up`)."""
+        scene = scene_with_robot(load_scene(self.scene), self.robot, self.robot_description)
+        pipeline = PlanningPipeline(scene, self.policies, self.config)
+        pipeline.warm_up()
+        return pipeline
+
 
 _PIPELINE: PlanningPipeline | None = None
 
 
-def _init(
-    scene: str, policies: str | None, config: PipelineConfig, robot_description: str
-) -> None:
+def _init(spec: PipelineSpec) -> None:
     global _PIPELINE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    loaded = load_scene(scene)
-    if robot_description:
-        robot = robot_from_description(loaded.robot, robot_description)
-        loaded = loaded.with_robot("robot_description", robot)
-    _PIPELINE = PlanningPipeline(loaded, policies, config)
-    _PIPELINE.warm_up()
+    _PIPELINE = spec.build()
     # The worker lives as long as its pool: its heap stays frozen (see frozen_heap) until
     # the interpreter exits.
     heap = frozen_heap()
@@ -78,11 +104,12 @@ class PlannerProcess:
         config: PipelineConfig,
         robot_description: str = "",
     ) -> None:
+        spec = PipelineSpec(scene, policies, config, robot_description=robot_description)
         self._pool = ProcessPoolExecutor(
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init,
-            initargs=(scene, policies, config, robot_description),
+            initargs=(spec,),
         )
         self.default_policy, self.skipped = self._pool.submit(_describe).result()
 

@@ -336,6 +336,15 @@ def frozen_heap() -> Iterator[None]:
         gc.unfreeze()
 
 
+def with_request_defaults(config: PipelineConfig, **values: float) -> PipelineConfig:
+    """``config`` with some :data:`REQUEST_DEFAULTS` replaced, validated as
+    :class:`PipelineConfig` does (``ValueError`` names what is wrong)."""
+    unknown = sorted(set(values) - set(REQUEST_DEFAULTS))
+    if unknown:
+        raise ValueError(f"set_request_defaults: not a request default: {', '.join(unknown)}")
+    return dataclasses.replace(config, **values)
+
+
 def load_policy_library(source: str | Path) -> tuple[dict[str, Policy], dict[str, str]]:
     """Policies of a ``.pt`` file or of every ``*.pt`` in a folder, by file stem.
 
@@ -413,10 +422,7 @@ class PlanningPipeline:
         config it takes at the start of a request, so a request in flight finishes with
         the values it started with and the next one gets the new ones.
         """
-        unknown = sorted(set(values) - set(REQUEST_DEFAULTS))
-        if unknown:
-            raise ValueError(f"set_request_defaults: not a request default: {', '.join(unknown)}")
-        self.config = dataclasses.replace(self.config, **values)
+        self.config = with_request_defaults(self.config, **values)
         return self.config
 
     def warm_up(self) -> float:

@@ -24,7 +24,13 @@ import yaml
 
 from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from urplanner_core.geometry.slab import segment_box_overlap
-from urplanner_core.robot.model import RobotModel, RobotModelError, load_robot, models_dir
+from urplanner_core.robot.model import (
+    RobotModel,
+    RobotModelError,
+    load_robot,
+    models_dir,
+    robot_from_description,
+)
 from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: Default number of policy steps per episode / rollout.
@@ -543,6 +549,23 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
         raise SceneError(str(exc)) from None
     scene = scene_from_dict(data, source.resolve())
     check_scene_semantics(scene)
+    return scene
+
+
+#: :attr:`Scene.robot_ref` of a robot built from URDF text (a ``robot_description``).
+ROBOT_DESCRIPTION_REF = "robot_description"
+
+
+def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
+    """The scene with its robot replaced by a spec name and/or by URDF text (which wins;
+    see :func:`~urplanner_core.robot.model.robot_from_description`). Built from the text,
+    no file: the exact check reads the same text. The same arguments give the same robot
+    in every process (the planner's worker processes rebuild it so)."""
+    if robot:
+        scene = scene.with_robot(robot)
+    if robot_description:
+        model = robot_from_description(scene.robot, robot_description)
+        scene = scene.with_robot(ROBOT_DESCRIPTION_REF, model)
     return scene
 
 

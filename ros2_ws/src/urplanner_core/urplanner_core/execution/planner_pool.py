@@ -1,0 +1,436 @@
+"""The planner service's worker pool: N processes, each running the whole pipeline.
+
+Planning is GIL-bound (rollouts are many small numpy and torch calls): in one process,
+concurrent requests take turns on one core (measured: 8 clients, p50 200 ms against
+17.8 ms for one). :class:`PlannerPool` keeps ``workers`` spawned processes, each with its
+own warmed-up :class:`~urplanner_core.planning.pipeline.PlanningPipeline` rebuilt from a
+:class:`~urplanner_core.execution.planner_process.PipelineSpec` (plain data: scene, robot,
+URDF text, policies, config), so concurrent requests use every core and a slow request
+holds only its worker. Every answer is the pipeline's own, verified in the worker exactly
+as in one process.
+
+:meth:`PlannerPool.plan` is called from any number of threads: a request takes an idle
+worker (waiting in order for one when all are busy), sends it the request and the current
+request defaults (:meth:`PlannerPool.set_request_defaults`; each worker applies them
+before planning, so a change reaches every worker, replacements included) and waits for
+the answer or the worker's end. A worker that dies mid-request (killed, crashed) or does
+not answer within the request's timeout plus ``answer_margin`` (it is then killed) gives
+that request a ``FAILURE`` answer saying so; a replacement starts in the background and
+the other workers keep serving. When no worker can be started any more, requests are
+answered ``FAILURE`` with the reason instead of waiting.
+
+Each worker ignores SIGINT (the parent decides when to stop), and exits when the parent
+closes its pipe or dies.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from multiprocessing.context import SpawnProcess
+
+from urplanner_core.execution.planner_process import PipelineSpec
+from urplanner_core.planning import errors
+from urplanner_core.planning.pipeline import (
+    REQUEST_DEFAULTS,
+    PipelineConfig,
+    PlanningRequest,
+    PlanningResponse,
+    frozen_heap,
+    with_request_defaults,
+)
+
+#: Seconds past a request's timeout after which a silent worker counts as hung.
+ANSWER_MARGIN = 30.0
+#: Start attempts of a replacement worker before the pool gives that slot up.
+REPLACEMENT_ATTEMPTS = 3
+#: Seconds a stopping worker gets to exit before it is killed.
+STOP_GRACE = 5.0
+
+
+def default_workers() -> int:
+    """One worker per CPU core this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class PlannerPoolError(RuntimeError):
+    """A worker could not be started (the message says why)."""
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    """What a worker loaded, reported once it is ready.
+
+    Attributes:
+        default_policy: the policy picked for the scene, ``None`` for the fallback alone.
+        skipped: policy name → why it is not used.
+        for_other_scenes: skipped policies that belong to another robot or workcell.
+        content_hash: the worker scene's :attr:`~urplanner_core.scene.scene.Scene.content_hash`.
+        robot: the worker robot's name.
+        warm_up: seconds the warm-up took.
+    """
+
+    default_policy: str | None
+    skipped: dict[str, str]
+    for_other_scenes: frozenset[str]
+    content_hash: str
+    robot: str
+    warm_up: float
+
+
+@dataclass(frozen=True)
+class PoolStatus:
+    """A snapshot of the pool (for diagnostics).
+
+    Attributes:
+        size: workers asked for.
+        running: workers idle, planning or starting (a replacement), not known dead.
+        busy: workers planning a request.
+        restarts: replacement workers started so far.
+        last_failure: the latest worker failure ("" if none).
+    """
+
+    size: int
+    running: int
+    busy: int
+    restarts: int
+    last_failure: str
+
+
+def _request_defaults(config: PipelineConfig) -> tuple[tuple[str, float], ...]:
+    return tuple((name, getattr(config, name)) for name in REQUEST_DEFAULTS)
+
+
+def _serve(conn: Connection, spec: PipelineSpec) -> None:
+    """The worker: build the pipeline, report ready, answer requests until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        t0 = time.perf_counter()
+        pipeline = spec.build()
+        warm = time.perf_counter() - t0
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    scene = pipeline.scene
+    conn.send(
+        (
+            "ready",
+            WorkerInfo(
+                pipeline.default_policy,
+                dict(pipeline.skipped),
+                frozenset(pipeline.for_other_scenes),
+                scene.content_hash,
+                scene.robot.name,
+                warm,
+            ),
+        )
+    )
+    applied = _request_defaults(pipeline.config)
+    with frozen_heap():
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):  # the parent closed the pipe or died
+                return
+            if message is None:
+                return
+            request, defaults = message
+            try:
+                if defaults != applied:
+                    pipeline.set_request_defaults(**dict(defaults))
+                    applied = defaults
+                reply = ("ok", pipeline.plan(request))
+            except Exception:  # answer and keep serving, as the node does
+                reply = ("error", traceback.format_exc(limit=8))
+            conn.send(reply)
+
+
+class _Worker:
+    """One worker process and the parent's end of its pipe."""
+
+    def __init__(self, ctx: multiprocessing.context.SpawnContext, spec: PipelineSpec) -> None:
+        self.conn, child = ctx.Pipe()
+        self.process: SpawnProcess = ctx.Process(
+            target=_serve, args=(child, spec), name="urplanner_planner", daemon=True
+        )
+        self.process.start()
+        child.close()
+        self.pid: int = self.process.pid
+
+    def ready(self) -> WorkerInfo:
+        """Wait until the worker has loaded everything; :class:`PlannerPoolError` if not."""
+        if self.conn in wait([self.conn, self.process.sentinel]):
+            try:
+                kind, payload = self.conn.recv()
+            except (EOFError, OSError):
+                kind, payload = "error", self.end()
+            if kind == "ready":
+                return payload
+        else:
+            payload = self.end()
+        self.kill()
+        raise PlannerPoolError(f"planner worker {self.pid} did not start: {payload}")
+
+    def end(self) -> str:
+        """How the process ended, in words (it is waited for briefly)."""
+        self.process.join(STOP_GRACE)
+        code = self.process.exitcode
+        if code is None:
+            return "still running"
+        if code < 0:
+            try:
+                return f"killed by {signal.Signals(-code).name}"
+            except ValueError:
+                return f"killed by signal {-code}"
+        return f"exited with status {code}"
+
+    def kill(self) -> None:
+        """Kill the process and close the pipe."""
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(STOP_GRACE)
+        self.conn.close()
+
+    def stop(self) -> None:
+        """Ask the process to exit (killed after :data:`STOP_GRACE` s)."""
+        try:
+            self.conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self.process.join(STOP_GRACE)
+        self.kill()
+
+
+class PlannerPool:
+    """``workers`` planner processes serving :meth:`plan` from many threads.
+
+    Args:
+        spec: what each worker builds its pipeline from.
+        workers: number of processes (>= 1).
+        answer_margin: a worker silent for the request's timeout plus this (s) is killed
+            and replaced; the request is answered ``FAILURE``.
+
+    The constructor starts the workers side by side and waits until each has loaded the
+    scene and the policies and warmed up (:class:`PlannerPoolError` if one fails), so the
+    first requests are not slowed by start-up. :attr:`info` reports what they loaded.
+    """
+
+    def __init__(
+        self, spec: PipelineSpec, workers: int, answer_margin: float = ANSWER_MARGIN
+    ) -> None:
+        if workers < 1:
+            raise ValueError(f"PlannerPool: workers must be >= 1, got {workers}")
+        if not answer_margin > 0:
+            raise ValueError(f"PlannerPool: answer_margin must be > 0, got {answer_margin}")
+        self.spec = spec
+        self.size = workers
+        self.answer_margin = float(answer_margin)
+        self._ctx = multiprocessing.get_context("spawn")
+        self._config = spec.config
+        self._lock = threading.Lock()
+        self._idle: queue.SimpleQueue[_Worker | None] = queue.SimpleQueue()
+        self._busy: dict[int, _Worker] = {}
+        self._live: dict[int, _Worker] = {}  # idle or busy
+        self._running = 0  # workers started or starting, not known dead
+        self._restarts = 0
+        self._last_failure = ""
+        self._closed = False
+        started = [_Worker(self._ctx, spec) for _ in range(workers)]
+        try:
+            infos = [worker.ready() for worker in started]
+        except BaseException:
+            for worker in started:
+                worker.kill()
+            raise
+        self.info: WorkerInfo = infos[0]
+        self._running = workers
+        for worker in started:
+            self._live[worker.pid] = worker
+            self._idle.put(worker)
+
+    # -- request defaults --------------------------------------------------------------
+
+    @property
+    def config(self) -> PipelineConfig:
+        """The settings the next request is planned with."""
+        return self._config
+
+    def set_request_defaults(self, **values: float) -> PipelineConfig:
+        """Replace some of the :data:`~urplanner_core.planning.pipeline.REQUEST_DEFAULTS`
+        (``ValueError`` as :meth:`PlanningPipeline.set_request_defaults`, nothing changed);
+        every request from now on is planned with them, in whichever worker. Returns the
+        new config."""
+        with self._lock:
+            self._config = with_request_defaults(self._config, **values)
+            return self._config
+
+    # -- planning ----------------------------------------------------------------------
+
+    def plan(self, request: PlanningRequest) -> PlanningResponse:
+        """Answer one request in the next free worker (see the module docs); never raises
+        for a worker's failure: the answer says ``FAILURE`` and why."""
+        t0 = time.perf_counter()
+        config = self._config
+        worker = self._take()
+        if worker is None:
+            return self._failure(t0, self._unavailable())
+        timeout = request.timeout
+        if not (math.isfinite(timeout) and timeout > 0):
+            timeout = config.timeout
+        limit = timeout + self.answer_margin
+        reply, why = None, ""
+        try:
+            worker.conn.send((request, _request_defaults(config)))
+            ready = wait([worker.conn, worker.process.sentinel], limit)
+            if worker.conn in ready:
+                reply = worker.conn.recv()
+            elif not ready:
+                why = (
+                    f"planner worker {worker.pid} did not answer within {limit:g} s (timeout "
+                    f"{timeout:g} s + {self.answer_margin:g} s) and was killed"
+                )
+        except (EOFError, OSError):  # the worker's end of the pipe closed: it died
+            pass
+        if reply is None:
+            why = why or f"planner worker {worker.pid} {worker.end()} while planning this request"
+            replacing = self._retire(worker, why)
+            return self._failure(
+                t0,
+                f"{why}: the request was not planned"
+                + ("; a replacement worker is starting" if replacing else ""),
+            )
+        self._give_back(worker)
+        kind, payload = reply
+        if kind == "ok":
+            return payload
+        return self._failure(t0, f"internal error in planner worker {worker.pid}: {payload}")
+
+    def _take(self) -> _Worker | None:
+        """An idle, live worker (waits for one), or ``None`` when the pool cannot serve."""
+        while True:
+            worker = self._idle.get()
+            if worker is None:  # closed, or no worker left: wake the next waiter too
+                self._idle.put(None)
+                return None
+            if not worker.process.is_alive():  # died while idle
+                self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
+                continue
+            with self._lock:
+                self._busy[worker.pid] = worker
+            return worker
+
+    def _give_back(self, worker: _Worker) -> None:
+        with self._lock:
+            self._busy.pop(worker.pid, None)
+            closed = self._closed
+            if closed:
+                self._live.pop(worker.pid, None)
+        if closed:
+            worker.stop()
+        else:
+            self._idle.put(worker)
+
+    def _retire(self, worker: _Worker, why: str) -> bool:
+        """Kill a failed worker and start its replacement in the background (``False``:
+        the pool is closed, none is started)."""
+        worker.kill()
+        with self._lock:
+            self._busy.pop(worker.pid, None)
+            self._live.pop(worker.pid, None)
+            self._last_failure = why
+            if self._closed:
+                return False
+            self._restarts += 1
+        threading.Thread(target=self._replace, name="urplanner_pool_restart", daemon=True).start()
+        return True
+
+    def _replace(self) -> None:
+        for _ in range(REPLACEMENT_ATTEMPTS):
+            try:
+                worker = _Worker(self._ctx, self.spec)
+                worker.ready()
+            except (PlannerPoolError, OSError) as exc:
+                with self._lock:
+                    self._last_failure = str(exc)
+                continue
+            with self._lock:
+                closed = self._closed
+                if not closed:
+                    self._live[worker.pid] = worker
+            if closed:
+                worker.stop()
+                return
+            self._idle.put(worker)
+            return
+        with self._lock:
+            self._running -= 1
+            none_left = self._running == 0
+        if none_left:
+            self._idle.put(None)
+
+    def _unavailable(self) -> str:
+        with self._lock:
+            if self._closed:
+                return "the planner pool is closed"
+            return f"no planner worker is running (last failure: {self._last_failure})"
+
+    def _failure(self, t0: float, message: str) -> PlanningResponse:
+        return PlanningResponse(errors.FAILURE, message, planning_time=time.perf_counter() - t0)
+
+    # -- state and shutdown ------------------------------------------------------------
+
+    def pids(self) -> list[int]:
+        """Process ids of the workers serving (idle or planning; not those starting)."""
+        with self._lock:
+            return sorted(self._live)
+
+    def busy_pids(self) -> list[int]:
+        """Process ids of the workers planning a request now."""
+        with self._lock:
+            return sorted(self._busy)
+
+    def status(self) -> PoolStatus:
+        """Workers running and busy, replacements, the latest failure."""
+        with self._lock:
+            return PoolStatus(
+                self.size, self._running, len(self._busy), self._restarts, self._last_failure
+            )
+
+    def close(self) -> None:
+        """Stop every worker: idle ones exit, busy ones are killed (their requests are
+        answered ``FAILURE``), one still starting stops once started; later requests are
+        answered ``FAILURE`` at once."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            busy = list(self._busy.values())
+        for worker in busy:
+            worker.process.kill()
+        while True:
+            try:
+                worker = self._idle.get_nowait()
+            except queue.Empty:
+                break
+            if worker is not None:
+                worker.stop()
+                with self._lock:
+                    self._live.pop(worker.pid, None)
+        self._idle.put(None)
+
+    def __enter__(self) -> PlannerPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
