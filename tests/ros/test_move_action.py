@@ -53,7 +53,10 @@ class Stack:
         self.server = PlannerServer(
             context=ctx,
             namespace=namespace,
-            parameter_overrides=[Parameter("policy", value=policy_dir)],
+            parameter_overrides=[
+                Parameter("policy", value=policy_dir),
+                Parameter("workers", value=1),
+            ],
         )
         self.arm = FakeArm(context=ctx, namespace=namespace)
         self.executors = [PooledExecutor(4, context=ctx), SingleThreadedExecutor(context=ctx)]

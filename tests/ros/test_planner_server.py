@@ -8,6 +8,7 @@ requests succeed through the fallback (the tests do not depend on a trained poli
 from __future__ import annotations
 
 import os
+import signal
 import tempfile
 import threading
 import time
@@ -97,6 +98,7 @@ def ros():
         "exec": client_exec,
         "client": client,
         "parameters": parameters,
+        "server": server,
     }
     client_exec.shutdown()
     server_exec.shutdown()
@@ -242,6 +244,63 @@ def test_static_transform_frame(ros):
     p = SCENE.goal_in_base(region.center, region.rotation)[:3, 3] - [0.5, 0.5, 0.0]
     (response,) = call(ros, request(goal=goal_msg(position=tuple(p), frame="table_corner")))
     assert_valid_trajectory(response, SCENE.start_configuration)
+
+
+def wait_until(ros, condition, what: str, timeout: float = 300.0) -> None:
+    """Spin the client until ``condition()``; ``timeout`` only guards against a hang."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, what
+        ros["exec"].spin_once(timeout_sec=0.05)
+
+
+def test_a_worker_killed_mid_request_answers_it_failed_and_is_replaced(ros):
+    """SIGKILL of a planner worker while it plans: that request gets a FAILURE answer
+    naming the cause, the requests on the other workers succeed, the node keeps serving,
+    a replacement worker starts and every request counts in the statistics."""
+    server = ros["server"]
+    pool = server.planner
+    workers = pool.pids()
+    assert len(workers) == pool.size >= 1
+    total = server.stats.total
+    # Stopped workers cannot answer: each request below is certainly mid-flight at its
+    # worker when the victim is killed.
+    for pid in workers:
+        os.kill(pid, signal.SIGSTOP)
+    victim = None
+    try:
+        futures = [ros["client"].call_async(request()) for _ in workers]
+        wait_until(ros, lambda: len(pool.busy_pids()) == len(workers), "workers never busy")
+        victim = pool.busy_pids()[0]
+        os.kill(victim, signal.SIGKILL)
+    finally:
+        for pid in workers:
+            if pid != victim:
+                os.kill(pid, signal.SIGCONT)
+    wait_until(ros, lambda: all(f.done() for f in futures), "a request was not answered")
+    responses = [f.result() for f in futures]
+    failed = [r for r in responses if r.error_code != R.SUCCESS]
+    assert len(failed) == 1, [r.message for r in responses]
+    assert failed[0].error_code == R.FAILURE and not failed[0].trajectory.points
+    assert f"planner worker {victim} killed by SIGKILL" in failed[0].message
+    for r in responses:
+        if r is not failed[0]:
+            assert_valid_trajectory(r, SCENE.start_configuration)
+    # Still serving (on the workers left, or the replacement), then at full strength.
+    (response,) = call(ros, request())
+    assert_valid_trajectory(response, SCENE.start_configuration)
+    wait_until(
+        ros,
+        lambda: len(pool.pids()) == pool.size and victim not in pool.pids(),
+        "no replacement worker",
+    )
+    for r in call(ros, *[request() for _ in range(pool.size + 1)]):
+        assert_valid_trajectory(r, SCENE.start_configuration)
+    assert server.stats.total == total + len(workers) + 1 + pool.size + 1
+    assert "killed by SIGKILL" in server.stats.last_error
+    status = pool.status()
+    assert status.restarts >= 1 and status.running == pool.size
+    assert f"planner worker {victim} killed by SIGKILL" in status.last_failure
 
 
 def test_two_concurrent_requests(ros):

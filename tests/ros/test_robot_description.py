@@ -14,7 +14,7 @@ from ros_processes import module_domain  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from urplanner_core.planning.pipeline import PlanningRequest  # noqa: E402
-from urplanner_core.robot.model import models_dir  # noqa: E402
+from urplanner_core.robot.model import models_dir, robot_from_description  # noqa: E402
 from urplanner_core.scene.scene import load_scene  # noqa: E402
 from urplanner_ros import description  # noqa: E402
 from urplanner_ros.planner_server import PlannerServer  # noqa: E402
@@ -43,6 +43,7 @@ def _server(ctx, namespace: str, topic_text: str | None, parameter_text: str = "
         Parameter("policy", value=str(models_dir() / "policies")),
         Parameter("robot_description", value=parameter_text),
         Parameter("robot_description_timeout", value=30.0),
+        Parameter("workers", value=1),
     ]
     try:
         return PlannerServer(context=ctx, namespace=namespace, parameter_overrides=overrides)
@@ -56,13 +57,17 @@ def test_changed_limits_on_the_topic_disable_learned_planning_with_a_message(ctx
     try:
         assert server.robot_source == "robot_description topic"  # the topic won
         assert server.scene.robot.lower[0] == -2.5
-        assert server.pipeline.default_policy is None
+        assert server.default_policy is None
         note = server.description_note
         assert "learned planning disabled" in note and "panda_joint1 limits [-2.5" in note
         assert server._policy_note() == note  # what /diagnostics reports
         goal = SCENE.goal_in_base(SCENE.target_region.center, SCENE.target_region.rotation)
-        answer = server.pipeline.plan(PlanningRequest(goal, SCENE.start_configuration))
+        # The workers plan with the topic's robot (its scene hash, its joint limit).
+        assert server.planner.info.content_hash == server.scene.content_hash
+        assert server.planner.info.content_hash != SCENE.content_hash
+        answer = server.planner.plan(PlanningRequest(goal, SCENE.start_configuration))
         assert answer.success and answer.used_fallback, answer.message
+        assert answer.trajectory.positions[:, 0].min() >= -2.5
     finally:
         server.destroy_node()
 
@@ -72,7 +77,7 @@ def test_the_same_urdf_on_the_topic_keeps_the_policies_over_a_changed_parameter(
     try:
         assert server.robot_source == "robot_description topic"
         assert server.scene.content_hash == SCENE.content_hash
-        assert server.pipeline.default_policy is not None and not server.description_note
+        assert server.default_policy is not None and not server.description_note
     finally:
         server.destroy_node()
 
@@ -82,6 +87,7 @@ def test_without_a_topic_the_parameter_is_used(ctx):
         Parameter("policy", value=str(models_dir() / "policies")),
         Parameter("robot_description", value=CHANGED),
         Parameter("robot_description_timeout", value=0.5),
+        Parameter("workers", value=1),
     ]
     server = PlannerServer(context=ctx, namespace="param", parameter_overrides=overrides)
     try:
@@ -92,7 +98,7 @@ def test_without_a_topic_the_parameter_is_used(ctx):
 
 
 def test_robot_differences_name_what_differs():
-    changed = description.robot_from_description(SCENE.robot, CHANGED)
+    changed = robot_from_description(SCENE.robot, CHANGED)
     assert description.robot_differences(SCENE.robot, SCENE.robot) == []
     assert description.robot_differences(SCENE.robot, changed) == [
         "panda_joint1 limits [-2.5, 2.897] instead of [-2.897, 2.897] rad"

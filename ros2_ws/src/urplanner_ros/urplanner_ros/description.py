@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from urplanner_core.robot.model import RobotModel, RobotModelError, robot_from_description
+from urplanner_core.robot.model import RobotModel, RobotModelError
 from urplanner_core.scene.scene import (  # noqa: F401  (re-exported)
     ROBOT_DESCRIPTION_REF,
     Scene,
