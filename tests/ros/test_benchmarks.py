@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("urplanner_ros.bench", reason="urplanner_ros not importable")
 
 from urplanner_core.cli import build_parser  # noqa: E402
+from urplanner_core.errors import UserError  # noqa: E402
 from urplanner_ros.bench import replanner, service  # noqa: E402
 from urplanner_ros.bench.replanner import (  # noqa: E402
     COMMAND_TOPIC,
@@ -46,3 +47,30 @@ def test_report_has_one_row_per_rate():
     report = format_report({100.0: topics}, 5.0)
     row = report.splitlines()[-1]
     assert row.startswith("| 100 | 500 | 100.0 | 100 |") and row.endswith("| 0.6 |")
+
+
+def test_service_report_compares_each_row_with_the_one_client_p50():
+    one = [{"dropped": False, "latency": 0.010, "error_code": 1, "planning_time": 0.005}] * 10
+    eight = [{"dropped": False, "latency": 0.030, "error_code": 1, "planning_time": 0.01}] * 9
+    eight.append({"dropped": True, "latency": 30.0})
+    rows = {1: {"rows": one, "wall": 0.1}, 8: {"rows": eight, "wall": 0.1}}
+    pipe = {"policy": "default", "times": [0.005], "success": 1, "fallback": 0}
+    pipe.update(tcp=[0.8], clearance=[0.1])
+    rrt = {"times": [0.1], "success": 1, "tcp": [1.0], "clearance": [0.1]}
+    report = service.format_report(1, 10, rows, pipe, rrt, 2)
+    assert "plans in 2 worker processes" in report
+    assert "| 1 | 10.0 | 10.0 | 10.0 | 0 | 0 | 100.0 | 5.0 |" in report
+    assert "| 8 | 30.0 | 30.0 | 30.0 | 1 | 0 | 90.0 | 10.0 |" in report
+    assert "8 clients: p50 3.0x and p99 3.0x the 1-client p50." in report
+
+
+def test_service_bench_refuses_bad_client_and_worker_counts():
+    parser = build_parser()
+    for argv, match in (
+        (["--clients", "1,x"], "comma-separated integers"),
+        (["--clients", "0,8"], ">= 1"),
+        (["--workers", "-1"], "--workers must be >= 0"),
+    ):
+        args = parser.parse_args(["bench", "service", *argv])
+        with pytest.raises(UserError, match=match):
+            service.run(args)

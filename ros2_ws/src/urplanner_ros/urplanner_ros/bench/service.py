@@ -6,8 +6,10 @@ scene's start configuration):
 1. the in-process :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (what the
    node runs per request: rollout, verification, timing, exact check);
 2. the classical baseline, IK + OMPL RRTConnect, with its TCP length and exact clearance;
-3. the service: ``planner_server`` as a subprocess, then a load generator
-   (:mod:`urplanner_ros.bench.client`) with 1 client and with C concurrent clients.
+3. the service: ``planner_server`` as a subprocess with ``--workers`` planner processes
+   (default one per core), then a load generator (:mod:`urplanner_ros.bench.client`) with
+   1 client and with C concurrent clients; the report compares each row's p50 and p99 with
+   the 1-client p50 of the same run.
 
 This module imports no ROS (the ``urplanner`` CLI registers it without loading rclpy): the
 ROS half runs in subprocesses of the sourced workspace's Python (``python -m
@@ -32,6 +34,7 @@ import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
+from urplanner_core.execution.planner_pool import default_workers
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest, frozen_heap
 from urplanner_core.robot.model import models_dir
@@ -127,6 +130,7 @@ def run_service(
     scene: Scene,
     requests: int,
     clients: list[int],
+    workers: int,
 ) -> dict[int, dict[str, object]]:
     """Start planner_server, run the load generator per client count, stop the server."""
     env = ros_env()
@@ -143,6 +147,7 @@ def run_service(
     )
     server_cmd = [sys.executable, "-m", "urplanner_ros.planner_server", "--ros-args"]
     server_cmd += ["-p", f"scene:={scene_name}", "-p", f"policy:={policy}"]
+    server_cmd += ["-p", f"workers:={workers}"]
     server_cmd += ["--log-level", "warn"]
     server = subprocess.Popen(server_cmd, env=env)
     out: dict[int, dict[str, object]] = {}
@@ -173,17 +178,24 @@ def format_report(
     service: dict[int, dict[str, object]],
     pipe: dict[str, object],
     rrt: dict[str, object],
+    workers: int,
 ) -> str:
     """Markdown: service latency table, then planners side by side on the same goals."""
     lines = [
         f"{requests} requests per row over {n_goals} goals sampled from the default scene's "
         "target region, from its start configuration; round trip = `call_async` to response "
-        "in a separate client process (each client its own node and thread).",
+        "in a separate client process (each client its own node and thread). planner_server "
+        f"plans in {workers} worker processes on a machine with {os.cpu_count()} cores "
+        f"({default_workers()} usable by this process), which the server, the client "
+        "process and the machine's other work share.",
         "",
         "| Clients | p50 (ms) | p95 (ms) | p99 (ms) | dropped | errors | throughput (req/s) "
         "| server planning p50 (ms) |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    one = service.get(1)
+    base = percentiles([r["latency"] for r in one["rows"] if not r["dropped"]])[0] if one else 0
+    ratios = []
     for c, data in service.items():
         rows = data["rows"]
         answered = [r for r in rows if not r["dropped"]]
@@ -191,10 +203,16 @@ def format_report(
         errors = sum(r["error_code"] != 1 for r in answered)
         p50, p95, p99 = percentiles([r["latency"] for r in answered])
         plan50 = percentiles([r["planning_time"] for r in answered])[0]
+        if c != 1 and base > 0:
+            ratios.append(
+                f"{c} clients: p50 {p50 / base:.1f}x and p99 {p99 / base:.1f}x the 1-client p50"
+            )
         lines.append(
             f"| {c} | {p50:.1f} | {p95:.1f} | {p99:.1f} | {dropped} | {errors} "
             f"| {len(answered) / data['wall']:.1f} | {plan50:.1f} |"
         )
+    if ratios:
+        lines += ["", "; ".join(ratios) + "."]
     p50, p95, p99 = percentiles(pipe["times"])
     r50, r95, r99 = percentiles(rrt["times"])
     ratio = r50 / p50 if p50 > 0 else float("nan")
@@ -226,6 +244,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--goals", type=int, default=50, help="distinct goals, reused in order")
     parser.add_argument("--requests", type=int, default=200)
     parser.add_argument("--clients", default="1,8", help="comma-separated client counts")
+    parser.add_argument(
+        "--workers", type=int, default=0, help="planner worker processes (0 = one per core)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="Markdown file to write the report into")
     parser.set_defaults(func=run)
@@ -233,21 +254,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the three parts, print the report and optionally write it."""
+    try:
+        clients = [int(c) for c in args.clients.split(",")]
+    except ValueError:
+        raise UserError(f"--clients: comma-separated integers, not {args.clients!r}") from None
+    if not clients or min(clients) < 1:
+        raise UserError(f"--clients: every count must be >= 1, got {args.clients!r}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0 (0 = one per core), got {args.workers}")
+    workers = args.workers or default_workers()
     scene = load_scene(args.scene)
     policy = args.policy or str(models_dir() / "policies")
     goals = sample_goals(scene, args.goals, args.seed)
-    clients = [int(c) for c in args.clients.split(",")]
     t0 = time.perf_counter()
     pipe = run_in_process(scene, policy, goals)
     rrt = run_rrtconnect(scene, goals, args.seed)
-    service = run_service(args.scene, policy, goals, scene, args.requests, clients)
-    report = format_report(len(goals), args.requests, service, pipe, rrt)
+    service = run_service(args.scene, policy, goals, scene, args.requests, clients, workers)
+    report = format_report(len(goals), args.requests, service, pipe, rrt, workers)
     print(report)
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.out:
         command = (
             f"urplanner bench service --scene {args.scene} --goals {args.goals} "
-            f"--requests {args.requests} --clients {args.clients} --seed {args.seed}"
+            f"--requests {args.requests} --clients {args.clients} --workers {workers} "
+            f"--seed {args.seed}"
         )
         write_section(args.out, "bench service", command, report)
         print(f"wrote {args.out}")
