@@ -353,6 +353,7 @@ class PlannerServer(Node):
             "robot source": self.robot_source,
             **self.stats.values(),
             "planner workers": f"{pool.running} of {pool.size} ({pool.busy} planning)",
+            "requests waiting for a worker": pool.waiting,
             "worker restarts": pool.restarts,
         }
         if pool.last_failure:

@@ -10,7 +10,8 @@ holds only its worker. Every answer is the pipeline's own, verified in the worke
 as in one process.
 
 :meth:`PlannerPool.plan` is called from any number of threads: a request takes an idle
-worker (waiting in order for one when all are busy), sends it the request and the current
+worker (when all are busy, a worker that finishes goes to the request that has waited
+longest, so none starves), sends it the request and the current
 request defaults (:meth:`PlannerPool.set_request_defaults`; each worker applies them
 before planning, so a change reaches every worker, replacements included) and waits for
 the answer or the worker's end. A worker that dies mid-request (killed, crashed) or does
@@ -25,14 +26,15 @@ closes its pipe or dies.
 
 from __future__ import annotations
 
+import collections
 import math
 import multiprocessing
 import os
-import queue
 import signal
 import threading
 import time
 import traceback
+from concurrent.futures import Future
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.context import SpawnProcess
@@ -97,6 +99,7 @@ class PoolStatus:
         size: workers asked for.
         running: workers idle, planning or starting (a replacement), not known dead.
         busy: workers planning a request.
+        waiting: requests waiting for a free worker.
         restarts: replacement workers started so far.
         last_failure: the latest worker failure ("" if none).
     """
@@ -104,6 +107,7 @@ class PoolStatus:
     size: int
     running: int
     busy: int
+    waiting: int
     restarts: int
     last_failure: str
 
@@ -239,7 +243,9 @@ class PlannerPool:
         self._ctx = multiprocessing.get_context("spawn")
         self._config = spec.config
         self._lock = threading.Lock()
-        self._idle: queue.SimpleQueue[_Worker | None] = queue.SimpleQueue()
+        self._free: collections.deque[_Worker] = collections.deque()  # idle, oldest first
+        # Requests waiting for a worker, in arrival order; each gets one (None: give up).
+        self._waiters: collections.deque[Future[_Worker | None]] = collections.deque()
         self._busy: dict[int, _Worker] = {}
         self._live: dict[int, _Worker] = {}  # idle or busy
         self._running = 0  # workers started or starting, not known dead
@@ -257,7 +263,7 @@ class PlannerPool:
         self._running = workers
         for worker in started:
             self._live[worker.pid] = worker
-            self._idle.put(worker)
+            self._free.append(worker)
 
     # -- request defaults --------------------------------------------------------------
 
@@ -310,19 +316,29 @@ class PlannerPool:
                 f"{why}: the request was not planned"
                 + ("; a replacement worker is starting" if replacing else ""),
             )
-        self._give_back(worker)
+        self._offer(worker)
         kind, payload = reply
         if kind == "ok":
             return payload
         return self._failure(t0, f"internal error in planner worker {worker.pid}: {payload}")
 
     def _take(self) -> _Worker | None:
-        """An idle, live worker (waits for one), or ``None`` when the pool cannot serve."""
+        """A free, live worker: the next one to finish goes to the request that has waited
+        longest. ``None`` when the pool cannot serve (closed, or no worker left)."""
         while True:
-            worker = self._idle.get()
-            if worker is None:  # closed, or no worker left: wake the next waiter too
-                self._idle.put(None)
-                return None
+            with self._lock:
+                if self._closed or self._running == 0:
+                    return None
+                slot: Future[_Worker | None] | None = None
+                if self._free:
+                    worker = self._free.popleft()
+                else:
+                    slot = Future()
+                    self._waiters.append(slot)
+            if slot is not None:
+                worker = slot.result()
+                if worker is None:
+                    return None
             if not worker.process.is_alive():  # died while idle
                 self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
                 continue
@@ -330,16 +346,31 @@ class PlannerPool:
                 self._busy[worker.pid] = worker
             return worker
 
-    def _give_back(self, worker: _Worker) -> None:
+    def _offer(self, worker: _Worker) -> None:
+        """A worker is free: to the longest-waiting request, else idle (stopped if the
+        pool is closed)."""
+        slot = None
         with self._lock:
             self._busy.pop(worker.pid, None)
             closed = self._closed
             if closed:
                 self._live.pop(worker.pid, None)
+            elif self._waiters:
+                slot = self._waiters.popleft()
+            else:
+                self._free.append(worker)
         if closed:
             worker.stop()
-        else:
-            self._idle.put(worker)
+        elif slot is not None:
+            slot.set_result(worker)
+
+    def _wake_waiters(self) -> None:
+        """Answer every waiting request ``None`` (the pool cannot serve them)."""
+        with self._lock:
+            waiters = list(self._waiters)
+            self._waiters.clear()
+        for slot in waiters:
+            slot.set_result(None)
 
     def _retire(self, worker: _Worker, why: str) -> bool:
         """Kill a failed worker and start its replacement in the background (``False``:
@@ -365,19 +396,15 @@ class PlannerPool:
                     self._last_failure = str(exc)
                 continue
             with self._lock:
-                closed = self._closed
-                if not closed:
+                if not self._closed:
                     self._live[worker.pid] = worker
-            if closed:
-                worker.stop()
-                return
-            self._idle.put(worker)
+            self._offer(worker)
             return
         with self._lock:
             self._running -= 1
             none_left = self._running == 0
         if none_left:
-            self._idle.put(None)
+            self._wake_waiters()
 
     def _unavailable(self) -> str:
         with self._lock:
@@ -401,10 +428,15 @@ class PlannerPool:
             return sorted(self._busy)
 
     def status(self) -> PoolStatus:
-        """Workers running and busy, replacements, the latest failure."""
+        """Workers running and busy, requests waiting, replacements, the latest failure."""
         with self._lock:
             return PoolStatus(
-                self.size, self._running, len(self._busy), self._restarts, self._last_failure
+                self.size,
+                self._running,
+                len(self._busy),
+                len(self._waiters),
+                self._restarts,
+                self._last_failure,
             )
 
     def close(self) -> None:
@@ -416,18 +448,15 @@ class PlannerPool:
                 return
             self._closed = True
             busy = list(self._busy.values())
+            free = list(self._free)
+            self._free.clear()
+        self._wake_waiters()
         for worker in busy:
             worker.process.kill()
-        while True:
-            try:
-                worker = self._idle.get_nowait()
-            except queue.Empty:
-                break
-            if worker is not None:
-                worker.stop()
-                with self._lock:
-                    self._live.pop(worker.pid, None)
-        self._idle.put(None)
+        for worker in free:
+            worker.stop()
+            with self._lock:
+                self._live.pop(worker.pid, None)
 
     def __enter__(self) -> PlannerPool:
         return self
