@@ -157,6 +157,16 @@ def test_request_defaults_reach_every_worker(pool):
         assert_verified(answer)
 
 
+def test_requests_that_cannot_be_sent_or_wait_long_are_answered(pool):
+    workers = pool.pids()
+    unsendable = dataclasses.replace(request(), policy=lambda: "default")
+    answer = pool.plan(unsendable)
+    assert answer.error_code == errors.FAILURE
+    assert "cannot be sent to a planner worker" in answer.message
+    assert_verified(pool.plan(request(timeout=1e12)))  # beyond a poll's limit: capped
+    assert pool.pids() == workers and pool.status().restarts == 0  # no worker harmed
+
+
 def test_a_worker_killed_mid_request_fails_that_request_and_is_replaced(pool):
     workers = pool.pids()
     restarts = pool.status().restarts

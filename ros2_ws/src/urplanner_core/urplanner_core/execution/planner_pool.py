@@ -30,6 +30,7 @@ import collections
 import math
 import multiprocessing
 import os
+import pickle
 import signal
 import threading
 import time
@@ -52,6 +53,8 @@ from urplanner_core.planning.pipeline import (
 
 #: Seconds past a request's timeout after which a silent worker counts as hung.
 ANSWER_MARGIN = 30.0
+#: Longest wait (s) for one answer, whatever the request's timeout (a poll's limit).
+MAX_WAIT = 1e6
 #: Start attempts of a replacement worker before the pool gives that slot up.
 REPLACEMENT_ATTEMPTS = 3
 #: Seconds a stopping worker gets to exit before it is killed.
@@ -288,16 +291,20 @@ class PlannerPool:
         for a worker's failure: the answer says ``FAILURE`` and why."""
         t0 = time.perf_counter()
         config = self._config
+        try:
+            message = pickle.dumps((request, _request_defaults(config)))
+        except Exception as exc:  # nothing sent: no worker involved
+            return self._failure(t0, f"the request cannot be sent to a planner worker: {exc!r}")
         worker = self._take()
         if worker is None:
             return self._failure(t0, self._unavailable())
         timeout = request.timeout
         if not (math.isfinite(timeout) and timeout > 0):
             timeout = config.timeout
-        limit = timeout + self.answer_margin
+        limit = min(timeout + self.answer_margin, MAX_WAIT)
         reply, why = None, ""
         try:
-            worker.conn.send((request, _request_defaults(config)))
+            worker.conn.send_bytes(message)
             ready = wait([worker.conn, worker.process.sentinel], limit)
             if worker.conn in ready:
                 reply = worker.conn.recv()
@@ -308,6 +315,11 @@ class PlannerPool:
                 )
         except (EOFError, OSError):  # the worker's end of the pipe closed: it died
             pass
+        except Exception as exc:  # e.g. an answer that does not unpickle: state unknown
+            why = f"the exchange with planner worker {worker.pid} failed ({exc!r}); it was killed"
+        except BaseException:  # an interrupt: do not leave the worker checked out
+            self._retire(worker, f"planner worker {worker.pid}: its request was interrupted")
+            raise
         if reply is None:
             why = why or f"planner worker {worker.pid} {worker.end()} while planning this request"
             replacing = self._retire(worker, why)
