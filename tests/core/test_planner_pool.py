@@ -95,10 +95,12 @@ def each_worker_plans(pool: PlannerPool, req: PlanningRequest) -> list[PlanningR
 
 
 def dead(pid: int) -> bool:
-    """The process has ended (a zombie until its parent reaps it, or gone)."""
+    """The process has ended, every thread of it (its leader a zombie until its parent reaps
+    it, or gone): its files, the pipe included, are closed."""
     try:
         with open(f"/proc/{pid}/stat") as stat:
-            return stat.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+            state = stat.read().rsplit(")", 1)[1].split()[0]
+        return state in ("Z", "X") and len(os.listdir(f"/proc/{pid}/task")) <= 1
     except FileNotFoundError:
         return True
 

@@ -295,16 +295,21 @@ class PlannerPool:
             message = pickle.dumps((request, _request_defaults(config)))
         except Exception as exc:  # nothing sent: no worker involved
             return self._failure(t0, f"the request cannot be sent to a planner worker: {exc!r}")
-        worker = self._take()
-        if worker is None:
-            return self._failure(t0, self._unavailable())
+        while True:
+            worker = self._take()
+            if worker is None:
+                return self._failure(t0, self._unavailable())
+            try:
+                worker.conn.send_bytes(message)
+                break
+            except OSError:  # its end of the pipe is closed: it died before this request
+                self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
         timeout = request.timeout
         if not (math.isfinite(timeout) and timeout > 0):
             timeout = config.timeout
         limit = min(timeout + self.answer_margin, MAX_WAIT)
         reply, why = None, ""
         try:
-            worker.conn.send_bytes(message)
             ready = wait([worker.conn, worker.process.sentinel], limit)
             if worker.conn in ready:
                 reply = worker.conn.recv()
