@@ -46,7 +46,7 @@ import gc
 import math
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -641,58 +641,33 @@ class PlanningPipeline:
             proxy = self.proxy_goal(policy, req.base_T_goal) if self.config.proxy else None
             terminal = self._terminal_for(proxy, req.base_T_goal)
             target = req.base_T_goal if proxy is None else proxy
+            # The later learned stages: each a way of calling the same rollouts, tried in
+            # this order with each first planner; ``None`` skips the rest of a stage.
+            stages: list[tuple[str, Callable[..., interface.PlanResult | None]]] = []
             if proxy is not None:
-                for planner, planner_rng in firsts:
-                    left = learned - time.perf_counter()
-                    if left <= 0:
-                        break
-                    result = planner.plan(self.scene, proxy, req.q_start, planner_rng, left)
-                    label = f"{planner.name}+proxy"
-                    done = self._finish(
-                        result, req, label, attempts, t0, policy, False, terminal
-                    )
-                    if done is not None:
-                        return done
-            if self.config.via and time.perf_counter() < learned:
-                for planner, planner_rng in firsts:
-                    if time.perf_counter() >= learned:
-                        break
-                    result = self._via(planner, req, target, planner_rng, learned)
-                    label = f"{planner.name}+via"
-                    done = self._finish(
-                        result, req, label, attempts, t0, policy, False, terminal
-                    )
-                    if done is not None:
-                        return done
-            if self.config.home and time.perf_counter() < learned:
-                for planner, planner_rng in firsts:
-                    if time.perf_counter() >= learned:
-                        break
-                    result = self._home(planner, req, target, planner_rng, learned)
-                    if result is None:
-                        break
-                    label = f"{planner.name}+home"
-                    done = self._finish(
-                        result, req, label, attempts, t0, policy, False, terminal
-                    )
-                    if done is not None:
-                        return done
+                stages.append(("proxy", lambda pl, r: pl.plan(
+                    self.scene, proxy, req.q_start, r, learned - time.perf_counter())))
+            if self.config.via:
+                stages.append(("via", lambda pl, r: self._via(pl, req, target, r, learned)))
+            if self.config.home:
+                stages.append(("home", lambda pl, r: self._home(pl, req, target, r, learned)))
             if self.config.retreat:
                 for distance in self.config.retreat_distances:
-                    for planner, planner_rng in firsts:
-                        if time.perf_counter() >= learned:
-                            break
-                        result = self._retreat(
-                            planner, req, target, planner_rng, learned, distance
-                        )
-                        if result is None:
-                            break
-                        label = f"{planner.name}+retreat"
-                        done = self._finish(
-                            result, req, label, attempts, t0, policy, False, terminal
-                        )
-                        if done is not None:
-                            return done
+                    stages.append(("retreat", lambda pl, r, d=distance: self._retreat(
+                        pl, req, target, r, learned, d)))
+            for suffix, stage in stages:
+                for planner, planner_rng in firsts:
+                    if time.perf_counter() >= learned:
+                        break
+                    result = stage(planner, planner_rng)
+                    if result is None:
+                        break
+                    label = f"{planner.name}+{suffix}"
+                    done = self._finish(
+                        result, req, label, attempts, t0, policy, False, terminal
+                    )
+                    if done is not None:
+                        return done
             if learned < deadline and time.perf_counter() >= learned:
                 attempts.append(
                     f"learned: stopped at its {self.config.learned_budget:g} s budget"
