@@ -157,21 +157,7 @@ def bounded(
 ) -> Callable[[str], object]:
     """An argparse ``type`` for a flag without a config field: ``convert`` (``int`` /
     ``float``), then finite and in the :class:`Range` ``low``..``high``."""
-    declared = Range(low, high, low_open)
-
-    def parse(text: str) -> object:
-        try:
-            value = convert(text)
-        except (TypeError, ValueError, OverflowError):
-            name = getattr(convert, "__name__", "value")
-            raise argparse.ArgumentTypeError(f"invalid {name} value: {text!r}") from None
-        why = declared.problem(value)
-        if why:
-            raise argparse.ArgumentTypeError(why)
-        return value
-
-    parse.__name__ = getattr(convert, "__name__", "value")
-    return parse
+    return _range_parser(convert, Range(low, high, low_open))
 
 
 def flag_type(
@@ -179,7 +165,11 @@ def flag_type(
 ) -> Callable[[str], object]:
     """An argparse ``type`` for a flag of ``cls.attr``: ``convert``, then the field's
     :class:`Range` (floats must be finite), so a bad value is refused at parse time."""
-    declared = field_range(cls, attr) or Range()
+    return _range_parser(convert, field_range(cls, attr) or Range())
+
+
+def _range_parser(convert: Callable[[str], object], declared: Range) -> Callable[[str], object]:
+    """``convert``, then (numbers only) ``declared``: an argparse ``type``."""
 
     def parse(text: str) -> object:
         try:
