@@ -227,6 +227,27 @@ def test_null_space_recentering_holds_the_tcp_and_leaves_the_limits(default_scen
                                 high[:6], cfg) is None
 
 
+def test_terminal_stage_unwinds_the_flange_joint_past_its_limit():
+    """The iiwa arrives with A7 near +175° and the goal is turned further about the tool
+    axis: that turn ends past the limit, the same turn the other way round inside. The
+    stage unwinds A7 (a checked joint line) and reaches; without the unwind it does not."""
+    scene = load_scene("scenario1_kuka")
+    robot = scene.robot
+    q0 = np.array([0.59, 0.92, -0.63, -1.58, 0.85, 0.81, 2.86])
+    assert not in_collision(scene, q0[None]).any()
+    turned = q0.copy()
+    turned[6] += 0.5  # 3.36 rad: past the 3.05 rad limit; 3.36 − 2π = −2.92 is inside
+    goal = robot.tcp_pose(turned)
+    out = terminal_stage(scene, q0, goal, 1e-3, 0.01)
+    assert out.reached, out.message
+    path = np.vstack([q0, out.waypoints])
+    assert robot.within_limits(out.waypoints).all()
+    assert path[-1, 6] == pytest.approx(turned[6] - 2 * np.pi, abs=0.05)
+    assert path_is_free(scene, path)
+    kept = terminal_stage(scene, q0, goal, 1e-3, 0.01, TerminalConfig(unwind=False))
+    assert not kept.reached
+
+
 def test_terminal_stage_refuses_outside_its_capture_radius(default_scene):
     q = default_scene.start_configuration
     goal = default_scene.robot.tcp_pose(q)

@@ -7,7 +7,8 @@ The update reads like the paper:
 * Hybrid critic loss (Eq. 4.8), each critic optimized by its own
   ``L_H,k = ω1 L_k² + (1−ω1)/K Σ_j L_j² + ω2 (Q_k − Q_LTR)²`` (the other critics' terms
   enter as constants for critic k's gradient).
-* Actor (Eq. 4.10): ascend ``Q_LTR(s, μ(s)) = 1/K Σ_k Q_k`` (Q_1 for TD3).
+* Actor (Eq. 4.10): ascend ``Q_LTR(s, μ(s)) = 1/K Σ_k Q_k`` (Q_1 for TD3); in a transfer
+  run with ``anchor`` > 0, plus a decaying pull toward the base policy's action.
 * Action selection (Eqs. 4.2–4.6): raw action plus M×N Gaussian perturbations, scored by
   ``V_HPE = η Q_LTR + (1−η) R_IR``, ``η = clip(t_c / T, 0, 1)``, R_IR from the
   environment's analytic peek.
@@ -75,6 +76,8 @@ class ActorCriticAgent:
         )
         self.updates = 0
         self.torch_gen = torch.Generator().manual_seed(seed + 1)
+        #: The frozen base actor of a transfer run (:meth:`init_from`), else ``None``.
+        self.anchor_actor: Actor | None = None
 
     # -- acting ------------------------------------------------------------------------
     @property
@@ -175,12 +178,28 @@ class ActorCriticAgent:
         loss = per_critic.mean(1).sum()
         return loss, {"critic_loss": float(sq.detach().mean()), "q_mean": float(q.detach().mean())}
 
+    @property
+    def anchor_weight(self) -> float:
+        """β_t of the transfer anchor (:class:`AgentConfig` ``anchor``); 0 without a base."""
+        cfg = self.config
+        if self.anchor_actor is None or cfg.anchor <= 0:
+            return 0.0
+        return cfg.anchor * max(0.0, 1.0 - self.updates / cfg.anchor_updates)
+
     def actor_loss(self, batch: Batch) -> torch.Tensor:
-        """−Q_LTR(s, μ(s)) (Eq. 4.10), or −Q_1 for TD3."""
+        """−Q_LTR(s, μ(s)) (Eq. 4.10), or −Q_1 for TD3; with the transfer anchor active,
+        ``−Q/mean|Q| + β_t mean ‖μ(s) − μ_base(s)‖²``."""
         obs = self.normalizer(batch.obs)
-        q = self.critics(obs, self.actor(obs))
+        action = self.actor(obs)
+        q = self.critics(obs, action)
         q_used = q[0] if self.config.actor_q == "first" else q.mean(0)
-        return -q_used.mean()
+        weight = self.anchor_weight
+        if weight <= 0.0:
+            return -q_used.mean()
+        with torch.no_grad():
+            base = self.anchor_actor(obs)
+        scale = q_used.detach().abs().mean().clamp_min(1e-6)
+        return -q_used.mean() / scale + weight * (action - base).pow(2).sum(-1).mean()
 
     def update(self, batch: Batch, actor: bool = True) -> dict[str, float]:
         """One critic update; actor and soft target updates every ``policy_delay``.
@@ -211,7 +230,8 @@ class ActorCriticAgent:
     # -- state -------------------------------------------------------------------------
     def init_from(self, other: ActorCriticAgent) -> None:
         """Start from ``other``'s networks (transfer learning): actor, critics and their
-        targets are copied; optimizers, replay and schedules start fresh.
+        targets are copied; optimizers, replay and schedules start fresh. With
+        ``config.anchor`` > 0 a frozen copy of ``other``'s actor becomes the anchor.
 
         Raises ValueError unless both have the same dimensions, critics and hidden layers.
         """
@@ -226,6 +246,8 @@ class ActorCriticAgent:
         self.critics.load_state_dict(other.critics.state_dict())
         self.actor_target.load_state_dict(other.actor.state_dict())
         self.critics_target.load_state_dict(other.critics.state_dict())
+        if self.config.anchor > 0:
+            self.anchor_actor = copy.deepcopy(other.actor).requires_grad_(False)
 
     def state_dict(self) -> dict[str, object]:
         """Everything needed to resume (tensors and plain values only)."""

@@ -46,6 +46,13 @@ class AgentConfig:
         hidden: hidden layer widths (Sec. VII-A: 256, 256).
         warmup_steps: interactions before the first update.
         updates_per_step: gradient updates per environment interaction.
+        anchor: β of the transfer anchor: with a base policy (``init_from``), the actor
+            loss is ``−Q/mean|Q| + β_t ‖μ(s) − μ_base(s)‖²`` (the TD3+BC form, with the
+            frozen base actor's action as the target), ``β_t = β (1 − t_c /
+            anchor_updates)`` down to 0, so the adapted actor leaves the base only where
+            the critics, fitted to the new cell, show a better action. 0 = off (and always
+            off without a base policy).
+        anchor_updates: updates over which β_t falls linearly to 0.
     """
 
     name: str = "DDPG"
@@ -72,6 +79,8 @@ class AgentConfig:
     hidden: tuple[int, ...] = field(default=(256, 256))
     warmup_steps: int = 256
     updates_per_step: int = 1
+    anchor: float = 0.0
+    anchor_updates: int = 20_000
 
     def __post_init__(self) -> None:
         if self.critics < 1:
@@ -88,6 +97,8 @@ class AgentConfig:
             raise ValueError("AgentConfig.omega1 must be in [0, 1] and omega2 >= 0")
         if self.batch_size < 1 or self.memory_capacity < self.batch_size:
             raise ValueError("AgentConfig.memory_capacity must be >= batch_size >= 1")
+        if self.anchor < 0 or self.anchor_updates < 1:
+            raise ValueError("AgentConfig.anchor must be >= 0 and anchor_updates >= 1")
         if self.eta_horizon <= 0 or any(s <= 0 for s in self.noise_scales):
             raise ValueError("AgentConfig.eta_horizon and noise_scales must be > 0")
 

@@ -9,15 +9,19 @@ The paper's Sec. VIII cases, built from a base scene (``--scene``, whose policy 
 - ``larger``: those obstacles stretched upwards by ``--stretch`` (1.3× their height, the
   bottom face kept).
 
-For each case two runs train in the same command, one after the other, on the same
-machine, through the job interface (:mod:`urplanner_core.training.jobs`): from scratch,
-and ``--init-from BASE`` with ``--transfer-set`` overrides (default a 5× lower actor
-learning rate, ``lr_actor=2e-4``: a base policy's actor is already good, and full-rate
-updates from a critic that has not yet fitted the new cell undo it). Both use the README's
-recipe and evaluate every ``--eval-every`` episodes through the service pipeline. *Time to
+For each case and each ``--seeds`` seed two runs train in the same command on the same
+machine, through the job interface (:mod:`urplanner_core.training.jobs`, ``--parallel`` at a
+time): from scratch, and ``--init-from BASE`` with ``--transfer-set`` overrides (default
+``lr_actor=2e-4 anchor=0.1``: a 5× lower actor learning rate, and the transfer anchor of
+:class:`~urplanner_core.agents.config.AgentConfig`, which pulls the actor toward the base
+policy's action with a weight that decays to 0 over 20k updates; the base's actor already
+works, and free updates through critics that have not yet fitted the new cell undo it).
+Both use the README's recipe and evaluate every ``--eval-every`` episodes through the
+service pipeline; a transfer run validates the base policy first (episode 0). *Time to
 stable* is the training time (the run's ``wall_time``, evaluation excluded) at the first
 evaluation that reaches ``--stable`` validation success and is not followed by one below
-it; the table gives it with the episodes and the last validation success.
+it; the table gives it with the episodes and the last validation success. Where scratch
+never got stable, the ratio is bounded by scratch's whole training time (``< r``).
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ from urplanner_core.scene.scene import Scene, load_scene, save_scene, scene_from
 from urplanner_core.training.jobs import TrainJob, run_jobs
 
 CASES = ("raised", "lowered", "smaller", "larger")
+#: Default ``--transfer-set``: a 5x lower actor learning rate and the transfer anchor.
+TRANSFER_SET = ("lr_actor=2e-4", "anchor=0.1")
 
 
 def case_scene(
@@ -74,9 +80,15 @@ def case_scene(
     return scene_from_dict(data, base.source, name=name, robot=base.robot)
 
 
-def time_to_stable(rows: list[dict[str, object]], threshold: float) -> dict[str, object]:
-    """When a run's validation became stable (module docstring) from its metrics rows."""
+def time_to_stable(
+    rows: list[dict[str, object]], threshold: float, base: float | None = None
+) -> dict[str, object]:
+    """When a run's validation became stable (module docstring) from its metrics rows;
+    ``base``: a transfer run's validation of the base policy before its first episode
+    (episode 0, no training time)."""
     evals = [r for r in rows if "eval_success" in r]
+    if base is not None:
+        evals.insert(0, {"episode": 0, "wall_time": 0.0, "eval_success": base})
     last = float(evals[-1]["eval_success"]) if evals else float("nan")
     for k, row in enumerate(evals):
         if all(float(r["eval_success"]) >= threshold for r in evals[k:]):
@@ -90,6 +102,15 @@ def time_to_stable(rows: list[dict[str, object]], threshold: float) -> dict[str,
 
 def _rows(out: Path) -> list[dict[str, object]]:
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def _base_validation(out: Path) -> float | None:
+    """The base policy's validation a transfer run recorded (``summary.json``)."""
+    try:
+        value = json.loads((out / "summary.json").read_text()).get("init_from_validation")
+    except (OSError, ValueError):
+        return None
+    return float(value) if isinstance(value, (int, float)) else None
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -111,8 +132,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=None,
         metavar="FIELD=VALUE",
-        help="AgentConfig overrides of the transfer runs (default: lr_actor=2e-4)",
+        help="AgentConfig overrides of the transfer runs (default: "
+        f"{' '.join(TRANSFER_SET)})",
     )
+    parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    parser.add_argument("--parallel", type=int, default=1, help="runs at a time")
     parser.add_argument("--work", type=Path, default=Path("out/bench_transfer"))
     parser.add_argument("--out", type=Path, help="Markdown file for the result section")
     parser.set_defaults(func=run)
@@ -123,7 +147,10 @@ def run(args: argparse.Namespace) -> int:
     base = load_scene(args.scene)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     keep = tuple(k.strip() for k in args.keep.split(",") if k.strip())
-    overrides = args.transfer_set if args.transfer_set is not None else ["lr_actor=2e-4"]
+    overrides = list(args.transfer_set if args.transfer_set is not None else TRANSFER_SET)
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    if not seeds or args.parallel < 1:
+        raise ValueError("bench transfer: --seeds needs one seed at least, --parallel >= 1")
     recipe = [
         "--critics", "1", "--zeta", "5", "--episodes", str(args.episodes),
         "--eval-every", str(args.eval_every), "--eval-goals", str(args.eval_goals),
@@ -138,51 +165,74 @@ def run(args: argparse.Namespace) -> int:
         folder = args.work / case
         folder.mkdir(parents=True, exist_ok=True)
         save_scene(scene, folder / "scene.yaml")
-        jobs.append(
-            TrainJob(f"{case}/scratch", folder / "scene.yaml", folder / "scratch", tuple(recipe))
-        )
-        jobs.append(
-            TrainJob(
-                f"{case}/transfer",
-                folder / "scene.yaml",
-                folder / "transfer",
-                (*recipe, *transfer),
-            )
-        )
+        for seed in seeds:
+            for kind, extra in (("scratch", ()), ("transfer", tuple(transfer))):
+                jobs.append(
+                    TrainJob(
+                        f"{case}/{_run_name(kind, seed, seeds)}",
+                        folder / "scene.yaml",
+                        folder / _run_name(kind, seed, seeds),
+                        (*recipe, "--seed", str(seed), *extra),
+                    )
+                )
 
     def progress(job: TrainJob, done: int, total: int) -> None:
         if done == total or done % 50 == 0:
             print(f"  {job.name}: {done}/{total} episodes", flush=True)
 
-    run_jobs(jobs, progress=progress)
+    run_jobs(jobs, parallel=args.parallel, progress=progress)
     lines = [
         f"Base policy `{args.base}` (scene `{base.name}`); stable = validation success ≥ "
         f"{args.stable:g} at every evaluation from then on (every {args.eval_every} episodes, "
-        f"{args.eval_goals} calls per class); transfer overrides: {', '.join(overrides)}.",
+        f"{args.eval_goals} calls per class; a transfer run's episode 0 is the base policy "
+        f"itself); transfer overrides: {', '.join(overrides)}; seeds {args.seeds}.",
         "",
-        "| case | from scratch: time to stable (episode) | transfer: time to stable (episode) "
-        "| ratio | last validation scratch / transfer |",
-        "|---|---|---|---|---|",
+        "| case | seed | from scratch: time to stable (episode) "
+        "| transfer: time to stable (episode) | ratio | base validation "
+        "| last validation scratch / transfer |",
+        "|---|---|---|---|---|---|---|",
     ]
+
+    def cell(r: dict[str, object]) -> str:
+        if r["time_s"] is None:
+            return f"not stable in {args.episodes} episodes"
+        return f"{r['time_s']:.0f} s ({r['episode']})"
+
     for case in cases:
-        scratch = time_to_stable(_rows(args.work / case / "scratch"), args.stable)
-        moved = time_to_stable(_rows(args.work / case / "transfer"), args.stable)
-
-        def cell(r: dict[str, object]) -> str:
-            if r["time_s"] is None:
-                return f"not stable in {args.episodes} episodes"
-            return f"{r['time_s']:.0f} s ({r['episode']})"
-
-        ratio = "–"
-        if scratch["time_s"] and moved["time_s"] is not None:
-            ratio = f"{moved['time_s'] / scratch['time_s']:.2f}"
-        lines.append(
-            f"| {case} | {cell(scratch)} | {cell(moved)} | {ratio} | "
-            f"{scratch['last_success']:.2f} / {moved['last_success']:.2f} |"
-        )
+        for seed in seeds:
+            folder = args.work / case
+            scratch = time_to_stable(
+                _rows(folder / _run_name("scratch", seed, seeds)), args.stable
+            )
+            out = folder / _run_name("transfer", seed, seeds)
+            base_success = _base_validation(out)
+            moved = time_to_stable(_rows(out), args.stable, base_success)
+            ratio = "–"
+            if scratch["time_s"] and moved["time_s"] is not None:
+                ratio = f"{moved['time_s'] / scratch['time_s']:.2f}"
+            elif scratch["time_s"] is None and moved["time_s"] is not None:
+                # Scratch never got stable: its whole training time bounds its time.
+                whole = _total_time(folder, "scratch", seed, seeds)
+                ratio = f"< {(moved['time_s'] or 0.0) / whole:.2f}"
+            shown = "–" if base_success is None else f"{base_success:.2f}"
+            lines.append(
+                f"| {case} | {seed} | {cell(scratch)} | {cell(moved)} | {ratio} | {shown} | "
+                f"{scratch['last_success']:.2f} / {moved['last_success']:.2f} |"
+            )
     body = "\n".join(lines)
     print(body)
     if args.out is not None:
         command = "urplanner bench transfer " + " ".join(sys.argv[3:])
         write_section(args.out, "bench transfer", command.strip(), body)
     return 0
+
+
+def _run_name(kind: str, seed: int, seeds: list[int]) -> str:
+    """``scratch`` / ``transfer``, with ``_s{seed}`` when several seeds run."""
+    return kind if len(seeds) == 1 else f"{kind}_s{seed}"
+
+
+def _total_time(folder: Path, kind: str, seed: int, seeds: list[int]) -> float:
+    """The training time of a whole run (its last metrics row), > 0."""
+    rows = _rows(folder / _run_name(kind, seed, seeds))
+    return max(float(rows[-1]["wall_time"]) if rows else 0.0, 1e-9)

@@ -16,6 +16,13 @@ A step that would enter an expanded obstacle is moved along the Jacobian's null 
 (a redundant arm keeps the TCP's motion and swings its elbow or wrist clear); when no such
 move is free it refuses, with a message naming the obstacle. It stops when joint limits
 leave it no progress.
+
+Before the servo, the last joint (the flange's turn) is *unwound* when the turn the goal
+asks of it ends past its limit but the same turn the other way round ends inside: a goal
+turned about the tool axis, reached by a policy that arrives with that joint near its limit
+(an iiwa's ±175° A7), is otherwise only approached by contorting the other joints, and the
+servo does not converge. The unwind is a joint line of that joint alone, checked like
+every step.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import numpy as np
 from urplanner_core.env.space import densify, overlaps
 from urplanner_core.planning.ik import geometric_jacobian, pose_residual
 from urplanner_core.planning.shortcut import SegmentChecker
+from urplanner_core.robot.model import RobotModel
 from urplanner_core.scene.scene import Scene
 
 
@@ -61,6 +69,8 @@ class TerminalConfig:
         limit_recoveries: when no step lowers the error (joints at their limits, a
             singularity), up to this many null-space steps move the joints toward the middle
             of their ranges with the TCP held, and the servo goes on from there.
+        unwind: unwind the last joint first when the goal's turn would carry it past a
+            limit and the turn the other way round keeps it inside (module docstring).
     """
 
     capture_radius: float = 0.05
@@ -74,6 +84,7 @@ class TerminalConfig:
     limit_margin: float = 0.002
     escape_samples: int = 16
     limit_recoveries: int = 10
+    unwind: bool = True
 
     def __post_init__(self) -> None:
         if self.escape_samples < 0 or self.limit_recoveries < 0:
@@ -156,6 +167,11 @@ def terminal_stage(
         )
     aim_pos = cfg.target_fraction * position_tolerance
     aim_rot = cfg.target_fraction * orientation_tolerance
+    unwound = _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
+    if unwound is not None and not (pos_err <= aim_pos and rot_err <= aim_rot):
+        q = unwound
+        err, pos_err, rot_err, poses = errors_at(q)
+        path.append(q.copy())
     for _ in range(cfg.max_iters):
         if pos_err <= aim_pos and rot_err <= aim_rot:
             return result(True)
@@ -296,3 +312,37 @@ def _null_space_recenter(
     if peak < 1e-9 or float(dq @ toward) <= 0:
         return None
     return np.clip(q + dq * (cfg.step_limit / peak), low, high)
+
+
+def _unwind_last_joint(
+    robot: RobotModel,
+    q: np.ndarray,
+    goal: np.ndarray,
+    tcp_idx: int,
+    low: np.ndarray,
+    high: np.ndarray,
+    cfg: TerminalConfig,
+    checker: SegmentChecker,
+) -> np.ndarray | None:
+    """``q`` with the last joint turned the other way round to where the goal wants it
+    (module docstring), or ``None`` when that joint's best turn (sampled over ±π, 5°,
+    scored by the weighted pose error) already ends inside ``[low, high]``, neither
+    ``± 2π`` of it does, or the joint line there is not free."""
+    if not cfg.unwind:
+        return None
+    j = len(q) - 1
+    offsets = np.linspace(-math.pi, math.pi, 73)
+    trial = np.repeat(q[None], len(offsets), axis=0)
+    trial[:, j] += offsets
+    e_pos, e_rot, _ = pose_residual(robot, trial, goal, tcp_idx)
+    cost = (e_pos**2).sum(axis=1) + cfg.orientation_weight**2 * (e_rot**2).sum(axis=1)
+    best = float(q[j] + offsets[int(np.argmin(cost))])
+    if low[j] <= best <= high[j]:
+        return None
+    for wrapped in (best - 2.0 * math.pi, best + 2.0 * math.pi):
+        if low[j] <= wrapped <= high[j]:
+            moved = q.copy()
+            moved[j] = wrapped
+            if checker.segments_free(q, moved[None], cfg.check_step)[0]:
+                return moved
+    return None

@@ -405,6 +405,7 @@ class Trainer:
             "total_steps": self.total_steps,
             "elapsed": self.elapsed,
             "agent": self.agent.state_dict(),
+            "base_metadata": json.dumps(self.base_metadata, sort_keys=True),
             "memory": memory,
             "rng": _rng_state(self.rng),
             "env_rng": _rng_state(self.env.rng),
@@ -449,6 +450,8 @@ class Trainer:
 
     def _restore(self, state: dict[str, object]) -> None:
         self.agent.load_state_dict(state["agent"])
+        if isinstance(state.get("base_metadata"), str):
+            self.base_metadata.update(json.loads(state["base_metadata"]))
         self.memory.load_state_dict(
             {
                 k: v.numpy() if isinstance(v, torch.Tensor) else v
@@ -616,8 +619,9 @@ class Trainer:
             self._rewrite_metrics()
             if self.base_metadata and self.config.eval_every:
                 # Transfer: the base policy is validated first, so the kept policy is never
-                # worse on the validation calls than the one the run started from.
-                self.evaluate_and_keep_best()
+                # worse on the validation calls than the one the run started from; its
+                # success is recorded (episode 0 of the time to a stable policy).
+                self.base_metadata["init_from_validation"] = self.evaluate_and_keep_best()
         bar = tqdm(
             total=self.config.episodes,
             initial=self.episode,
