@@ -18,5 +18,8 @@ target_region:
   center: [0.60, 0.0, 0.22]
   size: [0.2, 0.2, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
+  # TCP down, any yaw within ±45° about the tool axis (as the default scene: a top-down
+  # grasp of a part at any heading; a square part is symmetric under 90° turns).
+  orientation_range: [0.0, 0.0, 0.7854]
 start_configuration: [-1.2, 0.6, 0.0, -1.2, 0.0, 1.2, 0.0]
 tolerances: {position: 0.02, orientation: 0.1}

@@ -29,5 +29,8 @@ target_region:
   center: [0.55, 0.0, 0.22]
   size: [0.2, 0.2, 0.0]
   orientation: [1.0, 0.0, 0.0, 0.0]
+  # TCP down, any yaw within ±45° about the tool axis (as the default scene: a top-down
+  # grasp of a part at any heading; a square part is symmetric under 90° turns).
+  orientation_range: [0.0, 0.0, 0.7854]
 start_configuration: [-0.349, 0.525, -0.821, -1.319, 0.378, 1.686, -0.358]
 tolerances: {position: 0.02, orientation: 0.1}

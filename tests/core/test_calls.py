@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import replace
 
@@ -293,6 +294,48 @@ def test_transfer_critic_warmup_keeps_the_base_actor(scene, tmp_path):
     assert any(not torch.equal(scratch.agent.actor.state_dict()[k], v)
                for k, v in initial.items())
 
+
+
+def test_transfer_anchor_holds_the_actor_near_the_base(scene, tmp_path):
+    """With the anchor, a transfer run's actor stays closer to the base's actions than
+    without it (same seed, same updates); the weight decays linearly and is 0 without a
+    base or with ``anchor=0``; a negative anchor is refused."""
+    import torch
+
+    from urplanner_core.agents.config import AgentConfig
+
+    tiny = {"warmup_steps": 16, "hidden": (32, 32), "batch_size": 16, "lr_actor": 1e-2}
+    base_cfg = TrainConfig(
+        algo="ape2", critics=1, episodes=3, seed=0, out=tmp_path / "base",
+        env=EnvConfig(max_steps=10), agent_overrides=tiny,
+    )
+    Trainer(scene, base_cfg).run(progress=False)
+    drift = {}
+    for weight in (0.0, 50.0):
+        cfg = replace(base_cfg, out=tmp_path / f"a{weight}", seed=3, critic_warmup=0,
+                      init_from=tmp_path / "base" / "policy.pt",
+                      agent_overrides={**tiny, "anchor": weight})
+        trainer = Trainer(scene, cfg)
+        agent = trainer.agent
+        assert (agent.anchor_actor is not None) == (weight > 0)
+        assert agent.anchor_weight == weight
+        base_actor = copy.deepcopy(agent.actor)
+        trainer.run(progress=False)
+        assert agent.updates > 0
+        if weight:
+            assert agent.anchor_weight == pytest.approx(
+                weight * (1 - agent.updates / agent.config.anchor_updates)
+            )
+        obs = torch.as_tensor(trainer.memory.state_dict()["obs"][:64], dtype=torch.float32)
+        with torch.no_grad():
+            x = agent.normalizer(obs)
+            drift[weight] = float((agent.actor(x) - base_actor(x)).pow(2).sum(-1).mean())
+    assert drift[50.0] < drift[0.0]
+    scratch = Trainer(scene, replace(base_cfg, out=tmp_path / "s",
+                                     agent_overrides={**tiny, "anchor": 1.0}))
+    assert scratch.agent.anchor_actor is None and scratch.agent.anchor_weight == 0.0
+    with pytest.raises(ValueError, match="anchor"):
+        AgentConfig(anchor=-1.0)
 
 def test_bench_workcell_writes_its_table(tmp_path, capsys):
     from urplanner_core.cli import main

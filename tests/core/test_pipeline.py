@@ -692,3 +692,40 @@ def test_retreat_stage_backs_off_along_the_tool_axis_first(scene, goal, untraine
     off = PlanningPipeline(scene, untrained_policy.parent, replace(config, retreat=False))
     off._planners["untrained"] = (FromBackedOff(), FromBackedOff())
     assert not off.plan(request).success
+
+
+def test_home_stage_turns_the_flange_joint_home_when_the_joint_line_is_blocked():
+    """A start the terminal stage's unwind left with the iiwa's A7 a turn from home, beside
+    a box that blocks the straight joint line to the scene's start: the home stage then
+    turns the flange joint alone to its home value (a checked line) and rolls out from
+    there."""
+    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.path import JointPath
+    from urplanner_core.planning.shortcut import SegmentChecker
+
+    kuka = load_scene("scenario1_kuka")
+    home = kuka.start_configuration
+    q0 = np.array([0.4, 1.12, -0.58, -1.13, 0.6, 1.05, -2.95])
+    checker = SegmentChecker(kuka)
+    assert not checker.segments_free(q0, home[None], 0.01)[0]  # the straight line is blocked
+    starts = []
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            starts.append(np.array(q_start))
+            names = tuple(kuka.robot.joint_names)
+            return PlanResult(JointPath(names, np.stack([q_start, q_start]), self.name, 0.0),
+                              "", 0.0)
+
+    pipeline = PlanningPipeline(kuka, {}, PipelineConfig(fallback=True))
+    request = type("Req", (), {"q_start": q0})()
+    out = pipeline._home(Rollout(), request, kuka.robot.tcp_pose(home), np.random.default_rng(0),
+                         1e9)
+    assert out is not None and out.path is not None
+    spun = q0.copy()
+    spun[-1] = home[-1]
+    np.testing.assert_allclose(starts[0], spun)
+    np.testing.assert_allclose(out.path.positions[0], q0)
+    assert checker.segments_free(q0, spun[None], 0.01)[0]

@@ -41,6 +41,24 @@ def test_time_to_stable_needs_every_later_evaluation():
     assert time_to_stable(rows, 0.9)["time_s"] is None
 
 
+
+def test_time_to_stable_counts_a_stable_base_as_episode_zero(tmp_path):
+    from urplanner_core.bench.transfer_bench import _base_validation
+
+    rows = [{"episode": e, "wall_time": 2.0 * e} for e in range(1, 5)]
+    rows[1]["eval_success"], rows[3]["eval_success"] = 0.95, 0.92
+    assert time_to_stable(rows, 0.9, base=0.97) == {
+        "time_s": 0.0, "episode": 0, "last_success": 0.92
+    }
+    assert time_to_stable(rows, 0.9, base=0.5)["episode"] == 2  # an unstable base is not
+    rows[3]["eval_success"] = 0.6  # a later drop: the base does not count either
+    assert time_to_stable(rows, 0.9, base=0.97)["time_s"] is None
+    (tmp_path / "summary.json").write_text('{"init_from_validation": 0.9}')
+    assert _base_validation(tmp_path) == 0.9
+    (tmp_path / "summary.json").write_text("{broken")
+    assert _base_validation(tmp_path) is None
+    assert _base_validation(tmp_path / "missing") is None
+
 def test_desk_layouts_fit_the_other_regions_volumes():
     from urplanner_core.bench.library_bench import random_layout
     from urplanner_core.library.build import load_workcell

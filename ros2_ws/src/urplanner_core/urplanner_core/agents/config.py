@@ -80,7 +80,7 @@ class AgentConfig:
     warmup_steps: int = 256
     updates_per_step: int = 1
     anchor: float = 0.0
-    anchor_updates: int = 20_000
+    anchor_updates: int = 100_000
 
     def __post_init__(self) -> None:
         if self.critics < 1:

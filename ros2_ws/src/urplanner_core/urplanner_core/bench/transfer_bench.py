@@ -12,9 +12,9 @@ The paper's Sec. VIII cases, built from a base scene (``--scene``, whose policy 
 For each case and each ``--seeds`` seed two runs train in the same command on the same
 machine, through the job interface (:mod:`urplanner_core.training.jobs`, ``--parallel`` at a
 time): from scratch, and ``--init-from BASE`` with ``--transfer-set`` overrides (default
-``lr_actor=2e-4 anchor=0.1``: a 5× lower actor learning rate, and the transfer anchor of
+``lr_actor=2e-4 anchor=0.5``: a 5× lower actor learning rate, and the transfer anchor of
 :class:`~urplanner_core.agents.config.AgentConfig`, which pulls the actor toward the base
-policy's action with a weight that decays to 0 over 20k updates; the base's actor already
+policy's action with a weight that decays to 0 over 100k updates; the base's actor already
 works, and free updates through critics that have not yet fitted the new cell undo it).
 Both use the README's recipe and evaluate every ``--eval-every`` episodes through the
 service pipeline; a transfer run validates the base policy first (episode 0). *Time to
@@ -39,7 +39,7 @@ from urplanner_core.training.jobs import TrainJob, run_jobs
 
 CASES = ("raised", "lowered", "smaller", "larger")
 #: Default ``--transfer-set``: a 5x lower actor learning rate and the transfer anchor.
-TRANSFER_SET = ("lr_actor=2e-4", "anchor=0.1")
+TRANSFER_SET = ("lr_actor=2e-4", "anchor=0.5")
 
 
 def case_scene(

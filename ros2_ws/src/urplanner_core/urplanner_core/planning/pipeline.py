@@ -149,7 +149,9 @@ class PipelineConfig:
         home: last learned stage: a straight joint line from the start to the scene's start
             configuration (checked like every step) and the policy's rollouts from there,
             the state every policy is trained from. Answers starts the policy does not
-            reach from (a changed cell, a start far from any trained one).
+            reach from (a changed cell, a start far from any trained one). When that line
+            is blocked, the flange joint alone is turned to its home value instead (a start
+            that the terminal stage's unwind left a full turn from where rollouts go).
         servo_radius: after the direct rollouts, a goal within this distance (m) of the
             start's TCP is tried by the terminal stage's checked servo from the start itself
             (a short move, e.g. toward a basket that moved a few centimetres, or out of a
@@ -740,15 +742,21 @@ class PlanningPipeline:
         rng: np.random.Generator,
         deadline: float,
     ) -> interface.PlanResult | None:
-        """A joint line from the start to the scene's start configuration, then a
-        rollout of ``planner`` to ``target`` (see ``PipelineConfig.home``); ``None`` when
-        the start is the scene's start already or the line is blocked."""
+        """A joint line from the start to the scene's start configuration (or, blocked, of
+        the flange joint alone to its home value), then a rollout of ``planner`` to
+        ``target`` (see ``PipelineConfig.home``); ``None`` when the start is there already
+        or both lines are blocked."""
         t0 = time.perf_counter()
         home = self.scene.start_configuration
-        if np.abs(req.q_start - home).max() < 1e-3:
-            return None
         step = self.config.shortcut_config.check_step
         if not self._segments.segments_free(req.q_start, home[None], step)[0]:
+            # Blocked: the flange joint alone turned to its home value (a start the
+            # terminal stage's unwind left a turn away from where rollouts arrive).
+            home = req.q_start.copy()
+            home[-1] = self.scene.start_configuration[-1]
+            if not self._segments.segments_free(req.q_start, home[None], step)[0]:
+                return None
+        if np.abs(req.q_start - home).max() < 1e-3:
             return None
         leg = planner.plan(self.scene, target, home, rng, max(deadline - t0, 1e-3))
         if leg.path is None:
