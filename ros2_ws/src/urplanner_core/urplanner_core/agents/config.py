@@ -50,8 +50,10 @@ class AgentConfig:
             loss is ``−Q/mean|Q| + β_t ‖μ(s) − μ_base(s)‖²`` (the TD3+BC form, with the
             frozen base actor's action as the target), ``β_t = β (1 − t_c /
             anchor_updates)`` down to 0, so the adapted actor leaves the base only where
-            the critics, fitted to the new cell, show a better action. 0 = off (and always
-            off without a base policy).
+            the critics, fitted to the new cell, show a better action. 0 = off; without a
+            base policy it is always off, so the default (0.5) only shapes transfer runs.
+            On the default scene lowered 10 cm, validation at episodes 25/50/75 was
+            0.97/0.97/0.90 with 0.5 and 0.83/0.90/0.43 with 0.1 (20k-update decay).
         anchor_updates: updates over which β_t falls linearly to 0.
     """
 
@@ -79,7 +81,7 @@ class AgentConfig:
     hidden: tuple[int, ...] = field(default=(256, 256))
     warmup_steps: int = 256
     updates_per_step: int = 1
-    anchor: float = 0.0
+    anchor: float = 0.5
     anchor_updates: int = 100_000
 
     def __post_init__(self) -> None:

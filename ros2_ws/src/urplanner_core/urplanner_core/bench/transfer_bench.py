@@ -38,7 +38,8 @@ from urplanner_core.scene.scene import Scene, load_scene, save_scene, scene_from
 from urplanner_core.training.jobs import TrainJob, run_jobs
 
 CASES = ("raised", "lowered", "smaller", "larger")
-#: Default ``--transfer-set``: a 5x lower actor learning rate and the transfer anchor.
+#: Default ``--transfer-set``: a 5x lower actor learning rate and the transfer anchor
+#: (its default weight, named so the table says it).
 TRANSFER_SET = ("lr_actor=2e-4", "anchor=0.5")
 
 
