@@ -729,3 +729,49 @@ def test_home_stage_turns_the_flange_joint_home_when_the_joint_line_is_blocked()
     np.testing.assert_allclose(starts[0], spun)
     np.testing.assert_allclose(out.path.positions[0], q0)
     assert checker.segments_free(q0, spun[None], 0.01)[0]
+
+
+def test_a_turned_goal_is_also_tried_through_its_upright_pose(scene, untrained_policy):
+    """A goal inside the orientation range whose rollouts fail is reached through the pose
+    at its position with the region's nominal orientation; the terminal stage turns the
+    wrist onto the real goal, and the answer is verified against it. An upright goal, or
+    one whose proxy is upright already, gets no such pose; ``nominal=False`` turns it off."""
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+    from urplanner_core.scene.scene import rpy_matrix
+
+    region = scene.target_region
+    yaw = 0.8 * float(region.orientation_range[2])
+    goal = scene.goal_in_base(region.center + np.array([0.03, 0.0, 0.0]),
+                              region.rotation @ rpy_matrix(np.array([0.0, 0.0, yaw])))
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False,
+                            home=False, retreat=False)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
+    assert pipeline.proxy_goal("untrained", goal) is None  # inside the trained space
+    upright = pipeline.nominal_goal("untrained", goal)
+    assert upright is not None
+    np.testing.assert_allclose(upright[:3, 3], goal[:3, 3])
+    world = np.linalg.inv(scene.base_T_world) @ upright
+    np.testing.assert_allclose(world[:3, :3], region.rotation, atol=1e-12)
+    assert pipeline.nominal_goal("untrained", upright) is None
+    to_upright = OmplPlanner().plan(
+        scene, upright, scene.start_configuration, np.random.default_rng(3)).path
+    aimed = []
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            aimed.append(base_T_goal)
+            if np.allclose(base_T_goal, upright):
+                return PlanResult(to_upright, "", 0.0)
+            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+nominal: verified")
+    assert_verified(scene, response, request)
+    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, nominal=False))
+    off._planners["untrained"] = (Rollout(), Rollout())
+    assert not off.plan(request).success

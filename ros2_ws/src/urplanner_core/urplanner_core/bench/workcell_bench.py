@@ -31,7 +31,7 @@ DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_
 #: start, the proxy goal, the legs through the region's centre, the way back to the
 #: scene's start, the back-off along the tool axis, and the terminal stage's null-space
 #: escapes and recentering.
-STAGES = frozenset({"servo", "proxy", "via", "home", "retreat", "escape"})
+STAGES = frozenset({"servo", "proxy", "nominal", "via", "home", "retreat", "escape", "unwind"})
 
 
 def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
@@ -43,9 +43,12 @@ def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
     terminal = TerminalConfig()
     if "escape" not in stages:
         terminal = replace(terminal, escape_samples=0, limit_recoveries=0)
+    if "unwind" not in stages:
+        terminal = replace(terminal, unwind=False)
     return PipelineConfig(
         fallback=False,
         proxy="proxy" in stages,
+        nominal="nominal" in stages,
         via="via" in stages,
         home="home" in stages,
         retreat="retreat" in stages,

@@ -146,6 +146,12 @@ class PipelineConfig:
             training distribution, and the terminal stage covers the rest (a wrist turn, a
             few centimetres), its capture radius widened by the proxy's offset. Tried after
             the direct rollouts, before ``via`` (whose last leg then aims at the proxy).
+        nominal: after ``proxy``, a goal turned away from the region's nominal
+            orientation is also approached through the pose at the same (clamped) position
+            with the nominal orientation, and the terminal stage turns the wrist the rest
+            of the way. The nominal orientation is where every policy's goals centre (a
+            policy saved for a wider orientation range than its network learned, or one
+            whose rollouts toward a turned goal collide, still reaches it upright).
         home: last learned stage: a straight joint line from the start to the scene's start
             configuration (checked like every step) and the policy's rollouts from there,
             the state every policy is trained from. Answers starts the policy does not
@@ -193,6 +199,7 @@ class PipelineConfig:
     shortcut_config: ShortcutConfig = field(default_factory=ShortcutConfig)
     via: bool = True
     proxy: bool = True
+    nominal: bool = True
     home: bool = True
     servo_radius: float = 0.15
     retreat: bool = True
@@ -645,19 +652,32 @@ class PlanningPipeline:
             target = req.base_T_goal if proxy is None else proxy
             # The later learned stages: each a way of calling the same rollouts, tried in
             # this order with each first planner; ``None`` skips the rest of a stage.
-            stages: list[tuple[str, Callable[..., interface.PlanResult | None]]] = []
+            upright = self.nominal_goal(policy, req.base_T_goal) if self.config.nominal else None
+            # (label, stage, the terminal stage's settings for its rollouts)
+            stages: list[
+                tuple[str, Callable[..., interface.PlanResult | None], TerminalConfig]
+            ] = []
             if proxy is not None:
                 stages.append(("proxy", lambda pl, r: pl.plan(
-                    self.scene, proxy, req.q_start, r, learned - time.perf_counter())))
-            if self.config.via:
-                stages.append(("via", lambda pl, r: self._via(pl, req, target, r, learned)))
-            if self.config.home:
-                stages.append(("home", lambda pl, r: self._home(pl, req, target, r, learned)))
-            if self.config.retreat:
-                for distance in self.config.retreat_distances:
-                    stages.append(("retreat", lambda pl, r, d=distance: self._retreat(
-                        pl, req, target, r, learned, d)))
-            for suffix, stage in stages:
+                    self.scene, proxy, req.q_start, r, learned - time.perf_counter()), terminal))
+            aims = [("", target, terminal)]
+            if upright is not None:
+                aims.append(("+nominal", upright, self._terminal_for(upright, req.base_T_goal)))
+                stages.append(("nominal", lambda pl, r: pl.plan(
+                    self.scene, upright, req.q_start, r, learned - time.perf_counter()),
+                    aims[-1][2]))
+            for tag, aim, finish in aims:
+                if self.config.via:
+                    stages.append((f"via{tag}", lambda pl, r, a=aim: self._via(
+                        pl, req, a, r, learned), finish))
+                if self.config.home:
+                    stages.append((f"home{tag}", lambda pl, r, a=aim: self._home(
+                        pl, req, a, r, learned), finish))
+                if self.config.retreat:
+                    for distance in self.config.retreat_distances:
+                        stages.append((f"retreat{tag}", lambda pl, r, d=distance, a=aim: (
+                            self._retreat(pl, req, a, r, learned, d)), finish))
+            for suffix, stage, finish in stages:
                 for planner, planner_rng in firsts:
                     if time.perf_counter() >= learned:
                         break
@@ -666,7 +686,7 @@ class PlanningPipeline:
                         break
                     label = f"{planner.name}+{suffix}"
                     done = self._finish(
-                        result, req, label, attempts, t0, policy, False, terminal
+                        result, req, label, attempts, t0, policy, False, finish
                     )
                     if done is not None:
                         return done
@@ -724,6 +744,26 @@ class PlanningPipeline:
             return None
         rotation = region.rotation @ Rotation.from_euler("xyz", bounded).as_matrix()
         return scene.goal_in_base(clamped, rotation)
+
+    def nominal_goal(self, policy: str, base_T_goal: np.ndarray) -> np.ndarray | None:
+        """``(4, 4)`` the goal's position (clamped like its proxy's) with the region's
+        nominal orientation (see ``PipelineConfig.nominal``), or ``None`` when the goal
+        has that orientation already, its proxy does, or it is more than
+        ``proxy_max_offset`` away."""
+        scene = self.scene
+        region = scene.target_region
+        world_T_goal = np.linalg.inv(scene.base_T_world) @ np.asarray(base_T_goal, float)
+        if rotation_angle(world_T_goal[:3, :3], region.rotation) < 1e-6:
+            return None
+        proxy = self.proxy_goal(policy, base_T_goal)
+        base_T_position = np.asarray(base_T_goal, float) if proxy is None else proxy
+        world_T_position = np.linalg.inv(scene.base_T_world) @ base_T_position
+        if proxy is not None and rotation_angle(world_T_position[:3, :3], region.rotation) < 1e-6:
+            return None  # the proxy is upright already
+        position = world_T_position[:3, 3]
+        if float(np.linalg.norm(position - world_T_goal[:3, 3])) > self.config.proxy_max_offset:
+            return None
+        return scene.goal_in_base(position, region.rotation)
 
     def _terminal_for(self, proxy: np.ndarray | None, base_T_goal: np.ndarray) -> TerminalConfig:
         """The terminal stage's settings for rollouts aimed at ``proxy`` (``None``: the
