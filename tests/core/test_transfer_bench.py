@@ -94,3 +94,35 @@ def test_shipped_desk_library_retrieves_the_goal_regions_sub_policy():
         best, judged = library.retrieve(layout, goal)
         assert best is not None and best.name == f"desk_{region.name}"
         assert sum(j.applies for j in judged) == 1
+
+
+def test_bench_transfer_table_from_finished_runs(tmp_path, capsys):
+    """Finished runs are not retrained; the table counts the base's episode 0, gives the
+    first trained stable policy beside it, and bounds the ratio by scratch's whole time
+    when scratch never got stable."""
+    import json
+
+    from urplanner_core.cli import main
+
+    def finished(folder, evals, base=None):
+        folder.mkdir(parents=True)
+        rows = [{"episode": e, "wall_time": 10.0 * e} for e in range(1, 5)]
+        for episode, success in evals.items():
+            rows[episode - 1]["eval_success"] = success
+        (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        summary = {} if base is None else {"init_from_validation": base}
+        (folder / "summary.json").write_text(json.dumps(summary))
+        (folder / "job.json").write_text('{"status": "done"}')
+
+    work = tmp_path / "work"
+    finished(work / "raised" / "scratch", {2: 0.5, 4: 0.6})
+    finished(work / "raised" / "transfer", {2: 0.95, 4: 1.0}, base=0.97)
+    out = tmp_path / "bench.md"
+    assert main(["bench", "transfer", "--cases", "raised", "--episodes", "4",
+                 "--eval-every", "2", "--work", str(work), "--out", str(out)]) == 0
+    row = next(line for line in out.read_text().splitlines() if line.startswith("| raised"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == "not stable in 4 episodes"
+    assert cells[3:8] == ["0 s (0)", "< 0.00", "0.97", "20 s (2)", "< 0.50"]
+    assert cells[8] == "0.60 / 1.00"
+    assert "lr_actor=2e-4, anchor=0.5" in out.read_text()

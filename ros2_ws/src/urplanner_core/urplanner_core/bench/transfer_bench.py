@@ -190,8 +190,9 @@ def run(args: argparse.Namespace) -> int:
         "",
         "| case | seed | from scratch: time to stable (episode) "
         "| transfer: time to stable (episode) | ratio | base validation "
+        "| transfer, trained policies only: time to stable (episode) | ratio "
         "| last validation scratch / transfer |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(r: dict[str, object]) -> str:
@@ -208,16 +209,15 @@ def run(args: argparse.Namespace) -> int:
             out = folder / _run_name("transfer", seed, seeds)
             base_success = _base_validation(out)
             moved = time_to_stable(_rows(out), args.stable, base_success)
-            ratio = "–"
-            if scratch["time_s"] and moved["time_s"] is not None:
-                ratio = f"{moved['time_s'] / scratch['time_s']:.2f}"
-            elif scratch["time_s"] is None and moved["time_s"] is not None:
-                # Scratch never got stable: its whole training time bounds its time.
-                whole = _total_time(folder, "scratch", seed, seeds)
-                ratio = f"< {(moved['time_s'] or 0.0) / whole:.2f}"
+            # The same without the base's episode-0 validation: the first stable policy
+            # that the transfer run trained.
+            trained = time_to_stable(_rows(out), args.stable)
+            whole = _total_time(folder, "scratch", seed, seeds)
             shown = "–" if base_success is None else f"{base_success:.2f}"
             lines.append(
-                f"| {case} | {seed} | {cell(scratch)} | {cell(moved)} | {ratio} | {shown} | "
+                f"| {case} | {seed} | {cell(scratch)} | {cell(moved)} | "
+                f"{_ratio(moved, scratch, whole)} | {shown} | {cell(trained)} | "
+                f"{_ratio(trained, scratch, whole)} | "
                 f"{scratch['last_success']:.2f} / {moved['last_success']:.2f} |"
             )
     body = "\n".join(lines)
@@ -226,6 +226,16 @@ def run(args: argparse.Namespace) -> int:
         command = "urplanner bench transfer " + " ".join(sys.argv[3:])
         write_section(args.out, "bench transfer", command.strip(), body)
     return 0
+
+
+def _ratio(moved: dict[str, object], scratch: dict[str, object], whole: float) -> str:
+    """Transfer / scratch time to stable; ``< r`` bounded by scratch's whole training time
+    ``whole`` when scratch never got stable; ``–`` when transfer did not."""
+    if moved["time_s"] is None:
+        return "–"
+    if scratch["time_s"] is None:
+        return f"< {float(moved['time_s']) / whole:.2f}"
+    return f"{float(moved['time_s']) / max(float(scratch['time_s']), 1e-9):.2f}"
 
 
 def _run_name(kind: str, seed: int, seeds: list[int]) -> str:
