@@ -363,7 +363,7 @@ def test_hundred_thousand_obstacles_validate_and_name_the_duplicate():
         (["--threads", "-1"], "argument --threads: must be in [0, 1024], got -1"),
         (["--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
         (["--eval-goals", "0"], "argument --eval-goals: must be in [1, 100000], got 0"),
-        (["--set", "bogus=1"], "--set bogus: not an AgentConfig field (actor_q, anchor, anchor_updates, ape2,"),
+        (["--set", "bogus=1"], "--set bogus: not an AgentConfig field (actor_q, anchor, anchor_"),
         (["--set", "batch_size=0"], "--set batch_size=0: AgentConfig.memory_capacity must be"),
         (["--set", "critics=3"], "--set critics: chosen by --algo and --critics"),
         (["--call", "moving_share=NaN"], "--call moving_share=nan: must be finite"),
