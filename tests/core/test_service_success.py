@@ -277,7 +277,7 @@ def test_shortcut_of_learned_rollouts_passes_the_exact_check(scene_name):
     planner = LearnedPlanner(policy, "ape2")
     checker = SegmentChecker(scene)
     goals = generalization_goals(scene, 8, 7)["seen"]
-    shortened = 0
+    shortened = clean = 0
     for g, goal in enumerate(goals):
         result = planner.plan(
             scene, goal.in_base(scene), scene.start_configuration, np.random.default_rng(g)
@@ -290,9 +290,17 @@ def test_shortcut_of_learned_rollouts_passes_the_exact_check(scene_name):
         # Kept waypoints are a subsequence of the rollout; the ends are unchanged.
         rows = [int(np.flatnonzero(np.all(original == row, axis=1))[0]) for row in out]
         assert rows == sorted(rows) and rows[0] == 0 and rows[-1] == len(original) - 1
-        assert path_is_free(scene, out, 0.01)
-        assert check_path(scene, out, 0.01).min_distance > 0.0
-    assert shortened > 0
+        # Every segment the shortcut made is free. (A rollout is checked at its states, so
+        # it can clip a box between two of them; the shortcut keeps such an original
+        # segment where it cannot bridge it, and the pipeline's exact check refuses it.)
+        for k in range(len(out) - 1):
+            if rows[k + 1] != rows[k] + 1:
+                assert path_is_free(scene, out[k : k + 2], 0.01)
+        if path_is_free(scene, original, 0.01):
+            clean += 1
+            assert path_is_free(scene, out, 0.01)
+            assert check_path(scene, out, 0.01).min_distance > 0.0
+    assert shortened > 0 and clean > 0
 
 
 # -- one goal acceptance rule --------------------------------------------------------------

@@ -90,6 +90,21 @@ def test_an_interrupt_ends_the_run_with_the_interrupted_status(in_process, error
     assert not rclpy.ok()
 
 
+def test_an_executor_error_after_the_context_was_shut_down_is_an_interrupt(in_process):
+    """rclpy's signal handler may shut the context down while the executor builds a wait
+    set, which then raises RCLError (a RuntimeError): that ends the run as an interrupt."""
+    events: list[tuple[str, bool]] = []
+
+    def run(node: Node) -> int:
+        rclpy.shutdown()
+        raise RuntimeError("failed to initialize wait set: the given context is not valid")
+
+    status = shutdown.run_node(lambda: Probe(events), [], run=run, interrupted_status=4)
+    assert status == 4
+    assert [name for name, _ in events] == ["close", "destroy"]
+    assert not rclpy.ok()
+
+
 def test_other_errors_propagate_after_the_clean_up(in_process):
     events: list[tuple[str, bool]] = []
 

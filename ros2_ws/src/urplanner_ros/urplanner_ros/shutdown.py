@@ -64,7 +64,9 @@ def run_node(
         stop: further exceptions that end a run as an interrupt does (e.g. a node's own
             "stopped between episodes").
         interrupted_status: the exit status when SIGINT/SIGTERM (KeyboardInterrupt), a
-            shutdown of the context (ExternalShutdownException) or one of ``stop`` ended it.
+            shutdown of the context (ExternalShutdownException, or the RuntimeError an
+            executor raises when the context was shut down under it) or one of ``stop``
+            ended it.
 
     Whatever ended it, a node with a ``close()`` method (closing a bag, stopping a worker
     process) has it called before ``destroy_node``, with the context still valid; then
@@ -80,6 +82,13 @@ def run_node(
         status = run(node)
         return 0 if status is None else int(status)
     except (KeyboardInterrupt, ExternalShutdownException, *stop):
+        return interrupted_status
+    except RuntimeError:
+        # rclpy's own handler shut the context down while the executor built a wait set
+        # (RCLError "the given context is not valid", module docs): an interrupt too. With
+        # the context still valid it is a real error.
+        if rclpy.ok():
+            raise
         return interrupted_status
     finally:
         if node is not None:
