@@ -38,6 +38,9 @@ from urplanner_core.planning.shortcut import SegmentChecker
 from urplanner_core.robot.model import RobotModel
 from urplanner_core.scene.scene import Scene
 
+#: A first-order flange turn ending this close to a limit (rad) triggers the unwind search.
+UNWIND_BAND = 0.3
+
 
 @dataclass(frozen=True)
 class TerminalConfig:
@@ -167,11 +170,16 @@ def terminal_stage(
         )
     aim_pos = cfg.target_fraction * position_tolerance
     aim_rot = cfg.target_fraction * orientation_tolerance
-    unwound = _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
-    if unwound is not None and not (pos_err <= aim_pos and rot_err <= aim_rot):
-        q = unwound
-        err, pos_err, rot_err, poses = errors_at(q)
-        path.append(q.copy())
+    if cfg.unwind and not (pos_err <= aim_pos and rot_err <= aim_rot):
+        # The goal's turn about the flange joint's axis, to first order: only a turn that
+        # ends near or past that joint's limit is worth the sampled search (~0.5 ms).
+        turn = float(err[3:] @ geometric_jacobian(robot, poses)[0][3:, -1])
+        if not lo[-1] + UNWIND_BAND <= q[-1] + turn <= hi[-1] - UNWIND_BAND:
+            unwound = _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
+            if unwound is not None:
+                q = unwound
+                err, pos_err, rot_err, poses = errors_at(q)
+                path.append(q.copy())
     for _ in range(cfg.max_iters):
         if pos_err <= aim_pos and rot_err <= aim_rot:
             return result(True)
@@ -328,8 +336,6 @@ def _unwind_last_joint(
     (module docstring), or ``None`` when that joint's best turn (sampled over ±π, 5°,
     scored by the weighted pose error) already ends inside ``[low, high]``, neither
     ``± 2π`` of it does, or the joint line there is not free."""
-    if not cfg.unwind:
-        return None
     j = len(q) - 1
     offsets = np.linspace(-math.pi, math.pi, 73)
     trial = np.repeat(q[None], len(offsets), axis=0)
