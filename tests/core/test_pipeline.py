@@ -525,11 +525,28 @@ def test_proxy_goal_is_the_nearest_pose_of_the_trained_space(scene, untrained_po
     assert pipeline.proxy_goal("untrained", scene.goal_in_base(far, region.rotation)) is None
 
 
+class _ReachesOnly:
+    """A fake rollout planner that answers ``path`` for the goal ``target`` only (every
+    goal it is asked for lands in ``aimed``) and fails for any other."""
+
+    name = "urplanner:fake"
+
+    def __init__(self, target, path, aimed):
+        self.target, self.path, self.aimed = target, path, aimed
+
+    def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+        from urplanner_core.planning.interface import PlanResult, PlanStatus
+
+        self.aimed.append(base_T_goal)
+        if np.allclose(base_T_goal, self.target):
+            return PlanResult(self.path, "", 0.0)
+        return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+
+
 def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, untrained_policy):
     """The rollout aims at the proxy (in its training distribution); the terminal stage,
     its capture radius widened by the proxy's offset, turns and moves the TCP onto the
     real goal; the answer is verified against the real goal."""
-    from urplanner_core.planning.interface import PlanResult, PlanStatus
     from urplanner_core.scene.scene import rpy_matrix
 
     region = scene.target_region
@@ -543,17 +560,8 @@ def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, un
     to_proxy = OmplPlanner().plan(
         scene, proxy, scene.start_configuration, np.random.default_rng(3)).path
     aimed = []
-
-    class Rollout:
-        name = "urplanner:fake"
-
-        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
-            aimed.append(base_T_goal)
-            if np.allclose(base_T_goal, proxy):
-                return PlanResult(to_proxy, "", 0.0)
-            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
-
-    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    fake = _ReachesOnly(proxy, to_proxy, aimed)
+    pipeline._planners["untrained"] = (fake, fake)
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert response.success, response.message
@@ -561,7 +569,7 @@ def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, un
     assert np.allclose(aimed[0], goal) and np.allclose(aimed[1], proxy)
     assert_verified(scene, response, request)
     off = PlanningPipeline(scene, untrained_policy.parent, replace(config, proxy=False))
-    off._planners["untrained"] = (Rollout(), Rollout())
+    off._planners["untrained"] = (fake, fake)
     assert not off.plan(request).success
 
 
@@ -736,7 +744,6 @@ def test_a_turned_goal_is_also_tried_through_its_upright_pose(scene, untrained_p
     at its position with the region's nominal orientation; the terminal stage turns the
     wrist onto the real goal, and the answer is verified against it. An upright goal, or
     one whose proxy is upright already, gets no such pose; ``nominal=False`` turns it off."""
-    from urplanner_core.planning.interface import PlanResult, PlanStatus
     from urplanner_core.scene.scene import rpy_matrix
 
     region = scene.target_region
@@ -755,23 +762,13 @@ def test_a_turned_goal_is_also_tried_through_its_upright_pose(scene, untrained_p
     assert pipeline.nominal_goal("untrained", upright) is None
     to_upright = OmplPlanner().plan(
         scene, upright, scene.start_configuration, np.random.default_rng(3)).path
-    aimed = []
-
-    class Rollout:
-        name = "urplanner:fake"
-
-        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
-            aimed.append(base_T_goal)
-            if np.allclose(base_T_goal, upright):
-                return PlanResult(to_upright, "", 0.0)
-            return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
-
-    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    fake = _ReachesOnly(upright, to_upright, [])
+    pipeline._planners["untrained"] = (fake, fake)
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+nominal: verified")
     assert_verified(scene, response, request)
     off = PlanningPipeline(scene, untrained_policy.parent, replace(config, nominal=False))
-    off._planners["untrained"] = (Rollout(), Rollout())
+    off._planners["untrained"] = (fake, fake)
     assert not off.plan(request).success
