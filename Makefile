@@ -39,7 +39,7 @@ ROS_BASE_ENV := export PATH="$(VENV)/bin:$$PATH" AMENT_PREFIX_PATH="$(VENV)" \
 	CMAKE_PREFIX_PATH="$(VENV)" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 ROS_ENV := $(ROS_BASE_ENV); set +u; source "$(WS)/install/setup.bash"; set -u
 
-.PHONY: setup build test demo lint clean distclean freeze
+.PHONY: setup build test test-fast demo lint clean distclean freeze
 
 setup: $(STAMP_REQ) $(STAMP_CORE) $(STAMP_FIX) $(STAMP_COLCON)
 
@@ -71,13 +71,25 @@ $(STAMP_COLCON): $(WS_SRC) $(STAMP_FIX) $(STAMP_REQ)
 lint: $(STAMP_REQ)
 	$(VENV)/bin/ruff check .
 
-test: setup lint
+# The full suite (what CI runs). pytest.ini gives every test a timeout (a hang fails with
+# the stack of every thread instead of blocking the run). PYTEST_ARGS go to pytest.
+PYTEST_ARGS ?=
+define run_pytest
 	$(ROS_ENV); \
 	domain="$(TEST_DOMAIN_ID)"; export ROS_DOMAIN_ID="$${domain:-$$(( $$$$ % 90 + 10 ))}"; \
 	echo "pytest with ROS_DOMAIN_ID=$$ROS_DOMAIN_ID"; \
-	rc=0; $(PY) -m pytest tests || rc=$$?; \
+	rc=0; $(PY) -m pytest tests $(1) $(PYTEST_ARGS) || rc=$$?; \
 	if [ "$$rc" -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit "$$rc"
+endef
+
+test: setup lint
+	$(call run_pytest,)
+
+# The edit loop: the pure core and in-process tests, without the ones marked `slow` (worker
+# pools, node subprocesses, trainings, shipped-policy evaluations, full OMPL budgets).
+test-fast: setup lint
+	$(call run_pytest,-m "not slow")
 
 # The ROS demo (planner_server, fake_arm, task executive, basket + replanner, recorder, bag
 # analysis); `.venv/bin/urplanner demo` is the ROS-free core demo. DEMO_ARGS go to

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 
 import pytest
@@ -124,9 +123,40 @@ def test_other_errors_propagate_after_the_clean_up(in_process):
     assert not rclpy.ok()
 
 
+def test_a_node_whose_input_is_bad_exits_2_with_the_reason_and_no_traceback(
+    in_process, capsys
+):
+    from urplanner_core.library.library import LibraryError
+
+    def broken() -> Node:
+        raise LibraryError("/tmp/lib: library.yaml is not YAML")
+
+    assert shutdown.run_node(broken, []) == shutdown.START_ERROR_STATUS
+    err = capsys.readouterr().err
+    assert "cannot start: /tmp/lib: library.yaml is not YAML" in err
+    assert "Traceback" not in err
+    assert not rclpy.ok()
+
+
+@pytest.mark.slow
+def test_planner_server_with_a_broken_scene_file_exits_2_naming_it(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(b"\x00\xff\x00 not yaml")
+    exes = Executables(module_domain(__name__), tmp_path)
+    proc = exes.start("planner_server", "--ros-args", "-p", f"scene:={bad}", "-p", "workers:=1")
+    try:
+        assert proc.wait(120) == shutdown.START_ERROR_STATUS, exes.log("planner_server")
+    finally:
+        exes.stop_all()
+    log = exes.log("planner_server")
+    assert "cannot start:" in log and str(bad) in log and "Traceback" not in log
+
+
 def test_sigterm_ends_a_spinning_node_with_the_context_still_valid(in_process):
-    """init's handlers: the signal raises KeyboardInterrupt in the spin, so the node is
-    closed while the context is valid (rclpy's handler would have shut it down first)."""
+    """run_node's handlers: the signal raises KeyboardInterrupt in the spin, so the node is
+    closed while the context is valid (rclpy's handler would have shut it down first), and
+    the process's own handlers are back afterwards (test_stop_signals.py: every phase)."""
+    before = signal.getsignal(signal.SIGTERM)
     events: list[tuple[str, bool]] = []
     sent = []
 
@@ -138,34 +168,10 @@ def test_sigterm_ends_a_spinning_node_with_the_context_still_valid(in_process):
     assert shutdown.run_node(lambda: Probe(events, tick), []) == 0
     assert sent and events == [("close", True), ("destroy", True)]
     assert not rclpy.ok()
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_rclpy_signals_wake_a_node_without_a_timer(in_process):
-    """planner_server's case: nothing wakes the executor but rclpy's signal handler."""
-    events: list[tuple[str, bool]] = []
-    watchdog_fired = threading.Event()
-
-    def watchdog() -> None:  # ends a hung spin, so the test fails instead of hanging
-        watchdog_fired.set()
-        rclpy.try_shutdown()
-
-    kill = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
-    guard = threading.Timer(WAIT_S, watchdog)
-    kill.start()
-    guard.start()
-    try:
-        status = shutdown.run_node(
-            lambda: Probe(events), [], rclpy_signals=True, interrupted_status=4
-        )
-    finally:
-        kill.cancel()
-        guard.cancel()
-    assert not watchdog_fired.is_set()
-    assert status in (0, 4)  # spin returns, or raises ExternalShutdownException
-    assert [name for name, _ in events] == ["close", "destroy"]
-    assert not rclpy.ok()
-
-
+@pytest.mark.slow
 def test_task_executive_exits_1_when_the_action_does_not_appear(tmp_path):
     exes = Executables(module_domain(__name__), tmp_path)
     proc = exes.start(
@@ -179,6 +185,7 @@ def test_task_executive_exits_1_when_the_action_does_not_appear(tmp_path):
     assert "action /nobody/move_to_pose did not appear" in exes.log("task_executive")
 
 
+@pytest.mark.slow
 def test_planner_server_serves_a_robot_description_and_stops_on_sigint(tmp_path):
     """main(): the robot from robot_description text (no temporary URDF left behind) plans;
     SIGINT ends it with status 0. The scene has no obstacles: the URDF's own segments

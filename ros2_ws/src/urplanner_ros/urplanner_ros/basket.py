@@ -8,7 +8,6 @@ have matched before the basket starts moving, so a recorder misses none of its g
 
 from __future__ import annotations
 
-import sys
 import time
 
 from geometry_msgs.msg import PoseStamped
@@ -99,7 +98,7 @@ class Basket(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``basket``."""
-    sys.exit(shutdown.run_node(Basket, args))
+    shutdown.main(Basket, args)
 
 
 if __name__ == "__main__":

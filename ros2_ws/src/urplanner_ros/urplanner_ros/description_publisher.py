@@ -8,8 +8,6 @@ where the pip wheels have no robot_state_publisher; on a full install either one
 
 from __future__ import annotations
 
-import sys
-
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -45,7 +43,7 @@ class DescriptionPublisher(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``description_publisher``."""
-    sys.exit(shutdown.run_node(DescriptionPublisher, args, rclpy_signals=True))
+    shutdown.main(DescriptionPublisher, args)
 
 
 if __name__ == "__main__":

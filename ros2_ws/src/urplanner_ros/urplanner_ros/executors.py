@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 
 from rclpy.context import Context
 from rclpy.executors import (
@@ -84,7 +85,13 @@ class PooledExecutor(MultiThreadedExecutor):
                 future.result()  # re-raise a callback's exception, as rclpy does
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
-        """Stop spinning, wait for the callbacks (up to ``timeout_sec``), stop the pool."""
+        """Stop spinning, wait for the callbacks (up to ``timeout_sec``), stop the pool.
+
+        rclpy's own wait does not see the callbacks of this pool, so they are waited for
+        here: ``False`` when some were still running at the deadline (their threads are
+        left to finish; queued ones are dropped)."""
         done = super().shutdown(timeout_sec)
-        self._pool.shutdown(wait=done)
+        _, running = wait_futures(list(self._running), timeout=timeout_sec)
+        done = done and not running
+        self._pool.shutdown(wait=done, cancel_futures=True)
         return done

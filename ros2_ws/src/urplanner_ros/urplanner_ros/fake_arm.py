@@ -12,7 +12,6 @@ hardware with joint_state_broadcaster does.
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
@@ -108,7 +107,7 @@ class FakeArm(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``fake_arm``."""
-    sys.exit(shutdown.run_node(FakeArm, args))
+    shutdown.main(FakeArm, args)
 
 
 if __name__ == "__main__":

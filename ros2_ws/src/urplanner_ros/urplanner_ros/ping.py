@@ -6,8 +6,6 @@ graph, and urplanner_core is importable next to the ROS packages.
 
 from __future__ import annotations
 
-import sys
-
 import rclpy
 from rclpy.node import Node
 
@@ -25,13 +23,10 @@ class PingNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``urplanner_ping``; returns after one round of callbacks."""
-    sys.exit(
-        shutdown.run_node(
-            PingNode,
-            args,
-            run=lambda node: rclpy.spin_once(node, timeout_sec=0.0),
-            rclpy_signals=True,
-        )
+    shutdown.main(
+        PingNode,
+        args,
+        run=lambda node: rclpy.spin_once(node, timeout_sec=0.0),
     )
 
 

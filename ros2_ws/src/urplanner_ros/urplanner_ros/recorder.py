@@ -12,7 +12,6 @@ bag). Message definitions come from ROS 2 Jazzy's types plus TrainingStatus.
 from __future__ import annotations
 
 import importlib
-import sys
 import time
 from datetime import datetime
 from pathlib import Path
@@ -128,7 +127,7 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``recorder``."""
-    sys.exit(shutdown.run_node(Recorder, args))
+    shutdown.main(Recorder, args)
 
 
 if __name__ == "__main__":

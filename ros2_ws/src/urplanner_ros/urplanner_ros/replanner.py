@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -345,7 +344,7 @@ class ReplannerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``replanner``."""
-    sys.exit(shutdown.run_node(ReplannerNode, args))
+    shutdown.main(ReplannerNode, args)
 
 
 if __name__ == "__main__":

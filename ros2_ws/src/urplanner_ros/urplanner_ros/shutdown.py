@@ -1,46 +1,179 @@
-"""Every node's ``main()``: :func:`run_node`, and SIGINT and SIGTERM raising KeyboardInterrupt.
-
-:func:`run_node` starts rclpy, builds the node, runs it (spins it, or a node's own blocking
-loop), ends quietly on SIGINT/SIGTERM or a shutdown of the context, cleans up and returns
-the exit status; the node modules only say what differs (executor, exit status, what
-ends a run).
+"""Every node's ``main()``: :func:`main` / :func:`run_node`, which stop on SIGINT or SIGTERM
+at any moment of a node's life, with its clean-up, within a bounded time.
 
 rclpy's own signal handler shuts the context down from its signal thread while the
 executor may be between its "context ok?" check and building a wait set; the executor then
-fails with ``RCLError`` ("the given context is not valid") instead of
-ExternalShutdownException, worker threads publish into a dead context, and the
-KeyboardInterrupt Python raises as well can land in the middle of the clean-up (e.g. while
-the recorder closes its bag). :func:`init` starts rclpy without its handlers and lets both
-signals raise KeyboardInterrupt in the main thread instead, so the node leaves ``spin``
-with the context still valid and is cleaned up after. A node started so needs a timer (or
-a loop in Python), so that the executor's wait returns often enough to notice; the ones
-without (``planner_server``, ``task_executive``, ``urplanner_ping``) keep rclpy's handlers
-(``rclpy_signals=True``), whose guard condition wakes the executor.
+fails with ``RCLError`` instead of ExternalShutdownException, worker threads publish into a
+dead context, a signal that arrives before ``rclpy.init`` or while the node is built is
+lost or lands in the middle of the clean-up, and a node whose executor waits with nothing
+to wake it (no timer) can miss the signal altogether. So rclpy starts without its handlers
+and :class:`Interrupts` handles both signals:
+
+- The first SIGINT or SIGTERM raises KeyboardInterrupt in the main thread, wherever it is
+  (building the node, warming up, spinning, inside a callback the main thread runs), so
+  :func:`run_node` cleans up with the context still valid. Later signals do not interrupt
+  the clean-up.
+- A thread woken by Python's signal wake-up fd makes sure the main thread notices at once:
+  it triggers a guard condition of the node (an executor blocked in ``rcl_wait`` returns)
+  and sends the main thread a no-op ``SIGURG`` (a blocking system call returns EINTR).
+  So no node needs a timer to stop, and a signal during a long callback on another
+  thread still ends the spin.
+- From the first signal on, a deadline runs: if the process has not ended
+  ``grace`` s later (a clean-up stuck behind a long C call or a stuck thread), the stack of
+  every thread goes to stderr and the process exits with :data:`FORCED_EXIT_STATUS`.
 """
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
+import socket
+import sys
+import threading
+import time
 from collections.abc import Callable
-from typing import TypeVar
+from typing import NoReturn, TypeVar
 
 import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from urplanner_core.errors import UserError
+
 NodeT = TypeVar("NodeT", bound=Node)
 
+#: Seconds from the first SIGINT/SIGTERM to a forced exit when the clean-up does not end
+#: (``ros2 launch`` escalates to SIGTERM after 5 s and to SIGKILL 5 s later).
+STOP_GRACE_S = 6.0
+#: Exit status of a node that cannot start because of its input (as ``urplanner``'s CLI).
+START_ERROR_STATUS = 2
+#: Exit status of a forced exit (the clean-up did not end within the grace time).
+FORCED_EXIT_STATUS = 1
+#: Seconds a node's ``main`` waits for callback threads still running after a signal.
+EXIT_JOIN_S = 1.0
+#: The signals that stop a node.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: Set (to anything) to have :meth:`Interrupts.install` say when the handlers are in place.
+TRACE_ENV = "URPLANNER_STOP_TRACE"
+#: Sent to the main thread to interrupt a blocking system call (ignored by default).
+_WAKE_SIGNAL = signal.SIGURG
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+class Interrupts:
+    """SIGINT/SIGTERM → KeyboardInterrupt in the main thread, noticed at once (module docs).
+
+    Args:
+        grace: seconds from the first signal to a forced exit (``None``: no deadline).
+        status: the exit status of a forced exit.
+    """
+
+    def __init__(
+        self, grace: float | None = STOP_GRACE_S, status: int = FORCED_EXIT_STATUS
+    ) -> None:
+        self.grace = grace
+        self.status = status
+        #: Name of the first signal received (``None``: none yet).
+        self.received: str | None = None
+        self._raised = False
+        self._guard: object | None = None
+        self._guard_lock = threading.Lock()
+        self._deadline: threading.Timer | None = None
+        self._saved: dict[int, object] = {}
+        self._old_fd = -1
+        self._reader, self._writer = socket.socketpair()
+        self._reader.setblocking(True)
+        self._writer.setblocking(False)
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="urplanner-signals", daemon=True)
+        self._main = threading.main_thread().ident
+
+    def install(self) -> Interrupts:
+        """Install the handlers (main thread only) and start the watching thread."""
+        if threading.current_thread() is not threading.main_thread():
+            raise RuntimeError("signal handlers can only be installed from the main thread")
+        for sig in STOP_SIGNALS:
+            self._saved[sig] = signal.signal(sig, self._handler)
+        self._saved[_WAKE_SIGNAL] = signal.signal(_WAKE_SIGNAL, _ignore)
+        self._old_fd = signal.set_wakeup_fd(self._writer.fileno(), warn_on_full_buffer=False)
+        self._thread.start()
+        if os.environ.get(TRACE_ENV):
+            sys.stderr.write("[urplanner] SIGINT/SIGTERM handled from here on\n")
+            sys.stderr.flush()
+        return self
+
+    def uninstall(self) -> None:
+        """Cancel the deadline, stop the thread, restore the previous handlers."""
+        if self._deadline is not None:
+            self._deadline.cancel()
+        self._stopping.set()
+        signal.set_wakeup_fd(self._old_fd)
+        try:
+            self._writer.send(b"\0")
+        except OSError:
+            pass
+        self._thread.join(5.0)
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+        self._reader.close()
+        self._writer.close()
+
+    def wake_with(self, guard: object | None) -> None:
+        """Trigger ``guard`` (a guard condition of the running node) on a signal."""
+        with self._guard_lock:
+            self._guard = guard
+
+    def hold(self) -> None:
+        """From now on signals do not raise (the clean-up runs; the deadline still holds)."""
+        self._raised = True
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.received = self.received or signal.Signals(signum).name
+        if self._raised:
+            return  # the clean-up runs: the deadline ends it if it hangs
+        self._raised = True
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    def _watch(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                data = self._reader.recv(64)
+            except OSError:
+                return
+            if not data or self._stopping.is_set():
+                return
+            if not any(b in (int(s) for s in STOP_SIGNALS) for b in data):
+                continue
+            if self._deadline is None and self.grace is not None:
+                self._deadline = threading.Timer(self.grace, self._expire)
+                self._deadline.daemon = True
+                self._deadline.start()
+            with self._guard_lock:
+                guard = self._guard
+            if guard is not None:
+                try:
+                    guard.trigger()
+                except Exception:  # destroyed meanwhile: the node is being cleaned up
+                    pass
+            try:
+                signal.pthread_kill(self._main, _WAKE_SIGNAL)
+            except (OSError, ProcessLookupError):
+                return
+
+    def _expire(self) -> None:
+        sys.stderr.write(
+            f"[urplanner] not stopped {self.grace:g} s after {self.received}: exiting with "
+            f"status {self.status}; the threads were at:\n"
+        )
+        sys.stderr.flush()
+        faulthandler.dump_traceback(all_threads=True)
+        os._exit(self.status)
 
 
-def init(args: list[str] | None = None) -> None:
-    """``rclpy.init`` with SIGINT and SIGTERM raising KeyboardInterrupt (see module docs)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+def _ignore(signum: int, frame: object) -> None:
+    """The wake-up signal's handler: nothing (it only interrupts a system call)."""
 
 
 def run_node(
@@ -48,9 +181,11 @@ def run_node(
     args: list[str] | None = None,
     *,
     run: Callable[[NodeT], int | None] = rclpy.spin,
-    rclpy_signals: bool = False,
     stop: tuple[type[BaseException], ...] = (),
     interrupted_status: int = 0,
+    grace: float | None = STOP_GRACE_S,
+    exiting: bool = False,
+    interrupts: Interrupts | None = None,
 ) -> int:
     """A node's ``main()``: start rclpy, build the node, run it, clean up; the exit status.
 
@@ -59,41 +194,115 @@ def run_node(
         args: command-line arguments for ``rclpy.init`` (``None``: ``sys.argv``).
         run: runs the node until it is done, returning the exit status (``None``: 0);
             default ``rclpy.spin``, which returns only on a shutdown.
-        rclpy_signals: start rclpy with its own signal handlers instead of :func:`init`'s
-            (see the module docs).
         stop: further exceptions that end a run as an interrupt does (e.g. a node's own
             "stopped between episodes").
         interrupted_status: the exit status when SIGINT/SIGTERM (KeyboardInterrupt), a
             shutdown of the context (ExternalShutdownException, or the RuntimeError an
             executor raises when the context was shut down under it) or one of ``stop``
             ended it.
+        grace: seconds from the first signal to a forced exit (``None``: never).
+        exiting: the caller exits the process right after (a node's ``main``): the
+            handlers and the deadline stay in force through the interpreter's exit
+            (threads it joins); ``False`` restores them on return (in-process use).
+        interrupts: the signal handling to install (default: a new :class:`Interrupts`
+            with ``grace``).
 
-    Whatever ended it, a node with a ``close()`` method (closing a bag, stopping a worker
-    process) has it called before ``destroy_node``, with the context still valid; then
+    A node that cannot be built because of its input (a bad scene, robot, policy or library:
+    :func:`is_input_error`) is not a crash: the reason goes to stderr and the status is
+    :data:`START_ERROR_STATUS`, as the ``urplanner`` command line does.
+
+    Whatever ended it, a node with a ``close()`` method (closing a bag, stopping worker
+    processes) has it called before ``destroy_node``, with the context still valid; then
     rclpy is shut down. Any other exception propagates after the clean-up.
     """
-    if rclpy_signals:
-        rclpy.init(args=args)
-    else:
-        init(args)
+    interrupts = (interrupts or Interrupts(grace)).install()
     node = None
     try:
-        node = make_node()
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = make_node()
+        except Exception as exc:
+            if not is_input_error(exc):
+                raise
+            sys.stderr.write(f"[urplanner] cannot start: {exc}\n")
+            return START_ERROR_STATUS
+        wake = node.create_guard_condition(
+            _ignore_guard, callback_group=MutuallyExclusiveCallbackGroup()
+        )
+        interrupts.wake_with(wake)
         status = run(node)
         return 0 if status is None else int(status)
     except (KeyboardInterrupt, ExternalShutdownException, *stop):
         return interrupted_status
     except RuntimeError:
-        # rclpy's own handler shut the context down while the executor built a wait set
-        # (RCLError "the given context is not valid", module docs): an interrupt too. With
-        # the context still valid it is a real error.
+        # An executor whose context was shut down under it (RCLError "the given context
+        # is not valid"): an interrupt too. With the context still valid it is an error.
         if rclpy.ok():
             raise
         return interrupted_status
     finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        interrupts.hold()
+        interrupts.wake_with(None)
+        try:
+            if node is not None:
+                close = getattr(node, "close", None)
+                if callable(close):
+                    close()
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            if not exiting:
+                interrupts.uninstall()
+
+
+def is_input_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is an error of the user's input (scene, robot, policy, library,
+    a missing file), which the ``urplanner`` command line also reports without a traceback.
+    (The modules are imported here only: light nodes need not load them.)"""
+    from urplanner_core.agents.policy import PolicyError
+    from urplanner_core.robot.model import RobotModelError
+    from urplanner_core.scene.scene import SceneError
+
+    kinds = (UserError, SceneError, RobotModelError, PolicyError, FileNotFoundError)
+    return isinstance(exc, kinds)
+
+
+def _ignore_guard() -> None:
+    """The wake guard condition's callback: nothing (waking the executor is its job)."""
+
+
+def main(
+    make_node: Callable[[], NodeT], args: list[str] | None = None, **kwargs: object
+) -> NoReturn:
+    """:func:`run_node` for a node's entry point, then exit with its status.
+
+    After a signal, callback threads that are still running (a long plan on an executor's
+    pool thread) would hold the interpreter's exit until they end: they get
+    ``EXIT_JOIN_S`` s, then the process exits without waiting for them.
+    """
+    interrupts = Interrupts(kwargs.pop("grace", STOP_GRACE_S))  # type: ignore[arg-type]
+    status = run_node(make_node, args, exiting=True, interrupts=interrupts, **kwargs)
+    if interrupts.received is not None:
+        end = time.monotonic() + EXIT_JOIN_S
+        for thread in threading.enumerate():
+            if thread is not threading.current_thread() and not thread.daemon:
+                thread.join(max(0.0, end - time.monotonic()))
+        left = [t.name for t in threading.enumerate() if t.is_alive() and not t.daemon]
+        left = [name for name in left if name != threading.current_thread().name]
+        if left:
+            sys.stderr.write(
+                f"[urplanner] stopped on {interrupts.received}; not waiting for the threads "
+                f"still running: {', '.join(left)}\n"
+            )
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(status)
+    sys.exit(status)
+
+
+def init(args: list[str] | None = None) -> Interrupts:
+    """``rclpy.init`` without rclpy's handlers, SIGINT/SIGTERM handled by
+    :class:`Interrupts` (for scripts that spin by hand); returns it (``uninstall`` it)."""
+    interrupts = Interrupts().install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    return interrupts

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -190,11 +189,7 @@ def execute(node: TaskExecutive) -> int:
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``task_executive``; exits 1 unless every goal was reached (an
     interrupted run included)."""
-    sys.exit(
-        shutdown.run_node(
-            TaskExecutive, args, run=execute, rclpy_signals=True, interrupted_status=1
-        )
-    )
+    shutdown.main(TaskExecutive, args, run=execute, interrupted_status=1)
 
 
 if __name__ == "__main__":

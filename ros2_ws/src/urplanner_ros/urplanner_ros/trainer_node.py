@@ -196,11 +196,7 @@ def main(args: list[str] | None = None) -> None:
     """Entry point of ``trainer``."""
     argv = sys.argv if args is None else args
     options = build_parser().parse_args(remove_ros_args(argv)[1:])
-    sys.exit(
-        shutdown.run_node(
-            lambda: TrainerNode(options), argv, run=TrainerNode.run, stop=(_Stopped,)
-        )
-    )
+    shutdown.main(lambda: TrainerNode(options), argv, run=TrainerNode.run, stop=(_Stopped,))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,71 @@
+"""A node for tests/ros/test_stop_signals.py, run as a subprocess: ``signal_probe.py MODE``.
+
+It goes through :func:`urplanner_ros.shutdown.main` like every node's entry point and prints
+one line per phase it reaches (``constructing``, ``spinning``, ``in callback``, ``closed``),
+so the test knows where a signal landed. Modes:
+
+- ``construct``: building the node never ends (a Python loop);
+- ``spin``: a node without a timer spins (only the signal machinery can wake it);
+- ``callback``: a callback of the main thread runs a long Python loop;
+- ``worker``: a callback on another thread of a multi-threaded executor blocks in a sleep;
+- ``hang``: the node's ``close()`` never returns (the deadline must end the process).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+
+from urplanner_ros import shutdown
+
+MODE = sys.argv[1]
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+class Probe(Node):
+    def __init__(self) -> None:
+        say("constructing")
+        if MODE == "construct":
+            while True:
+                sum(range(1000))
+        super().__init__("signal_probe")
+        if MODE in ("callback", "worker"):
+            self._gc = self.create_guard_condition(self._long)
+            self._gc.trigger()
+
+    def _long(self) -> None:
+        say("in callback")
+        if MODE == "callback":
+            while True:
+                sum(range(1000))
+        time.sleep(3600.0)
+
+    def close(self) -> None:
+        say("closed")
+        if MODE == "hang":
+            threading.Event().wait()
+
+
+def run(node: Probe) -> None:
+    say("spinning")
+    if MODE == "worker":
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        finally:
+            executor.shutdown(timeout_sec=0.5)
+    else:
+        rclpy.spin(node)
+
+
+if __name__ == "__main__":
+    shutdown.main(Probe, [], run=run, grace=float(sys.argv[2]) if len(sys.argv) > 2 else 6.0)
