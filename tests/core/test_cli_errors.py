@@ -22,6 +22,7 @@ def test_user_error_is_one_class():
         ["bench", "pipeline", "--goals", "0"],
     ],
 )
+@pytest.mark.slow
 def test_python_dash_m_gives_the_clean_error(argv):
     proc = subprocess.run(
         [sys.executable, "-m", "urplanner_core.cli", *argv],
@@ -38,6 +39,7 @@ def test_in_process_gives_the_same_error(capsys):
     assert "--goals must be >= 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_building_the_cli_loads_no_ros():
     # With the workspace sourced the ROS benchmarks register, still without rclpy.
     code = (

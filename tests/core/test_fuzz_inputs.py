@@ -8,10 +8,13 @@ involved are byte for byte what they were (:func:`_snapshot`).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -335,6 +338,7 @@ def test_unreadable_scene_files(tmp_path, capsys, content, fragment):
     _refused(["scene", "check", path], capsys, f"{path}: ", fragment)
 
 
+@pytest.mark.slow
 def test_hundred_thousand_obstacles_validate_and_name_the_duplicate():
     data = _default_dict()
     far = [{"name": f"b{i}", "center": [5.0 + 1e-3 * i, 5.0, 0.0], "size": [1e-3] * 3}
@@ -577,3 +581,486 @@ def test_non_mcap_bag_is_a_message(tmp_path, capsys, content, fragment):
     path.write_bytes(content)
     _refused(["bag", "analyze", path, "--out", tmp_path / "a"], capsys, f"{path}: {fragment}")
     assert path.read_bytes() == content
+
+
+# --- issue 23: inputs that hang or read without bound -----------------------------------
+
+LIBRARY = REPO / "models" / "libraries" / "desk"
+WORKCELL = REPO / "models" / "workcells" / "desk.yaml"
+#: Runs ``urplanner`` once per argv list (JSON in argv[1]) and prints, as its last line, the
+#: exit status and stderr of each.
+_CLI_CASES = """
+import contextlib, io, json, sys
+from urplanner_core.cli import main
+results = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            status = main(argv)
+        except SystemExit as exc:
+            status = exc.code
+    results.append({"status": status, "err": err.getvalue()})
+print("\\n" + json.dumps(results))
+"""
+
+
+def _listing(root: Path) -> list[str]:
+    """Every path under ``root``, FIFOs included (:func:`_snapshot` reads only files)."""
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+def _sparse(path: Path, size: int) -> Path:
+    """A file of ``size`` bytes that uses no disk."""
+    path.touch()
+    os.truncate(path, size)
+    return path
+
+
+@pytest.mark.slow
+def test_fifo_inputs_are_refused_instead_of_blocking(tmp_path):
+    """Every kind of input given as a FIFO: exit 2 with the reason, in a subprocess with a
+    timeout so that a read that blocks fails the test instead of hanging it."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    for name in ("arm.urdf", "spec.yaml"):
+        os.mkfifo(tmp_path / name)
+    robot_scenes = {}
+    for robot in ("arm.urdf", "spec.yaml"):
+        data = _default_dict()
+        data["robot"] = robot
+        robot_scenes[robot] = _scene_file(tmp_path, data, f"with_{robot.replace('.', '_')}.yaml")
+    library_fifo_policy = tmp_path / "lib_policy"
+    shutil.copytree(LIBRARY, library_fifo_policy)
+    (library_fifo_policy / "desk_region2.pt").unlink()
+    os.mkfifo(library_fifo_policy / "desk_region2.pt")
+    library_fifo_scene = tmp_path / "lib_scene"
+    shutil.copytree(LIBRARY, library_fifo_scene)
+    (library_fifo_scene / "desk_region1.yaml").unlink()
+    os.mkfifo(library_fifo_scene / "desk_region1.yaml")
+    library_fifo_manifest = tmp_path / "lib_manifest"
+    library_fifo_manifest.mkdir()
+    os.mkfifo(library_fifo_manifest / "library.yaml")
+    run = tmp_path / "run"
+    run.mkdir()
+    os.mkfifo(run / "checkpoint.pt")
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    os.mkfifo(bag / "metadata.yaml")
+    cases = [
+        (["scene", "check", fifo], f"{fifo}: scene is not a regular file (a FIFO)"),
+        (["train", "--scene", fifo, "--out", tmp_path / "r"], f"{fifo}: scene is not a regular"),
+        (["eval", "--policy", fifo], f"{fifo}: policy file is not a regular file (a FIFO)"),
+        (["scene", "check", robot_scenes["arm.urdf"]], "arm.urdf: URDF is not a regular file"),
+        (["scene", "check", robot_scenes["spec.yaml"]], "spec.yaml: robot spec is not a regular"),
+        # The library's own path rules refuse an entry file that is not a regular file
+        # (library.py, "no such file in the library folder"); either way, never a hang.
+        (["library", "list", library_fifo_policy], "entries[1] (desk_region2): 'policy' "),
+        (["library", "check", library_fifo_scene], "entries[0] (desk_region1): 'scene' "),
+        (["library", "list", library_fifo_manifest],
+         "library.yaml: library manifest is not a regular file (a FIFO)"),
+        (["library", "build", fifo, "--out", tmp_path / "lib"],
+         f"{fifo}: workcell file is not a regular file (a FIFO)"),
+        (["scene", "import-moveit", fifo, "--out", tmp_path / "c.yaml"],
+         f"{fifo}: MoveIt YAML is not a regular file (a FIFO)"),
+        (["train", *RUN, "--out", run, "--resume"],
+         "checkpoint.pt: training checkpoint is not a regular file (a FIFO)"),
+        (["bag", "analyze", bag, "--out", tmp_path / "a"],
+         "metadata.yaml: rosbag2 metadata is not a regular file (a FIFO)"),
+        (["bag", "analyze", fifo, "--out", tmp_path / "a"],
+         f"{fifo}: bag storage file is not a regular file (a FIFO)"),
+        (["ed2", "train", "--demos", fifo, "--out", tmp_path / "m.pt"],
+         f"{fifo}: demonstrations file is not a regular file (a FIFO)"),
+    ]  # fmt: skip
+    before = (_listing(tmp_path), _snapshot(tmp_path))
+    proc = subprocess.run(
+        [sys.executable, "-c", _CLI_CASES, json.dumps([[str(a) for a in c] for c, _ in cases])],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    for (argv, fragment), result in zip(cases, results, strict=True):
+        assert result["status"] == 2, (argv, result["err"])
+        assert fragment in result["err"] and "Traceback" not in result["err"], (argv, result)
+    assert (_listing(tmp_path), _snapshot(tmp_path)) == before
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["scene", "check", "/dev/zero"],
+         "/dev/zero: scene is not a regular file (a character device)"),
+        (["train", "--scene", "/dev/zero", "--out", "{tmp}/r"], "/dev/zero: scene is not a"),
+        (["scene", "import-moveit", "/dev/zero", "--out", "{tmp}/c.yaml"],
+         "/dev/zero: MoveIt YAML is not a regular file (a character device)"),
+        (["library", "build", "/dev/zero", "--out", "{tmp}/lib"],
+         "/dev/zero: workcell file is not a regular file (a character device)"),
+        (["eval", "--policy", "/dev/zero"], "/dev/zero: policy file is not a regular file"),
+        (["bag", "analyze", "/dev/zero", "--out", "{tmp}/a"],
+         "/dev/zero: bag storage file is not a regular file (a character device)"),
+        (["ed2", "train", "--demos", "/dev/zero", "--out", "{tmp}/m.pt"],
+         "/dev/zero: demonstrations file is not a regular file"),
+        (["ed2", "train", "--demos", "{tmp}", "--out", "{tmp}/m.pt"],
+         ": demonstrations file is a directory, not a file"),
+    ],
+    ids=["scene", "train", "moveit", "workcell", "policy", "bag", "demos", "demos-dir"],
+)  # fmt: skip
+def test_devices_and_directories_are_refused(tmp_path, capsys, argv, fragment):
+    _refused([a.format(tmp=tmp_path) for a in argv], capsys, fragment)
+    assert _listing(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("name", "size", "argv", "fragment"),
+    [
+        ("cell.yaml", 65 << 20, ["scene", "check", "{file}"],
+         "scene is too large: 65 MiB (68,157,440 bytes); the limit for a scene is 64 MiB"),
+        ("desk.yaml", 65 << 20, ["library", "build", "{file}", "--out", "{tmp}/lib"],
+         "workcell file is too large: 65 MiB"),
+        ("p.pt", 513 << 20, ["eval", "--policy", "{file}"],
+         "policy file is too large: 513 MiB (537,919,488 bytes); the limit for a policy file "
+         "is 512 MiB"),
+    ],
+    ids=["scene", "workcell", "policy"],
+)  # fmt: skip
+def test_oversized_inputs_are_refused_unread(tmp_path, capsys, name, size, argv, fragment):
+    path = _sparse(tmp_path / name, size)
+    _refused([a.format(file=path, tmp=tmp_path) for a in argv], capsys, f"{path}: {fragment}")
+    assert _listing(tmp_path) == [name]
+
+
+@pytest.mark.parametrize("command", ["list", "check"])
+def test_binary_library_manifest_is_a_message(tmp_path, capsys, command):
+    library = tmp_path / "lib"
+    shutil.copytree(LIBRARY, library)
+    (library / "library.yaml").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe" * 8)
+    before = _snapshot(library)
+    manifest = library / "library.yaml"
+    _refused(["library", command, library], capsys,
+             f"{manifest}: library manifest is not UTF-8 text (byte 0")  # fmt: skip
+    assert _snapshot(library) == before
+
+
+def _workcell(tmp_path: Path, train: list[object]) -> Path:
+    data = yaml.safe_load(WORKCELL.read_text())
+    data["scene"] = str(WORKCELL.parent / data["scene"])
+    data["train"] = train
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (lambda t: b"\x00\xff\xfe" + os.urandom(32), "workcell file is not UTF-8 text"),
+        (lambda t: _workcell(t, ["--episodes", "abc"]).read_bytes(),
+         "key 'train': argument --episodes: invalid int value: 'abc'"),
+        (lambda t: _workcell(t, ["--episodes", "0"]).read_bytes(),
+         "key 'train': argument --episodes: must be in [1, 10000000], got 0"),
+        (lambda t: _workcell(t, ["--bogus"]).read_bytes(),
+         "key 'train': unrecognized arguments: --bogus"),
+        (lambda t: _workcell(t, ["--set", "batch_size=0"]).read_bytes(),
+         "key 'train': --set batch_size=0: AgentConfig.memory_capacity must be"),
+        (lambda t: _workcell(t, ["--out", "elsewhere"]).read_bytes(),
+         "key 'train': --out is set by the job itself, not a training option"),
+        (lambda t: _workcell(t, ["--ou", "elsewhere"]).read_bytes(),
+         "key 'train': --out, --scene, --resume and --overwrite are set by the job itself"),
+    ],
+    ids=["binary", "abc", "zero", "unknown", "set", "out", "abbreviated-out"],
+)  # fmt: skip
+def test_workcell_is_refused_before_any_training(tmp_path, capsys, content, fragment):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(content(tmp_path))
+    _refused(["library", "build", path, "--out", tmp_path / "lib"], capsys, f"{path}: ", fragment)
+    assert not (tmp_path / "lib").exists()
+
+
+def test_workcell_train_options_that_train_accepts_pass(tmp_path):
+    from urplanner_core.library.build import load_workcell
+
+    assert load_workcell(WORKCELL).train[:2] == ("--critics", "1")
+    cell = load_workcell(_workcell(tmp_path, ["--episodes", 3, "--zeta", 5.0]))
+    assert cell.train == ("--episodes", "3", "--zeta", "5.0")
+
+
+@pytest.mark.parametrize(
+    ("out", "fragment"),
+    [
+        (lambda d: d / "file", "file: --out exists and is not a directory"),
+        (lambda d: Path("/dev/null"), "/dev/null: --out exists and is not a directory"),
+        (lambda d: d / "file" / "lib", "cannot create the library folder: "),
+    ],
+    ids=["file", "dev-null", "under-a-file"],
+)
+def test_library_build_out_that_cannot_be_a_folder(tmp_path, capsys, out, fragment):
+    (tmp_path / "file").write_text("keep me")
+    _refused(["library", "build", WORKCELL, "--out", out(tmp_path)], capsys, fragment)
+    assert _listing(tmp_path) == ["file"] and (tmp_path / "file").read_text() == "keep me"
+
+
+def test_bench_library_without_a_library_is_a_message(tmp_path, capsys):
+    _refused(["bench", "library", WORKCELL, "--library", tmp_path], capsys,
+             f"{tmp_path}: no library.yaml: not a policy library")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["demo", "--waypoints", "3000000"], "argument --waypoints: must be in [2, 10000], got"),
+        (["demo", "--waypoints", "0"], "argument --waypoints: must be in [2, 10000], got 0"),
+        (["demo", "--waypoints", "-5"], "argument --waypoints: must be in [2, 10000], got -5"),
+        (["demo", "--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
+        (["ed2", "demos", "--k", "0", "--out", "x.npz"],
+         "argument --k: must be in [1, 10000], got 0"),
+        (["ed2", "train", "--demos", "x", "--out", "x.pt", "--ed2-steps", "0"],
+         "argument --ed2-steps: must be in [1, 10000000], got 0"),
+        (["ed2", "sample", "--model", "m", "--out", "o", "--n", "0"],
+         "argument --n: must be in [1, 1000000], got 0"),
+        (["bench", "planners", "--trials", "0"], "argument --trials: must be in [1, 10000]"),
+        (["bench", "planners", "--time-limit", "inf"], "argument --time-limit: must be finite"),
+        (["bench", "env", "--interactions", "0"],
+         "argument --interactions: must be in [1, 100000], got 0"),
+        (["bench", "env", "--repeats", "0"], "argument --repeats: must be in [1, 1000], got 0"),
+        (["bench", "env", "--obstacles", "4,x"], "--obstacles '4,x': expected comma-separated"),
+        (["bench", "env", "--obstacles", "5"], "--obstacles: no scaling scene for [5]"),
+        (["bench", "env", "--rewards", "uoar,nope"], "--rewards: unknown ['nope']"),
+        (["bench", "library", WORKCELL, "--library", LIBRARY, "--goals", "0"],
+         "argument --goals: must be in [1, 100000], got 0"),
+    ],
+)  # fmt: skip
+def test_counts_are_bounded_at_the_boundary(capsys, argv, fragment):
+    _refused(argv, capsys, fragment)
+
+
+def test_train_on_a_full_disk_keeps_the_checkpoint_and_leaves_no_temporary(
+    run_copy, capsys, monkeypatch
+):
+    before = (run_copy / "checkpoint.pt").read_bytes()
+
+    def full_disk(obj: object, path: object, *args: object, **kwargs: object) -> None:
+        Path(path).write_bytes(b"\x00" * 258)  # what torch.save had written when it failed
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    _refused(
+        ["train", *RUN, "--episodes", "5", "--out", run_copy, "--resume", "--no-progress"],
+        capsys,
+        f"{run_copy / 'checkpoint.pt'}: cannot write the training checkpoint: No space left on "
+        f"device (",
+        f"free on {run_copy})",
+    )
+    assert (run_copy / "checkpoint.pt").read_bytes() == before
+    assert not [p for p in run_copy.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_resume_names_the_episodes_missing_from_the_metrics(run_copy, capsys):
+    lines = (run_copy / "metrics.jsonl").read_text().splitlines()
+    (run_copy / "metrics.jsonl").write_text("\n".join([lines[0], lines[3]]) + "\n")
+    assert _main(["train", *RUN, "--episodes", "5", "--out", run_copy, "--resume",
+                  "--no-progress"]) == 0  # fmt: skip
+    assert (
+        f"{run_copy / 'metrics.jsonl'}: no row for 2 of the checkpoint's 4 episodes (episode "
+        "2, 3): they stay missing, the run continues at episode 5"
+    ) in capsys.readouterr().err
+    assert _episodes(run_copy) == [1, 4, 5]
+
+
+def test_infinite_timeout_is_refused_in_words_that_agree():
+    from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
+
+    scene = load_scene("default")
+    region = scene.target_region
+    goal = scene.goal_in_base(region.center, region.rotation)
+    response = PlanningPipeline(scene, {}).plan(
+        PlanningRequest(goal, scene.start_configuration, timeout=math.inf)
+    )
+    assert not response.success
+    assert "timeout must be a finite number >= 0 s, got inf" in response.message
+
+
+# --- issue 23: bags ----------------------------------------------------------------------
+
+
+def _rewrite_metadata(bag: Path, edit: object) -> None:
+    meta = bag / "metadata.yaml"
+    data = yaml.safe_load(meta.read_text())
+    edit(data["rosbag2_bagfile_information"])
+    meta.write_text(yaml.safe_dump(data))
+
+
+def _topic_entry(info: dict[str, object]) -> dict[str, object]:
+    return info["topics_with_message_count"][0]
+
+
+def test_bag_metadata_that_lists_more_messages_is_a_warning(tmp_path, capsys):
+    _trajectory_bag(tmp_path / "bag", 3)
+    _rewrite_metadata(tmp_path / "bag", lambda i: _topic_entry(i).update(message_count=999999999))
+    assert _main(["bag", "analyze", tmp_path / "bag", "--out", tmp_path / "a"]) == 0
+    out = capsys.readouterr().out
+    assert "bag " + str(tmp_path / "bag") + ": /x/planned_trajectory (JointTrajectory, 3)" in out
+    assert (
+        "warning: /x/planned_trajectory: metadata.yaml lists 999999999 messages, the storage "
+        "files hold 3; the 3 stored are analysed"
+    ) in out
+    assert "trajectories: 3, successful: 3" in out
+
+
+def test_bag_metadata_that_lists_fewer_messages_is_a_warning(tmp_path):
+    _trajectory_bag(tmp_path / "bag", 3)
+    _rewrite_metadata(tmp_path / "bag", lambda i: _topic_entry(i).update(message_count=1))
+    analysis = analyze_bag(tmp_path / "bag", load_scene("default"))
+    assert analysis.integrity_lines() == [
+        "/x/planned_trajectory: metadata.yaml lists 1 messages, the storage files hold 3; the "
+        "3 stored are analysed"
+    ]
+    assert len(analysis.trajectories) == 3
+
+
+@pytest.mark.parametrize("count", [-3, "3", 1.5, True])
+def test_bag_metadata_with_a_count_that_is_no_count_is_refused(tmp_path, capsys, count):
+    _trajectory_bag(tmp_path / "bag", 3)
+    _rewrite_metadata(tmp_path / "bag", lambda i: _topic_entry(i).update(message_count=count))
+    before = _snapshot(tmp_path)
+    _refused(["bag", "analyze", tmp_path / "bag", "--out", tmp_path / "a"], capsys,
+             f"{tmp_path / 'bag' / 'metadata.yaml'}: topics_with_message_count[0] "
+             "(/x/planned_trajectory): message_count must be an integer >= 0, got "
+             f"{count!r}")  # fmt: skip
+    assert _snapshot(tmp_path) == before
+
+
+def test_bag_metadata_with_another_type_is_a_warning_and_the_storage_type_is_used(
+    tmp_path, capsys
+):
+    _trajectory_bag(tmp_path / "bag", 3)
+    _rewrite_metadata(
+        tmp_path / "bag", lambda i: _topic_entry(i)["topic_metadata"].update(type="foo/msg/Bar")
+    )
+    assert _main(["bag", "analyze", tmp_path / "bag", "--out", tmp_path / "a"]) == 0
+    out = capsys.readouterr().out
+    assert (
+        "warning: /x/planned_trajectory: metadata.yaml gives the type foo/msg/Bar, the storage "
+        "files trajectory_msgs/msg/JointTrajectory (the storage's type is used)"
+    ) in out
+    assert "trajectories: 3, successful: 3" in out
+
+
+def test_planned_trajectory_topic_of_another_type_is_named(tmp_path):
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.add_topic("/x/planned_trajectory", "geometry_msgs/msg/PoseStamped")
+    analysis = analyze_bag(tmp_path / "bag", load_scene("default"))
+    assert analysis.integrity_lines() == [
+        "/x/planned_trajectory: a planned-trajectory topic of type "
+        "geometry_msgs/msg/PoseStamped, not trajectory_msgs/msg/JointTrajectory: not analysed"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--topic", "/nonexistent"],
+         "--topic /nonexistent: no such topic in {bag}; its topics: /x/goal "
+         "(geometry_msgs/msg/PoseStamped), /x/planned_trajectory "
+         "(trajectory_msgs/msg/JointTrajectory)"),
+        (["--topic", "/x/goal"],
+         "--topic /x/goal: its type geometry_msgs/msg/PoseStamped is not "
+         "trajectory_msgs/msg/JointTrajectory; the bag's trajectory_msgs/msg/JointTrajectory "
+         "topics: /x/planned_trajectory"),
+        (["--goal-topic", "/x/planned_trajectory"],
+         "--goal-topic /x/planned_trajectory: its type trajectory_msgs/msg/JointTrajectory is "
+         "not geometry_msgs/msg/PoseStamped; the bag's geometry_msgs/msg/PoseStamped topics: "
+         "/x/goal"),
+    ],
+    ids=["missing", "not-a-trajectory", "goal-not-a-pose"],
+)  # fmt: skip
+def test_bag_topic_options_name_the_bags_topics(tmp_path, capsys, argv, fragment):
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/x/goal", "geometry_msgs/msg/PoseStamped")
+        writer.add_topic("/x/planned_trajectory", "trajectory_msgs/msg/JointTrajectory")
+    before = _snapshot(tmp_path)
+    _refused(["bag", "analyze", bag, *argv, "--out", tmp_path / "a"], capsys,
+             fragment.format(bag=bag))  # fmt: skip
+    assert _snapshot(tmp_path) == before and not (tmp_path / "a").exists()
+
+
+def test_bag_out_that_is_a_file_is_refused_before_the_analysis(tmp_path, capsys, monkeypatch):
+    import urplanner_core.bags.analyze as bag_analyze
+
+    _trajectory_bag(tmp_path / "bag", 2)
+    (tmp_path / "out").write_text("keep me")
+
+    def never(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the bag was analysed before --out was checked")
+
+    monkeypatch.setattr(bag_analyze, "analyze_bag", never)
+    _refused(["bag", "analyze", tmp_path / "bag", "--out", tmp_path / "out"], capsys,
+             f"{tmp_path / 'out'}: --out exists and is not a directory")  # fmt: skip
+    assert (tmp_path / "out").read_text() == "keep me"
+
+
+def test_bag_message_over_the_cap_is_reported_not_read(tmp_path, capsys, monkeypatch):
+    import urplanner_core.bags.analyze as bag_analyze
+
+    _trajectory_bag(tmp_path / "bag", 3)
+    analysis = analyze_bag(tmp_path / "bag", load_scene("default"), max_message_bytes=100)
+    assert analysis.trajectories == []
+    (line,) = analysis.integrity_lines()
+    assert line.startswith("/x/planned_trajectory: 3 message(s) not analysed: ")
+    assert line.endswith(
+        " B (the largest) is over the 100 B cap on one message (--max-message-mb raises it)"
+    )
+    uncapped = analyze_bag(tmp_path / "bag", load_scene("default"))
+    assert len(uncapped.trajectories) == 3 and uncapped.integrity_lines() == []
+    # The flag sets the cap (in MiB: a MiB made 100 bytes here keeps the bag small).
+    monkeypatch.setattr(bag_analyze, "MIB", 100)
+    assert _main(["bag", "analyze", tmp_path / "bag", "--max-message-mb", "1", "--out",
+                  tmp_path / "a"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "warning: /x/planned_trajectory: 3 message(s) not analysed" in out
+    assert "trajectories: 0, successful: 0" in out
+
+
+def test_bag_max_message_flag_is_bounded(tmp_path, capsys):
+    _refused(["bag", "analyze", tmp_path, "--max-message-mb", "0"], capsys,
+             "argument --max-message-mb: must be in [1, 4096], got 0")  # fmt: skip
+
+
+def test_topic_of_an_unknown_type_is_named_and_skipped(tmp_path, monkeypatch):
+    """A type neither the bag nor the typestore defines (simulated: the reader's typestore
+    loses TrainingStatus) is named, not read, and the rest is analysed."""
+    from contextlib import contextmanager
+
+    from rosbags.typesys import Stores, get_typestore
+
+    import urplanner_core.bags.analyze as bag_analyze
+    from urplanner_core.bags.types import TRAINING_STATUS
+
+    bag = tmp_path / "bag"
+    _trajectory_bag(bag, 2)
+    with BagWriter(tmp_path / "status") as writer:
+        writer.add_topic("/status", TRAINING_STATUS)
+    shutil.copy(tmp_path / "status" / "status.mcap", bag / "status.mcap")
+    real = bag_analyze.open_bag
+
+    @contextmanager
+    def without_status(*args: object, **kwargs: object):
+        with real(*args, **kwargs) as reader:
+            store = get_typestore(Stores.EMPTY)
+            store.register(
+                {k: v for k, v in reader.typestore.fielddefs.items() if k != TRAINING_STATUS}
+            )
+            reader.typestore = store
+            yield reader
+
+    monkeypatch.setattr(bag_analyze, "open_bag", without_status)
+    shutil.rmtree(tmp_path / "status")
+    (bag / "metadata.yaml").unlink()  # a bare folder of .mcap files
+    analysis = analyze_bag(bag, load_scene("default"))
+    assert analysis.integrity_lines() == [
+        f"/status: type {TRAINING_STATUS} is unknown (defined neither in the bag nor in ROS 2 "
+        "Jazzy or URPlanner's interfaces): not read"
+    ]
+    assert len(analysis.trajectories) == 2 and analysis.training == []

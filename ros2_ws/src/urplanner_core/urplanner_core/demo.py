@@ -12,11 +12,16 @@ import argparse
 
 import numpy as np
 
+from urplanner_core.config_fields import bounded
 from urplanner_core.env.space import first_collision, overlaps
+from urplanner_core.errors import UserError
 from urplanner_core.geometry.slab import uoar
 from urplanner_core.planning.ik import solve_ik
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.verify import exact_clearance
+
+#: ``--waypoints`` at most (each costs about 8 KB; the table shows ten).
+MAX_WAYPOINTS = 10_000
 
 
 def straight_line_report(scene: Scene, waypoints: int = 41, seed: int = 0) -> dict[str, object]:
@@ -53,15 +58,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``urplanner demo``."""
     parser = sub.add_parser("demo", help="core demo: straight joint line in a scene")
     parser.add_argument("--scene", default="default", help="scene name or YAML path")
-    parser.add_argument("--waypoints", type=int, default=41)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--waypoints",
+        type=bounded(int, 2, MAX_WAYPOINTS),
+        default=41,
+        help=f"samples of the straight line, 2 to {MAX_WAYPOINTS}",
+    )
+    parser.add_argument("--seed", type=bounded(int, 0, 2**32 - 1), default=0, help="IK seed")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the straight-line report."""
     scene = load_scene(args.scene)
-    report = straight_line_report(scene, args.waypoints, args.seed)
+    try:
+        report = straight_line_report(scene, args.waypoints, args.seed)
+    except ValueError as exc:  # no IK solution for the region's centre
+        raise UserError(str(exc)) from None
     robot = scene.robot
     print(
         f"scene {scene.name}: robot {robot.name} ({robot.dof} joints, {robot.n_segments} "

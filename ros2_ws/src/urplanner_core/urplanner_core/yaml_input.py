@@ -3,8 +3,10 @@
 ``yaml.safe_load`` lets the second of two equal keys silently win (a scene with two
 ``safety_offset`` lines uses the last) and reports undecodable bytes as a
 ``UnicodeDecodeError``. :func:`read_yaml` refuses both with a message naming the line, so
-every YAML input (scenes, MoveIt messages) is parsed the same way. Imports nothing of the
-core.
+every YAML input (scenes, robot specs, MoveIt messages, workcells, library manifests) is
+parsed the same way; the file is read through :mod:`urplanner_core.safe_io` (a regular
+file of at most ``limit`` bytes, 64 MiB by default). Imports nothing of the core but
+:mod:`urplanner_core.safe_io`.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from pathlib import Path
 import yaml
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode
+
+from urplanner_core.safe_io import TEXT_LIMIT, InputFileError, read_bytes_bounded
 
 
 class YamlInputError(ValueError):
@@ -55,12 +59,17 @@ def parse_yaml(text: str) -> object:
     return yaml.load(text, Loader=StrictSafeLoader)
 
 
-def read_yaml(path: str | os.PathLike[str], what: str = "YAML") -> object:
+def read_yaml(
+    path: str | os.PathLike[str], what: str = "YAML", limit: int = TEXT_LIMIT
+) -> object:
     """Read and parse a YAML file strictly; :class:`YamlInputError` names the file and,
-    for invalid YAML or a duplicate key, the line. ``what`` names the kind of file."""
+    for invalid YAML or a duplicate key, the line. ``what`` names the kind of file. A
+    FIFO, a device or a file over ``limit`` bytes is refused before it is read."""
     source = Path(path)
     try:
-        raw = source.read_bytes()
+        raw = read_bytes_bounded(source, what, limit)
+    except InputFileError as exc:
+        raise YamlInputError(str(exc)) from None
     except OSError as exc:
         raise YamlInputError(f"{source}: cannot read {what}: {exc.strerror or exc}") from None
     try:

@@ -39,6 +39,7 @@ from urplanner_core.agents.agent import ActorCriticAgent
 from urplanner_core.agents.bc import HybridPolicy
 from urplanner_core.agents.config import AgentConfig
 from urplanner_core.env.reach_env import EnvConfig
+from urplanner_core.safe_io import POLICY_LIMIT, InputFileError, open_bounded, write_atomically
 from urplanner_core.scene.scene import Scene
 
 POLICY_FORMAT = "urplanner-policy"
@@ -150,23 +151,24 @@ def save_policy(
     }
     if hybrid is not None:
         payload["hybrid"] = hybrid.state()
-    tmp = target.with_name(target.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, target)
-    return target
+    return write_atomically(target, lambda tmp: torch.save(payload, tmp), "policy file")
 
 
 def load_policy(path: str | os.PathLike[str], scene: Scene | None = None) -> Policy:
     """Load and validate a policy file; with ``scene``, also check it matches.
 
     Raises :class:`PolicyError` naming the file for a missing, truncated or corrupt file,
-    a wrong format/version, or a robot/scene mismatch.
+    one that is not a regular file or over 512 MiB (:mod:`urplanner_core.safe_io`), a
+    wrong format/version, or a robot/scene mismatch.
     """
     source = Path(path)
     try:
-        data = torch.load(source, map_location="cpu", weights_only=True)
+        with open_bounded(source, "policy file", POLICY_LIMIT) as handle:
+            data = torch.load(handle, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise PolicyError(f"{source}: policy file not found") from None
+    except InputFileError as exc:
+        raise PolicyError(str(exc)) from None
     except Exception as exc:  # torch raises many types for truncated/corrupt archives
         raise PolicyError(f"{source}: not a readable policy file ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:

@@ -14,7 +14,8 @@ killed is recovered, see :mod:`urplanner_core.bags.reader`) and reports:
   a goal carries both).
 
 Trajectory topics: those named ``*planned_trajectory`` or ``*episode_trajectory`` if the bag
-has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides.
+has any (one message per plan), else every JointTrajectory topic; ``--topic`` overrides (a
+topic the bag lacks, or one of another type, is an error naming the bag's topics).
 The goal of a trajectory is found from the ``geometry_msgs/msg/PoseStamped`` messages (on
 ``--goal-topic``, default any). On a topic whose trajectories carry their goal's stamp (the
 replanner stamps each plan so; recognised by at least one exact match in the bag) each takes
@@ -24,6 +25,14 @@ latest goal not newer than it, comparing header stamps (the recording time where
 zero): the planner service's plans (stamp zero) follow their request. Outputs: the table
 on stdout, ``trajectories.csv``, ``training.csv``, ``trajectories.png`` and ``training.png``
 in ``--out``, and ``executions.csv`` when the bag has action feedback.
+
+Holds under load: a message over ``--max-message-mb`` (8 MiB by default, some 40 000
+trajectory points; measuring a trajectory takes about 35 times its size in memory) is not
+deserialized but reported, and trajectories wait for the goal matching as their raw bytes,
+each deserialized only while it is measured, so memory follows the bag's trajectory bytes
+and the largest message, not their sum. Warnings say where ``metadata.yaml`` disagrees with
+the storage files (counts, types, topics) and which topics are not read (unknown type, a
+planned-trajectory name of another type).
 """
 
 from __future__ import annotations
@@ -38,10 +47,13 @@ from pathlib import Path
 
 import numpy as np
 
-from urplanner_core.bags.reader import Recovery, metadata_counts, open_bag
+from urplanner_core.bags.reader import Recovery, metadata_topics, open_bag
 from urplanner_core.bags.types import MOVE_FEEDBACK_MESSAGE, TRAINING_STATUS, deserialize_cdr
+from urplanner_core.config_fields import bounded
+from urplanner_core.errors import UserError
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning.path import JointPath
+from urplanner_core.safe_io import MIB, check_output_dir, size_text
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.verify import check_path
 
@@ -50,6 +62,8 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 PLAN_SUFFIXES = ("planned_trajectory", "episode_trajectory")
 #: Relative excess over a joint limit that still counts as within it.
 LIMIT_TOLERANCE = 1e-3
+#: The largest message (bytes) the analysis deserializes (``--max-message-mb``).
+MAX_MESSAGE_BYTES = 8 * MIB
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -104,7 +118,9 @@ class BagAnalysis:
     executed action goals.
 
     ``recovered``: the storage files that had to be recovered (cut short or never closed);
-    ``missing``: topic → messages its ``metadata.yaml`` lists that the bag no longer holds.
+    ``missing``: topic → (messages found, messages its ``metadata.yaml`` lists) where fewer
+    were found; ``notes``: the other warnings (metadata that disagrees with the storage,
+    topics not read, messages over the size cap).
     """
 
     trajectories: list[TrajectoryReport]
@@ -114,16 +130,23 @@ class BagAnalysis:
     executions: list[ExecutionReport] = field(default_factory=list)
     recovered: tuple[Recovery, ...] = ()
     missing: dict[str, tuple[int, int]] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
     def integrity_lines(self) -> list[str]:
-        """What was lost, one line each (none for an intact bag)."""
+        """What was lost or is doubtful, one line each (none for an intact bag)."""
         lines = [r.line() for r in self.recovered]
         for topic, (found, listed) in sorted(self.missing.items()):
-            lines.append(
-                f"{topic}: {listed - found} of the {listed} messages metadata.yaml lists are "
-                f"missing (the bag was truncated); {found} analysed"
-            )
-        return lines
+            if self.recovered:
+                lines.append(
+                    f"{topic}: {listed - found} of the {listed} messages metadata.yaml lists "
+                    f"are missing (the bag was truncated); {found} analysed"
+                )
+            else:
+                lines.append(
+                    f"{topic}: metadata.yaml lists {listed} messages, the storage files hold "
+                    f"{found}; the {found} stored are analysed"
+                )
+        return [*lines, *self.notes]
 
 
 def _pose_matrix(pose: object) -> np.ndarray:
@@ -166,6 +189,9 @@ def trajectory_arrays(
         raise ValueError(f"joints {missing} missing")
     cols = [names.index(j) for j in robot.joint_names]
     pts = msg.points
+    for k, p in enumerate(pts):
+        if len(p.positions) != len(names):
+            raise ValueError(f"point {k} has {len(p.positions)} positions for {len(names)} joints")
     times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts])
     positions = np.array([np.asarray(p.positions, dtype=float)[cols] for p in pts])
 
@@ -296,46 +322,152 @@ def _stamp(msg: object, recorded: int) -> int:
     return ns if ns else recorded
 
 
+def _raw_stamp(raw: bytes, recorded: int) -> int:
+    """:func:`_stamp` of a CDR message that starts with a ``std_msgs/Header`` (a
+    JointTrajectory), read from its first bytes without deserializing it."""
+    if len(raw) < 12:
+        return recorded
+    order = "little" if raw[1] else "big"  # encapsulation CDR_LE / CDR_BE
+    sec = int.from_bytes(raw[4:8], order, signed=True)
+    ns = sec * 1_000_000_000 + int.from_bytes(raw[8:12], order)
+    return ns if ns else recorded
+
+
+def _topic_list(inventory: dict[str, tuple[str, int]]) -> str:
+    return ", ".join(f"{t} ({m})" for t, (m, _) in sorted(inventory.items())) or "none"
+
+
+def _check_topics(
+    flag: str, asked: list[str], msgtype: str, inventory: dict[str, tuple[str, int]], bag: Path
+) -> None:
+    """Refuse (:class:`UserError`) a topic ``flag`` names that the bag lacks or that is
+    not of ``msgtype``."""
+    for topic in asked:
+        if topic not in inventory:
+            raise UserError(
+                f"{flag} {topic}: no such topic in {bag}; its topics: {_topic_list(inventory)}"
+            )
+        if inventory[topic][0] != msgtype:
+            same = [t for t, (m, _) in sorted(inventory.items()) if m == msgtype]
+            raise UserError(
+                f"{flag} {topic}: its type {inventory[topic][0]} is not {msgtype}; the bag's "
+                f"{msgtype} topics: {', '.join(same) or 'none'}"
+            )
+
+
+def _metadata_notes(
+    listed: dict[str, tuple[str, int]] | None, inventory: dict[str, tuple[str, int]]
+) -> tuple[dict[str, tuple[int, int]], list[str]]:
+    """Where ``metadata.yaml`` (``listed``) disagrees with the storage files
+    (``inventory``): the topics with fewer messages found than listed, and a note for each
+    other disagreement."""
+    if listed is None:
+        return {}, []
+    missing: dict[str, tuple[int, int]] = {}
+    notes: list[str] = []
+    for topic, (listed_type, count) in sorted(listed.items()):
+        found_type, found = inventory.get(topic, (listed_type, 0))
+        if found < count:
+            missing[topic] = (found, count)
+        elif found > count:
+            notes.append(
+                f"{topic}: metadata.yaml lists {count} messages, the storage files hold "
+                f"{found}; the {found} stored are analysed"
+            )
+        if topic in inventory and found_type != listed_type:
+            notes.append(
+                f"{topic}: metadata.yaml gives the type {listed_type or '(none)'}, the storage "
+                f"files {found_type} (the storage's type is used)"
+            )
+    for topic, (msgtype, found) in sorted(inventory.items()):
+        if topic not in listed:
+            notes.append(
+                f"{topic}: not listed in metadata.yaml; the storage files hold {found} "
+                f"{msgtype} messages"
+            )
+    return missing, notes
+
+
 def analyze_bag(
     path: str | Path,
     scene: Scene,
     topics: list[str] | None = None,
     goal_topics: list[str] | None = None,
+    max_message_bytes: int = MAX_MESSAGE_BYTES,
 ) -> BagAnalysis:
     """Read the bag once and measure every trajectory and training status in it; a
-    recovered (truncated) bag says so, with the messages lost (:class:`BagAnalysis`)."""
+    recovered (truncated) bag says so, with the messages lost (:class:`BagAnalysis`).
+
+    ``topics`` / ``goal_topics`` must name topics of the bag of the right type
+    (:class:`UserError` lists the bag's topics otherwise). A message over
+    ``max_message_bytes`` is not deserialized; :attr:`BagAnalysis.notes` counts it.
+    """
     recoveries: list[Recovery] = []
-    listed = metadata_counts(Path(path))
+    listed = metadata_topics(Path(path))
+    notes: list[str] = []
+    oversized: dict[str, list[int]] = {}
     with open_bag(path, recoveries=recoveries) as reader:
+        store = reader.typestore
         inventory: dict[str, tuple[str, int]] = {}
         for conn in reader.connections:
             old = inventory.get(conn.topic, (conn.msgtype, 0))
             inventory[conn.topic] = (conn.msgtype, old[1] + conn.msgcount)
-        trajectory_topics = [t for t, (m, _) in inventory.items() if m == JOINT_TRAJECTORY]
+        missing, metadata_lines = _metadata_notes(listed, inventory)
+        notes += metadata_lines
+        _check_topics("--topic", topics or [], JOINT_TRAJECTORY, inventory, Path(path))
+        _check_topics("--goal-topic", goal_topics or [], POSE_STAMPED, inventory, Path(path))
+        unknown = {t for t, (m, _) in inventory.items() if m not in store.fielddefs}
+        for topic in sorted(unknown):
+            notes.append(
+                f"{topic}: type {inventory[topic][0]} is unknown (defined neither in the bag "
+                "nor in ROS 2 Jazzy or URPlanner's interfaces): not read"
+            )
+        trajectory_topics = [
+            t for t, (m, _) in inventory.items() if m == JOINT_TRAJECTORY and t not in unknown
+        ]
         if topics:
             chosen = set(topics)
         else:
             planned = [t for t in trajectory_topics if t.endswith(PLAN_SUFFIXES)]
             chosen = set(planned or trajectory_topics)
+            for topic, (msgtype, _) in sorted(inventory.items()):
+                if topic.endswith(PLAN_SUFFIXES) and msgtype != JOINT_TRAJECTORY:
+                    notes.append(
+                        f"{topic}: a planned-trajectory topic of type {msgtype}, not "
+                        f"{JOINT_TRAJECTORY}: not analysed"
+                    )
         wanted = [
             c
             for c in reader.connections
-            if c.topic in chosen
-            or c.msgtype in (TRAINING_STATUS, MOVE_FEEDBACK_MESSAGE)
-            or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
+            if c.topic not in unknown
+            and (
+                c.topic in chosen
+                or c.msgtype in (TRAINING_STATUS, MOVE_FEEDBACK_MESSAGE)
+                or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
+            )
         ]
         start = reader.start_time if reader.message_count else 0
         goal_times: list[int] = []
         goals: list[np.ndarray | None] = []
         goal_by_stamp: dict[int, np.ndarray | None] = {}
-        pending: list[tuple[str, int, float, object, int]] = []
+        # Trajectories wait for the goals as raw CDR bytes (a deserialized one takes ~35x).
+        pending: list[tuple[str, int, float, bytes, int]] = []
         counters: dict[str, int] = {}
-        reports: list[TrajectoryReport] = []
         training: list[dict[str, object]] = []
         executions: dict[tuple[str, bytes], ExecutionReport] = {}
         for conn, stamp, raw in reader.messages(connections=wanted):
             t = (stamp - start) * 1e-9
-            msg = deserialize_cdr(reader.typestore, conn.msgtype, raw)
+            trajectory = conn.topic in chosen
+            if trajectory:
+                index = counters.get(conn.topic, 0)
+                counters[conn.topic] = index + 1
+            if len(raw) > max_message_bytes:
+                oversized.setdefault(conn.topic, []).append(len(raw))
+                continue
+            if trajectory:
+                pending.append((conn.topic, index, t, bytes(raw), _raw_stamp(raw, stamp)))
+                continue
+            msg = deserialize_cdr(store, conn.msgtype, raw)
             if conn.msgtype == POSE_STAMPED:
                 at = bisect.bisect_right(goal_times, _stamp(msg, stamp))
                 goal_times.insert(at, _stamp(msg, stamp))
@@ -358,13 +490,18 @@ def analyze_bag(
                     executed_orientation_error=fb.orientation_distance,
                     feedback=1 if previous is None else previous.feedback + 1,
                 )
-            else:
-                index = counters.get(conn.topic, 0)
-                counters[conn.topic] = index + 1
-                pending.append((conn.topic, index, t, msg, _stamp(msg, stamp)))
+    for topic, sizes in sorted(oversized.items()):
+        notes.append(
+            f"{topic}: {len(sizes)} message(s) not analysed: {size_text(max(sizes))} (the "
+            f"largest) is over the {size_text(max_message_bytes)} cap on one message "
+            "(--max-message-mb raises it)"
+        )
     # Topics following the goal-stamp convention: some trajectory's stamp is a goal's.
     exact = {topic for topic, _, _, _, key in pending if key in goal_by_stamp}
-    for topic, index, t, msg, key in pending:
+    reports: list[TrajectoryReport] = []
+    pending.reverse()
+    while pending:  # popped, so a measured trajectory's bytes are freed
+        topic, index, t, raw, key = pending.pop()
         note = ""
         if topic in exact:
             goal = goal_by_stamp.get(key)
@@ -372,13 +509,10 @@ def analyze_bag(
         else:
             at = bisect.bisect_right(goal_times, key)
             goal = goals[at - 1] if at else None
+        msg = deserialize_cdr(store, JOINT_TRAJECTORY, raw)
+        del raw
         report = analyze_trajectory(scene, topic, index, t, msg, goal)
         reports.append(dataclasses.replace(report, note=note) if note else report)
-    missing = {
-        topic: (inventory.get(topic, ("", 0))[1], count)
-        for topic, count in (listed or {}).items()
-        if inventory.get(topic, ("", 0))[1] < count
-    }
     return BagAnalysis(
         reports,
         training,
@@ -387,6 +521,7 @@ def analyze_bag(
         list(executions.values()),
         tuple(recoveries),
         missing,
+        tuple(notes),
     )
 
 
@@ -597,13 +732,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--goal-topic", action="append", default=[], help="PoseStamped goal topic (repeatable)"
     )
     parser.add_argument("--out", type=Path, help="output folder (default: <bag>_analysis)")
+    parser.add_argument(
+        "--max-message-mb",
+        type=bounded(int, 1, 4096),
+        default=MAX_MESSAGE_BYTES // MIB,
+        help="largest message analysed (MiB; measuring a trajectory takes about 35 times its "
+        "size in memory); larger ones are reported, not read",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse, print the table and the output paths."""
+    out = args.out if args.out is not None else default_out(args.path)
+    check_output_dir(out, "analysis folder")  # before the analysis, not after it
     scene = load_scene(args.scene)
-    analysis = analyze_bag(args.path, scene, args.topic or None, args.goal_topic or None)
+    analysis = analyze_bag(
+        args.path,
+        scene,
+        args.topic or None,
+        args.goal_topic or None,
+        args.max_message_mb * MIB,
+    )
     print(
         f"bag {args.path}: "
         + ", ".join(
@@ -613,7 +763,6 @@ def run(args: argparse.Namespace) -> int:
     for line in analysis.integrity_lines():
         print(f"warning: {line}")
     print(format_table(analysis))
-    out = args.out if args.out is not None else default_out(args.path)
     for name, path in write_outputs(scene, analysis, args.path, out).items():
         print(f"{name}: {path}")
     return 0

@@ -7,11 +7,15 @@ this, ``ros2 bag record`` and rosbags' own writer do not) is first recovered int
 temporary copy by :func:`recover_mcap`, which keeps every complete top-level record, the
 same repair as ``mcap recover``; each such repair is recorded as a :class:`Recovery`, so the
 caller can say what was lost. A file that is not MCAP, or that rosbags cannot read, raises
-:class:`BagError` naming it.
+:class:`BagError` naming it; so does a path that is not a regular file or folder (a FIFO
+would block the reader). The storage files are always read themselves, so topics, types
+and counts are the storage's: ``metadata.yaml`` only lists what the bag should hold
+(:func:`metadata_topics`), and the analysis reports where it disagrees.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
 import tempfile
 from collections.abc import Iterator
@@ -28,6 +32,7 @@ from ruamel.yaml.error import YAMLError
 from urplanner_core.bags.types import typestore as default_typestore
 from urplanner_core.bags.writer import MCAP_MAGIC, PROVISIONAL_TAIL
 from urplanner_core.errors import UserError
+from urplanner_core.safe_io import InputFileError, check_regular_file, read_text_bounded
 
 _FOOTER_PREFIX = b"\x02" + (20).to_bytes(8, "little")
 _MAX_OPCODE = 0x10
@@ -62,40 +67,80 @@ class Recovery:
         )
 
 
+#: Storage files are not read whole (see :func:`recover_mcap`): no size limit but the
+#: filesystem's; they must be regular files.
+_STORAGE_LIMIT = 1 << 62
+
+
+def _has_metadata(path: Path) -> bool:
+    """``path`` is a bag directory with a ``metadata.yaml`` (of any file type: one that is
+    not a regular file is refused when read, not silently skipped)."""
+    return path.is_dir() and os.path.lexists(path / "metadata.yaml")
+
+
 def _read_metadata(path: Path) -> dict[str, object]:
     meta = path / "metadata.yaml"
     try:
-        info = YAML(typ="safe").load(meta.read_text(encoding="utf-8"))
+        info = YAML(typ="safe").load(read_text_bounded(meta, "rosbag2 metadata"))
         info = info["rosbag2_bagfile_information"]
         if not isinstance(info, dict):
             raise TypeError("not a mapping")
-    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError) as exc:
+    except InputFileError as exc:
+        raise BagError(str(exc)) from None
+    except (OSError, YAMLError, KeyError, TypeError) as exc:
         raise BagError(f"{meta}: unreadable rosbag2 metadata ({exc})") from None
     return info
+
+
+def metadata_topics(path: Path) -> dict[str, tuple[str, int]] | None:
+    """Type and message count per topic that a bag directory's ``metadata.yaml`` lists
+    (``None``: no metadata, e.g. a bare ``.mcap``). A negative or non-integer count is
+    refused (:class:`BagError`)."""
+    if not _has_metadata(path):
+        return None
+    info = _read_metadata(path)
+    where = path / "metadata.yaml"
+    out: dict[str, tuple[str, int]] = {}
+    try:
+        for k, entry in enumerate(info.get("topics_with_message_count") or []):
+            topic = str(entry["topic_metadata"]["name"])
+            msgtype = str(entry["topic_metadata"].get("type", ""))
+            count = entry["message_count"]
+            if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+                raise BagError(
+                    f"{where}: topics_with_message_count[{k}] ({topic}): message_count must "
+                    f"be an integer >= 0, got {count!r}"
+                )
+            old = out.get(topic, (msgtype, 0))
+            out[topic] = (old[0], old[1] + count)
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise BagError(f"{where}: malformed topic counts ({exc})") from None
+    return out
 
 
 def metadata_counts(path: Path) -> dict[str, int] | None:
     """Messages per topic that a bag directory's ``metadata.yaml`` lists (``None``: no
     metadata, e.g. a bare ``.mcap``)."""
-    if not (path.is_dir() and (path / "metadata.yaml").is_file()):
-        return None
-    info = _read_metadata(path)
-    out: dict[str, int] = {}
+    topics = metadata_topics(path)
+    return None if topics is None else {t: n for t, (_, n) in topics.items()}
+
+
+def _check_storage(file: Path) -> None:
+    """Refuse a storage file that is not a regular file (:class:`BagError`)."""
     try:
-        for entry in info.get("topics_with_message_count") or []:
-            topic = str(entry["topic_metadata"]["name"])
-            out[topic] = out.get(topic, 0) + int(entry["message_count"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise BagError(f"{path / 'metadata.yaml'}: malformed topic counts ({exc})") from None
-    return out
+        check_regular_file(file, "bag storage file", _STORAGE_LIMIT)
+    except InputFileError as exc:
+        raise BagError(str(exc)) from None
 
 
 def storage_files(path: Path) -> list[Path]:
     """The ``.mcap`` files of a bag directory (from ``metadata.yaml`` if there) or file."""
     if path.is_file():
         return [path]
+    if not path.is_dir():
+        _check_storage(path)  # a FIFO or a device given as the bag
     meta = path / "metadata.yaml"
-    if meta.is_file():
+    if _has_metadata(path):
         info = _read_metadata(path)
         if info.get("storage_identifier") != "mcap":
             raise BagError(f"{path}: storage {info.get('storage_identifier')!r} is not mcap")
@@ -125,22 +170,27 @@ def recover_mcap(src: Path, dst: Path) -> int:
     """Copy the complete top-level records of ``src`` to ``dst`` and close it validly.
 
     Returns the number of records kept. Raises :class:`BagError` when ``src`` is not MCAP.
+    The file is mapped, not read: memory stays small however large the bag.
     """
+    _check_storage(src)
     with src.open("rb") as f:
-        data = f.read()
-    if not data.startswith(MCAP_MAGIC):
-        raise BagError(f"{src}: not an MCAP file (no MCAP magic at its start)")
-    pos, kept = len(MCAP_MAGIC), 0
-    while pos + 9 <= len(data):
-        op = data[pos]
-        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
-        end = pos + 9 + length
-        if not 0x01 <= op <= _MAX_OPCODE or end > len(data) or op in (0x02, 0x0F):
-            break  # garbage, a record cut short by the kill, or the start of the summary
-        pos, kept = end, kept + 1
-    with dst.open("wb") as f:
-        f.write(data[:pos])
-        f.write(PROVISIONAL_TAIL)
+        if os.fstat(f.fileno()).st_size < len(MCAP_MAGIC):
+            raise BagError(f"{src}: not an MCAP file (no MCAP magic at its start)")
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+                raise BagError(f"{src}: not an MCAP file (no MCAP magic at its start)")
+            pos, kept = len(MCAP_MAGIC), 0
+            while pos + 9 <= len(data):
+                op = data[pos]
+                length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+                end = pos + 9 + length
+                if not 0x01 <= op <= _MAX_OPCODE or end > len(data) or op in (0x02, 0x0F):
+                    break  # garbage, a record cut short by the kill, or the summary's start
+                pos, kept = end, kept + 1
+            with dst.open("wb") as out, memoryview(data) as view:
+                for start in range(0, pos, 1 << 24):
+                    out.write(view[start : min(pos, start + (1 << 24))])
+                out.write(PROVISIONAL_TAIL)
     return kept
 
 
@@ -162,7 +212,8 @@ def open_bag(
     Messages deserialize with ``typestore`` (Jazzy + TrainingStatus by default) when the
     bag carries no definitions; definitions embedded in the bag are registered as well.
     Each storage file recovered is appended to ``recoveries`` (when given). rosbags'
-    errors while opening or reading raise :class:`BagError`.
+    errors while opening or reading raise :class:`BagError`, as does a storage file that
+    is not a regular file.
     """
     path = Path(path)
     if not path.exists():
@@ -170,27 +221,23 @@ def open_bag(
     store = typestore if typestore is not None else default_typestore()
     files = storage_files(path)
     with tempfile.TemporaryDirectory(prefix="urplanner-bag-") as tmp:
-        if (
-            path.is_dir()
-            and (path / "metadata.yaml").is_file()
-            and all(f.is_file() and is_complete(f) for f in files)
-        ):
-            sources = [path]
-        else:
-            sources = []
-            for file in files:
-                if not file.is_file():
-                    continue
-                if is_complete(file):
-                    sources.append(file)
-                else:
-                    fixed = Path(tmp) / file.name
-                    recovery = _recover(file, fixed)
-                    if recoveries is not None:
-                        recoveries.append(recovery)
-                    sources.append(fixed)
-            if not sources:
-                raise FileNotFoundError(f"{path}: none of its storage files exists")
+        # The storage files themselves, never the directory: rosbags would take the topics'
+        # types and counts from metadata.yaml, which may disagree with what is stored.
+        sources: list[Path] = []
+        for file in files:
+            if not os.path.lexists(file):
+                continue
+            _check_storage(file)
+            if is_complete(file):
+                sources.append(file)
+            else:
+                fixed = Path(tmp) / file.name
+                recovery = _recover(file, fixed)
+                if recoveries is not None:
+                    recoveries.append(recovery)
+                sources.append(fixed)
+        if not sources:
+            raise FileNotFoundError(f"{path}: none of its storage files exists")
         try:
             with AnyReader(sources, default_typestore=store) as reader:
                 yield reader

@@ -15,7 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from urplanner_core.config_fields import bounded
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
+from urplanner_core.errors import UserError
+from urplanner_core.safe_io import read_text_bounded
 from urplanner_core.scene.scene import Scene, load_scene
 
 #: Scenes per obstacle count (the shipped scaling variants).
@@ -93,20 +96,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("env", help="time 300 interactions per obstacle reward")
     parser.add_argument("--obstacles", default="4,8,16,64", help="comma-separated counts")
     parser.add_argument("--rewards", default=",".join(REWARDS))
-    parser.add_argument("--interactions", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--interactions", type=bounded(int, 1, 100_000), default=300)
+    parser.add_argument("--repeats", type=bounded(int, 1, 1000), default=3)
+    parser.add_argument("--seed", type=bounded(int, 0, 2**32 - 1), default=0)
     parser.add_argument("--out", type=Path, help="Markdown file to write the table into")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the table and optionally write it with the command."""
-    counts = [int(c) for c in args.obstacles.split(",")]
+    known = ", ".join(str(c) for c in SCALING_SCENES)
+    try:
+        counts = [int(c) for c in args.obstacles.split(",")]
+    except ValueError:
+        raise UserError(
+            f"--obstacles {args.obstacles!r}: expected comma-separated counts ({known})"
+        ) from None
     unknown = [c for c in counts if c not in SCALING_SCENES]
     if unknown:
-        raise ValueError(f"--obstacles: no scaling scene for {unknown}; use 4, 8, 16, 64")
+        raise UserError(f"--obstacles: no scaling scene for {unknown}; use {known}")
     rewards = args.rewards.split(",")
+    if wrong := [r for r in rewards if r not in REWARDS]:
+        raise UserError(f"--rewards: unknown {wrong}; choose from {', '.join(REWARDS)}")
     rows = run_bench(counts, rewards, args.interactions, args.repeats, args.seed)
     table = format_table(rows, args.interactions)
     print(table)
@@ -123,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
 def write_section(path: Path, key: str, command: str, body: str) -> None:
     """Replace (or append) the section ``key`` of a Markdown file, atomically."""
     begin, end = f"<!-- begin {key} -->", f"<!-- end {key} -->"
-    text = path.read_text() if path.exists() else "# Benchmarks\n"
+    text = read_text_bounded(path, "benchmark file") if path.exists() else "# Benchmarks\n"
     block = f"{begin}\nCommand: `{command}`\n\n{body}\n{end}"
     if begin in text and end in text:
         text = text[: text.index(begin)] + block + text[text.index(end) + len(end) :]

@@ -20,9 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
+from urplanner_core.config_fields import bounded
+from urplanner_core.errors import UserError
 from urplanner_core.geometry.boxes import Boxes
 from urplanner_core.library.build import Workcell, load_workcell
-from urplanner_core.library.library import PolicyLibrary
+from urplanner_core.library.library import LibraryError, PolicyLibrary
 from urplanner_core.library.live import LivePlanner
 from urplanner_core.library.occupancy import containment
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
@@ -118,17 +120,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("library", help="new workcell layouts answered by a library")
     parser.add_argument("workcell", type=Path)
     parser.add_argument("--library", type=Path, required=True)
-    parser.add_argument("--layouts", type=int, default=6)
-    parser.add_argument("--goals", type=int, default=20, help="goals per layout")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--layouts", type=bounded(int, 1, 10_000), default=6)
+    parser.add_argument(
+        "--goals", type=bounded(int, 1, 100_000), default=20, help="goals per layout"
+    )
+    parser.add_argument("--seed", type=bounded(int, 0, 2**32 - 1), default=0)
     parser.add_argument("--out", type=Path, help="Markdown file for the result section")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Plan every layout's goals and print the table."""
-    workcell = load_workcell(args.workcell)
-    library = PolicyLibrary.load(args.library)
+    try:
+        workcell = load_workcell(args.workcell)
+        library = PolicyLibrary.load(args.library)
+    except LibraryError as exc:
+        raise UserError(str(exc)) from None
     rows = run_layouts(workcell, library, args.layouts, args.goals, args.seed)
     lines = [
         f"Library `{args.library}` ({', '.join(library.names())}); {args.goals} random goals "

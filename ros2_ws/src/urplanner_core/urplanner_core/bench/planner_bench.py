@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from urplanner_core.bench.env_bench import write_section
+from urplanner_core.config_fields import bounded
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation import harness
 from urplanner_core.evaluation.metrics import PlannerSummary, Stat
@@ -208,14 +209,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "pipeline, fallback off), urplanner-rollout:POLICY (the rollout alone)",
     )
     parser.add_argument("--goals", choices=harness.GOAL_SETS, default="fixed")
-    parser.add_argument("--trials", type=int, help="trials per goal (default 5; random50: 1)")
-    parser.add_argument("--time-limit", type=float, help="search budget (s); default 4")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--trials", type=bounded(int, 1, 10_000), help="trials per goal (default 5; random50: 1)"
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=bounded(float, 0, 3600, low_open=True),
+        help="search budget (s); default 4",
+    )
+    parser.add_argument("--seed", type=bounded(int, 0, 2**32 - 1), default=0)
     parser.add_argument("--safety-sweep", action="store_true", help="a_o = 0, 2.5, 5, 8 cm")
     parser.add_argument(
         "--generalization", action="store_true", help="seen / unseen <= 5 cm / 5-10 cm"
     )
-    parser.add_argument("--generalization-goals", type=int, default=10)
+    parser.add_argument("--generalization-goals", type=bounded(int, 1, 100_000), default=10)
     parser.add_argument("--out", type=Path, help="Markdown file to write the tables into")
     parser.add_argument("--img-dir", type=Path, help="PNG folder (default: OUT's folder/img)")
     parser.add_argument("--no-progress", action="store_true")
@@ -246,8 +253,6 @@ def _command(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the comparison (and the optional studies), print and write the tables."""
-    if args.trials is not None and args.trials < 1:
-        raise ValueError("--trials must be >= 1")
     scene = load_scene(args.scene)
     try:
         planners = make_planners(args.planners, args.time_limit)

@@ -9,25 +9,44 @@ from pathlib import Path
 
 import numpy as np
 
+from urplanner_core.config_fields import bounded
 from urplanner_core.diffusion.ddpm import ED2Config, build_model, load_ed2, save_ed2, train_ed2
 from urplanner_core.diffusion.demos import RRTCONNECT, Demonstrations, make_demonstrations
 from urplanner_core.errors import UserError
 from urplanner_core.scene.scene import load_scene
 
+#: Seeds (numpy's and torch's generators take any of these).
+SEED = bounded(int, 0, 2**32 - 1)
+#: Waypoints of a demonstration / an ED2 trajectory (N_D).
+WAYPOINTS = bounded(int, 2, 10_000)
+
 
 def add_ed2_options(parser: argparse.ArgumentParser) -> None:
     """The ED2Config options (shared with ``urplanner train --expert ed2``)."""
     d = ED2Config()
-    parser.add_argument("--n-d", type=int, default=d.horizon, help="waypoints N_D (Table I: 80)")
-    parser.add_argument("--timesteps", type=int, default=d.timesteps, help="diffusion steps T")
-    parser.add_argument("--schedule", choices=("cosine", "linear"), default=d.schedule)
-    parser.add_argument("--dim", type=int, default=d.dim, help="U-Net channels, first level")
     parser.add_argument(
-        "--dim-mults", type=int, nargs="+", default=list(d.dim_mults), help="U-Net levels"
+        "--n-d", type=WAYPOINTS, default=d.horizon, help="waypoints N_D (Table I: 80)"
     )
-    parser.add_argument("--ed2-steps", type=int, default=d.train_steps, help="training steps")
-    parser.add_argument("--ed2-batch", type=int, default=d.batch_size)
-    parser.add_argument("--ed2-lr", type=float, default=d.lr)
+    parser.add_argument(
+        "--timesteps", type=bounded(int, 1, 10_000), default=d.timesteps, help="diffusion steps T"
+    )
+    parser.add_argument("--schedule", choices=("cosine", "linear"), default=d.schedule)
+    parser.add_argument(
+        "--dim", type=bounded(int, 1, 4096), default=d.dim, help="U-Net channels, first level"
+    )
+    parser.add_argument(
+        "--dim-mults",
+        type=bounded(int, 1, 64),
+        nargs="+",
+        default=list(d.dim_mults),
+        help="U-Net levels",
+    )
+    parser.add_argument(
+        "--ed2-steps", type=bounded(int, 1, 10_000_000), default=d.train_steps,
+        help="training steps",
+    )  # fmt: skip
+    parser.add_argument("--ed2-batch", type=bounded(int, 1, 100_000), default=d.batch_size)
+    parser.add_argument("--ed2-lr", type=bounded(float, 0, low_open=True), default=d.lr)
 
 
 def ed2_config(args: argparse.Namespace, seed: int) -> ED2Config:
@@ -52,12 +71,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     demos = ed2_sub.add_parser("demos", help="k verified demonstrations per sub-area (.npz)")
     demos.add_argument("--scene", default="default")
-    demos.add_argument("--k", type=int, default=1, help="demonstrations per sub-area")
+    demos.add_argument(
+        "--k", type=bounded(int, 1, 10_000), default=1, help="demonstrations per sub-area"
+    )
     demos.add_argument(
         "--source", default=RRTCONNECT, help="'rrtconnect' or a policy (file or shipped name)"
     )
-    demos.add_argument("--n-d", type=int, default=80, help="waypoints per demonstration")
-    demos.add_argument("--seed", type=int, default=0)
+    demos.add_argument("--n-d", type=WAYPOINTS, default=80, help="waypoints per demonstration")
+    demos.add_argument("--seed", type=SEED, default=0)
     demos.add_argument("--out", type=Path, required=True, help=".npz to write")
     demos.add_argument("--no-progress", action="store_true")
     demos.set_defaults(func=run_demos)
@@ -65,7 +86,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     train = ed2_sub.add_parser("train", help="train ED2 on demonstrations (Algorithm 1)")
     train.add_argument("--demos", type=Path, required=True)
     train.add_argument("--scene", default="default")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=SEED, default=0)
     train.add_argument("--out", type=Path, required=True, help="model file (.pt) to write")
     add_ed2_options(train)
     train.add_argument("--no-progress", action="store_true")
@@ -74,8 +95,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sample = ed2_sub.add_parser("sample", help="generate, verify, fill an expert memory")
     sample.add_argument("--model", type=Path, required=True)
     sample.add_argument("--scene", default="default")
-    sample.add_argument("--n", type=int, default=100, help="trajectories to generate")
-    sample.add_argument("--seed", type=int, default=1)
+    sample.add_argument(
+        "--n", type=bounded(int, 1, 1_000_000), default=100, help="trajectories to generate"
+    )
+    sample.add_argument("--seed", type=SEED, default=1)
     sample.add_argument("--demos", type=Path, help="demonstrations to draw beside (the PNG)")
     sample.add_argument("--out", type=Path, required=True, help="output folder")
     sample.add_argument("--no-progress", action="store_true")

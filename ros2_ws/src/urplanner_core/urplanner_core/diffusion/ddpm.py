@@ -23,6 +23,7 @@ from torch import nn
 
 from urplanner_core.diffusion.schedule import DiffusionSchedule, extract
 from urplanner_core.diffusion.temporal_unet import TemporalUnet
+from urplanner_core.safe_io import POLICY_LIMIT, InputFileError, open_bounded, write_atomically
 
 
 class GaussianDiffusion(nn.Module):
@@ -275,19 +276,19 @@ def save_ed2(
         "model": model.state_dict(),
         "metadata": dict(metadata or {}),
     }
-    tmp = target.with_name(target.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, target)
-    return target
+    return write_atomically(target, lambda tmp: torch.save(payload, tmp), "ED2 file")
 
 
 def load_ed2(path: str | os.PathLike[str]) -> tuple[GaussianDiffusion, ED2Config, dict]:
     """Load :func:`save_ed2` output (``weights_only=True``): model, config, metadata."""
     source = Path(path)
     try:
-        data = torch.load(source, map_location="cpu", weights_only=True)
+        with open_bounded(source, "ED2 file", POLICY_LIMIT) as handle:
+            data = torch.load(handle, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ValueError(f"{source}: ED2 file not found") from None
+    except InputFileError as exc:
+        raise ValueError(str(exc)) from None
     except Exception as exc:
         raise ValueError(f"{source}: not a readable ED2 file ({exc})") from None
     if not isinstance(data, dict) or data.get("format") != ED2_FORMAT:

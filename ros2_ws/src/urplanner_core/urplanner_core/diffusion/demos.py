@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.env.space import path_is_free
+from urplanner_core.safe_io import ARRAY_LIMIT, InputFileError, open_bounded
 from urplanner_core.scene.scene import Scene, TargetRegion
 
 DEMOS_FORMAT = "urplanner-demos"
@@ -83,7 +84,10 @@ class Demonstrations:
         """Read a demonstrations file; with ``scene``, check it was made for that scene."""
         source = Path(path)
         try:
-            with np.load(source, allow_pickle=False) as data:
+            with (
+                open_bounded(source, "demonstrations file", ARRAY_LIMIT) as handle,
+                np.load(handle, allow_pickle=False) as data,
+            ):
                 if str(data["format"]) != DEMOS_FORMAT:
                     raise ValueError(f"{source}: not a URPlanner demonstrations file")
                 if int(data["version"]) != DEMOS_VERSION:
@@ -103,8 +107,14 @@ class Demonstrations:
                 )
         except FileNotFoundError:
             raise ValueError(f"{source}: demonstrations file not found") from None
+        except InputFileError as exc:
+            raise ValueError(str(exc)) from None
         except KeyError as exc:
             raise ValueError(f"{source}: demonstrations file lacks {exc}") from None
+        except ValueError:
+            raise
+        except Exception as exc:  # a truncated or foreign archive: zipfile, OSError, EOFError
+            raise ValueError(f"{source}: not a readable demonstrations file ({exc})") from None
         if scene is not None and scene.content_hash != demos.scene_hash:
             raise ValueError(
                 f"{source}: demonstrations are for scene '{demos.scene_name}', not '{scene.name}'"

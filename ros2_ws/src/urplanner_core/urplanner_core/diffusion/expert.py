@@ -24,6 +24,7 @@ from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.diffusion.demos import sub_area_of
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import densify, path_is_free
+from urplanner_core.safe_io import ARRAY_LIMIT, open_bounded
 from urplanner_core.scene.scene import Scene
 
 EXPERT_FORMAT = "urplanner-expert"
@@ -193,7 +194,10 @@ _KEYS = ("obs", "actions", "rewards", "next_obs", "dones")
 
 def load_expert_memory(path: str | os.PathLike[str]) -> ReplayBuffer:
     """Read :func:`save_expert_memory` output into a buffer of exactly its size."""
-    with np.load(Path(path), allow_pickle=False) as data:
+    with (
+        open_bounded(path, "expert-memory file", ARRAY_LIMIT) as handle,
+        np.load(handle, allow_pickle=False) as data,
+    ):
         if str(data["format"]) != EXPERT_FORMAT:
             raise ValueError(f"{path}: not a URPlanner expert-memory file")
         arrays = {k: data[k] for k in _KEYS}

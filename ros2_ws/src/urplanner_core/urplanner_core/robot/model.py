@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from urplanner_core.robot.chain import (
     DHRow,
@@ -27,6 +26,8 @@ from urplanner_core.robot.chain import (
     joint_frames,
     joint_poses,
 )
+from urplanner_core.safe_io import TEXT_LIMIT, InputFileError, read_text_bounded
+from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: Acceleration limit used when a URDF carries none and no spec gives one (rad/s^2).
 #: URDF has no acceleration field; 5 rad/s^2 is a conservative value for 7-DoF
@@ -249,15 +250,33 @@ def load_robot(name_or_path: str | os.PathLike[str]) -> RobotModel:
     if path.suffix in (".yaml", ".yml"):
         return load_robot_spec(path)
     if path.suffix == ".urdf" or path.suffix == ".xml":
-        if not path.is_file():
+        if not path.exists():
             raise RobotModelError(f"URDF file not found: {path}")
-        return robot_from_urdf(path.read_text(), urdf_path=path)
+        return robot_from_urdf(read_urdf(path), urdf_path=path)
     spec = models_dir() / "robots" / text / "robot.yaml"
     if not spec.is_file():
         raise RobotModelError(
             f"unknown robot '{text}': known robots are {', '.join(available_robots())}"
         )
     return load_robot_spec(spec)
+
+
+def read_urdf(path: str | os.PathLike[str]) -> str:
+    """The text of a URDF file: a regular UTF-8 file of at most 64 MiB
+    (:mod:`urplanner_core.safe_io`), else :class:`RobotModelError` naming it."""
+    try:
+        return read_text_bounded(path, "URDF", TEXT_LIMIT)
+    except InputFileError as exc:
+        raise RobotModelError(str(exc)) from None
+    except OSError as exc:
+        raise RobotModelError(f"{path}: cannot read URDF: {exc.strerror or exc}") from None
+
+
+def _read_spec(source: Path) -> object:
+    try:
+        return read_yaml(source, "robot spec")
+    except YamlInputError as exc:
+        raise RobotModelError(str(exc)) from None
 
 
 def _spec_error(source: Path, key: str, why: str) -> RobotModelError:
@@ -285,16 +304,13 @@ def _xyz(value: object, source: Path, key: str) -> tuple[float, float, float]:
 def load_robot_spec(path: str | os.PathLike[str]) -> RobotModel:
     """Load ``robot.yaml`` (see ``models/robots/README.md``) into a :class:`RobotModel`."""
     source = Path(path)
-    try:
-        data = yaml.safe_load(source.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise RobotModelError(f"{source}: cannot read robot spec: {exc}") from exc
+    data = _read_spec(source)
     if not isinstance(data, dict):
         raise RobotModelError(f"{source}: a robot spec must be a YAML mapping")
     root = source.parent.parent
     urdf_rel = str(_require(data, "urdf", source))
     urdf_path = (root / urdf_rel).resolve()
-    if not urdf_path.is_file():
+    if not urdf_path.exists():
         raise _spec_error(source, "urdf", f"file not found: {urdf_path}")
     package_dirs = tuple((root / str(p)).resolve() for p in data.get("package_dirs", ["."]))
     joints = _require(data, "joints", source)
@@ -328,7 +344,7 @@ def load_robot_spec(path: str | os.PathLike[str]) -> RobotModel:
     if collision not in ("meshes", "capsules"):
         raise _spec_error(source, "collision", "must be 'meshes' or 'capsules'")
     return robot_from_urdf(
-        urdf_path.read_text(),
+        read_urdf(urdf_path),
         urdf_path=urdf_path,
         name=str(data.get("name", source.parent.name)),
         joint_names=joints,
@@ -596,7 +612,7 @@ def load_robot_dh(
         else models_dir() / "robots" / str(ref) / "robot.yaml"
     )
     urdf_model = load_robot_spec(spec)
-    data = yaml.safe_load(spec.read_text())
+    data = _read_spec(spec)
     dh = data.get("dh") if isinstance(data, dict) else None
     if not isinstance(dh, dict):
         raise _spec_error(spec, "dh", "missing: this robot has no DH table")

@@ -42,6 +42,14 @@ from urplanner_core.config_fields import check_ranges, in_range
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.errors import UserError
+from urplanner_core.safe_io import (
+    CHECKPOINT_LIMIT,
+    InputFileError,
+    OutputFileError,
+    open_bounded,
+    read_bytes_bounded,
+    write_atomically,
+)
 from urplanner_core.scene.scene import Scene
 from urplanner_core.training.calls import CallConfig, CallSampler
 
@@ -111,14 +119,25 @@ def check_out(out: Path, resume: bool, overwrite: bool = False) -> None:
 
 
 def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file renamed over it."""
+    """Write ``data`` to ``path`` through a temporary file renamed over it
+    (:class:`~urplanner_core.safe_io.OutputFileError` when the disk is full: no temporary
+    file is left and ``path`` is unchanged)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    if isinstance(data, str):
-        tmp.write_text(data)
-    else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
+    raw = data.encode() if isinstance(data, str) else data
+    write_atomically(
+        path, lambda tmp: tmp.write_bytes(raw), "file", path.with_name(f".{path.name}.tmp")
+    )
+
+
+def _read_run_file(path: Path, what: str) -> bytes:
+    """A file of the run directory, read bounded (:class:`RunError` for a FIFO, a device or
+    an unreadable file)."""
+    try:
+        return read_bytes_bounded(path, what, CHECKPOINT_LIMIT)
+    except InputFileError as exc:
+        raise RunError(str(exc)) from None
+    except OSError as exc:
+        raise RunError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
 
 
 def _flat(value: object, prefix: str = "") -> dict[str, object]:
@@ -414,9 +433,9 @@ class Trainer:
                 for k, v in self.calls.state_dict().items()
             },
         }
-        tmp = self.checkpoint_path.with_name("checkpoint.pt.tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        write_atomically(
+            self.checkpoint_path, lambda tmp: torch.save(state, tmp), "training checkpoint"
+        )
 
     def load_checkpoint(self) -> None:
         """Restore :meth:`save_checkpoint` output and the metrics rows it covers.
@@ -427,9 +446,12 @@ class Trainer:
         """
         where = self.checkpoint_path
         try:
-            state = torch.load(where, map_location="cpu", weights_only=True)
+            with open_bounded(where, "training checkpoint", CHECKPOINT_LIMIT) as handle:
+                state = torch.load(handle, map_location="cpu", weights_only=True)
         except FileNotFoundError:
             raise RunError(f"{where}: no checkpoint to resume from") from None
+        except InputFileError as exc:
+            raise RunError(str(exc)) from None
         except Exception as exc:  # torch raises many types for truncated/corrupt archives
             raise RunError(f"{where}: unreadable checkpoint ({exc})") from None
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
@@ -478,7 +500,8 @@ class Trainer:
         later = 0
         text = ""
         if self.metrics_path.exists():
-            text = self.metrics_path.read_bytes().decode("utf-8", errors="replace")
+            raw = _read_run_file(self.metrics_path, "metrics file")
+            text = raw.decode("utf-8", errors="replace")
         for number, line in enumerate(text.splitlines(), 1):
             if not line.strip():
                 continue
@@ -497,7 +520,8 @@ class Trainer:
         if corrupt:
             kept = ""
             if self.corrupt_metrics_path.exists():
-                kept = self.corrupt_metrics_path.read_bytes().decode("utf-8", errors="replace")
+                raw = _read_run_file(self.corrupt_metrics_path, "metrics file")
+                kept = raw.decode("utf-8", errors="replace")
             write_atomic(self.corrupt_metrics_path, kept + "".join(c + "\n" for c in corrupt))
             shown = ", ".join(str(n) for n in numbers[:10]) + (", …" if len(numbers) > 10 else "")
             self.note(
@@ -510,6 +534,15 @@ class Trainer:
                 f"{self.episode} are trained again"
             )
         self.metrics = rows[: self.episode]
+        have = {row["episode"] for row in self.metrics}
+        gaps = [e for e in range(1, self.episode + 1) if e not in have]
+        if gaps:
+            shown = ", ".join(str(e) for e in gaps[:10]) + (", …" if len(gaps) > 10 else "")
+            self.note(
+                f"{self.metrics_path}: no row for {len(gaps)} of the checkpoint's "
+                f"{self.episode} episodes (episode {shown}): they stay missing, the run "
+                f"continues at episode {self.episode + 1}"
+            )
         self._rewrite_metrics()
 
     def _rewrite_metrics(self) -> None:
@@ -630,36 +663,45 @@ class Trainer:
             unit="ep",
             dynamic_ncols=True,
         )
-        with self.metrics_path.open("a") as log:
-            while self.episode < self.config.episodes:
-                row = self.run_episode()
-                self.metrics.append(row)
-                every = self.config.eval_every
-                if every and self.episode % every == 0:
-                    self.evaluate_and_keep_best()
-                log.write(json.dumps(row) + "\n")
-                log.flush()
-                if self.on_episode is not None:
-                    self.on_episode(row)
-                bar.update(1)
-                bar.set_postfix(
-                    success=f"{row['rolling_success']:.2f}",
-                    reward=f"{row['reward']:.1f}",
-                    elapsed=f"{self.elapsed:.0f}s",
-                )
-                if self.episode % self.config.checkpoint_every == 0:
-                    self.save_checkpoint()
-                stop = self.config.stop_success
-                if (
-                    stop is not None
-                    and row["rolling_success"] >= stop
-                    and (self.episode >= self.config.rolling_window)
-                ):
-                    break
+        while self.episode < self.config.episodes:
+            row = self.run_episode()
+            self.metrics.append(row)
+            every = self.config.eval_every
+            if every and self.episode % every == 0:
+                self.evaluate_and_keep_best()
+            self._append_metrics(row)
+            if self.on_episode is not None:
+                self.on_episode(row)
+            bar.update(1)
+            bar.set_postfix(
+                success=f"{row['rolling_success']:.2f}",
+                reward=f"{row['reward']:.1f}",
+                elapsed=f"{self.elapsed:.0f}s",
+            )
+            if self.episode % self.config.checkpoint_every == 0:
+                self.save_checkpoint()
+            stop = self.config.stop_success
+            if (
+                stop is not None
+                and row["rolling_success"] >= stop
+                and (self.episode >= self.config.rolling_window)
+            ):
+                break
         bar.close()
         self.save_checkpoint()
         self.finish()
         return self.metrics
+
+    def _append_metrics(self, row: dict[str, object]) -> None:
+        """One line onto ``metrics.jsonl`` (:class:`OutputFileError` when the disk is full:
+        a torn line is set aside by a later resume)."""
+        try:
+            with self.metrics_path.open("a") as log:
+                log.write(json.dumps(row) + "\n")
+        except OSError as exc:
+            raise OutputFileError(
+                f"{self.metrics_path}: cannot write the metrics: {exc.strerror or exc}"
+            ) from None
 
     def validation_classes(self) -> tuple[str, ...]:
         """The call classes validation measures (:mod:`urplanner_core.evaluation.workcell`):
@@ -763,9 +805,12 @@ class Trainer:
             **self._expert_metadata(),
         }
         write_atomic(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
-        plot_tmp = self.out / ".training.tmp.png"
-        plot_training(self.metrics, plot_tmp, title=summary["algorithm"])
-        os.replace(plot_tmp, self.out / "training.png")
+        write_atomically(
+            self.out / "training.png",
+            lambda tmp: plot_training(self.metrics, tmp, title=summary["algorithm"]),
+            "training plot",
+            self.out / ".training.tmp.png",
+        )
 
     def _expert_metadata(self) -> dict[str, object]:
         """Where the expert data came from and how it was used (empty without any)."""
