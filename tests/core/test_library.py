@@ -349,7 +349,7 @@ def test_cli_list_check_and_errors(library, tmp_path, capsys):
 
 
 def test_background_cell_holds_the_goal(scene, library, tmp_path):
-    from urplanner_core.library.live import SubPolicyTrainer
+    from urplanner_core.library.auto_train import SubPolicyTrainer
 
     trainer = SubPolicyTrainer(library, tmp_path)
     name, path = trainer._cell(scene, _goal(scene, (0.05, 0.0, 0.0)))
@@ -364,3 +364,107 @@ def test_background_cell_holds_the_goal(scene, library, tmp_path):
     )
     # The cell's own sub-policy would apply to that goal (same obstacles, goal inside).
     assert uncovered(scene.expanded_obstacles, moved.expanded_obstacles) == []
+
+
+# -- what a manifest may name ------------------------------------------------------------
+
+
+def _copy(library, folder):
+    """The library's files and manifest copied into ``folder``; the manifest as data."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for path in library.root.iterdir():
+        if path.is_file():
+            (folder / path.name).write_bytes(path.read_bytes())
+    return yaml.safe_load((folder / "library.yaml").read_text())
+
+
+def _default_policy_entry(tmp_path):
+    """An entry naming the shipped default policy and scene by absolute paths."""
+    from urplanner_core.robot.model import models_dir
+
+    default = load_scene("default")
+    return {
+        "policy": str(models_dir() / "policies" / "default.pt"),
+        "scene": str(models_dir() / "scenes" / "default.yaml"),
+        "scene_hash": default.content_hash,
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ("absolute", "'scene' /.*default.yaml is an absolute path"),
+        ("dotdot", r"'policy' \.\./tight.pt resolves to .*, outside the library folder"),
+        ("symlink", "'policy' link.pt resolves to .*outside.pt, outside the library folder"),
+        ("no_hash", "'scene_hash' is required"),
+        ("name", "'name' '../../../escape' is not a plain name"),
+        ("shipped_scene_name", "'scene' default: no such file in the library folder"),
+    ],
+)
+def test_manifest_entries_stay_inside_the_library(library, tmp_path, change, match):
+    root = tmp_path / "lib"
+    data = _copy(library, root)
+    item = data["entries"][0]
+    if change == "absolute":  # 'tight' serving the default scene's policy
+        item.update(_default_policy_entry(tmp_path))
+    elif change == "dotdot":
+        (tmp_path / "tight.pt").write_bytes((root / "tight.pt").read_bytes())
+        item["policy"] = "../tight.pt"
+    elif change == "symlink":
+        (tmp_path / "outside.pt").write_bytes((root / "tight.pt").read_bytes())
+        (root / "link.pt").symlink_to(tmp_path / "outside.pt")
+        item["policy"] = "link.pt"
+    elif change == "no_hash":
+        del item["scene_hash"]
+    elif change == "name":
+        item["name"] = "../../../escape"
+    elif change == "shipped_scene_name":
+        item["scene"] = "default"  # load_scene would fall back to models/scenes
+    (root / "library.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    files = {p.name: p.read_bytes() for p in root.iterdir() if p.is_file()}
+    with pytest.raises(LibraryError, match=match):
+        PolicyLibrary.load(root)
+    assert {p.name: p.read_bytes() for p in root.iterdir() if p.is_file()} == files
+
+
+def test_entry_files_in_a_subfolder_or_linked_inside_are_kept(library, tmp_path):
+    root = tmp_path / "lib"
+    data = _copy(library, root)
+    (root / "sub").mkdir()
+    (root / "tight.pt").rename(root / "sub" / "tight.pt")
+    (root / "loose_link.pt").symlink_to(root / "loose.pt")
+    data["entries"][0]["policy"] = "sub/tight.pt"
+    data["entries"][1]["policy"] = "loose_link.pt"
+    (root / "library.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    copy = PolicyLibrary.load(root)
+    assert copy.names() == ["tight", "loose", "elsewhere"]
+    # Rewriting the manifest (another entry added) keeps the entries' own files.
+    cell = copy.entries[2].scene
+    copy.add("more", root / "elsewhere.pt", cell)
+    again = yaml.safe_load((root / "library.yaml").read_text())
+    assert [e["policy"] for e in again["entries"]][:2] == ["sub/tight.pt", "loose_link.pt"]
+    assert PolicyLibrary.load(root).names() == ["tight", "loose", "elsewhere", "more"]
+
+
+def test_a_file_is_not_a_library(library, tmp_path):
+    manifest = library.root / "library.yaml"
+    for create in (False, True):
+        with pytest.raises(LibraryError, match="is a file, not a policy library folder"):
+            PolicyLibrary.load(manifest, create=create)
+
+
+def test_add_evicts_in_the_same_manifest_write(library, tmp_path):
+    root = tmp_path / "lib"
+    _copy(library, root)
+    copy = PolicyLibrary.load(root)
+    cell = copy.entries[0].scene
+    before = (root / "library.yaml").read_bytes()
+    with pytest.raises(LibraryError, match="cannot evict 'nothing'"):
+        copy.add("new", root / "tight.pt", cell, evict=["nothing"])
+    with pytest.raises(LibraryError, match="entry name 'a/b' is not a plain name"):
+        copy.add("a/b", root / "tight.pt", cell)
+    assert (root / "library.yaml").read_bytes() == before and not (root / "new.pt").exists()
+    copy.add("new", root / "tight.pt", cell, evict=["loose"])
+    assert copy.names() == ["tight", "elsewhere", "new"]
+    assert PolicyLibrary.load(root).names() == copy.names()
+    assert not (root / "loose.pt").exists() and not (root / "loose.yaml").exists()

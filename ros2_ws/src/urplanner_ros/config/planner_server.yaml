@@ -41,3 +41,6 @@ urplanner:
     auto_train: true                # train a sub-policy when none applies (needs library)
     auto_train_episodes: 300        # episodes of each background training
     auto_train_dir: ""              # "" = <library>/auto_runs
+    auto_train_settle: 10.0         # s the scene must stay unchanged before a training starts
+    auto_train_max_entries: 4       # auto entries kept (the oldest is evicted for a new one)
+    auto_train_validation_goals: 5  # gate: joins only if it beats what answered (0 = no gate)

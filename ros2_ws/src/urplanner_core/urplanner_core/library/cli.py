@@ -10,6 +10,7 @@ import numpy as np
 from urplanner_core.errors import UserError
 from urplanner_core.geometry.boxes import quat_xyzw_to_matrix
 from urplanner_core.library.library import LibraryError, PolicyLibrary
+from urplanner_core.safe_io import check_output_dir
 from urplanner_core.scene.scene import load_scene
 
 
@@ -111,6 +112,7 @@ def run_build(args: argparse.Namespace) -> int:
 
     if args.parallel < 1:
         raise UserError(f"library build: --parallel must be >= 1, got {args.parallel}")
+    check_output_dir(args.out, "library folder")
     try:
         workcell = load_workcell(args.workcell)
     except LibraryError as exc:
@@ -121,9 +123,12 @@ def run_build(args: argparse.Namespace) -> int:
             state = "done" if job.done else f"{done}/{total} episodes"
             print(f"  {job.name}: {state}", flush=True)
 
+    def note(text: str) -> None:
+        print(f"  note: {text}", flush=True)
+
     try:
-        library = build_library(workcell, args.out, args.ray, args.parallel, progress)
-    except (JobError, LibraryError) as exc:
-        raise UserError(f"library build: {exc} (run it again to resume)") from None
+        library = build_library(workcell, args.out, args.ray, args.parallel, progress, note)
+    except (JobError, LibraryError) as exc:  # each says what to do (a stopped job: resume)
+        raise UserError(f"library build: {exc}") from None
     print(f"library {library.root / 'library.yaml'}: {', '.join(library.names())}")
     return 0

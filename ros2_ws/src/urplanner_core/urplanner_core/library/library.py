@@ -14,6 +14,12 @@ need not load them::
          robot: panda, scene_hash: ..., goal_margin: 0.05, target_region: {...},
          occupancy: [desk, region2_volume, region3_volume]}
 
+An entry's name is a plain name (:func:`name_refusal`), its ``policy`` and ``scene`` are
+files inside the library folder (relative paths that resolve inside it, symlinks
+resolved: no absolute path, no ``../`` out of it), and ``scene_hash`` is required and must
+match the scene file; anything else refuses the whole library with the entry and the
+reason. Entries the background trainer added carry ``info: {auto: true, ...}``.
+
 **Applicability.** A sub-policy *applies* to a query (current scene, goal pose) when
 
 1. the robot is the one it was trained for (:func:`~urplanner_core.scene.scene.
@@ -39,8 +45,10 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,8 +56,10 @@ import numpy as np
 import yaml
 
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
+from urplanner_core.errors import UserError
 from urplanner_core.library.occupancy import total_volume, uncovered
 from urplanner_core.scene.scene import Scene, SceneError, load_scene, robot_content, save_scene
+from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 MANIFEST = "library.yaml"
 LIBRARY_FORMAT = "urplanner-policy-library"
@@ -61,10 +71,27 @@ DEFAULT_GOAL_MARGIN = 0.05
 ORIENTATION_SLACK = 0.01
 #: Slack (m) on the grown target region's faces.
 POSITION_SLACK = 1e-6
+#: Entry, workcell and region names: file stems that stay in their folder.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+#: Longest name (characters).
+NAME_MAX = 100
 
 
-class LibraryError(ValueError):
-    """A library folder or manifest is missing, malformed, or inconsistent."""
+class LibraryError(UserError, ValueError):
+    """A library folder or manifest is missing, malformed, or inconsistent (a user error:
+    the command line and the nodes report the message, without a traceback)."""
+
+
+def name_refusal(name: object) -> str | None:
+    """Why ``name`` cannot name an entry, a workcell or a region (``None``: it can): it
+    must match :data:`NAME_PATTERN` (letters, digits, ``_``, ``.``, ``-``; not starting
+    with ``.`` or ``-``) and be at most :data:`NAME_MAX` characters."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or len(name) > NAME_MAX:
+        return (
+            f"{name!r} is not a plain name (letters, digits, '_', '.' and '-', not starting "
+            f"with '.' or '-', at most {NAME_MAX} characters)"
+        )
+    return None
 
 
 def robot_hash(scene: Scene) -> str:
@@ -90,7 +117,10 @@ class LibraryEntry:
         scene: its training scene (occupancy = ``scene.obstacles``).
         policy: the loaded policy (checked against ``scene``).
         goal_margin: the target region grows by this for applicability (m).
-        info: what the manifest records about its training (episodes, validation).
+        info: what the manifest records about its training (episodes, validation;
+            ``auto: true`` for a sub-policy the background trainer added).
+        policy_file, scene_file: its files, relative to the library folder (``""``:
+            ``NAME.pt`` and ``NAME.yaml``).
     """
 
     name: str
@@ -98,6 +128,18 @@ class LibraryEntry:
     policy: Policy
     goal_margin: float = DEFAULT_GOAL_MARGIN
     info: dict[str, object] | None = None
+    policy_file: str = ""
+    scene_file: str = ""
+
+    @property
+    def files(self) -> tuple[str, str]:
+        """Its policy and scene file, relative to the library folder."""
+        return (self.policy_file or f"{self.name}.pt", self.scene_file or f"{self.name}.yaml")
+
+    @property
+    def auto(self) -> bool:
+        """Whether the background trainer added it (``info: {auto: true}``)."""
+        return bool(self.info) and self.info.get("auto") is True
 
     @property
     def occupancy_volume(self) -> float:
@@ -188,17 +230,23 @@ class PolicyLibrary:
     def load(cls, root: str | os.PathLike[str], create: bool = False) -> PolicyLibrary:
         """Load ``root/library.yaml`` and every entry it lists (all or nothing:
         :class:`LibraryError` names the entry and what is wrong). ``create``: a missing
-        folder or manifest is an empty library (written on the first :meth:`add`)."""
+        folder or manifest is an empty library (written on the first :meth:`add`). A
+        file is refused: a library is the folder that holds ``library.yaml``."""
         root = Path(root)
         manifest = root / MANIFEST
+        if root.exists() and not root.is_dir():
+            raise LibraryError(
+                f"{root}: is a file, not a policy library folder (name the folder that holds "
+                f"{MANIFEST})"
+            )
         if not manifest.exists():
             if create:
                 return cls(root)
             raise LibraryError(f"{root}: no {MANIFEST}: not a policy library")
         try:
-            data = yaml.safe_load(manifest.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise LibraryError(f"{manifest}: unreadable manifest ({exc})") from None
+            data = read_yaml(manifest, "library manifest")
+        except YamlInputError as exc:
+            raise LibraryError(str(exc)) from None
         if not isinstance(data, dict) or data.get("format") != LIBRARY_FORMAT:
             raise LibraryError(f"{manifest}: not a policy library manifest")
         if data.get("version") != LIBRARY_VERSION:
@@ -238,13 +286,23 @@ class PolicyLibrary:
         scene: Scene,
         goal_margin: float = DEFAULT_GOAL_MARGIN,
         info: dict[str, object] | None = None,
+        evict: Sequence[str] = (),
     ) -> LibraryEntry:
         """Add (or replace) entry ``name``: copies the policy and writes the scene into the
         folder, checks the policy against the scene, then rewrites the manifest
-        atomically. On any error the library is unchanged."""
-        if not name or "/" in name or name.startswith("."):
-            raise LibraryError(f"entry name {name!r}: must be a plain file stem")
+        atomically. ``evict``: entries the same manifest write removes (their files are
+        deleted after it). On any error the library is unchanged."""
+        refusal = name_refusal(name)
+        if refusal is not None:
+            raise LibraryError(f"entry name {refusal}")
+        evict = tuple(evict)
         with self._lock:
+            unknown = [n for n in evict if n not in self.names() or n == name]
+            if unknown:
+                raise LibraryError(
+                    f"entry '{name}': cannot evict {', '.join(map(repr, unknown))} (not another "
+                    "entry of the library)"
+                )
             self.root.mkdir(parents=True, exist_ok=True)
             policy_tmp = self.root / f".{name}.pt.tmp"
             scene_tmp = self.root / f".{name}.yaml.tmp"
@@ -266,12 +324,18 @@ class PolicyLibrary:
                 float(goal_margin),
                 dict(info or {}),
             )
+            gone = [e for e in self._entries if e.name in evict]
+            kept = tuple(e for e in self._entries if e.name not in evict)
             if name in self.names():
-                entries = tuple(entry if e.name == name else e for e in self._entries)
+                entries = tuple(entry if e.name == name else e for e in kept)
             else:
-                entries = (*self._entries, entry)
+                entries = (*kept, entry)
             self._write_manifest(entries)
             self._entries = entries
+            for old in gone:
+                for ref in old.files:
+                    if ref not in entry.files:
+                        (self.root / ref).unlink(missing_ok=True)
             return entry
 
     def _write_manifest(self, entries: tuple[LibraryEntry, ...]) -> None:
@@ -291,8 +355,8 @@ def manifest_item(entry: LibraryEntry) -> dict[str, object]:
     region = entry.scene.to_dict()["target_region"]
     item: dict[str, object] = {
         "name": entry.name,
-        "policy": f"{entry.name}.pt",
-        "scene": f"{entry.name}.yaml",
+        "policy": entry.files[0],
+        "scene": entry.files[1],
         "robot": entry.scene.robot.name,
         "scene_hash": entry.scene.content_hash,
         "goal_margin": entry.goal_margin,
@@ -311,6 +375,17 @@ def _load_entry(root: Path, item: object, where: str) -> LibraryEntry:
         if not isinstance(item.get(key), str) or not item[key]:
             raise LibraryError(f"{where}: '{key}' must be a non-empty string")
     name = item["name"]
+    refusal = name_refusal(name)
+    if refusal is not None:
+        raise LibraryError(f"{where}: 'name' {refusal}")
+    recorded = item.get("scene_hash")
+    if not isinstance(recorded, str) or not recorded:
+        raise LibraryError(
+            f"{where} ({name}): 'scene_hash' is required (the content hash of its scene, "
+            "which the library checks the scene file against)"
+        )
+    scene_path = _inside(root, item["scene"], "scene", f"{where} ({name})")
+    policy_path = _inside(root, item["policy"], "policy", f"{where} ({name})")
     margin = item.get("goal_margin", DEFAULT_GOAL_MARGIN)
     if (
         isinstance(margin, bool)
@@ -319,15 +394,33 @@ def _load_entry(root: Path, item: object, where: str) -> LibraryEntry:
     ):
         raise LibraryError(f"{where} ({name}): goal_margin must be a number >= 0")
     try:
-        scene = load_scene(root / item["scene"])
-        policy = load_policy(root / item["policy"], scene)
+        scene = load_scene(scene_path)
+        policy = load_policy(policy_path, scene)
     except (SceneError, PolicyError) as exc:
         raise LibraryError(f"{where} ({name}): {exc}") from None
-    recorded = item.get("scene_hash")
-    if recorded is not None and recorded != scene.content_hash:
+    if recorded != scene.content_hash:
         raise LibraryError(
             f"{where} ({name}): the manifest's scene_hash does not match {item['scene']}"
         )
     info = item.get("info")
     info = info if isinstance(info, dict) else None
-    return LibraryEntry(name, scene, policy, float(margin), info)
+    return LibraryEntry(name, scene, policy, float(margin), info, item["policy"], item["scene"])
+
+
+def _inside(root: Path, ref: str, key: str, where: str) -> Path:
+    """The file ``ref`` of an entry (``key``: policy or scene), which must be relative to
+    the library folder and resolve inside it, symlinks resolved (:class:`LibraryError`)."""
+    if Path(ref).is_absolute():
+        raise LibraryError(
+            f"{where}: '{key}' {ref} is an absolute path: an entry's files are named "
+            "relative to the library folder, inside it"
+        )
+    base = root.resolve()
+    path = (base / ref).resolve()
+    if not path.is_relative_to(base):
+        raise LibraryError(
+            f"{where}: '{key}' {ref} resolves to {path}, outside the library folder {base}"
+        )
+    if not path.is_file():
+        raise LibraryError(f"{where}: '{key}' {ref}: no such file in the library folder")
+    return path

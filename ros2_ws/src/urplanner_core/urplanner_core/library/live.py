@@ -7,8 +7,14 @@ sub-policies trained in the background when none applies.
   (:mod:`urplanner_core.library.updates`; all or nothing) and swaps in a new *state*: the
   scene and its pipeline, built before the swap. A request reads the state once when it
   starts, so it plans and is verified in either the old scene or the new one, never a mix;
-  the next request after an update sees the new obstacles. A refused update changes
-  nothing.
+  the next request after an update sees the new obstacles; its answer carries the version
+  (:attr:`PlanningResponse.scene_version`). A refused update changes nothing; so does an
+  empty one, or one that leaves the obstacles as they were ("no change", version kept).
+  The build takes time linear in the obstacles and holds no lock that requests or
+  :meth:`LivePlanner.set_request_defaults` wait for (updates wait for each other). An
+  update that would put the start state in collision with the expanded obstacles (one it
+  adds or moves; :func:`~urplanner_core.scene.scene.start_collision`, the rule of scene
+  files) is refused (:class:`StartCollisionError`) unless the caller allows it.
 - Each request is answered, in this order, by a policy trained for exactly the current
   scene (content hash, as :class:`~urplanner_core.planning.pipeline.PlanningPipeline`
   picks them), else by the sub-policy the library retrieves for the goal
@@ -16,47 +22,55 @@ sub-policies trained in the background when none applies.
   current obstacles (its target region, the current real and expanded boxes, the current
   a_o), else by the fallback alone. Whatever answers, the exact check runs against the
   current real obstacles. The response message says which answered and why.
-- With a :class:`SubPolicyTrainer`, a query no sub-policy applies to starts the training
-  of one (the current obstacles as occupancy, a target region around the goal) in the
-  background; when it finishes it joins the library and the next request can retrieve it.
+- With a trainer (:class:`~urplanner_core.library.auto_train.SubPolicyTrainer`), a query
+  no sub-policy applies to asks it to train one (the current obstacles as occupancy, a
+  target region around the goal) in the background; one that passes its validation gate
+  joins the library and the next request can retrieve it. The trainer hears of every new
+  layout (:meth:`BackgroundTrainer.observe`), and :meth:`LivePlanner.close` stops it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from urplanner_core.agents.policy import Policy
-from urplanner_core.library.library import (
-    DEFAULT_GOAL_MARGIN,
-    ORIENTATION_SLACK,
-    LibraryEntry,
-    LibraryError,
-    PolicyLibrary,
-    rotation_rpy,
+from urplanner_core.geometry.boxes import Boxes
+from urplanner_core.library.library import LibraryEntry, PolicyLibrary
+from urplanner_core.library.updates import (
+    ObstacleUpdate,
+    SceneUpdateError,
+    apply_updates,
+    describe,
+    touched_names,
 )
-from urplanner_core.library.updates import ObstacleUpdate, apply_updates, describe
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
 )
-from urplanner_core.scene.scene import Scene, SceneError, load_scene, save_scene, scene_from_dict
-from urplanner_core.training.jobs import JobError, TrainJob, run_jobs
+from urplanner_core.scene.scene import Scene, scene_from_dict, start_collision
 
-#: ``urplanner train`` options of a background sub-policy (the recipe of the README).
-DEFAULT_TRAIN_ARGS: tuple[str, ...] = (
-    "--critics", "1", "--zeta", "5", "--episodes", "300", "--eval-every", "50",
-    "--eval-goals", "15", "--threads", "1",
-)  # fmt: skip
+
+class BackgroundTrainer(Protocol):
+    """What :class:`LivePlanner` asks of its trainer
+    (:class:`~urplanner_core.library.auto_train.SubPolicyTrainer`)."""
+
+    def observe(self, scene: Scene) -> None:
+        """The planner's scene is now ``scene`` (at the start and after each update)."""
+
+    def request(self, scene: Scene, base_T_goal: np.ndarray) -> str:
+        """A query in ``scene`` no sub-policy applies to; what happened, for the message."""
+
+    def close(self) -> bool:
+        """Stop background work (a running training included)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,11 +84,20 @@ class _State:
 
 @dataclass(frozen=True)
 class UpdateResult:
-    """An applied update: the new scene version, its obstacle count and a message."""
+    """An applied update: the new scene version, its obstacle count and a message;
+    ``changed`` is false for an update that changed nothing (the version is kept), and
+    ``start_collision`` says why the start state is in collision when the caller allowed
+    that (else "")."""
 
     version: int
     obstacles: int
     message: str
+    changed: bool = True
+    start_collision: str = ""
+
+
+class StartCollisionError(SceneUpdateError):
+    """The update would put the start state in collision; nothing was changed."""
 
 
 def planning_scene(entry: LibraryEntry, scene: Scene) -> Scene:
@@ -127,7 +150,7 @@ class LivePlanner:
         policies: Mapping[str, Policy] | str | Path | None = None,
         config: PipelineConfig | None = None,
         library: PolicyLibrary | None = None,
-        trainer: SubPolicyTrainer | None = None,
+        trainer: BackgroundTrainer | None = None,
     ) -> None:
         self.config = config or PipelineConfig()
         base = PlanningPipeline(scene, policies, self.config)
@@ -136,8 +159,17 @@ class LivePlanner:
         self.trainer = trainer
         self._state = _State(0, scene, base)
         self._update_lock = threading.Lock()
+        self._build_lock = threading.Lock()  # one update builds at a time (LivePlanner.update)
         self._cache_lock = threading.Lock()
         self._entry_pipelines: dict[tuple[int, str], PlanningPipeline] = {}
+        if trainer is not None:
+            trainer.observe(scene)
+
+    def close(self) -> None:
+        """Stop what runs in the background: the trainer's training, if any (its child
+        process is ended and its thread joined)."""
+        if self.trainer is not None:
+            self.trainer.close()
 
     @property
     def scene(self) -> Scene:
@@ -163,25 +195,90 @@ class LivePlanner:
                     pipe.set_request_defaults(**values)
             return self.config
 
-    def update(self, updates: Sequence[ObstacleUpdate]) -> UpdateResult:
+    def update(
+        self,
+        updates: Sequence[ObstacleUpdate],
+        q_start: np.ndarray | None = None,
+        allow_start_collision: bool = False,
+        max_obstacles: int | None = None,
+    ) -> UpdateResult:
         """Apply ``updates`` (all or nothing; :class:`~urplanner_core.library.updates.
-        SceneUpdateError` on a bad one, the state unchanged) and swap in the new state."""
-        with self._update_lock:
+        SceneUpdateError` on a bad one, the state unchanged) and swap in the new state.
+
+        Args:
+            updates: the batch, applied in order.
+            q_start: the start state the obstacles it adds or moves must keep free (with
+                the a_r + a_o margin; default: the scene's start configuration);
+                :class:`StartCollisionError` otherwise, unless ``allow_start_collision``.
+            allow_start_collision: apply it anyway (the message says so).
+            max_obstacles: the most obstacles the scene may hold afterwards (``None``: no
+                cap).
+        """
+        with self._build_lock:
             old = self._state
-            scene = apply_updates(old.scene, updates)
+            count = old.scene.obstacles.count
+            if not updates:
+                return UpdateResult(
+                    old.version, count, f"no change: scene version {old.version} "
+                    f"({count} obstacles)", changed=False,
+                )  # fmt: skip
+            scene = apply_updates(old.scene, updates, max_obstacles)
+            if _same_obstacles(old.scene.obstacles, scene.obstacles):
+                return UpdateResult(
+                    old.version, count, f"no change ({describe(updates)} leaves the "
+                    f"obstacles as they were): scene version {old.version} ({count} obstacles)",
+                    changed=False,
+                )  # fmt: skip
+            collision = self._start_collision(scene, updates, q_start)
+            if collision and not allow_start_collision:
+                raise StartCollisionError(
+                    f"the start state would be {collision} (set allow_start_collision to "
+                    "apply it anyway)"
+                )
             pipeline = PlanningPipeline(scene, self._policies, self.config)
             pipeline.warm_up()
-            self._state = _State(old.version + 1, scene, pipeline)
+            version = old.version + 1
+            with self._update_lock:
+                # Request defaults set while the pipeline was built apply to it as well.
+                pipeline.config = self.config
+                self._state = _State(version, scene, pipeline)
             with self._cache_lock:
                 self._entry_pipelines = {
-                    k: v for k, v in self._entry_pipelines.items() if k[0] == old.version + 1
+                    k: v for k, v in self._entry_pipelines.items() if k[0] == version
                 }
-            return UpdateResult(
-                old.version + 1,
-                scene.obstacles.count,
-                f"scene version {old.version + 1}: {describe(updates)} "
-                f"({scene.obstacles.count} obstacles)",
+            if self.trainer is not None:
+                self.trainer.observe(scene)  # auto-training's settle time starts again
+            message = (
+                f"scene version {version}: {describe(updates)} "
+                f"({scene.obstacles.count} obstacles)"
             )
+            if collision:
+                message += f"; the start state is {collision} (allow_start_collision)"
+            return UpdateResult(
+                version, scene.obstacles.count, message, start_collision=collision or ""
+            )
+
+    @staticmethod
+    def _start_collision(
+        scene: Scene, updates: Sequence[ObstacleUpdate], q_start: np.ndarray | None
+    ) -> str | None:
+        """Why ``q_start`` (else the scene's start) overlaps an obstacle ``updates`` added or
+        moved, expanded by a_r + a_o; ``None`` when it does not."""
+        robot = scene.robot
+        q = scene.start_configuration if q_start is None else np.asarray(q_start, float)
+        if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
+            raise SceneUpdateError(
+                f"the start state must be {robot.dof} finite joint positions, got "
+                f"{np.shape(q_start)}"
+            )
+        touched = touched_names(updates, scene)
+        if not touched:
+            return None
+        index = {name: g for g, name in enumerate(scene.obstacles.names)}
+        rows = np.array([index[name] for name in touched])
+        expanded = scene.expanded_obstacles
+        boxes = Boxes(tuple(touched), expanded.world_T_box[rows], expanded.half_extents[rows])
+        return start_collision(scene, q, boxes)
 
     def _entry_pipeline(self, state: _State, entry: LibraryEntry) -> PlanningPipeline:
         key = (state.version, entry.name)
@@ -203,10 +300,11 @@ class LivePlanner:
         state = self._state
         base = state.pipeline
         if request.policy or base.default_policy is not None or self.library is None:
-            return base.plan(request, rng)
+            return dataclasses.replace(base.plan(request, rng), scene_version=state.version)
         goal = np.asarray(request.base_T_goal, dtype=float)
         if goal.shape != (4, 4) or not np.all(np.isfinite(goal)):
-            return base.plan(request, rng)  # the pipeline rejects it with the reason
+            # The pipeline rejects it with the reason.
+            return dataclasses.replace(base.plan(request, rng), scene_version=state.version)
         entry, judged = self.library.retrieve(state.scene, goal)
         if entry is not None:
             pipe = self._entry_pipeline(state, entry)
@@ -227,114 +325,13 @@ def _noted(result: PlanningResponse, note: str, version: int) -> PlanningRespons
     message = f"{note} [scene version {version}]"
     if result.message:
         message += f"; {result.message}"
-    return dataclasses.replace(result, message=message)
+    return dataclasses.replace(result, message=message, scene_version=version)
 
 
-class SubPolicyTrainer:
-    """Trains one sub-policy at a time in the background and adds it to ``library``.
-
-    Args:
-        library: where finished sub-policies go.
-        workdir: run folders (``workdir/NAME``; a killed server's run resumes there).
-        train_args: ``urplanner train`` options of each run.
-        on_added: called (from the training thread) with each entry added.
-        on_error: called with the message of a failed run.
-        address: a Ray address for the job (``None``: a local child process).
-    """
-
-    def __init__(
-        self,
-        library: PolicyLibrary,
-        workdir: str | Path,
-        train_args: Sequence[str] = DEFAULT_TRAIN_ARGS,
-        on_added: Callable[[LibraryEntry], None] | None = None,
-        on_error: Callable[[str], None] | None = None,
-        address: str | None = None,
-    ) -> None:
-        self.library = library
-        self.workdir = Path(workdir)
-        self.train_args = tuple(train_args)
-        self.on_added = on_added
-        self.on_error = on_error
-        self.address = address
-        self._lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._running: str | None = None
-        self.last_error: str | None = None
-
-    @property
-    def running(self) -> str | None:
-        """Name of the sub-policy in training, ``None`` when idle."""
-        return self._running
-
-    def join(self, timeout: float | None = None) -> bool:
-        """Wait for the running training; ``True`` when none is running afterwards."""
-        thread = self._thread
-        if thread is not None:
-            thread.join(timeout)
-        return self._running is None
-
-    def request(self, scene: Scene, base_T_goal: np.ndarray) -> str:
-        """Start training a sub-policy for ``scene`` and the goal unless one is running;
-        returns what happened, for the response message."""
-        with self._lock:
-            if self._running is not None:
-                return f"sub-policy '{self._running}' is being trained already"
-            try:
-                name, cell = self._cell(scene, base_T_goal)
-            except (SceneError, OSError, ValueError) as exc:
-                return f"no sub-policy can be trained for this scene ({exc})"
-            if name in self.library.names():
-                return f"sub-policy '{name}' was trained for this query already"
-            self._running = name
-            self._thread = threading.Thread(
-                target=self._train, args=(name, cell), name=f"train-{name}", daemon=True
-            )
-            self._thread.start()
-            return f"training sub-policy '{name}' in the background"
-
-    def _cell(self, scene: Scene, base_T_goal: np.ndarray) -> tuple[str, Path]:
-        """The training cell: ``scene`` with a target region holding the goal (the scene's
-        region if the goal is in its target space, grown by 5 cm; else one of its size
-        centred on the goal, with the goal's orientation), saved as YAML."""
-        data = scene.to_dict()
-        region = dict(data["target_region"])
-        world_T_goal = scene.world_T_base @ np.asarray(base_T_goal, dtype=float)
-        centre = np.asarray(region["center"])
-        half = np.asarray(region["size"]) / 2.0 + DEFAULT_GOAL_MARGIN
-        rpy = rotation_rpy(scene.target_region.rotation.T @ world_T_goal[:3, :3])
-        turned = np.abs(rpy) > scene.target_region.orientation_range + ORIENTATION_SLACK
-        if np.any(np.abs(world_T_goal[:3, 3] - centre) > half) or np.any(turned):
-            from urplanner_core.geometry.boxes import matrix_to_quat_xyzw
-
-            region["center"] = world_T_goal[:3, 3].tolist()
-            region["orientation"] = matrix_to_quat_xyzw(world_T_goal[:3, :3]).tolist()
-        data["target_region"] = region
-        key = json.dumps([scene.content_hash, region], sort_keys=True, default=str)
-        name = f"auto_{hashlib.sha256(key.encode()).hexdigest()[:10]}"
-        data["name"] = name
-        folder = self.workdir / name
-        folder.mkdir(parents=True, exist_ok=True)
-        cell = scene_from_dict(data, scene.source, name=name, robot=scene.robot)
-        path = folder / "scene.yaml"
-        save_scene(cell, path)
-        if load_scene(path).content_hash != cell.content_hash:
-            raise SceneError(f"robot '{scene.robot_ref}' cannot be saved in a scene file")
-        return name, path
-
-    def _train(self, name: str, scene_path: Path) -> None:
-        job = TrainJob(name, scene_path, self.workdir / name / "run", self.train_args)
-        try:
-            (result,) = run_jobs([job], address=self.address)
-            info = {"training_time_s": round(result.training_time_s, 1), "auto": True}
-            entry = self.library.add(name, result.policy, load_scene(scene_path), info=info)
-        except (JobError, LibraryError, SceneError, OSError) as exc:
-            self.last_error = str(exc)
-            if self.on_error is not None:
-                self.on_error(str(exc))
-        else:
-            if self.on_added is not None:
-                self.on_added(entry)
-        finally:
-            with self._lock:
-                self._running = None
+def _same_obstacles(a: Boxes, b: Boxes) -> bool:
+    """Whether two obstacle sets are identical (names in order, poses, extents)."""
+    return (
+        a.names == b.names
+        and np.array_equal(a.world_T_box, b.world_T_box)
+        and np.array_equal(a.half_extents, b.half_extents)
+    )

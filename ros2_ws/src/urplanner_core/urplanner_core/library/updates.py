@@ -11,25 +11,40 @@ An :class:`ObstacleUpdate` mirrors one MoveIt ``CollisionObject`` operation on o
 - ``remove``: obstacle ``name`` leaves the scene.
 
 :func:`apply_updates` validates a whole batch first and applies it all or not at all: a
-NaN, a zero or negative size, a non-unit quaternion, an unknown operation or shape, or an
-unknown name to move or remove raises :class:`SceneUpdateError` naming the update and
+NaN, a zero or negative size, a non-unit quaternion, an unknown operation or shape, an
+unknown name to move or remove, a name longer than :data:`MAX_NAME_LENGTH`, a box outside
+the workspace bound of scene files
+(:func:`~urplanner_core.scene.scene.obstacle_outside_workspace`: extents up to
+:data:`~urplanner_core.scene.scene.MAX_OBSTACLE_SIZE`, centres within
+:data:`~urplanner_core.scene.scene.MAX_OBSTACLE_DISTANCE` of the robot base), or more
+obstacles than the caller's cap raises :class:`SceneUpdateError` naming the update and
 what is wrong, and the scene is unchanged.
+
+Its cost is linear in the obstacles: one pass over the updates (a dict by name, no list
+searches) and array operations for the rest; the obstacles it does not touch keep their
+poses bit for bit.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from urplanner_core.geometry.boxes import Boxes, quat_xyzw_to_matrix
-from urplanner_core.scene.scene import Scene, SceneError, scene_with_obstacles
+from urplanner_core.scene.scene import Scene, obstacle_outside_workspace
 
 OPERATIONS = ("add", "move", "remove")
 SHAPES = ("box", "cylinder")
 #: Quaternions may be off unit length by this much (then normalised), as scene files.
 QUAT_TOL = 1e-3
+#: Longest obstacle name (characters) an update may give.
+MAX_NAME_LENGTH = 256
+#: Names a summary (:func:`describe`, messages) lists per operation before "… N more".
+LISTED_NAMES = 3
 
 
 class SceneUpdateError(ValueError):
@@ -48,94 +63,185 @@ class ObstacleUpdate:
     orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
 
 
-def _finite(values: Sequence[float], what: str, where: str) -> np.ndarray:
+def _cut(name: object, limit: int = 40) -> str:
+    text = str(name)
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+def short_name(name: object, limit: int = 40) -> str:
+    """``name`` quoted for a message, cut to ``limit`` characters (``'abc…'``)."""
+    return repr(_cut(name, limit))
+
+
+def listed(names: Sequence[str], limit: int = LISTED_NAMES) -> str:
+    """``b0, b1, b2, … 997 more`` (the first ``limit`` names, each cut to 40 characters,
+    then how many are left)."""
+    shown = ", ".join(_cut(n) for n in names[:limit])
+    rest = len(names) - limit
+    return shown + (f", … {rest} more" if rest > 0 else "")
+
+
+def count_after(names: Iterable[str], operations: Iterable[tuple[str, str]]) -> int:
+    """Obstacles a scene with ``names`` would hold after ``(operation, name)`` updates
+    (removals of unknown names ignored: the full validation refuses them). Cheap: names
+    only, so a batch over a cap is refused before its updates are validated."""
+    present = set(names)
+    for operation, name in operations:
+        if operation == "add":
+            present.add(name)
+        elif operation == "remove":
+            present.discard(name)
+    return len(present)
+
+
+def cap_problem(count: int, max_obstacles: int | None) -> str | None:
+    """Why ``count`` obstacles exceed ``max_obstacles`` (``None``: within it, or no cap)."""
+    if max_obstacles is None or count <= max_obstacles:
+        return None
+    return (
+        f"the update would leave {count} obstacles in the scene, more than the cap "
+        f"max_obstacles = {max_obstacles}"
+    )
+
+
+def _numbers(values: Sequence[float], n: int | None, what: str, where: str) -> list[float]:
     try:
-        array = np.asarray(values, dtype=float)
+        out = [float(v) for v in values]
     except (TypeError, ValueError):
         raise SceneUpdateError(f"{where}: {what} must be numbers") from None
-    if not np.all(np.isfinite(array)):
-        raise SceneUpdateError(f"{where}: {what} has NaN or inf entries: {array.tolist()}")
-    return array
-
-
-def _pose(update: ObstacleUpdate, where: str) -> tuple[np.ndarray, np.ndarray]:
-    position = _finite(update.position, "position", where)
-    quat = _finite(update.orientation, "orientation", where)
-    if position.shape != (3,) or quat.shape != (4,):
+    if n is not None and len(out) != n:
         raise SceneUpdateError(f"{where}: position needs 3 numbers and orientation 4 (x y z w)")
-    norm = float(np.linalg.norm(quat))
+    if not all(math.isfinite(v) for v in out):
+        raise SceneUpdateError(f"{where}: {what} has NaN or inf entries: {out}")
+    return out
+
+
+def _pose(update: ObstacleUpdate, where: str) -> tuple[list[float], list[float]]:
+    """Position (3,) and unit quaternion (4,) of an add or move."""
+    position = _numbers(update.position, 3, "position", where)
+    quat = _numbers(update.orientation, 4, "orientation", where)
+    norm = math.sqrt(sum(v * v for v in quat))
     if abs(norm - 1.0) > QUAT_TOL:
         raise SceneUpdateError(f"{where}: orientation quaternion norm is {norm:.6f}, not 1")
-    return position, quat / norm
+    return position, [v / norm for v in quat]
 
 
-def _size(update: ObstacleUpdate, where: str) -> np.ndarray:
+def _size(update: ObstacleUpdate, where: str) -> list[float]:
     """Full box extents (3,) of the update's primitive."""
     if update.shape not in SHAPES:
         raise SceneUpdateError(
-            f"{where}: shape {update.shape!r} is not supported ({', '.join(SHAPES)})"
+            f"{where}: shape {short_name(update.shape)} is not supported ({', '.join(SHAPES)})"
         )
-    dims = _finite(update.dimensions, "dimensions", where)
+    dims = _numbers(update.dimensions, None, "dimensions", where)
     need = 3 if update.shape == "box" else 2
-    if dims.shape != (need,):
+    if len(dims) != need:
         names = "x, y, z" if update.shape == "box" else "height, radius"
         raise SceneUpdateError(
-            f"{where}: a {update.shape} needs {need} dimensions ({names}), got {dims.size}"
+            f"{where}: a {update.shape} needs {need} dimensions ({names}), got {len(dims)}"
         )
-    if np.any(dims <= 0.0):
-        raise SceneUpdateError(f"{where}: dimensions must be > 0, got {dims.tolist()}")
+    if any(d <= 0.0 for d in dims):
+        raise SceneUpdateError(f"{where}: dimensions must be > 0, got {dims}")
     if update.shape == "box":
         return dims
     height, radius = dims
-    return np.array([2.0 * radius, 2.0 * radius, height])
+    return [2.0 * radius, 2.0 * radius, height]
 
 
-def apply_updates(scene: Scene, updates: Sequence[ObstacleUpdate]) -> Scene:
-    """``scene`` with ``updates`` applied in order (all or nothing; module docstring)."""
-    names = list(scene.obstacles.names)
-    poses = [np.array(t) for t in scene.obstacles.world_T_box]
-    halves = [np.array(h) for h in scene.obstacles.half_extents]
+def _name(update: ObstacleUpdate, k: int) -> str:
+    name = update.name
+    if not isinstance(name, str) or not name.strip():
+        raise SceneUpdateError(f"update {k}: an obstacle needs a non-empty name")
+    if len(name) > MAX_NAME_LENGTH:
+        raise SceneUpdateError(
+            f"update {k} ({update.operation} {short_name(name)}): the obstacle id has "
+            f"{len(name)} characters, more than the {MAX_NAME_LENGTH} allowed"
+        )
+    return name
+
+
+def apply_updates(
+    scene: Scene, updates: Sequence[ObstacleUpdate], max_obstacles: int | None = None
+) -> Scene:
+    """``scene`` with ``updates`` applied in order (all or nothing; module docstring);
+    ``max_obstacles``: the most obstacles the result may hold (``None``: no cap)."""
+    old = scene.obstacles
+    if max_obstacles is not None:
+        count = count_after(old.names, ((u.operation, u.name) for u in updates))
+        problem = cap_problem(count, max_obstacles)
+        if problem is not None:
+            raise SceneUpdateError(problem)
+    # name -> its index among the old boxes while untouched, else (k, position, unit
+    # quaternion, full size) of the update k that last added or moved it. A dict keeps the
+    # order of the scene (a replaced box keeps its place, a new one goes to the end).
+    slots: dict[str, int | tuple] = {name: g for g, name in enumerate(old.names)}
     for k, update in enumerate(updates):
-        where = f"update {k} ({update.operation} {update.name!r})"
+        name = _name(update, k)
+        where = f"update {k} ({_cut(update.operation, 20)} {short_name(name)})"
         if update.operation not in OPERATIONS:
             raise SceneUpdateError(
                 f"{where}: unknown operation (expected {', '.join(OPERATIONS)})"
             )
-        if not isinstance(update.name, str) or not update.name.strip():
-            raise SceneUpdateError(f"update {k}: an obstacle needs a non-empty name")
-        index = names.index(update.name) if update.name in names else None
-        if update.operation != "add" and index is None:
-            known = ", ".join(names) or "none"
+        current = slots.get(name)
+        if update.operation != "add" and current is None:
+            known = listed(list(slots)) or "none"
             raise SceneUpdateError(f"{where}: no obstacle of that name (obstacles: {known})")
         if update.operation == "remove":
-            del names[index], poses[index], halves[index]
+            del slots[name]
             continue
         position, quat = _pose(update, where)
-        world_T_box = np.eye(4)
-        world_T_box[:3, :3] = quat_xyzw_to_matrix(quat)
-        world_T_box[:3, 3] = position
-        if update.operation == "move":
-            poses[index] = world_T_box
-            continue
-        half = _size(update, where) / 2.0
-        if index is None:
-            names.append(update.name)
-            poses.append(world_T_box)
-            halves.append(half)
+        if update.operation == "add":
+            slots[name] = (k, position, quat, _size(update, where))
+        elif isinstance(current, tuple):
+            slots[name] = (k, position, quat, current[3])
         else:
-            poses[index], halves[index] = world_T_box, half
-    count = len(names)
-    boxes = Boxes(
-        tuple(names),
-        np.array(poses).reshape(count, 4, 4),
-        np.array(halves).reshape(count, 3),
-    )
+            slots[name] = (k, position, quat, (2.0 * old.half_extents[current]).tolist())
+
+    names = tuple(slots)
+    touched = [i for i, slot in enumerate(slots.values()) if isinstance(slot, tuple)]
+    kept = [i for i, slot in enumerate(slots.values()) if not isinstance(slot, tuple)]
+    world_T_box = np.empty((len(names), 4, 4))
+    half = np.empty((len(names), 3))
+    if kept:
+        source = np.fromiter((slots[names[i]] for i in kept), dtype=int, count=len(kept))
+        world_T_box[kept] = old.world_T_box[source]
+        half[kept] = old.half_extents[source]
+    if touched:
+        rows = [slots[names[i]] for i in touched]
+        centres = np.array([r[1] for r in rows], dtype=float)
+        sizes = np.array([r[3] for r in rows], dtype=float)
+        outside = obstacle_outside_workspace(scene, centres, sizes)
+        if outside is not None:
+            j, why = outside
+            k = rows[j][0]
+            raise SceneUpdateError(
+                f"update {k} ({updates[k].operation} {short_name(names[touched[j]])}): {why}"
+            )
+        pose = np.tile(np.eye(4), (len(rows), 1, 1))
+        pose[:, :3, :3] = quat_xyzw_to_matrix(np.array([r[2] for r in rows], dtype=float))
+        pose[:, :3, 3] = centres
+        world_T_box[touched] = pose
+        half[touched] = sizes / 2.0
     try:
-        return scene_with_obstacles(scene, boxes)
-    except (SceneError, ValueError) as exc:
+        boxes = Boxes(names, world_T_box, half)
+    except ValueError as exc:
         raise SceneUpdateError(f"the updated scene is invalid: {exc}") from None
+    # Every field a scene file's obstacle needs was validated above (names unique and
+    # non-empty, finite poses, unit quaternions, positive extents, the workspace bound).
+    return dataclasses.replace(scene, obstacles=boxes)
+
+
+def touched_names(updates: Sequence[ObstacleUpdate], scene: Scene) -> list[str]:
+    """Obstacles of ``scene`` (the updated one) that ``updates`` added or moved."""
+    present = set(scene.obstacles.names)
+    seen = dict.fromkeys(u.name for u in updates if u.operation != "remove")
+    return [name for name in seen if name in present]
 
 
 def describe(updates: Sequence[ObstacleUpdate]) -> str:
-    """``add box_1, move bin_left`` (for messages and logs)."""
-    return ", ".join(f"{u.operation} {u.name}" for u in updates) or "no change"
+    """``add 3 (box_1, box_2, box_3), remove 1000 (b0, b1, b2, … 997 more)``: the count
+    per operation and the first names (for messages and logs); ``no change`` when empty."""
+    by_operation: dict[str, list[str]] = {}
+    for u in updates:
+        by_operation.setdefault(str(u.operation), []).append(str(u.name))
+    parts = [f"{op} {len(names)} ({listed(names)})" for op, names in by_operation.items()]
+    return ", ".join(parts) or "no change"

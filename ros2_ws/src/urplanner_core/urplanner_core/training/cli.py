@@ -11,14 +11,16 @@ import argparse
 import builtins
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import fields, replace
 from pathlib import Path
+from typing import NoReturn
 
 from urplanner_core.agents.config import ALGORITHMS, AgentConfig, algorithm_config
 from urplanner_core.config_fields import bounded, field_default, field_help, flag_type
 from urplanner_core.env.reach_env import OBSTACLE_REWARDS, EnvConfig
 from urplanner_core.errors import UserError
+from urplanner_core.lifetime import exit_with_parent
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer
@@ -139,6 +141,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+class _RefusingParser(argparse.ArgumentParser):
+    """An argument parser that raises :class:`UserError` where argparse would print the
+    usage and exit."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UserError(message)
+
+    def exit(self, status: int = 0, message: str | None = None) -> NoReturn:
+        raise UserError((message or f"exit status {status}").strip())
+
+
+#: Options of ``urplanner train`` that a caller running the job sets itself.
+JOB_OPTIONS = ("--out", "--scene", "--resume", "--overwrite", "--help", "-h")
+
+
+def check_train_options(options: Sequence[object], where: str) -> None:
+    """Refuse ``urplanner train`` options (a workcell's ``train:`` list) that the command
+    would refuse, before any job starts: parsed with ``urplanner train``'s own parser and
+    checked as its configs check them. :class:`UserError` starts with ``where``; the
+    options a job sets itself (:data:`JOB_OPTIONS`, also as ``--out=...``) are refused."""
+    texts = [str(option) for option in options]
+    for text in texts:
+        if text.split("=", 1)[0] in JOB_OPTIONS:
+            raise UserError(
+                f"{where}: {text.split('=', 1)[0]} is set by the job itself, not a training "
+                "option"
+            )
+    root = _RefusingParser(prog="urplanner", add_help=False)
+    add_parser(root.add_subparsers(dest="command"))
+    try:
+        args = root.parse_args(["train", "--out", "job", *texts])
+        if args.out != Path("job") or args.scene != "default" or args.resume or args.overwrite:
+            raise UserError("--out, --scene, --resume and --overwrite are set by the job itself")
+        experiment_config(args)
+    except UserError as exc:
+        raise UserError(f"{where}: {exc}") from None
+
+
 def _overrides(items: list[str], flag: str = "--set") -> dict[str, object]:
     out: dict[str, object] = {}
     for item in items:
@@ -249,6 +289,7 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Train and print where the outputs are."""
+    exit_with_parent()  # a job's child (training/jobs.py) ends when its parent is gone
     # Every check before anything is built or written: the options, the run directory, the
     # scene (an expert memory takes minutes to build).
     experiment = experiment_config(args)
