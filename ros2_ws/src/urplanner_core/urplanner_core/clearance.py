@@ -157,6 +157,46 @@ def _capsule_geometry(
     return coal.Capsule(radius, length), pin.SE3(rot, centre)
 
 
+class _PairCheck:
+    """One thread's coal distance of robot geometry / box pairs of an :class:`ExactClearance`
+    (after :meth:`placed` with the thread's geometry placements of a configuration).
+
+    The request is what the pinocchio geometry data of a collision pair holds (signed
+    distances, coal's default GJK/EPA iterations and tolerances, nearest points), starting
+    GJK from coal's default guess on every pair: each distance is that of a fresh
+    ``pin.computeDistance`` of the same pair, independent of what was computed before.
+    """
+
+    def __init__(self, owner: ExactClearance) -> None:
+        self._owner = owner
+        self._request = coal.DistanceRequest()
+        self._request.enable_signed_distance = True
+        self._result = coal.DistanceResult()
+        self._placements: list[coal.Transform3s | None] = [None] * len(owner._robot_ids)
+        self._oMg: object = None
+
+    def placed(self, gdata: pin.GeometryData) -> None:
+        """Use the robot geometry placements just computed in ``gdata``."""
+        self._oMg = gdata.oMg
+        self._placements = [None] * len(self._placements)
+
+    def distance(self, flat: int) -> float:
+        """Signed distance (m) of pair ``flat`` = robot geometry r * G + box b."""
+        owner = self._owner
+        r, b = divmod(flat, len(owner._box_shapes))
+        tf = self._placements[r]
+        if tf is None:
+            placement = self._oMg[owner._robot_ids[r]]
+            tf = self._placements[r] = coal.Transform3s(placement.rotation, placement.translation)
+        result = self._result
+        result.clear()
+        coal.distance(
+            owner._robot_shapes[r], tf, owner._box_shapes[b], owner._box_placements[b],
+            self._request, result,
+        )  # fmt: skip
+        return float(result.min_distance)
+
+
 #: Batched forward kinematics: ``q (N, dof)`` in ``joint_names`` order →
 #: ``base_R_joint (N, dof, 3, 3)`` and ``base_p_joint (N, dof, 3)``, each joint's frame after
 #: its rotation in the URDF root frame (pinocchio's ``oMi`` of the same joints).
@@ -167,9 +207,11 @@ class ExactClearance:
     """Signed distance between a robot and oriented boxes, per configuration and per path.
 
     The pinocchio model, the collision geometry and the bounding spheres are built once and
-    only read afterwards. The work data a check writes (pinocchio ``Data`` and
-    ``GeometryData``: placements, distance results) is per thread, made on a thread's first
-    check (about 0.1 ms), so one instance serves any number of threads at once.
+    only read afterwards; building costs time linear in the boxes (each box is one coal
+    shape; no pinocchio geometry object or collision pair per box). The work data a check
+    writes (pinocchio ``Data`` and ``GeometryData`` of the robot's placements, one coal
+    distance request and result) is per thread, made on a thread's first check (about
+    0.1 ms), so one instance serves any number of threads at once.
     """
 
     def __init__(
@@ -278,18 +320,15 @@ class ExactClearance:
         self.obstacle_names: tuple[str, ...] = names
         self._box_T_base = np.linalg.inv(base_T_box)
         self._half = half
-        box_ids = []
-        for g, name in enumerate(names):
-            se3 = pin.SE3(base_T_box[g][:3, :3], base_T_box[g][:3, 3])
-            obj = pin.GeometryObject(f"obstacle/{name}", 0, 0, se3, coal.Box(*(2.0 * half[g])))
-            box_ids.append(geom.addGeometryObject(obj))
-
-        # pair_index[r, b]: collision pair of robot geometry r and box b.
-        self._pair_index = np.zeros((len(self._robot_ids), len(names)), dtype=int)
-        for r, gid in enumerate(self._robot_ids):
-            for b, bid in enumerate(box_ids):
-                self._pair_index[r, b] = len(geom.collisionPairs)
-                geom.addCollisionPair(pin.CollisionPair(gid, bid))
+        # The boxes are coal shapes of their own, not objects of the pinocchio geometry
+        # model: adding G objects to it costs superlinear time (measured here: 1,000 boxes
+        # 1.3 s, 4,000 boxes 34 s in ``addGeometryObject``), and its R x G collision pairs
+        # cost R x G distance requests and results per thread (``createData``). Pair (r, b)
+        # has the flat index r * G + b.
+        self._box_shapes = [coal.Box(*(2.0 * h)) for h in half]
+        self._box_placements = [coal.Transform3s(t[:3, :3], t[:3, 3]) for t in base_T_box]
+        self._robot_shapes = [geom.geometryObjects[gid].geometry for gid in self._robot_ids]
+        self._pairs = len(self._robot_ids) * len(names)
         self.geometry_model: pin.GeometryModel = geom
 
         # Bounding spheres (centre in the geometry frame, radius) for the lower bound.
@@ -318,15 +357,21 @@ class ExactClearance:
         self._local = threading.local()
 
     def _scratch(self) -> tuple[pin.Data, pin.GeometryData]:
-        """This thread's work data for :attr:`model` and :attr:`geometry_model`."""
+        """This thread's work data for :attr:`model` and :attr:`geometry_model` (the robot's
+        geometry placements)."""
         local = self._local
         scratch = getattr(local, "scratch", None)
         if scratch is None:
-            geom_data = self.geometry_model.createData()
-            for req in geom_data.distanceRequests:
-                req.enable_signed_distance = True
-            scratch = local.scratch = (self.model.createData(), geom_data)
+            scratch = local.scratch = (self.model.createData(), self.geometry_model.createData())
         return scratch
+
+    def _pair_check(self) -> _PairCheck:
+        """This thread's signed distance of one robot geometry / box pair."""
+        local = self._local
+        check = getattr(local, "pair_check", None)
+        if check is None:
+            check = local.pair_check = _PairCheck(self)
+        return check
 
     @staticmethod
     def _reduce(
@@ -426,13 +471,13 @@ class ExactClearance:
         n = len(q_model)
         dist = np.full(n, np.nan)
         pair = np.full(n, -1, dtype=int)
-        if self._pair_index.size == 0:
+        if self._pairs == 0:
             dist[:] = math.inf
             return dist, pair
         bounds = self._lower_bounds(q_model).reshape(n, -1)
         order = np.argsort(bounds, axis=1)
-        flat_pairs = self._pair_index.reshape(-1)
         (data, gdata), geom = self._scratch(), self.geometry_model
+        check = self._pair_check()
         for k in range(n):
             best, best_pair = math.inf, -1
             row = bounds[k]
@@ -441,10 +486,11 @@ class ExactClearance:
                 pair[k] = order[k, 0]
                 continue
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
+            check.placed(gdata)
             for j in order[k]:
                 if row[j] >= best:
                     break
-                d = pin.computeDistance(geom, gdata, int(flat_pairs[j])).min_distance
+                d = check.distance(int(j))
                 if d < best:
                     best, best_pair = d, int(j)
                     if stop_below is not None and best <= stop_below:
@@ -503,23 +549,24 @@ class ExactClearance:
         if len(q_model) == 0:
             raise ValueError("q_path must have at least one waypoint")
         q_dense, owner, _ = densify_with_waypoints(q_model, max_step)
-        if self._pair_index.size == 0:
+        if self._pairs == 0:
             return MinimumClearance(math.inf, 0, "", "")
         bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
         order = np.argsort(bounds, axis=1)
         config_order = np.argsort(bounds.min(axis=1), kind="stable")
-        flat_pairs = self._pair_index.reshape(-1)
         (data, gdata), geom = self._scratch(), self.geometry_model
+        check = self._pair_check()
         best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]
             if row[order[k, 0]] >= best:
                 break  # no later configuration can come closer
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
+            check.placed(gdata)
             for j in order[k]:
                 if row[j] >= best:
                     break
-                d = pin.computeDistance(geom, gdata, int(flat_pairs[j])).min_distance
+                d = check.distance(int(j))
                 if d < best:
                     best, best_pair, best_k = d, int(j), int(k)
         link, obstacle = self._pair_names(best_pair)

@@ -8,6 +8,12 @@ carries the robot's name as ``hardware_id``.
 :class:`PlanStats` keeps the planner's recent answers (a sliding window of
 ``window`` seconds): requests per second, learned vs fallback share, p50/p95 planning time
 and the last error. :class:`RateStats` counts the replanner's steps for the rate it holds.
+
+The planner's level is :func:`planning_level`'s (a pure function of the window's counts):
+WARN when at least :data:`WARN_FAILED_SHARE` of the window's requests failed, ERROR at
+:data:`ERROR_FAILED_SHARE` with at least :data:`MIN_REQUESTS_FOR_ERROR` requests (one
+failure of one is a WARN); WARN for planner workers not running or restarted within the
+window (:class:`CounterWindow`), ERROR when none runs; WARN when only the fallback plans.
 """
 
 from __future__ import annotations
@@ -24,6 +30,51 @@ from rclpy.node import Node
 #: The topic (absolute, the ROS convention).
 TOPIC = "/diagnostics"
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+#: Share of the window's requests failed from which the planner's status is WARN ...
+WARN_FAILED_SHARE = 0.25
+#: ... and ERROR, once the window holds at least MIN_REQUESTS_FOR_ERROR requests.
+ERROR_FAILED_SHARE = 0.75
+MIN_REQUESTS_FOR_ERROR = 4
+
+
+def planning_level(
+    requests: int,
+    failed: int,
+    workers_running: int,
+    workers: int,
+    restarts: int,
+    window: float,
+    policy_note: str = "",
+) -> tuple[bytes, str]:
+    """The planner's diagnostic level and why (``""`` when OK), from the window's counts:
+    ``requests`` answered and ``failed`` of them, planner workers running of ``workers``,
+    worker ``restarts`` within the ``window`` (s), and the note why no learned policy plans
+    (module docstring). The worst reason sets the level; the message lists every reason."""
+    level, reasons = OK, []
+
+    def worse(new: bytes, why: str) -> None:
+        nonlocal level
+        level = max(level, new)
+        reasons.append(why)
+
+    share = failed / requests if requests else 0.0
+    if requests and share >= WARN_FAILED_SHARE:
+        error = share >= ERROR_FAILED_SHARE and requests >= MIN_REQUESTS_FOR_ERROR
+        worse(
+            ERROR if error else WARN,
+            f"{failed} of {requests} requests failed in the last {window:g} s "
+            f"({100 * share:.0f} %)",
+        )
+    if workers and workers_running == 0:
+        worse(ERROR, f"no planner worker running (0 of {workers})")
+    elif workers_running < workers:
+        worse(WARN, f"{workers_running} of {workers} planner workers running")
+    if restarts:
+        worse(WARN, f"{restarts} planner worker restart{'s' * (restarts != 1)} in the last "
+              f"{window:g} s")  # fmt: skip
+    if policy_note:
+        worse(WARN, policy_note)
+    return level, "; ".join(reasons)
 
 
 def status(
@@ -78,6 +129,13 @@ class PlanStats:
             if not success:
                 self.last_error, self._last_error_time = error, now
 
+    def counts(self, now: float | None = None) -> tuple[int, int]:
+        """Requests answered in the window and how many of them failed."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            recent = [r for r in self._recent if r[0] >= now - self.window]
+        return len(recent), sum(not r[2] for r in recent)
+
     def values(self, now: float | None = None) -> dict[str, str]:
         """The window's statistics as diagnostic key → value."""
         now = time.monotonic() if now is None else now
@@ -128,3 +186,23 @@ class RateStats:
                 return 0.0
             span = min(self.window, now - self._times[0])
             return (len(self._times) - 1) / span if span > 0 else 0.0
+
+
+class CounterWindow:
+    """How much a cumulative counter (e.g. worker restarts) grew over the last ``window`` s,
+    from the values it is sampled with (thread-safe)."""
+
+    def __init__(self, window: float = 60.0) -> None:
+        self.window = window
+        self._samples: collections.deque[tuple[float, int]] = collections.deque()
+        self._lock = threading.Lock()
+
+    def increase(self, value: int, now: float | None = None) -> int:
+        """Record ``value`` now; its increase since the oldest sample within the window
+        (0 for the first sample)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self._samples.append((now, int(value)))
+            while len(self._samples) > 1 and self._samples[1][0] <= now - self.window:
+                self._samples.popleft()
+            return int(value) - self._samples[0][1]

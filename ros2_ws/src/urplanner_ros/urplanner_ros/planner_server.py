@@ -16,7 +16,9 @@ Both are published by a guard-condition callback after the response has been sen
 the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
-``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests,
+``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests
+(in its own callback group, at a cost linear in the boxes; refused beyond ``max_obstacles``,
+outside the workspace bound, or into the start state; every answer names the scene version),
 and with the ``library`` parameter a policy library answers scenes no policy was trained
 for (:mod:`urplanner_ros.scene_updates`, :mod:`urplanner_core.library.live`).
 
@@ -24,8 +26,9 @@ The ``MoveToPose`` action (:mod:`urplanner_ros.move_action`) plans a goal the sa
 executes it on ``command_topic`` and monitors it. The robot comes from the latched
 ``robot_description`` topic, else the parameter, else the scene
 (:mod:`urplanner_ros.description`); goals in other frames go through
-:mod:`urplanner_ros.frames` (tf2 where installed); ``/diagnostics`` reports the policy and
-the planning statistics (:mod:`urplanner_ros.diagnostics`). Topic names are relative.
+:mod:`urplanner_ros.frames` (tf2 where installed); ``/diagnostics`` reports the policy, the
+scene version and the planning statistics, WARN/ERROR from the failure share and the
+workers (:mod:`urplanner_ros.diagnostics`). Topic names are relative.
 
 Parameters (:data:`PARAMETERS`, declared with ranges by :mod:`urplanner_ros.params`): the
 request defaults and bounds (``default_*_scaling``, ``timeout``, ``default_*_tolerance``,
@@ -38,7 +41,6 @@ from __future__ import annotations
 
 import collections
 import os
-import sys
 import threading
 import traceback
 
@@ -79,6 +81,8 @@ from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
 
+#: Seconds the callbacks still running at shutdown get to finish before the clean-up.
+STOP_WAIT_S = 2.0
 #: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
 SERVICE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -187,6 +191,12 @@ PARAMETERS: dict[str, Param] = {
     "feedback_rate": Param(
         20.0, "MoveToPose feedback (and monitoring) rate (Hz).", low=0.0, low_open=True
     ),
+    "max_obstacles": Param(
+        5000,
+        "Most obstacles the live scene may hold: an ~/update_scene that would leave more is "
+        "refused (the message names this cap) and changes nothing.",
+        low=1,
+    ),
     # Live scene updates and the policy library (urplanner_ros.scene_updates).
     **scene_updates.PARAMETERS,
 }
@@ -270,6 +280,8 @@ class PlannerServer(Node):
             )
 
         self.stats = diagnostics.PlanStats()
+        self.max_obstacles = int(p["max_obstacles"])
+        self._restarts = diagnostics.CounterWindow(self.stats.window)
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
         # Plans to publish once their response has gone out (see _on_plan).
@@ -298,6 +310,9 @@ class PlannerServer(Node):
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
         )
+        # Its own group on the multi-threaded executor: a long update (the build runs in
+        # its callback, holding no lock requests need) delays neither plans nor the
+        # parameter services; updates wait for each other.
         self.update_service = self.create_service(
             UpdateScene,
             "~/update_scene",
@@ -306,6 +321,13 @@ class PlannerServer(Node):
         )
         self._publish_trigger = self.create_guard_condition(
             self._publish_pending, callback_group=self._io_group
+        )
+        # The scene's markers after an update, built once the answer has gone out (10,000
+        # boxes take ~2 s of message construction), in a group of their own so that the
+        # joint_states subscription does not wait for them.
+        self._markers_scene: Scene | None = scene
+        self._scene_markers_trigger = self.create_guard_condition(
+            self._publish_scene_markers, callback_group=MutuallyExclusiveCallbackGroup()
         )
         self.move_action = MoveToPoseServer(
             self,
@@ -339,6 +361,7 @@ class PlannerServer(Node):
 
     def close(self) -> None:
         """Stop the planner workers (also done by :meth:`destroy_node`)."""
+        self.live.close()
         self.planner.close()
 
     def destroy_node(self) -> None:
@@ -365,10 +388,14 @@ class PlannerServer(Node):
     def _publish_diagnostics(self) -> None:
         note = self._policy_note()
         pool = self.planner.status()
+        requests, failed = self.stats.counts()
+        live = self.live
         values = {
             "policy loaded": self.default_policy or "none",
             "robot": self.scene.robot.name,
             "robot source": self.robot_source,
+            "scene version": live.version,
+            "obstacles": live.scene.obstacles.count,
             **self.stats.values(),
             "planner workers": f"{pool.running} of {pool.size} ({pool.busy} planning)",
             "requests waiting for a worker": pool.waiting,
@@ -378,16 +405,28 @@ class PlannerServer(Node):
             values["last worker failure"] = pool.last_failure
         if note:
             values["policy note"] = note
-        if pool.running < pool.size:
-            note = f"{pool.running} of {pool.size} planner workers running" + (
-                f"; {note}" if note else ""
-            )
-        level = diagnostics.WARN if note else diagnostics.OK
-        message = note or f"policy {self.default_policy}"
+        level, message = diagnostics.planning_level(
+            requests,
+            failed,
+            pool.running,
+            pool.size,
+            self._restarts.increase(pool.restarts),
+            self.stats.window,
+            note,
+        )
         diagnostics.publish(
             self,
             self.diagnostics_pub,
-            [diagnostics.status(self, "planning", self.scene.robot.name, level, message, values)],
+            [
+                diagnostics.status(
+                    self,
+                    "planning",
+                    self.scene.robot.name,
+                    level,
+                    message or f"policy {self.default_policy}",
+                    values,
+                )
+            ],
         )
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
@@ -510,15 +549,35 @@ class PlannerServer(Node):
     def _on_update_scene(
         self, request: UpdateScene.Request, response: UpdateScene.Response
     ) -> UpdateScene.Response:
-        """Obstacle updates between requests (:func:`urplanner_ros.scene_updates.handle`)."""
-        scene_updates.handle(self.live, request, response, self.base_frame, self.frames)
+        """Obstacle updates between requests (:func:`urplanner_ros.scene_updates.handle`):
+        the start state they must keep free is the latest joint_states (else the scene's
+        start), the cap ``max_obstacles``; the log line is the answer's summary."""
+        try:
+            q_start = self._start_q(JointState())
+        except conversions.ConversionError:
+            q_start = None  # unusable joint states: the scene's start configuration
+        scene_updates.handle(
+            self.live,
+            request,
+            response,
+            self.base_frame,
+            self.frames,
+            q_start,
+            self.max_obstacles,
+        )
         self.get_logger().info(response.message)
-        if response.success:
-            self._scene_markers = conversions.scene_markers(
-                self.live.scene, self.base_frame
-            ).markers
-            self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
+        if response.success and self.live.scene is not self._markers_scene:
+            self._scene_markers_trigger.trigger()
         return response
+
+    def _publish_scene_markers(self) -> None:
+        """The current scene's markers on ``~/markers`` (after an update was answered)."""
+        scene = self.live.scene
+        if scene is self._markers_scene:
+            return  # already published (updates in quick succession)
+        self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
+        self._markers_scene = scene
+        self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
 
     def external_joint_names(self) -> list[str]:
         """The robot's joints as the messages name them (``joint_name_map`` reversed)."""
@@ -532,6 +591,7 @@ class PlannerServer(Node):
         response.planning_time = float(result.planning_time)
         response.policy_used = result.policy_used
         response.used_fallback = bool(result.used_fallback)
+        response.scene_version = int(result.scene_version)
         if result.trajectory is not None:
             response.trajectory = conversions.trajectory_to_msg(
                 result.trajectory, self.base_frame, self.external_joint_names()
@@ -553,19 +613,21 @@ class PlannerServer(Node):
 
 def serve(node: PlannerServer) -> None:
     """Spin ``node`` on a :class:`PooledExecutor` of its ``threads``, with the heap frozen
-    (:func:`~urplanner_core.planning.pipeline.frozen_heap`), until shutdown."""
+    (:func:`~urplanner_core.planning.pipeline.frozen_heap`), until shutdown. On the way out
+    the callbacks still running (a plan, a scene update) get ``STOP_WAIT_S`` to finish; the
+    node's clean-up then runs regardless (:mod:`urplanner_ros.shutdown` bounds the rest)."""
     executor = PooledExecutor(int(node.get_parameter("threads").value))
     try:
         executor.add_node(node)
         with frozen_heap():
             executor.spin()
     finally:
-        executor.shutdown()
+        executor.shutdown(timeout_sec=STOP_WAIT_S)
 
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``planner_server``."""
-    sys.exit(shutdown.run_node(PlannerServer, args, run=serve, rclpy_signals=True))
+    shutdown.main(PlannerServer, args, run=serve)
 
 
 if __name__ == "__main__":

@@ -289,6 +289,9 @@ class PlanningResponse:
             polyline ``path_length`` measures; ``None`` on failure.
         unshortened_length: TCP length (m) of the learned path before the shortcut
             (densified waypoints; NaN for the fallback or without a shortcut).
+        scene_version: version of the live scene the answer was planned and checked in
+            (:class:`~urplanner_core.library.live.LivePlanner` sets it; 0 otherwise: the
+            scene a pipeline was built for).
     """
 
     error_code: int
@@ -305,6 +308,7 @@ class PlanningResponse:
     attempts: tuple[str, ...] = ()
     tcp_path: np.ndarray | None = None
     unshortened_length: float = math.nan
+    scene_version: int = 0
 
     @property
     def success(self) -> bool:
@@ -513,7 +517,8 @@ class PlanningPipeline:
         def nonnegative(value: float, default: float, label: str, unit: str) -> float:
             if not (math.isfinite(value) and value >= 0.0):
                 raise _Rejected(
-                    errors.INVALID_GOAL_CONSTRAINTS, f"{label} must be >= 0 {unit}, got {value}"
+                    errors.INVALID_GOAL_CONSTRAINTS,
+                    f"{label} must be a finite number >= 0 {unit}, got {value}",
                 )
             return float(value) if value > 0.0 else default
 

@@ -59,6 +59,11 @@ TOLERANCE_KEYS = ("position", "orientation")
 #: Goals drawn from a target region (after its centre and corners) before
 #: :func:`check_scene_semantics` decides that the service accepts none of it.
 REGION_CHECK_SAMPLES = 256
+#: The workspace bound of obstacles (:func:`obstacle_outside_workspace`; scene files and live
+#: updates): every box extent at most this (m) ...
+MAX_OBSTACLE_SIZE = 10.0
+#: ... and every box centre at most this far (m) from the robot base.
+MAX_OBSTACLE_DISTANCE = 10.0
 
 
 class SceneError(ValueError):
@@ -396,13 +401,15 @@ def _resolve_robot(ref: str, source: Path | None, reader: _Reader) -> RobotModel
     candidates = [ref]
     if source is not None and (ref.endswith(".urdf") or ref.endswith(".yaml")):
         candidates.insert(0, str((source.parent / ref).resolve()))
-    last: Exception | None = None
+    errors: list[tuple[str, Exception]] = []
     for cand in candidates:
         try:
             return load_robot(cand)
         except RobotModelError as exc:
-            last = exc
-    raise reader.error("robot", str(last))
+            errors.append((cand, exc))
+    # The error of a file that exists (refused, malformed) says more than "not found".
+    found = [exc for cand, exc in errors if cand != ref and os.path.lexists(cand)]
+    raise reader.error("robot", str(found[0] if found else errors[-1][1]))
 
 
 def scene_from_dict(
@@ -569,33 +576,85 @@ def scene_with_robot(scene: Scene, robot: str, robot_description: str) -> Scene:
     return scene
 
 
+def obstacle_outside_workspace(
+    scene: Scene, centres: np.ndarray, sizes: np.ndarray
+) -> tuple[int, str] | None:
+    """The first of ``G`` boxes (world ``centres (G, 3)``, full ``sizes (G, 3)``) outside the
+    workspace bound, with why: an extent above :data:`MAX_OBSTACLE_SIZE`, or a centre more
+    than :data:`MAX_OBSTACLE_DISTANCE` from ``scene``'s robot base; ``None`` if all are in."""
+    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
+    sizes = np.asarray(sizes, dtype=float).reshape(-1, 3)
+    too_big = sizes.max(axis=1, initial=0.0) > MAX_OBSTACLE_SIZE
+    distance = np.linalg.norm(centres - scene.world_T_base[:3, 3], axis=1)
+    too_far = distance > MAX_OBSTACLE_DISTANCE
+    bad = np.flatnonzero(too_big | too_far)
+    if not bad.size:
+        return None
+    g = int(bad[0])
+    if too_big[g]:
+        return g, (
+            f"size {sizes[g].tolist()} m is outside the workspace bound (every extent at most "
+            f"{MAX_OBSTACLE_SIZE:g} m)"
+        )
+    return g, (
+        f"centre {centres[g].tolist()} is {distance[g]:.3g} m from the robot base, outside "
+        f"the workspace bound ({MAX_OBSTACLE_DISTANCE:g} m)"
+    )
+
+
+def start_collision(scene: Scene, q: np.ndarray, expanded: Boxes | None = None) -> str | None:
+    """Why the robot at ``q`` overlaps one of the ``expanded`` boxes (base frame; default:
+    the scene's obstacles expanded by a_r + a_o), naming the obstacle, the link segment and
+    how far it runs inside; ``None`` when it is free."""
+    robot = scene.robot
+    expanded = scene.expanded_obstacles if expanded is None else expanded
+    if not expanded.count:
+        return None
+    p_start, p_end, _ = robot.segment_points(np.asarray(q, dtype=float))
+    overlap = segment_box_overlap(p_start, p_end, expanded)  # (S, G)
+    if not np.any(overlap > 0.0):
+        return None
+    seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
+    hits = int(np.count_nonzero(np.any(overlap > 0.0, axis=0)))
+    margin = robot.link_radius + scene.safety_offset
+    return (
+        f"in collision: link segment {seg} runs {overlap[seg, box]:.3f} m inside obstacle "
+        f"'{expanded.names[box]}' expanded by a_r + a_o = {margin:.3f} m"
+        + (f" (and {hits - 1} more obstacles)" if hits > 1 else "")
+    )
+
+
 def check_scene_semantics(scene: Scene, region: bool = True) -> None:
     """Raise :class:`SceneError` for a scene that parses but cannot be planned in.
 
-    - the start configuration overlaps an obstacle expanded by a_r + a_o (the message
-      gives the obstacle, the segment and how far it runs inside);
+    - an obstacle outside the workspace bound (:func:`obstacle_outside_workspace`: an
+      extent above :data:`MAX_OBSTACLE_SIZE` or a centre farther than
+      :data:`MAX_OBSTACLE_DISTANCE` from the robot base);
+    - the start configuration overlaps an obstacle expanded by a_r + a_o
+      (:func:`start_collision`: the message gives the obstacle, the segment and how far it
+      runs inside);
     - the planner service accepts no goal of the target region (its centre, 8 corners and
       :data:`REGION_CHECK_SAMPLES` drawn goals are all beyond the arm's reach, inside an
       obstacle or within its safety margin; the message gives the distances). A region
       that merely touches or partly overlaps obstacles (a shelf) is accepted;
       ``urplanner scene check`` reports the accepted share. ``region=False`` checks the
-      start only (the MoveIt import reports the region in more detail itself).
+      obstacles and the start only (the MoveIt import reports the region in more detail
+      itself).
+
+    Live obstacle updates (:mod:`urplanner_core.library.updates`) apply the same two
+    functions to the boxes they touch.
     """
     where = str(scene.source) if scene.source else f"scene '{scene.name}'"
     robot, expanded = scene.robot, scene.expanded_obstacles
-    if expanded.count:
-        p_start, p_end, _ = robot.segment_points(scene.start_configuration)
-        overlap = segment_box_overlap(p_start, p_end, expanded)  # (S, G)
-        if np.any(overlap > 0.0):
-            seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
-            hits = int(np.count_nonzero(np.any(overlap > 0.0, axis=0)))
-            margin = robot.link_radius + scene.safety_offset
-            raise SceneError(
-                f"{where}: key 'start_configuration': in collision: link segment {seg} runs "
-                f"{overlap[seg, box]:.3f} m inside obstacle '{expanded.names[box]}' expanded "
-                f"by a_r + a_o = {margin:.3f} m"
-                + (f" (and {hits - 1} more obstacles)" if hits > 1 else "")
-            )
+    boxes = scene.obstacles
+    centres, sizes = boxes.world_T_box[:, :3, 3], 2.0 * boxes.half_extents
+    outside = obstacle_outside_workspace(scene, centres, sizes)
+    if outside is not None:
+        g, why = outside
+        raise SceneError(f"{where}: key 'obstacles': obstacle '{boxes.names[g]}': {why}")
+    problem = start_collision(scene, scene.start_configuration)
+    if problem is not None:
+        raise SceneError(f"{where}: key 'start_configuration': {problem}")
     if not region:
         return
     target = scene.target_region
