@@ -337,6 +337,7 @@ def test_transfer_anchor_holds_the_actor_near_the_base(scene, tmp_path):
     with pytest.raises(ValueError, match="anchor"):
         AgentConfig(anchor=-1.0)
 
+@pytest.mark.slow
 def test_bench_workcell_writes_its_table(tmp_path, capsys):
     from urplanner_core.cli import main
 

@@ -333,6 +333,7 @@ def test_bench_planners_cli_writes_docs(tmp_path, capsys):
 # --- acceptance ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", available_scenes())
 def test_rrtconnect_solves_sub_area_goals_of_every_shipped_scene(name):
     scene = load_scene(name)

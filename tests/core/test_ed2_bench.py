@@ -67,6 +67,7 @@ def test_format_table_bins_and_mean_min_max():
         ed2_bench.bins_of(0, 2)
 
 
+@pytest.mark.slow
 def test_run_table_trains_every_variant_with_its_expert_data(tmp_path, four_areas, monkeypatch):
     seen = []
     original = trainer_module.sample_mixed

@@ -33,6 +33,9 @@ from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.verify import check_path
 
+#: Every test starts worker processes: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 SCENE = load_scene("default")
 POLICIES = str(models_dir() / "policies")
 SPEC = PipelineSpec("default", POLICIES, PipelineConfig())
@@ -232,3 +235,53 @@ def test_a_worker_that_cannot_start_names_the_reason():
         PlannerPool(bad, 1)
     with pytest.raises(ValueError, match="workers must be >= 1"):
         PlannerPool(SPEC, 0)
+
+
+def test_replacements_killed_while_they_start_are_retried_until_the_slot_serves():
+    """Finding: three replacements killed while starting used to lose the slot for good
+    ("1 of 2 planner workers running" forever). Now each failed start is retried."""
+    with PlannerPool(SPEC, 2) as two:
+        victim = two.pids()[0]
+        os.kill(victim, signal.SIGKILL)
+        wait_until(lambda: dead(victim), "the killed worker did not end")
+        for answer in answers(in_threads(two, [request()] * 2)):  # one finds it dead
+            assert_verified(answer)
+        killed = []
+        for _ in range(4):  # more than the three tries that used to give the slot up
+            wait_until(lambda: two.starting_pids(), "no replacement was started")
+            (starting,) = two.starting_pids()
+            os.kill(starting, signal.SIGKILL)
+            killed.append(starting)
+            wait_until(lambda s=starting: s not in two.starting_pids(), "still starting")
+        status = two.status()
+        assert status.failed_starts >= 4 and status.starting == 1, status
+        assert f"planner worker {killed[-1]} did not start: killed by SIGKILL" in (
+            status.last_failure
+        )
+        # Requests are served by the worker left meanwhile, then by both again.
+        assert_verified(two.plan(request()))
+        wait_until(lambda: two.status().running == 2, "the slot never came back")
+        assert not set(killed) & set(two.pids()) and two.status().starting == 0
+        for answer in each_worker_plans(two, request()):
+            assert_verified(answer)
+
+
+def test_a_pool_whose_replacements_cannot_start_answers_at_once_and_closes_them():
+    """With no worker serving and the replacement failing, requests get FAILURE with the
+    reason instead of waiting; close() ends the retrying and every process."""
+    with PlannerPool(SPEC, 1) as one:
+        (worker,) = one.pids()
+        one.spec = dataclasses.replace(SPEC, scene="no_such_scene")  # replacements fail
+        os.kill(worker, signal.SIGKILL)
+        wait_until(lambda: dead(worker), "the killed worker did not end")
+        # This request finds the worker dead and waits for its replacement, which fails.
+        answer = one.plan(request())
+        assert answer.error_code == errors.FAILURE
+        assert "none could be started yet" in answer.message, answer.message
+        assert "no_such_scene" in answer.message
+        assert one.status().failed_starts >= 1
+        # Later requests are answered at once while the retries go on.
+        assert "none could be started yet" in one.plan(request()).message
+        assert one.status().starting == 1
+    wait_until(lambda: one.status().starting == 0, "a replacement kept retrying after close")
+    assert not one.starting_pids() and one.pids() == []

@@ -42,6 +42,7 @@ def test_shipped_policy_loads_and_is_documented(path: Path):
     assert f"`{path.name}`" in readme
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.stem)
 def test_shipped_policy_succeeds_through_the_service(path: Path):
     """Counted as the planner service counts (fallback off, 1 mm / 0.01 rad, timed,

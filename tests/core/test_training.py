@@ -99,6 +99,7 @@ def test_same_seed_same_metrics(scene, tmp_path):
     }
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(CORE)}
     full = tmp_path / "full"

@@ -14,6 +14,9 @@ import threading
 import numpy as np
 import pytest
 
+#: Starts worker processes, nodes or trainings: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing")
 pytest.importorskip("urplanner_msgs_py.action", reason="urplanner_msgs_py not built")
 pytest.importorskip("urplanner_ros.move_action", reason="urplanner_ros not built")
@@ -22,6 +25,7 @@ from action_msgs.msg import GoalStatus  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -49,19 +53,25 @@ SLOW = 0.05
 class Stack:
     """planner_server and fake_arm in one namespace, each on its own executor thread."""
 
-    def __init__(self, ctx: rclpy.Context, namespace: str, policy_dir: str) -> None:
+    def __init__(
+        self, ctx: rclpy.Context, namespace: str, policy_dir: str, arm: bool = True
+    ) -> None:
         self.server = PlannerServer(
             context=ctx,
             namespace=namespace,
             parameter_overrides=[
                 Parameter("policy", value=policy_dir),
                 Parameter("workers", value=1),
+                # Fallback only (no policies): budgets a loaded machine cannot miss.
+                Parameter("fallback_time_limit", value=10.0),
+                Parameter("timeout", value=30.0),
             ],
         )
-        self.arm = FakeArm(context=ctx, namespace=namespace)
+        self.arm = FakeArm(context=ctx, namespace=namespace) if arm else None
+        nodes = [self.server] + ([self.arm] if arm else [])
         self.executors = [PooledExecutor(4, context=ctx), SingleThreadedExecutor(context=ctx)]
         self.threads = []
-        for executor, node in zip(self.executors, (self.server, self.arm), strict=True):
+        for executor, node in zip(self.executors, nodes, strict=False):
             executor.add_node(node)
             thread = threading.Thread(target=executor.spin, daemon=True)
             thread.start()
@@ -71,7 +81,8 @@ class Stack:
         for executor in self.executors:
             executor.shutdown()
         self.server.destroy_node()
-        self.arm.destroy_node()
+        if self.arm is not None:
+            self.arm.destroy_node()
         for thread in self.threads:
             thread.join(timeout=5.0)
 
@@ -79,7 +90,7 @@ class Stack:
 class Client:
     """A test node: the action client, the arm's joint states and commands of one stack."""
 
-    def __init__(self, ctx: rclpy.Context, namespace: str) -> None:
+    def __init__(self, ctx: rclpy.Context, namespace: str, listen: bool = True) -> None:
         self.node = rclpy.create_node("move_client", namespace=namespace, context=ctx)
         self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.node)
@@ -88,7 +99,8 @@ class Client:
         self.commands: list[JointTrajectory] = []
         deep = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(JointState, "joint_states", self.states.append, deep)
-        self.node.create_subscription(JointTrajectory, COMMAND, self.commands.append, deep)
+        if listen:  # (a client that does not listen leaves the command topic unsubscribed)
+            self.node.create_subscription(JointTrajectory, COMMAND, self.commands.append, deep)
 
     def spin(self) -> None:
         self.executor.spin_once(timeout_sec=0.02)
@@ -125,10 +137,13 @@ def ros(tmp_path_factory):
     rclpy.init(context=ctx, domain_id=module_domain(__name__))
     empty = str(tmp_path_factory.mktemp("no_policies"))
     stacks = {ns: Stack(ctx, ns, empty) for ns in ("arm1", "arm2")}
-    clients = {ns: Client(ctx, ns) for ns in stacks}
-    for client in clients.values():
+    stacks["bare"] = Stack(ctx, "bare", empty, arm=False)  # no controller, no joint states
+    clients = {ns: Client(ctx, ns, listen=ns != "bare") for ns in stacks}
+    for ns, client in clients.items():
+        client.stack = stacks[ns]
         assert client.action.wait_for_server(timeout_sec=WAIT), "action server never appeared"
-        assert client.until(lambda c=client: len(c.states) > 3), "no joint states"
+        if ns != "bare":
+            assert client.until(lambda c=client: len(c.states) > 3), "no joint states"
     yield clients
     for client in clients.values():
         client.close()
@@ -270,3 +285,39 @@ def test_the_planner_reports_its_statistics_on_diagnostics(ros):
     assert float(values["learned share"]) == 0
     assert float(values["planning time p95 (ms)"]) >= float(values["planning time p50 (ms)"]) > 0
     assert values["last error"] != "none"
+
+
+def test_a_goal_no_controller_could_execute_is_aborted_at_once_with_the_reason(ros):
+    """Checked before planning and sending: a subscriber of the command topic, and joint
+    states newer than state_timeout; otherwise nothing is planned or sent."""
+    bare = ros["bare"]
+    response = bare.result(bare.send(GOALS[0]))
+    assert response.status == GoalStatus.STATUS_ABORTED
+    result = response.result
+    assert result.outcome == R.NO_CONTROLLER, result.message
+    assert f"nothing subscribes to /bare/{COMMAND}" in result.message
+    assert result.planning_time == 0.0 and not result.trajectory.points
+    # A controller appears, but no joint state has arrived yet.
+    sent: list[JointTrajectory] = []
+    bare.node.create_subscription(JointTrajectory, COMMAND, sent.append, 10)
+    response = bare.result(bare.send(GOALS[0]))
+    assert response.result.outcome == R.NO_JOINT_STATES, response.result.message
+    assert "no joint states received yet" in response.result.message
+    # Only stale joint states (stamped 10 s ago) arrive.
+    publisher = bare.node.create_publisher(JointState, "joint_states", 10)
+    stale = JointState(name=JOINTS, position=[float(v) for v in SCENE.start_configuration])
+    stale.header.stamp = (bare.node.get_clock().now() - Duration(seconds=10.0)).to_msg()
+    server = bare.stack.server
+
+    def publish() -> None:
+        publisher.publish(stale)
+        bare.spin()
+
+    assert wait_for(lambda: server.latest_state() is not None, WAIT, publish)
+    response = bare.result(bare.send(GOALS[0]))
+    assert response.result.outcome == R.NO_JOINT_STATES, response.result.message
+    assert "joint_states is stale" in response.result.message
+    assert "s old (state_timeout 0.5 s)" in response.result.message
+    for _ in range(10):
+        bare.spin()
+    assert not sent

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import pytest
 
+#: Starts worker processes, nodes or trainings: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing")
 pytest.importorskip("urplanner_ros.description", reason="urplanner_ros not built")
 

@@ -8,6 +8,9 @@ import time
 
 import pytest
 
+#: Starts worker processes, nodes or trainings: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing")
 pytest.importorskip("urplanner_ros.trainer_node", reason="urplanner_ros not built")
 

@@ -69,8 +69,12 @@ OUTCOME_NAMES = {
         "CANCELED",
         "PREEMPTED",
         "NO_JOINT_STATES",
+        "NO_CONTROLLER",
     )
 }
+#: Seconds a goal waits for a subscriber of the command topic to be discovered before it is
+#: aborted with NO_CONTROLLER (discovery of a controller that just started takes a moment).
+CONTROLLER_WAIT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -167,6 +171,10 @@ class MoveToPoseServer:
 
     def _run(self, run: _Run) -> R:
         handle, result = run.handle, R()
+        refusal = self._not_executable()
+        if refusal is not None:
+            result.outcome, result.message = refusal
+            return self._end(handle, result)
         self._feedback(handle, "planning")
         base_T_goal, planned = self._answer(handle.request, result)
         if not planned.success:
@@ -184,6 +192,10 @@ class MoveToPoseServer:
         velocities = np.array([p.velocities for p in trajectory.points])[:, cols]
         monitor = mon.ExecutionMonitor(times, positions, velocities, self.settings.tolerances)
         result.trajectory = trajectory = copy.deepcopy(trajectory)  # (the plan is published)
+        refusal = self._not_executable()
+        if refusal is not None:
+            result.outcome, result.message = refusal
+            return self._end(handle, result)
         start = self._send(trajectory, self.settings.start_delay)
         sent_at = time.monotonic()
         period = 1.0 / self.settings.feedback_rate
@@ -228,6 +240,31 @@ class MoveToPoseServer:
         return self._end(handle, result)
 
     # -- helpers ---------------------------------------------------------------------
+    def _not_executable(self) -> tuple[int, str] | None:
+        """Why a trajectory cannot be executed now (outcome, message), else ``None``:
+        nothing subscribes to the command topic (after ``CONTROLLER_WAIT_S`` for one to be
+        discovered), or no joint states / only stale ones."""
+        topic = self.command_pub.topic_name
+        end = time.monotonic() + CONTROLLER_WAIT_S
+        while self.command_pub.get_subscription_count() == 0:
+            if time.monotonic() > end:
+                return R.NO_CONTROLLER, (
+                    f"nothing subscribes to {topic}: no controller to execute the trajectory; "
+                    "nothing was sent"
+                )
+            time.sleep(0.02)
+        msg = self._latest_state()
+        if msg is None:
+            return R.NO_JOINT_STATES, "no joint states received yet; nothing was sent"
+        if self._fresh_state() is None:
+            stamp = Time.from_msg(msg.header.stamp, clock_type=self.node.get_clock().clock_type)
+            age = (self.node.get_clock().now() - stamp).nanoseconds * 1e-9
+            return R.NO_JOINT_STATES, (
+                f"the latest joint state is {age:.2f} s old (state_timeout "
+                f"{self.settings.state_timeout:g} s): joint_states is stale; nothing was sent"
+            )
+        return None
+
     def _external_names(self) -> list[str]:
         return self.node.external_joint_names()
 

@@ -27,6 +27,7 @@ from urplanner_msgs_py.action import MoveToPose
 from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros import conversions
 from urplanner_ros.move_action import OUTCOME_NAMES
+from urplanner_ros.qos import SERVICE_QOS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,7 +71,7 @@ def _wait(node: Node, future: object, timeout: float) -> bool:
 
 
 def plan_only(node: Node, args: argparse.Namespace, goal: PoseStamped) -> int:
-    client = node.create_client(PlanToPose, args.service)
+    client = node.create_client(PlanToPose, args.service, qos_profile=SERVICE_QOS)
     if not client.wait_for_service(timeout_sec=args.timeout):
         print(f"service {args.service} did not appear", file=sys.stderr)
         return 1

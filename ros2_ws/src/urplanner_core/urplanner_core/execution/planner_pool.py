@@ -17,11 +17,15 @@ before planning, so a change reaches every worker, replacements included) and wa
 the answer or the worker's end. A worker that dies mid-request (killed, crashed) or does
 not answer within the request's timeout plus ``answer_margin`` (it is then killed) gives
 that request a ``FAILURE`` answer saying so; a replacement starts in the background and
-the other workers keep serving. When no worker can be started any more, requests are
-answered ``FAILURE`` with the reason instead of waiting.
+the other workers keep serving. A replacement that fails to start is retried for as long as
+the pool is open, with a growing back-off (:data:`RETRY_BACKOFF`, up to
+:data:`RETRY_BACKOFF_MAX` s), so a slot is never lost for good; :meth:`PlannerPool.status`
+says how many are starting and how many starts failed. While no worker is serving and every
+slot's last start failed, requests are answered ``FAILURE`` with the reason at once instead
+of waiting.
 
 Each worker ignores SIGINT (the parent decides when to stop), and exits when the parent
-closes its pipe or dies.
+closes its pipe or dies (also while it is still loading: a thread watches the parent).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.context import SpawnProcess
 
 from urplanner_core.execution.planner_process import PipelineSpec
+from urplanner_core.lifetime import exit_with_parent
 from urplanner_core.planning import errors
 from urplanner_core.planning.pipeline import (
     REQUEST_DEFAULTS,
@@ -55,8 +60,12 @@ from urplanner_core.planning.pipeline import (
 ANSWER_MARGIN = 30.0
 #: Longest wait (s) for one answer, whatever the request's timeout (a poll's limit).
 MAX_WAIT = 1e6
-#: Start attempts of a replacement worker before the pool gives that slot up.
-REPLACEMENT_ATTEMPTS = 3
+#: Seconds before the first retry of a replacement that failed to start (doubled per try).
+RETRY_BACKOFF = 0.5
+#: Longest wait (s) between two start attempts of a replacement.
+RETRY_BACKOFF_MAX = 30.0
+#: Seconds between two looks of a worker at whether its parent is still alive.
+PARENT_POLL = 0.5
 #: Seconds a stopping worker gets to exit before it is killed.
 STOP_GRACE = 5.0
 
@@ -100,11 +109,13 @@ class PoolStatus:
 
     Attributes:
         size: workers asked for.
-        running: workers idle, planning or starting (a replacement), not known dead.
+        running: workers serving (idle or planning).
         busy: workers planning a request.
         waiting: requests waiting for a free worker.
         restarts: replacement workers started so far.
         last_failure: the latest worker failure ("" if none).
+        starting: replacements starting or waiting to retry a failed start.
+        failed_starts: replacement starts that failed so far.
     """
 
     size: int
@@ -113,6 +124,8 @@ class PoolStatus:
     waiting: int
     restarts: int
     last_failure: str
+    starting: int = 0
+    failed_starts: int = 0
 
 
 def _request_defaults(config: PipelineConfig) -> tuple[tuple[str, float], ...]:
@@ -122,6 +135,7 @@ def _request_defaults(config: PipelineConfig) -> tuple[tuple[str, float], ...]:
 def _serve(conn: Connection, spec: PipelineSpec) -> None:
     """The worker: build the pipeline, report ready, answer requests until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(os.getppid(), PARENT_POLL)
     try:
         t0 = time.perf_counter()
         pipeline = spec.build()
@@ -251,7 +265,10 @@ class PlannerPool:
         self._waiters: collections.deque[Future[_Worker | None]] = collections.deque()
         self._busy: dict[int, _Worker] = {}
         self._live: dict[int, _Worker] = {}  # idle or busy
-        self._running = 0  # workers started or starting, not known dead
+        self._starting: dict[int, _Worker | None] = {}  # replacement thread id → its worker
+        self._failing = 0  # replacements whose last start failed (waiting to retry)
+        self._failed_starts = 0
+        self._stop = threading.Event()  # set by close(): replacements stop retrying
         self._restarts = 0
         self._last_failure = ""
         self._closed = False
@@ -263,7 +280,6 @@ class PlannerPool:
                 worker.kill()
             raise
         self.info: WorkerInfo = infos[0]
-        self._running = workers
         for worker in started:
             self._live[worker.pid] = worker
             self._free.append(worker)
@@ -344,7 +360,7 @@ class PlannerPool:
         longest. ``None`` when the pool cannot serve (closed, or no worker left)."""
         while True:
             with self._lock:
-                if self._closed or self._running == 0:
+                if self._closed or self._cannot_serve():
                     return None
                 slot: Future[_Worker | None] | None = None
                 if self._free:
@@ -362,6 +378,10 @@ class PlannerPool:
             with self._lock:
                 self._busy[worker.pid] = worker
             return worker
+
+    def _cannot_serve(self) -> bool:
+        """No worker serves and every replacement's last start failed (lock held)."""
+        return not self._live and self._failing >= len(self._starting) > 0
 
     def _offer(self, worker: _Worker) -> None:
         """A worker is free: to the longest-waiting request, else idle (stopped if the
@@ -404,30 +424,56 @@ class PlannerPool:
         return True
 
     def _replace(self) -> None:
-        for _ in range(REPLACEMENT_ATTEMPTS):
-            try:
-                worker = _Worker(self._ctx, self.spec)
-                worker.ready()
-            except (PlannerPoolError, OSError) as exc:
-                with self._lock:
-                    self._last_failure = str(exc)
-                continue
-            with self._lock:
-                if not self._closed:
-                    self._live[worker.pid] = worker
-            self._offer(worker)
-            return
+        """Start a replacement, retrying with a growing back-off until it serves or the
+        pool closes (module docs)."""
+        me = threading.get_ident()
         with self._lock:
-            self._running -= 1
-            none_left = self._running == 0
-        if none_left:
-            self._wake_waiters()
+            self._starting[me] = None
+        backoff, failed = RETRY_BACKOFF, False
+        try:
+            while not self._stop.is_set():
+                try:
+                    worker = _Worker(self._ctx, self.spec)
+                    with self._lock:
+                        self._starting[me] = worker
+                    if self._stop.is_set():  # closed while it was spawned
+                        worker.kill()
+                        return
+                    worker.ready()
+                except (PlannerPoolError, OSError) as exc:
+                    with self._lock:
+                        self._last_failure = str(exc)
+                        self._failed_starts += 1
+                        self._starting[me] = None
+                        if not failed:
+                            failed = True
+                            self._failing += 1
+                        none_can = self._cannot_serve()
+                    if none_can:
+                        self._wake_waiters()
+                    if self._stop.wait(backoff):
+                        return
+                    backoff = min(2.0 * backoff, RETRY_BACKOFF_MAX)
+                    continue
+                with self._lock:
+                    if not self._closed:
+                        self._live[worker.pid] = worker
+                self._offer(worker)
+                return
+        finally:
+            with self._lock:
+                self._starting.pop(me, None)
+                if failed:
+                    self._failing -= 1
 
     def _unavailable(self) -> str:
         with self._lock:
             if self._closed:
                 return "the planner pool is closed"
-            return f"no planner worker is running (last failure: {self._last_failure})"
+            return (
+                f"no planner worker is running and none could be started yet (last failure: "
+                f"{self._last_failure}); retrying in the background"
+            )
 
     def _failure(self, t0: float, message: str) -> PlanningResponse:
         return PlanningResponse(errors.FAILURE, message, planning_time=time.perf_counter() - t0)
@@ -439,6 +485,11 @@ class PlannerPool:
         with self._lock:
             return sorted(self._live)
 
+    def starting_pids(self) -> list[int]:
+        """Process ids of replacement workers started but not serving yet."""
+        with self._lock:
+            return sorted(w.pid for w in self._starting.values() if w is not None)
+
     def busy_pids(self) -> list[int]:
         """Process ids of the workers planning a request now."""
         with self._lock:
@@ -449,27 +500,32 @@ class PlannerPool:
         with self._lock:
             return PoolStatus(
                 self.size,
-                self._running,
+                len(self._live),
                 len(self._busy),
                 len(self._waiters),
                 self._restarts,
                 self._last_failure,
+                len(self._starting),
+                self._failed_starts,
             )
 
     def close(self) -> None:
-        """Stop every worker: idle ones exit, busy ones are killed (their requests are
-        answered ``FAILURE``), one still starting stops once started; later requests are
-        answered ``FAILURE`` at once."""
+        """Stop every worker: idle ones exit, busy ones and replacements still starting are
+        killed (their requests are answered ``FAILURE``); later requests are answered
+        ``FAILURE`` at once."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
+            self._stop.set()
             busy = list(self._busy.values())
             free = list(self._free)
             self._free.clear()
+            starting = [w for w in self._starting.values() if w is not None]
         self._wake_waiters()
-        for worker in busy:
-            worker.process.kill()
+        for worker in busy + starting:
+            if worker.process.is_alive():
+                worker.process.kill()
         for worker in free:
             worker.stop()
             with self._lock:
