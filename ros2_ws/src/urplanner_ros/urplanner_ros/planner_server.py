@@ -80,11 +80,10 @@ from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
+from urplanner_ros.qos import SERVICE_QOS  # noqa: F401  (re-exported for clients)
 
 #: Seconds the callbacks still running at shutdown get to finish before the clean-up.
 STOP_WAIT_S = 2.0
-#: Service QoS: reliable, volatile, keep the last 100 requests/responses per endpoint.
-SERVICE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def _request_default(attr: str, low: float, high: float | None = None) -> Param:
@@ -239,12 +238,18 @@ class PlannerServer(Node):
         # The live planner (urplanner_ros.scene_updates) keeps the scene as updated at
         # runtime and the policy library, in this process; requests on the scene the node
         # started with (no update applied, no library retrieval) go to the worker pool.
-        self.live = scene_updates.live_planner(
-            scene, policies, config, p, self.get_logger().info
-        )
-        self.live.pipeline.warm_up()
+        # The workers load while this process builds and warms up its own pipeline.
         spec = PipelineSpec(p["scene"], policies, config, p["robot"], text)
-        self.planner = PlannerPool(spec, p["workers"] or default_workers())
+        self.planner = PlannerPool(spec, p["workers"] or default_workers(), wait=False)
+        try:
+            self.live = scene_updates.live_planner(
+                scene, policies, config, p, self.get_logger().info, self.get_logger().warning
+            )
+            self.live.pipeline.warm_up()
+            self.planner.wait_ready()
+        except BaseException:  # (a signal too: the node is not built, nothing closes it)
+            self.planner.close()
+            raise
         info = self.planner.info
         if info.content_hash != scene.content_hash:  # the same arguments, another scene
             self.planner.close()
@@ -398,6 +403,8 @@ class PlannerServer(Node):
             "obstacles": live.scene.obstacles.count,
             **self.stats.values(),
             "planner workers": f"{pool.running} of {pool.size} ({pool.busy} planning)",
+            "planner workers starting": pool.starting,
+            "failed worker starts": pool.failed_starts,
             "requests waiting for a worker": pool.waiting,
             "worker restarts": pool.restarts,
         }

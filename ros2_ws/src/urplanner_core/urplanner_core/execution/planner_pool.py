@@ -223,12 +223,16 @@ class _Worker:
         self.process.join(STOP_GRACE)
         self.conn.close()
 
-    def stop(self) -> None:
-        """Ask the process to exit (killed after :data:`STOP_GRACE` s)."""
+    def ask_to_stop(self) -> None:
+        """Tell the process to exit (it finishes what it is doing first)."""
         try:
             self.conn.send(None)
         except (OSError, ValueError):
             pass
+
+    def stop(self) -> None:
+        """Ask the process to exit (killed after :data:`STOP_GRACE` s)."""
+        self.ask_to_stop()
         self.process.join(STOP_GRACE)
         self.kill()
 
@@ -245,10 +249,16 @@ class PlannerPool:
     The constructor starts the workers side by side and waits until each has loaded the
     scene and the policies and warmed up (:class:`PlannerPoolError` if one fails), so the
     first requests are not slowed by start-up. :attr:`info` reports what they loaded.
+    With ``wait=False`` it returns once they are spawned, so the caller can do its own
+    start-up meanwhile; :meth:`wait_ready` then waits for them (``close()`` ends them).
     """
 
     def __init__(
-        self, spec: PipelineSpec, workers: int, answer_margin: float = ANSWER_MARGIN
+        self,
+        spec: PipelineSpec,
+        workers: int,
+        answer_margin: float = ANSWER_MARGIN,
+        wait: bool = True,
     ) -> None:
         if workers < 1:
             raise ValueError(f"PlannerPool: workers must be >= 1, got {workers}")
@@ -272,17 +282,37 @@ class PlannerPool:
         self._restarts = 0
         self._last_failure = ""
         self._closed = False
-        started = [_Worker(self._ctx, spec) for _ in range(workers)]
+        self._pending: list[_Worker] = []
+        try:
+            for _ in range(workers):
+                self._pending.append(_Worker(self._ctx, spec))
+        except BaseException:
+            self._kill_pending()
+            raise
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> PlannerPool:
+        """Wait until every spawned worker is ready (:class:`PlannerPoolError`, every one
+        killed, if one fails); returns the pool."""
+        started = self._pending
         try:
             infos = [worker.ready() for worker in started]
         except BaseException:
-            for worker in started:
-                worker.kill()
+            self._kill_pending()
             raise
         self.info: WorkerInfo = infos[0]
-        for worker in started:
-            self._live[worker.pid] = worker
-            self._free.append(worker)
+        with self._lock:
+            self._pending = []
+            for worker in started:
+                self._live[worker.pid] = worker
+                self._free.append(worker)
+        return self
+
+    def _kill_pending(self) -> None:
+        pending, self._pending = self._pending, []
+        for worker in pending:
+            worker.kill()
 
     # -- request defaults --------------------------------------------------------------
 
@@ -522,10 +552,13 @@ class PlannerPool:
             free = list(self._free)
             self._free.clear()
             starting = [w for w in self._starting.values() if w is not None]
+        self._kill_pending()
         self._wake_waiters()
         for worker in busy + starting:
             if worker.process.is_alive():
                 worker.process.kill()
+        for worker in free:  # all at once: each takes a moment to exit
+            worker.ask_to_stop()
         for worker in free:
             worker.stop()
             with self._lock:
