@@ -144,6 +144,41 @@ def _sphere_box_bounds(
     return out
 
 
+def _closest(
+    row: np.ndarray,
+    first: int,
+    distance: Callable[[int], float],
+    stop_below: float | None = None,
+    best: float = math.inf,
+) -> tuple[float, int]:
+    """The exact minimum over a configuration's pairs by branch and bound: ``row`` holds a
+    lower bound per pair, ``first`` its smallest; pairs are checked in the order of their
+    bounds, only those whose bound is below the best distance so far (so only those few
+    are sorted, not every pair of a scene with thousands of boxes). ``best`` (``inf``) is
+    a distance to beat; with ``stop_below``, it stops at the first distance <= it.
+    Returns the best distance and its pair (``best`` and -1 if none beat it)."""
+    best_pair = -1
+    if row[first] >= best:
+        return best, best_pair
+    d = distance(first)
+    if d < best:
+        best, best_pair = d, first
+    if stop_below is not None and best <= stop_below:
+        return best, best_pair
+    candidates = np.flatnonzero(row < best)
+    for j in candidates[np.argsort(row[candidates], kind="stable")]:
+        if row[j] >= best:
+            break
+        if j == first:
+            continue
+        d = distance(int(j))
+        if d < best:
+            best, best_pair = d, int(j)
+            if stop_below is not None and best <= stop_below:
+                break
+    return best, best_pair
+
+
 def _capsule_geometry(
     p_from: np.ndarray, p_to: np.ndarray, radius: float
 ) -> tuple[coal.ShapeBase, pin.SE3]:
@@ -475,26 +510,17 @@ class ExactClearance:
             dist[:] = math.inf
             return dist, pair
         bounds = self._lower_bounds(q_model).reshape(n, -1)
-        order = np.argsort(bounds, axis=1)
         (data, gdata), geom = self._scratch(), self.geometry_model
         check = self._pair_check()
         for k in range(n):
-            best, best_pair = math.inf, -1
             row = bounds[k]
-            if stop_below is not None and row[order[k, 0]] > stop_below:
-                dist[k] = row[order[k, 0]]  # a bound above the threshold is enough here
-                pair[k] = order[k, 0]
+            first = int(np.argmin(row))
+            if stop_below is not None and row[first] > stop_below:
+                dist[k], pair[k] = row[first], first  # a bound above the threshold is enough
                 continue
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
             check.placed(gdata)
-            for j in order[k]:
-                if row[j] >= best:
-                    break
-                d = check.distance(int(j))
-                if d < best:
-                    best, best_pair = d, int(j)
-                    if stop_below is not None and best <= stop_below:
-                        break
+            best, best_pair = _closest(row, first, check.distance, stop_below)
             dist[k], pair[k] = best, best_pair
             if stop_below is not None and best <= stop_below:
                 break
@@ -552,23 +578,20 @@ class ExactClearance:
         if self._pairs == 0:
             return MinimumClearance(math.inf, 0, "", "")
         bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
-        order = np.argsort(bounds, axis=1)
-        config_order = np.argsort(bounds.min(axis=1), kind="stable")
+        lowest = bounds.min(axis=1)
+        config_order = np.argsort(lowest, kind="stable")
         (data, gdata), geom = self._scratch(), self.geometry_model
         check = self._pair_check()
         best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]
-            if row[order[k, 0]] >= best:
+            if lowest[k] >= best:
                 break  # no later configuration can come closer
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
             check.placed(gdata)
-            for j in order[k]:
-                if row[j] >= best:
-                    break
-                d = check.distance(int(j))
-                if d < best:
-                    best, best_pair, best_k = d, int(j), int(k)
+            d, j = _closest(row, int(np.argmin(row)), check.distance, None, best)
+            if d < best:
+                best, best_pair, best_k = d, j, int(k)
         link, obstacle = self._pair_names(best_pair)
         return MinimumClearance(float(best), int(owner[best_k]), link, obstacle)
 

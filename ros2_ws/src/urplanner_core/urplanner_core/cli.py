@@ -72,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         planner_bench,
         train_bench,
         transfer_bench,
+        update_bench,
         workcell_bench,
     )
     from urplanner_core.diffusion import cli as ed2_cli
@@ -105,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     workcell_bench.add_parser(bench_sub)
     transfer_bench.add_parser(bench_sub)
     library_bench.add_parser(bench_sub)
+    update_bench.add_parser(bench_sub)
     return parser
 
 

@@ -34,8 +34,10 @@ def uoar_reward(scene: Scene, q: np.ndarray) -> np.ndarray:
 
 
 def in_collision(scene: Scene, q: np.ndarray) -> np.ndarray:
-    """``(B,)`` True where a segment overlaps an expanded box (or ``q`` is out of limits)."""
-    ovl, _, _ = overlaps(scene, q)
+    """``(B,)`` True where a segment overlaps an expanded box (or ``q`` is out of limits).
+    Only the boxes a segment can reach are tested (:attr:`Scene.reachable_obstacles`)."""
+    p_start, p_end, _ = scene.robot.segment_points(q)
+    ovl = segment_box_overlap(p_start, p_end, scene.reachable_obstacles)
     hit = np.any(ovl > 0.0, axis=(-2, -1))
     return hit | ~scene.robot.within_limits(q)
 

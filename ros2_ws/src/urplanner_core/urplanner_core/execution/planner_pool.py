@@ -68,6 +68,9 @@ RETRY_BACKOFF_MAX = 30.0
 PARENT_POLL = 0.5
 #: Seconds a stopping worker gets to exit before it is killed.
 STOP_GRACE = 5.0
+#: Seconds the idle workers get, together, to exit when the pool closes (then killed: a
+#: loaded machine can take seconds to tear a worker's interpreter down).
+CLOSE_GRACE = 1.0
 
 
 def default_workers() -> int:
@@ -559,8 +562,10 @@ class PlannerPool:
                 worker.process.kill()
         for worker in free:  # all at once: each takes a moment to exit
             worker.ask_to_stop()
-        for worker in free:
-            worker.stop()
+        end = time.monotonic() + CLOSE_GRACE
+        for worker in free:  # nothing of a worker's needs saving: killed if slow to exit
+            worker.process.join(max(0.0, end - time.monotonic()))
+            worker.kill()
             with self._lock:
                 self._live.pop(worker.pid, None)
 

@@ -160,6 +160,20 @@ class RobotModel:
         chain = np.vstack([origins[1:], self.tcp_pose(q0)[:3, 3]])
         return origins[1], float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
 
+    def segment_reach(self) -> tuple[np.ndarray, float]:
+        """Joint 1's origin ``(3,)`` and an upper bound (m) of the distance from it of every
+        point of every segment, over all configurations. The chain is revolute, so the
+        joint origins keep their distances: a point on joint ``i``'s frame is within the
+        summed origin distances from joint 1 to joint ``i`` plus its offset; points on the
+        base frame do not move. (An obstacle box farther away can meet no segment.)"""
+        origins = self.joint_origins(self.clip(np.zeros(self.dof)))
+        links = np.linalg.norm(np.diff(origins[1:], axis=0), axis=1)
+        prefix = np.concatenate([[0.0, 0.0], np.cumsum(links)])  # frame i: joints 1 … i
+        frame, local = self._seg_joint, self._seg_local
+        fixed = np.linalg.norm(local - origins[1], axis=1)
+        bound = np.where(frame == 0, fixed, prefix[frame] + np.linalg.norm(local, axis=1))
+        return origins[1], float(bound.max())
+
     def clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the position limits (same shape)."""
         return np.clip(q, self.lower, self.upper)

@@ -162,6 +162,26 @@ class Scene:
         margin = self.robot.link_radius + self.safety_offset
         return self.obstacles.transformed(self.base_T_world).expanded(margin)
 
+    @cached_property
+    def reachable_obstacles(self) -> Boxes:
+        """:attr:`expanded_obstacles` that some segment can meet in some configuration:
+        those within :meth:`~urplanner_core.robot.model.RobotModel.segment_reach` of joint
+        1 (the rest can never overlap a segment, so collision tests may skip them; indices
+        differ from :attr:`expanded_obstacles`)."""
+        boxes = self.expanded_obstacles
+        if boxes.count == 0:
+            return boxes
+        centre, radius = self.robot.segment_reach()
+        p_box = np.einsum("gij,j->gi", boxes.box_T_world[:, :3, :3], centre)
+        p_box += boxes.box_T_world[:, :3, 3]
+        outside = np.linalg.norm(np.maximum(np.abs(p_box) - boxes.half_extents, 0.0), axis=1)
+        keep = np.flatnonzero(outside <= radius + 1e-9)
+        if len(keep) == boxes.count:
+            return boxes
+        return Boxes(
+            tuple(boxes.names[k] for k in keep), boxes.world_T_box[keep], boxes.half_extents[keep]
+        )
+
     def with_safety_offset(self, safety_offset: float) -> Scene:
         """A copy with another a_o (for the safety-offset sweep)."""
         if safety_offset < 0:
