@@ -1,4 +1,4 @@
-"""``urplanner scene``: list, check and import scenes."""
+"""``urplanner scene``: list, check, import and generate scenes."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from pathlib import Path
 
 import yaml
 
+from urplanner_core.errors import UserError
+from urplanner_core.scene.families import FAMILIES, generate
 from urplanner_core.scene.moveit import (
     CHECK_SAMPLES,
     PREGRASP_MAX,
@@ -44,9 +46,19 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _seed_arg(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``urplanner scene list|check|import-moveit``."""
-    parser = sub.add_parser("scene", help="list, validate and import scenes")
+    """Register ``urplanner scene list|check|import-moveit|generate``."""
+    parser = sub.add_parser("scene", help="list, validate, import and generate scenes")
     scene_sub = parser.add_subparsers(dest="scene_command", required=True)
     lister = scene_sub.add_parser("list", help="scenes shipped in models/scenes")
     lister.set_defaults(func=_list)
@@ -92,6 +104,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     imp.add_argument("--out", type=Path, required=True, help="scene YAML to write")
     imp.set_defaults(func=_import)
+    gen = scene_sub.add_parser(
+        "generate",
+        help="write a cell drawn from a procedural workcell family (--list names them)",
+        description="Draw a workcell from a family (a distribution of cells: dimensions, "
+        "placement, target region and start drawn from the seed) and write it as a scene "
+        "YAML that passes `urplanner scene check` with the whole target region accepted.",
+    )
+    gen.add_argument(
+        "--family",
+        nargs="?",
+        const="",
+        metavar="F",
+        help="the family to draw from; without a value, list the families",
+    )
+    gen.add_argument("--list", action="store_true", help="list the families, one line each")
+    gen.add_argument(
+        "--seed",
+        type=_seed_arg,
+        default=0,
+        help="integer >= 0 (default 0); the same family and seed write the same file",
+    )
+    gen.add_argument("--out", type=Path, help="scene YAML to write")
+    gen.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace --out if it exists (without it an existing file is refused)",
+    )
+    gen.set_defaults(func=_generate)
 
 
 def summary(scene: Scene) -> str:
@@ -118,9 +158,10 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_scene(scene: Scene, path: Path) -> None:
-    """Write ``scene`` to ``path`` all-or-nothing: a temporary file next to it is written,
-    re-loaded and compared, then renamed over ``path``; on any error it is removed."""
+def _write_scene(scene: Scene, path: Path, text: str | None = None) -> None:
+    """Write ``scene`` to ``path`` all-or-nothing: a temporary file next to it is written
+    (``text``, the scene's YAML; default: a plain dump of :meth:`Scene.to_dict`), re-loaded
+    and compared, then renamed over ``path``; on any error it is removed."""
     target = Path(path)
     if target.is_dir():
         raise SceneError(f"{target}: --out is a directory; give the scene YAML file to write")
@@ -131,7 +172,9 @@ def _write_scene(scene: Scene, path: Path) -> None:
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; give it a normal mode
         with os.fdopen(fd, "w") as handle:
-            handle.write(yaml.safe_dump(scene.to_dict(), sort_keys=False))
+            handle.write(
+                yaml.safe_dump(scene.to_dict(), sort_keys=False) if text is None else text
+            )
         if load_scene(tmp).content_hash != scene.content_hash:
             raise SceneError(f"{target}: the written scene does not read back identically")
         os.replace(tmp, target)
@@ -164,4 +207,30 @@ def _import(args: argparse.Namespace) -> int:
     _write_scene(result.scene, args.out)
     print(f"wrote {args.out}: {summary(result.scene)}")
     print(result.summary())
+    return 0
+
+
+def _generate(args: argparse.Namespace) -> int:
+    if args.list or args.family == "":
+        width = max(len(name) for name in FAMILIES)
+        for family in FAMILIES.values():
+            print(f"{family.name:<{width}}  {family.summary}")
+        return 0
+    if args.family is None:
+        raise UserError(
+            "scene generate: give --family F (`urplanner scene generate --list` names them)"
+        )
+    if args.out is None:
+        raise UserError("scene generate: give --out PATH, the scene YAML to write")
+    if args.out.is_dir():
+        raise UserError(f"{args.out}: --out is a directory; give the scene YAML file to write")
+    if args.out.exists() and not args.overwrite:
+        raise UserError(
+            f"{args.out}: --out exists; pass --overwrite to replace it, or choose another --out"
+        )
+    cell = generate(args.family, args.seed)
+    _write_scene(cell.scene, args.out, cell.text)
+    print(f"wrote {args.out}: {summary(cell.scene)}")
+    print(f"  {cell.description}" + (f" (draw {cell.draws})" if cell.draws > 1 else ""))
+    print("  " + region_report(cell.scene).line())
     return 0
