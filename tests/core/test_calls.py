@@ -357,15 +357,16 @@ def test_bench_workcell_writes_its_table(tmp_path, capsys):
 
 def test_learned_config_switches_the_optional_stages():
     from urplanner_core.bench.workcell_bench import STAGES, learned_config
+    from urplanner_core.planning.pipeline import PipelineConfig
 
     full = learned_config()
-    assert not full.fallback and full.proxy and full.via and full.home
-    assert full.terminal.escape_samples > 0 and full.terminal.limit_recoveries > 0
-    assert full.retreat and full.servo_radius > 0
+    assert not full.fallback and full.stages == PipelineConfig().stages
+    assert full.terminal_settings.escape_samples > 0 and full.terminal_settings.unwind
     bare = learned_config(frozenset())
-    assert not (bare.proxy or bare.via or bare.home or bare.retreat) and bare.servo_radius == 0
-    assert bare.terminal.escape_samples == 0 and bare.terminal.limit_recoveries == 0
-    assert learned_config(frozenset({"via"})).via and not learned_config(STAGES - {"via"}).via
+    assert bare.stages == () and bare.terminal_settings.escape_samples == 0
+    assert bare.terminal_settings.limit_recoveries == 0 and not bare.terminal_settings.unwind
+    assert learned_config(frozenset({"via"})).stages == ("via",)
+    assert "via" not in learned_config(STAGES - {"via"}).stages
     with pytest.raises(ValueError, match="unknown pipeline stages"):
         learned_config(frozenset({"warp"}))
 

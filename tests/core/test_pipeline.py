@@ -16,6 +16,7 @@ from urplanner_core.env.space import in_collision
 from urplanner_core.planning import errors, interface
 from urplanner_core.planning.ompl_planner import OmplPlanner
 from urplanner_core.planning.pipeline import (
+    STAGES,
     PipelineConfig,
     PlanningPipeline,
     PlanningRequest,
@@ -23,6 +24,16 @@ from urplanner_core.planning.pipeline import (
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.verify import check_path
+
+
+def without(*names):
+    """The stages setting with ``names`` off."""
+    return tuple(s for s in STAGES if s not in names)
+
+
+def fakes(planner):
+    """``rollout_planners`` with ``planner`` as both of the untrained policy's."""
+    return {"untrained": (planner, planner)}
 
 
 @pytest.fixture(scope="module")
@@ -334,7 +345,7 @@ def test_fallback_engaged_when_the_policy_fails(scene, goal, pipeline):
 
 
 def test_rollout_order_is_configurable(scene, goal, untrained_policy):
-    config = PipelineConfig(rollout_order=("ape2",), retries=0, via=False, retreat=False)
+    config = PipelineConfig(rollout_order=("ape2",), retries=0, stages=without("via", "retreat"))
     response = PlanningPipeline(scene, untrained_policy.parent, config).plan(
         PlanningRequest(goal, scene.start_configuration, timeout=60.0)
     )
@@ -464,8 +475,8 @@ def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
             return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
 
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",))
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    pipeline._planners["untrained"] = (Legs(), Legs())
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Legs()))
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert response.success, response.message
@@ -474,8 +485,8 @@ def test_via_the_region_centre_joins_two_rollouts(scene, untrained_policy):
     assert not response.used_fallback and response.policy_used == "untrained"
     assert len(calls) == 3  # direct, leg to the centre, leg from where it stopped
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, via=False))
-    off._planners["untrained"] = (Legs(), Legs())
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("via")), rollout_planners=fakes(Legs()))
     assert not off.plan(request).success
 
 
@@ -553,23 +564,25 @@ def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, un
     turned = region.rotation @ rpy_matrix(
         np.array([0.0, 0.0, float(region.orientation_range[2]) + 0.4]))
     goal = scene.goal_in_base(region.center + np.array([0.0, 0.0, 0.03]), turned)
-    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False)
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    proxy = pipeline.proxy_goal("untrained", goal)
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
+                            stages=without("via"))
+    proxy = PlanningPipeline(scene, untrained_policy.parent, config).proxy_goal("untrained", goal)
     assert proxy is not None
     to_proxy = OmplPlanner().plan(
         scene, proxy, scene.start_configuration, np.random.default_rng(3)).path
     aimed = []
     fake = _ReachesOnly(proxy, to_proxy, aimed)
-    pipeline._planners["untrained"] = (fake, fake)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(fake))
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+proxy: verified")
     assert np.allclose(aimed[0], goal) and np.allclose(aimed[1], proxy)
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, proxy=False))
-    off._planners["untrained"] = (fake, fake)
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("via", "proxy")),
+                           rollout_planners=fakes(fake))
     assert not off.plan(request).success
 
 
@@ -592,45 +605,57 @@ def test_home_stage_goes_back_to_the_trained_start(scene, goal, untrained_policy
             return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
 
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",))
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    pipeline._planners["untrained"] = (Rollout(), Rollout())
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Rollout()))
     request = PlanningRequest(goal, q0)
     response = pipeline.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+home: verified")
     assert np.allclose(response.trajectory.positions[0], q0)
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, home=False))
-    off._planners["untrained"] = (Rollout(), Rollout())
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("home")),
+                           rollout_planners=fakes(Rollout()))
     assert not off.plan(request).success
 
 
 def test_learned_stages_leave_the_fallback_its_time(scene, goal, untrained_policy):
     """With the fallback on, no learned rollout starts after ``learned_budget``: a slow,
-    failing policy is given up and RRTConnect answers within the request's timeout."""
-    import time as _time
-
+    failing policy is given up and RRTConnect answers within the request's timeout. The
+    pipeline's clock is injected: each fake rollout takes 0.3 s of it."""
     from urplanner_core.planning.interface import PlanResult, PlanStatus
 
     calls = []
+    clock = _Clock()
 
     class Slow:
         name = "urplanner:slow"
 
         def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
             calls.append(timeout)
-            _time.sleep(0.3)
+            clock.now += 0.3
             return PlanResult(None, "not reached", 0.3, PlanStatus.PLANNING_FAILED)
 
     config = PipelineConfig(learned_budget=0.5, retries=3)
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    pipeline._planners["untrained"] = (Slow(), Slow())
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Slow()), clock=clock)
     response = pipeline.plan(PlanningRequest(goal, scene.start_configuration))
     assert response.success and response.used_fallback, response.message
-    assert 1 <= len(calls) <= 2  # each takes 0.3 s: none starts after 0.5 s
+    # The actor's rollout at 0 s (0.5 s left), APE2's at 0.3 s (0.2 s left); none after.
+    assert calls == pytest.approx([0.5, 0.2])
     assert "learned: stopped at its 0.5 s budget" in response.attempts
     with pytest.raises(ValueError, match="learned_budget"):
         PipelineConfig(learned_budget=0.0)
+
+
+class _Clock:
+    """An injected clock that only moves when a test moves it."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
 
 
 class _Never:
@@ -644,22 +669,23 @@ class _Never:
 
 def test_servo_stage_answers_a_short_move_the_rollouts_miss(scene, untrained_policy):
     """A goal 8 cm from the start's TCP (beyond the rollouts' 5 cm capture): the terminal
-    stage's checked servo from the start itself answers; with ``servo_radius=0`` nothing
-    does."""
+    stage's checked servo from the start itself answers; with the ``servo`` stage off
+    nothing does."""
     q0 = scene.start_configuration
     goal = scene.robot.tcp_pose(q0)
     goal[:3, 3] += np.array([0.0, 0.0, 0.08])
-    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False,
-                            home=False, retreat=False)
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    pipeline._planners["untrained"] = (_Never(), _Never())
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
+                            stages=without("via", "home", "retreat"))
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(_Never()))
     request = PlanningRequest(goal, q0)
     response = pipeline.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+servo: verified")
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, servo_radius=0.0))
-    off._planners["untrained"] = (_Never(), _Never())
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("via", "home", "retreat", "servo")),
+                           rollout_planners=fakes(_Never()))
     assert not off.plan(request).success
 
 
@@ -685,9 +711,10 @@ def test_retreat_stage_backs_off_along_the_tool_axis_first(scene, goal, untraine
                 return rrt.plan(scene, base_T_goal, q_start, np.random.default_rng(5))
             return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
 
-    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False)
-    pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
-    pipeline._planners["untrained"] = (FromBackedOff(), FromBackedOff())
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
+                            stages=without("via"))
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(FromBackedOff()))
     request = PlanningRequest(goal, q0)
     response = pipeline.plan(request)
     assert response.success, response.message
@@ -697,8 +724,9 @@ def test_retreat_stage_backs_off_along_the_tool_axis_first(scene, goal, untraine
     assert np.linalg.norm(robot.tcp_pose(starts[-1])[:3, 3] - back) < 0.006
     assert not in_collision(scene, starts[-1][None])[0]
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, retreat=False))
-    off._planners["untrained"] = (FromBackedOff(), FromBackedOff())
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("via", "retreat")),
+                           rollout_planners=fakes(FromBackedOff()))
     assert not off.plan(request).success
 
 
@@ -707,9 +735,10 @@ def test_home_stage_turns_the_flange_joint_home_when_the_joint_line_is_blocked()
     a box that blocks the straight joint line to the scene's start: the home stage then
     turns the flange joint alone to its home value (a checked line) and rolls out from
     there."""
+    from urplanner_core.env.segments import SegmentChecker
     from urplanner_core.planning.interface import PlanResult
     from urplanner_core.planning.path import JointPath
-    from urplanner_core.planning.shortcut import SegmentChecker
+    from urplanner_core.planning.stages.home import Home
 
     kuka = load_scene("scenario1_kuka")
     home = kuka.start_configuration
@@ -727,10 +756,9 @@ def test_home_stage_turns_the_flange_joint_home_when_the_joint_line_is_blocked()
             return PlanResult(JointPath(names, np.stack([q_start, q_start]), self.name, 0.0),
                               "", 0.0)
 
-    pipeline = PlanningPipeline(kuka, {}, PipelineConfig(fallback=True))
-    request = type("Req", (), {"q_start": q0})()
-    out = pipeline._home(Rollout(), request, kuka.robot.tcp_pose(home), np.random.default_rng(0),
-                         1e9)
+    target = kuka.robot.tcp_pose(home)
+    ctx = _context(kuka, target, q0, checker, (Rollout(), Rollout()))
+    out = Home().attempt(ctx, Rollout(), np.random.default_rng(0), target)
     assert out is not None and out.path is not None
     spun = q0.copy()
     spun[-1] = home[-1]
@@ -743,15 +771,15 @@ def test_a_turned_goal_is_also_tried_through_its_upright_pose(scene, untrained_p
     """A goal inside the orientation range whose rollouts fail is reached through the pose
     at its position with the region's nominal orientation; the terminal stage turns the
     wrist onto the real goal, and the answer is verified against it. An upright goal, or
-    one whose proxy is upright already, gets no such pose; ``nominal=False`` turns it off."""
+    one whose proxy is upright already, gets no such pose; the ``nominal`` stage switches it."""
     from urplanner_core.scene.scene import rpy_matrix
 
     region = scene.target_region
     yaw = 0.8 * float(region.orientation_range[2])
     goal = scene.goal_in_base(region.center + np.array([0.03, 0.0, 0.0]),
                               region.rotation @ rpy_matrix(np.array([0.0, 0.0, yaw])))
-    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), via=False,
-                            home=False, retreat=False)
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
+                            stages=without("via", "home", "retreat"))
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config)
     assert pipeline.proxy_goal("untrained", goal) is None  # inside the trained space
     upright = pipeline.nominal_goal("untrained", goal)
@@ -763,12 +791,101 @@ def test_a_turned_goal_is_also_tried_through_its_upright_pose(scene, untrained_p
     to_upright = OmplPlanner().plan(
         scene, upright, scene.start_configuration, np.random.default_rng(3)).path
     fake = _ReachesOnly(upright, to_upright, [])
-    pipeline._planners["untrained"] = (fake, fake)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(fake))
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+nominal: verified")
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent, replace(config, nominal=False))
-    off._planners["untrained"] = (fake, fake)
+    off = PlanningPipeline(scene, untrained_policy.parent,
+                           replace(config, stages=without("via", "home", "retreat", "nominal")),
+                           rollout_planners=fakes(fake))
     assert not off.plan(request).success
+
+
+def _context(scene, goal, q_start, segments, planners, config=None, clock=None):
+    """A stage context for a request from ``q_start`` to ``goal`` without a deadline."""
+    from urplanner_core.planning.request import Resolved
+    from urplanner_core.planning.stages.base import StageContext
+    from urplanner_core.verify import new_exact_clearance
+
+    request = Resolved(goal, np.asarray(q_start, float), 0.25, 0.25, 1e-3, 0.01, 5.0)
+    return StageContext(
+        scene, config or PipelineConfig(), request, clock or _Clock(), 0.0, 1e9, 1e9,
+        np.random.default_rng(0), segments, new_exact_clearance(scene), "fake", None, planners,
+    )
+
+
+# -- the chain -----------------------------------------------------------------------------
+
+
+def test_default_chain_alone_orders_the_stages_and_stages_switch_them():
+    from urplanner_core.planning.chain import default_chain
+
+    full = default_chain(PipelineConfig()).names
+    assert full == (
+        "rollouts", "servo", "proxy", "nominal", "via", "home", "retreat", "retreat",
+        "via", "home", "retreat", "retreat", "fallback",
+    )
+    assert default_chain(PipelineConfig(stages=())).names == ("rollouts", "fallback")
+    assert default_chain(PipelineConfig(stages=("home", "servo"))).names == (
+        "rollouts", "servo", "home", "fallback"
+    )
+    with pytest.raises(ValueError, match="unknown stages"):
+        PipelineConfig(stages=("warp",))
+    # The terminal stage's options are stages too: off, the settings every terminal stage
+    # of a request runs with lose them.
+    bare = PipelineConfig(stages=without("escape", "unwind")).terminal_settings
+    assert bare.escape_samples == 0 and bare.limit_recoveries == 0 and not bare.unwind
+    assert PipelineConfig().terminal_settings == PipelineConfig().terminal
+
+
+class _FakeStage:
+    """A stage that yields the given candidates, recording how many it was asked for."""
+
+    def __init__(self, name, candidates):
+        self.name, self._candidates, self.yielded = name, candidates, 0
+
+    def candidates(self, ctx):
+        for candidate in self._candidates:
+            self.yielded += 1
+            yield candidate
+
+
+def test_a_chain_of_fake_stages_answers_with_the_first_verified_candidate(
+    scene, goal, rrt_path
+):
+    """The pipeline is a loop over its chain: each candidate through the finishers as its
+    stage yields it, the first that passes answers, and later candidates are never made."""
+    from urplanner_core.planning.chain import Chain, default_chain
+    from urplanner_core.planning.interface import PlanResult, PlanStatus
+    from urplanner_core.planning.path import JointPath
+    from urplanner_core.planning.stages.base import Candidate
+
+    names = tuple(scene.robot.joint_names)
+    fail = PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
+    # A classical path through the table: the exact check refuses it.
+    q_hit = np.array(rrt_path)
+    q_hit[len(q_hit) // 2] = bad_requests(scene, goal)["start in collision"][0].q_start
+    hit = PlanResult(JointPath(names, q_hit, "fake", 0.0), "", 0.0)
+    good = PlanResult(JointPath(names, np.array(rrt_path), "fake", 0.0), "", 0.0)
+    first = _FakeStage("first", [Candidate("a", fail, None, "x"), Candidate("b", hit, None, "x")])
+    second = _FakeStage(
+        "second", [Candidate("c", good, None, "y"), Candidate("d", good, None, "z")]
+    )
+    chain = Chain((first, second), default_chain(PipelineConfig()).finishers)
+    clock = _Clock()
+    pipeline = PlanningPipeline(scene, None, PipelineConfig(), chain=chain, clock=clock)
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success and response.policy_used == "y", response.message
+    assert response.attempts[0] == "a: not reached"
+    assert response.attempts[1].startswith("b: path: exact check: ")
+    assert response.attempts[2] == "c: verified"
+    assert second.yielded == 1 and response.planning_time == 0.0  # the clock did not move
+    assert_verified(scene, response, request)
+    # Nothing verified: the failure lists every candidate.
+    only = Chain((first,), chain.finishers)
+    failed = PlanningPipeline(scene, None, PipelineConfig(), chain=only).plan(request)
+    assert failed.error_code == errors.PLANNING_FAILED and len(failed.attempts) == 2

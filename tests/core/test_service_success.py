@@ -479,7 +479,7 @@ def test_corner_densified_spline_keeps_to_the_straight_segments(default_scene):
 def test_frozen_heap_freezes_and_unfreezes():
     import gc
 
-    from urplanner_core.planning.pipeline import frozen_heap
+    from urplanner_core.execution.heap import frozen_heap
 
     gc.unfreeze()
     with frozen_heap():

@@ -52,7 +52,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from urplanner_core.agents.policy import Policy, PolicyError
+from urplanner_core.agents.policy import Policy, PolicyError, load_policy_library
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.execution.planner_pool import PlannerPool, default_workers
 from urplanner_core.execution.planner_process import PipelineSpec
@@ -61,8 +62,6 @@ from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningRequest,
     PlanningResponse,
-    frozen_heap,
-    load_policy_library,
 )
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene

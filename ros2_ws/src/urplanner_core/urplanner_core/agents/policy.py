@@ -244,3 +244,20 @@ def _check_contents(source: Path, data: Mapping[str, object], policy: Policy) ->
         value = getattr(policy, name)
         if not (math.isfinite(value) and value > 0):
             raise PolicyError(f"{source}: corrupt policy: {name} must be > 0, got {value}")
+
+
+def load_policy_library(source: str | Path) -> tuple[dict[str, Policy], dict[str, str]]:
+    """Policies of a ``.pt`` file or of every ``*.pt`` in a folder, by file stem.
+
+    Returns the loaded policies and, for files that failed to load, the reason.
+    """
+    source = Path(source)
+    files = sorted(source.glob("*.pt")) if source.is_dir() else [source]
+    loaded: dict[str, Policy] = {}
+    skipped: dict[str, str] = {}
+    for path in files:
+        try:
+            loaded[path.stem] = load_policy(path)
+        except PolicyError as exc:
+            skipped[path.stem] = str(exc)
+    return loaded, skipped

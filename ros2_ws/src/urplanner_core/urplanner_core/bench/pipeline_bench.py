@@ -24,11 +24,11 @@ from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningPipeline,
     PlanningRequest,
-    frozen_heap,
 )
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene

@@ -12,7 +12,6 @@ p90, and the largest final errors.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,17 +20,15 @@ from tqdm import tqdm
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.workcell import CLASSES, classical_pipeline, run_class, summarize
-from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, frozen_heap
-from urplanner_core.planning.terminal import TerminalConfig
+from urplanner_core.execution.heap import frozen_heap
+from urplanner_core.planning.config import STAGES as PIPELINE_STAGES
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
-#: The learned pipeline's optional stages (all on in the service): the servo from the
-#: start, the proxy goal, the legs through the region's centre, the way back to the
-#: scene's start, the back-off along the tool axis, and the terminal stage's null-space
-#: escapes and recentering.
-STAGES = frozenset({"servo", "proxy", "nominal", "via", "home", "retreat", "escape", "unwind"})
+#: The learned pipeline's optional stages (all on in the service; ``PipelineConfig.stages``).
+STAGES = frozenset(PIPELINE_STAGES)
 
 
 def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
@@ -40,21 +37,7 @@ def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
     unknown = sorted(set(stages) - STAGES)
     if unknown:
         raise ValueError(f"unknown pipeline stages {unknown} (of {', '.join(sorted(STAGES))})")
-    terminal = TerminalConfig()
-    if "escape" not in stages:
-        terminal = replace(terminal, escape_samples=0, limit_recoveries=0)
-    if "unwind" not in stages:
-        terminal = replace(terminal, unwind=False)
-    return PipelineConfig(
-        fallback=False,
-        proxy="proxy" in stages,
-        nominal="nominal" in stages,
-        via="via" in stages,
-        home="home" in stages,
-        retreat="retreat" in stages,
-        servo_radius=PipelineConfig.servo_radius if "servo" in stages else 0.0,
-        terminal=terminal,
-    )
+    return PipelineConfig(fallback=False, stages=tuple(s for s in PIPELINE_STAGES if s in stages))
 
 
 def bench_scene(

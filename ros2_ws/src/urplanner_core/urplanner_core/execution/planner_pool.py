@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.context import SpawnProcess
 
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.lifetime import exit_with_parent
 from urplanner_core.planning import errors
@@ -52,7 +53,6 @@ from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningRequest,
     PlanningResponse,
-    frozen_heap,
     with_request_defaults,
 )
 

@@ -22,12 +22,12 @@ import signal
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningPipeline,
     PlanningRequest,
     PlanningResponse,
-    frozen_heap,
 )
 from urplanner_core.scene.scene import load_scene, scene_with_robot
 

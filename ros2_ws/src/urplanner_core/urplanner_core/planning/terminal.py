@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.env.space import densify, overlaps
 from urplanner_core.planning.ik import geometric_jacobian, pose_residual
-from urplanner_core.planning.shortcut import SegmentChecker
 from urplanner_core.robot.model import RobotModel
 from urplanner_core.scene.scene import Scene
 

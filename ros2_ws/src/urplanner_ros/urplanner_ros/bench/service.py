@@ -34,9 +34,10 @@ import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.execution.planner_pool import default_workers
 from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
-from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest, frozen_heap
+from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.verify import check_path

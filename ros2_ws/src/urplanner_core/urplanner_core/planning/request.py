@@ -1,0 +1,218 @@
+"""A planning request, its validation (:func:`resolve`) and the response."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from urplanner_core.clearance import ExactClearance
+from urplanner_core.env.space import in_collision
+from urplanner_core.planning import errors
+from urplanner_core.planning.config import PipelineConfig
+from urplanner_core.planning.path import JointPath
+from urplanner_core.planning.timing import TimedTrajectory
+from urplanner_core.scene.goals import GoalCheck
+from urplanner_core.scene.scene import Scene
+
+
+@dataclass(frozen=True)
+class PlanningRequest:
+    """One planning query, already in the robot base frame and joint order.
+
+    Attributes:
+        base_T_goal: ``(4, 4)`` goal TCP pose in the robot base frame.
+        q_start: ``(dof,)`` start configuration (rad).
+        policy: policy name ("" = the one trained for the scene).
+        velocity_scaling, acceleration_scaling: fractions of the limits (0 = default).
+        position_tolerance: allowed final TCP position error (m; 0 = the pipeline's
+            default, 1 mm).
+        orientation_tolerance: allowed final rotation angle to the goal (rad; 0 = the
+            pipeline's default, 0.01 rad).
+        timeout: wall-clock budget (s; 0 = default).
+    """
+
+    base_T_goal: np.ndarray
+    q_start: np.ndarray
+    policy: str = ""
+    velocity_scaling: float = 0.0
+    acceleration_scaling: float = 0.0
+    position_tolerance: float = 0.0
+    orientation_tolerance: float = 0.0
+    timeout: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanningResponse:
+    """The answer to a :class:`PlanningRequest`.
+
+    Attributes:
+        error_code: a MoveIt error code (:mod:`urplanner_core.planning.errors`).
+        message: why it failed, or notes on success (e.g. the fallback's reason).
+        trajectory: the timed trajectory, ``None`` on failure.
+        path: the planner's geometric path, ``None`` on failure.
+        planning_time: wall time of the request (s).
+        path_length: TCP path length of the trajectory (m).
+        min_clearance: exact minimum robot-obstacle distance along the trajectory (m).
+        position_error, orientation_error: measured at the last point (m, rad).
+        policy_used: policy of the learned rollout, or ``rrtconnect`` for the fallback.
+        used_fallback: the classical fallback produced the trajectory.
+        attempts: one line per candidate tried, with its outcome.
+        tcp_path: ``(N, 3)`` TCP positions along the trajectory (base frame, m), the
+            polyline ``path_length`` measures; ``None`` on failure.
+        unshortened_length: TCP length (m) of the learned path before the shortcut
+            (densified waypoints; NaN for the fallback or without a shortcut).
+        scene_version: version of the live scene the answer was planned and checked in
+            (:class:`~urplanner_core.library.live.LivePlanner` sets it; 0 otherwise: the
+            scene a pipeline was built for).
+    """
+
+    error_code: int
+    message: str
+    trajectory: TimedTrajectory | None = None
+    path: JointPath | None = None
+    planning_time: float = 0.0
+    path_length: float = math.nan
+    min_clearance: float = math.nan
+    position_error: float = math.nan
+    orientation_error: float = math.nan
+    policy_used: str = ""
+    used_fallback: bool = False
+    attempts: tuple[str, ...] = ()
+    tcp_path: np.ndarray | None = None
+    unshortened_length: float = math.nan
+    scene_version: int = 0
+
+    @property
+    def success(self) -> bool:
+        """A verified trajectory was produced."""
+        return self.error_code == errors.SUCCESS
+
+
+class Rejected(Exception):
+    """A request is answered with ``code`` before any planning."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A validated request with its defaults filled in."""
+
+    base_T_goal: np.ndarray
+    q_start: np.ndarray
+    velocity_scaling: float
+    acceleration_scaling: float
+    position_tolerance: float
+    orientation_tolerance: float
+    timeout: float
+
+
+def resolve(
+    request: PlanningRequest,
+    config: PipelineConfig,
+    scene: Scene,
+    goal_check: GoalCheck,
+    exact: ExactClearance,
+) -> Resolved:
+    """``request`` validated against ``config``'s bounds and the scene, its zero fields
+    replaced by ``config``'s defaults; :class:`Rejected` (with the MoveIt code) if it
+    cannot be planned."""
+    cfg, robot = config, scene.robot
+    goal = np.asarray(request.base_T_goal, dtype=float)
+    if goal.shape != (4, 4):
+        raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, f"goal pose must be 4x4, not {goal.shape}")
+    if not np.all(np.isfinite(goal)):
+        raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, "goal pose has NaN or inf entries")
+    rot = goal[:3, :3]
+    if (
+        np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6
+        or np.linalg.det(rot) < 0
+        or np.abs(goal[3] - [0, 0, 0, 1]).max() > 1e-12
+    ):
+        raise Rejected(
+            errors.INVALID_GOAL_CONSTRAINTS, "goal orientation is not a proper rotation"
+        )
+
+    def scaling(value: float, default: float, label: str) -> float:
+        if value == 0.0:
+            return default
+        if not cfg.min_scaling <= value <= 1.0:
+            raise Rejected(
+                errors.INVALID_GOAL_CONSTRAINTS,
+                f"{label} {value:g} is outside [{cfg.min_scaling:g}, 1] (a fraction of the "
+                "limits; 0 selects the default)",
+            )
+        return float(value)
+
+    def nonnegative(value: float, default: float, label: str, unit: str) -> float:
+        if not (math.isfinite(value) and value >= 0.0):
+            raise Rejected(
+                errors.INVALID_GOAL_CONSTRAINTS,
+                f"{label} must be a finite number >= 0 {unit}, got {value}",
+            )
+        return float(value) if value > 0.0 else default
+
+    vel = scaling(request.velocity_scaling, cfg.velocity_scaling, "max_velocity_scaling_factor")
+    acc = scaling(
+        request.acceleration_scaling,
+        cfg.acceleration_scaling,
+        "max_acceleration_scaling_factor",
+    )
+    pos_tol = nonnegative(
+        request.position_tolerance, cfg.position_tolerance, "position_tolerance", "m"
+    )
+    rot_tol = nonnegative(
+        request.orientation_tolerance,
+        cfg.orientation_tolerance,
+        "orientation_tolerance",
+        "rad",
+    )
+    for value, low, label, unit in (
+        (pos_tol, cfg.min_position_tolerance, "position_tolerance", "m"),
+        (rot_tol, cfg.min_orientation_tolerance, "orientation_tolerance", "rad"),
+    ):
+        if value < low:
+            raise Rejected(
+                errors.INVALID_GOAL_CONSTRAINTS,
+                f"{label} {value:g} {unit} is below the smallest the planner reaches "
+                f"reliably, {low:g} {unit}",
+            )
+    timeout = nonnegative(request.timeout, cfg.timeout, "timeout", "s")
+
+    q = np.asarray(request.q_start, dtype=float)
+    if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
+        raise Rejected(
+            errors.INVALID_ROBOT_STATE,
+            f"start state must be {robot.dof} finite joint positions, got shape {q.shape}",
+        )
+    outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+    if outside.size:
+        j = int(outside[0])
+        raise Rejected(
+            errors.START_STATE_INVALID,
+            f"start state: {robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
+            f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
+        )
+    if in_collision(scene, q[None])[0]:
+        dist = float(exact.distances(q[None]).min())
+        raise Rejected(
+            errors.START_STATE_IN_COLLISION,
+            "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
+            f"(exact clearance {dist:.4f} m)",
+        )
+    dist = float(exact.distances(q[None]).min())
+    if dist <= 0.0:
+        raise Rejected(
+            errors.START_STATE_IN_COLLISION,
+            f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
+        )
+
+    refusal = goal_check.refusal(goal[:3, 3], pos_tol)
+    if refusal is not None:
+        code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
+        raise Rejected(code, refusal.message)
+    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)

@@ -1,0 +1,38 @@
+"""The direct rollouts: the policy's closed-loop rollouts from the start to the goal.
+
+In ``PipelineConfig.rollout_order``: μ(s) alone (``"actor"``, what the paper's planner
+executes, ~0.3 ms a step), then APE2's hybrid action selection (``"ape2"``, the best of the
+M×N+1 candidates by V_HPE, more goals at ~2× the cost), then ``retries`` APE2 rollouts
+seeded ``seed + i``, so a failing goal is retried the same way every time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from urplanner_core.planning.stages.base import Candidate, StageContext
+
+
+class Rollouts:
+    """The direct rollouts (module docstring); with no policy, a note and nothing."""
+
+    name = "rollouts"
+
+    def candidates(self, ctx: StageContext) -> Iterator[Candidate]:
+        """One candidate per rollout while the learned budget lasts."""
+        if ctx.planners is None or ctx.policy is None:
+            ctx.attempts.append("learned: no policy trained for this scene")
+            return
+        ape2 = ctx.planners[1]
+        retries = [
+            (ape2, np.random.default_rng(ctx.config.seed + i)) for i in range(ctx.config.retries)
+        ]
+        req = ctx.request
+        for planner, rng in [*ctx.firsts, *retries]:
+            left = ctx.learned_time_left()
+            if left <= 0:
+                return
+            result = planner.plan(ctx.scene, req.base_T_goal, req.q_start, rng, left)
+            yield Candidate(planner.name, result, ctx.terminal, ctx.policy)
