@@ -16,7 +16,7 @@ from urplanner_core.evaluation.policy_eval import evaluate_policy
 from urplanner_core.geometry.boxes import Boxes
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning import errors
-from urplanner_core.planning import pipeline as pipeline_module
+from urplanner_core.planning import finish as finish_module
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
 from urplanner_core.planning.shortcut import SegmentChecker, ShortcutConfig, shortcut
@@ -402,7 +402,7 @@ def test_evaluation_counts_a_timing_failure_as_a_failure(
     def refuse(*args, **kwargs):
         raise TimingError("the spline leaves the position limits (test)")
 
-    monkeypatch.setattr(pipeline_module, "time_parameterize", refuse)
+    monkeypatch.setattr(finish_module, "time_parameterize", refuse)
     bad = evaluate_policy(planner, default_scene, "seen", 4)
     assert bad["success_rate"] == 0.0
     assert bad["rollout_success_rate"] == good["rollout_success_rate"]

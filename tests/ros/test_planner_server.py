@@ -40,12 +40,14 @@ from urplanner_core.agents.agent import ActorCriticAgent  # noqa: E402
 from urplanner_core.agents.config import algorithm_config  # noqa: E402
 from urplanner_core.agents.policy import save_policy  # noqa: E402
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv  # noqa: E402
+from urplanner_core.planning.config import STAGES  # noqa: E402
 from urplanner_core.scene.scene import load_scene  # noqa: E402
 from urplanner_core.verify import check_path  # noqa: E402
 from urplanner_msgs_py.srv import PlanToPose  # noqa: E402
 from urplanner_ros.conversions import from_duration, matrix_to_pose  # noqa: E402
 from urplanner_ros.executors import PooledExecutor  # noqa: E402
 from urplanner_ros.planner_server import (  # noqa: E402
+    PARAMETERS,
     ROBOT_DESCRIPTION_REF,
     SERVICE_QOS,
     PlannerServer,
@@ -390,6 +392,26 @@ def test_out_of_range_parameters_are_refused_at_declaration(override, match):
         with pytest.raises(InvalidParameterValueException, match=match):
             PlannerServer(
                 context=ctx, namespace="/declaration_test", parameter_overrides=[override]
+            )
+    finally:
+        ctx.try_shutdown()
+
+
+def test_the_stages_parameter_switches_the_optional_stages():
+    """``stages`` is ``PipelineConfig.stages`` (``['none']``: none); an unknown stage stops
+    the node at start-up with the names it knows."""
+    from urplanner_ros.planner_server import pipeline_stages
+
+    assert pipeline_stages(["none"]) == () and pipeline_stages(["via", ""]) == ("via",)
+    assert PARAMETERS["stages"].default == list(STAGES)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(ValueError, match=r"unknown stages \['warp'\]"):
+            PlannerServer(
+                context=ctx,
+                namespace="/stages_test",
+                parameter_overrides=[Parameter("stages", value=["warp"])],
             )
     finally:
         ctx.try_shutdown()

@@ -134,6 +134,11 @@ PARAMETERS: dict[str, Param] = {
     "min_position_tolerance": _request_default("min_position_tolerance", 0.0),
     "min_orientation_tolerance": _request_default("min_orientation_tolerance", 0.0),
     "shortcut": from_field(PipelineConfig, "shortcut"),
+    "stages": from_field(
+        PipelineConfig,
+        "stages",
+        note="['none'] turns every optional stage off (a ROS string array is never empty).",
+    ),
     "joint_name_map": Param(
         [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
     ),
@@ -209,6 +214,12 @@ def _fits(policy: Policy, scene: Scene) -> bool:
     return True
 
 
+def pipeline_stages(values: list[str]) -> tuple[str, ...]:
+    """The ``stages`` parameter as ``PipelineConfig.stages`` (``none`` and empty entries
+    dropped: ``['none']`` is no optional stage)."""
+    return tuple(v for v in values if v.strip() not in ("", "none"))
+
+
 class PlannerServer(Node):
     """Serves PlanToPose on ``~/plan``; publishes plans and markers (see module docs)."""
 
@@ -231,7 +242,7 @@ class PlannerServer(Node):
         self.resolver = FrameResolver(
             self.base_frame, self.frames, tf_buffer(self), p["tf_timeout"]
         )
-        config = params.build(PipelineConfig, p, PARAMETERS)
+        config = params.build(PipelineConfig, p, PARAMETERS, stages=pipeline_stages(p["stages"]))
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
         # The live planner (urplanner_ros.scene_updates) keeps the scene as updated at

@@ -101,77 +101,102 @@ class LearnedPlanner:
         start_time = time.perf_counter()
         self.policy.check_scene(scene)
         q_start = np.asarray(q_start, dtype=float)
-
-        def fail(status: PlanStatus, message: str) -> PlanResult:
-            return PlanResult(None, message, time.perf_counter() - start_time, status)
-
         if q_start.shape != (scene.robot.dof,) or not scene.robot.within_limits(q_start):
-            return fail(
-                PlanStatus.START_INVALID, "start configuration is outside the joint limits"
-            )
+            message = "start configuration is outside the joint limits"
+            return self._failed(PlanStatus.START_INVALID, message, start_time)
         if in_collision(scene, q_start[None])[0]:
-            return fail(
-                PlanStatus.START_INVALID, "start configuration overlaps an expanded obstacle"
-            )
+            message = "start configuration overlaps an expanded obstacle"
+            return self._failed(PlanStatus.START_INVALID, message, start_time)
         env = ReachEnv(scene, self.policy.env_config, rng)
-        max_steps = self.max_steps or env.max_steps
         obs = env.reset(base_T_goal=base_T_goal, q_start=q_start)
-        agent, nets = self.policy.agent, self.nets
-        eta = float(self.policy.metadata.get("eta", 1.0))
-        waypoints = [env.q.copy()]
-        errors = [float(env.evaluate(env.q[None]).position_error[0])]
-
-        def captured(why: str) -> PlanResult:
-            """The path to the free state nearest the goal, if within the capture radius."""
-            best = int(np.argmin(errors))
-            if self.capture_radius is None or errors[best] > self.capture_radius:
-                return fail(PlanStatus.PLANNING_FAILED, why)
-            path = JointPath(
-                scene.robot.joint_names,
-                np.array(waypoints[: best + 1]),
-                self.name,
-                time.perf_counter() - start_time,
-            )
-            return PlanResult(
-                path, f"{why}; captured {errors[best]:.3f} m from the goal", path.planning_time
-            )
-
         if (
             self.compiled
             and self.select == "actor"
             and self.policy.hybrid is None
             and (env.config.obstacle_reward == "uoar")
         ):
-            # μ(s) alone: the whole loop compiled (the same steps, see kernels.actor_rollout).
-            weights, biases = nets.actor_folded
-            q_low, q_high = env.joint_bounds
-            q_path, errs, outcome = kernels.actor_rollout(
-                env.kernel_data,
-                env.q,
-                obs,
-                env.base_T_goal,
-                env.collided,
-                max_steps,
-                env.max_joint_step,
-                q_low,
-                q_high,
-                weights,
-                biases,
-            )
-            waypoints, errors = list(q_path), errs.tolist()
-            if outcome == kernels.ROLLOUT_REACHED:
-                path = JointPath(
-                    scene.robot.joint_names, q_path, self.name, time.perf_counter() - start_time
-                )
-                return PlanResult(path, "", path.planning_time)
-            if outcome == kernels.ROLLOUT_COLLIDED:
-                return captured(f"rollout overlapped an obstacle at step {len(q_path)}")
-            return captured(
-                f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
-            )
+            return self._compiled_rollout(scene, env, obs, start_time)
+        return self._stepped_rollout(scene, env, obs, rng, timeout, start_time)
+
+    def _failed(self, status: PlanStatus, message: str, start_time: float) -> PlanResult:
+        return PlanResult(None, message, time.perf_counter() - start_time, status)
+
+    def _path(self, scene: Scene, waypoints: np.ndarray, start_time: float) -> PlanResult:
+        """The rollout's ``waypoints`` as this planner's answer."""
+        elapsed = time.perf_counter() - start_time
+        path = JointPath(scene.robot.joint_names, waypoints, self.name, elapsed)
+        return PlanResult(path, "", path.planning_time)
+
+    def _captured(
+        self,
+        scene: Scene,
+        waypoints: list[np.ndarray],
+        errors: list[float],
+        why: str,
+        start_time: float,
+    ) -> PlanResult:
+        """The path to the free state nearest the goal, if within the capture radius."""
+        best = int(np.argmin(errors))
+        if self.capture_radius is None or errors[best] > self.capture_radius:
+            return self._failed(PlanStatus.PLANNING_FAILED, why, start_time)
+        path = JointPath(
+            scene.robot.joint_names,
+            np.array(waypoints[: best + 1]),
+            self.name,
+            time.perf_counter() - start_time,
+        )
+        return PlanResult(
+            path, f"{why}; captured {errors[best]:.3f} m from the goal", path.planning_time
+        )
+
+    def _compiled_rollout(
+        self, scene: Scene, env: ReachEnv, obs: np.ndarray, start_time: float
+    ) -> PlanResult:
+        """μ(s) alone: the whole loop compiled (the same steps, see kernels.actor_rollout)."""
+        max_steps = self.max_steps or env.max_steps
+        weights, biases = self.nets.actor_folded
+        q_low, q_high = env.joint_bounds
+        q_path, errs, outcome = kernels.actor_rollout(
+            env.kernel_data,
+            env.q,
+            obs,
+            env.base_T_goal,
+            env.collided,
+            max_steps,
+            env.max_joint_step,
+            q_low,
+            q_high,
+            weights,
+            biases,
+        )
+        waypoints, errors = list(q_path), errs.tolist()
+        if outcome == kernels.ROLLOUT_REACHED:
+            return self._path(scene, q_path, start_time)
+        if outcome == kernels.ROLLOUT_COLLIDED:
+            why = f"rollout overlapped an obstacle at step {len(q_path)}"
+        else:
+            why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
+        return self._captured(scene, waypoints, errors, why, start_time)
+
+    def _stepped_rollout(
+        self,
+        scene: Scene,
+        env: ReachEnv,
+        obs: np.ndarray,
+        rng: np.random.Generator,
+        timeout: float | None,
+        start_time: float,
+    ) -> PlanResult:
+        """The rollout step by step (APE2's selection, the BC hybrid, a timeout)."""
+        max_steps = self.max_steps or env.max_steps
+        agent, nets = self.policy.agent, self.nets
+        eta = float(self.policy.metadata.get("eta", 1.0))
+        waypoints = [env.q.copy()]
+        errors = [float(env.evaluate(env.q[None]).position_error[0])]
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
-                return fail(PlanStatus.TIMED_OUT, f"rollout exceeded the {timeout:.3f} s timeout")
+                message = f"rollout exceeded the {timeout:.3f} s timeout"
+                return self._failed(PlanStatus.TIMED_OUT, message, start_time)
             raw = nets.policy(obs)
             # A policy trained with the BC hybrid (Eq. 5.5) executes and scores through it.
             hybrid = self.policy.hybrid
@@ -185,17 +210,11 @@ class LearnedPlanner:
             result = env.step(raw)
             obs = result.obs
             if result.collided:
-                return captured(f"rollout overlapped an obstacle at step {env.steps}")
+                why = f"rollout overlapped an obstacle at step {env.steps}"
+                return self._captured(scene, waypoints, errors, why, start_time)
             waypoints.append(env.q.copy())
             errors.append(result.position_error)
             if result.success:
-                path = JointPath(
-                    scene.robot.joint_names,
-                    np.array(waypoints),
-                    self.name,
-                    time.perf_counter() - start_time,
-                )
-                return PlanResult(path, "", path.planning_time)
-        return captured(
-            f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
-        )
+                return self._path(scene, np.array(waypoints), start_time)
+        why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
+        return self._captured(scene, waypoints, errors, why, start_time)

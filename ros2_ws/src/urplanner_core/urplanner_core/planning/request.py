@@ -121,8 +121,19 @@ def resolve(
     """``request`` validated against ``config``'s bounds and the scene, its zero fields
     replaced by ``config``'s defaults; :class:`Rejected` (with the MoveIt code) if it
     cannot be planned."""
-    cfg, robot = config, scene.robot
-    goal = np.asarray(request.base_T_goal, dtype=float)
+    goal = _goal_pose(request.base_T_goal)
+    vel, acc, pos_tol, rot_tol, timeout = _limits(request, config)
+    q = _start_state(request.q_start, scene, exact)
+    refusal = goal_check.refusal(goal[:3, 3], pos_tol)
+    if refusal is not None:
+        code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
+        raise Rejected(code, refusal.message)
+    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)
+
+
+def _goal_pose(base_T_goal: np.ndarray) -> np.ndarray:
+    """The goal as a ``(4, 4)`` float pose with a proper rotation."""
+    goal = np.asarray(base_T_goal, dtype=float)
     if goal.shape != (4, 4):
         raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, f"goal pose must be 4x4, not {goal.shape}")
     if not np.all(np.isfinite(goal)):
@@ -136,6 +147,14 @@ def resolve(
         raise Rejected(
             errors.INVALID_GOAL_CONSTRAINTS, "goal orientation is not a proper rotation"
         )
+    return goal
+
+
+def _limits(
+    request: PlanningRequest, cfg: PipelineConfig
+) -> tuple[float, float, float, float, float]:
+    """The request's velocity and acceleration scaling, position and orientation
+    tolerances and timeout, defaults filled in and checked against ``cfg``'s bounds."""
 
     def scaling(value: float, default: float, label: str) -> float:
         if value == 0.0:
@@ -182,8 +201,13 @@ def resolve(
                 f"reliably, {low:g} {unit}",
             )
     timeout = nonnegative(request.timeout, cfg.timeout, "timeout", "s")
+    return vel, acc, pos_tol, rot_tol, timeout
 
-    q = np.asarray(request.q_start, dtype=float)
+
+def _start_state(q_start: np.ndarray, scene: Scene, exact: ExactClearance) -> np.ndarray:
+    """The start configuration, checked: finite, within the limits, out of contact."""
+    robot = scene.robot
+    q = np.asarray(q_start, dtype=float)
     if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
         raise Rejected(
             errors.INVALID_ROBOT_STATE,
@@ -210,9 +234,4 @@ def resolve(
             errors.START_STATE_IN_COLLISION,
             f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
         )
-
-    refusal = goal_check.refusal(goal[:3, 3], pos_tol)
-    if refusal is not None:
-        code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
-        raise Rejected(code, refusal.message)
-    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)
+    return q

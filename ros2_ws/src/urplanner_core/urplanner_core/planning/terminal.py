@@ -28,6 +28,7 @@ every step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -171,49 +172,19 @@ def terminal_stage(
     aim_pos = cfg.target_fraction * position_tolerance
     aim_rot = cfg.target_fraction * orientation_tolerance
     if cfg.unwind and not (pos_err <= aim_pos and rot_err <= aim_rot):
-        # The goal's turn about the flange joint's axis, to first order: only a turn that
-        # ends near or past that joint's limit is worth the sampled search (~0.5 ms).
-        turn = float(err[3:] @ geometric_jacobian(robot, poses)[0][3:, -1])
-        if not lo[-1] + UNWIND_BAND <= q[-1] + turn <= hi[-1] - UNWIND_BAND:
-            unwound = _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
-            if unwound is not None:
-                q = unwound
-                err, pos_err, rot_err, poses = errors_at(q)
-                path.append(q.copy())
+        unwound = _unwind_if_past_limit(robot, q, err, poses, goal, tcp_idx, lo, hi, cfg, checker)
+        if unwound is not None:
+            q = unwound
+            err, pos_err, rot_err, poses = errors_at(q)
+            path.append(q.copy())
     for _ in range(cfg.max_iters):
         if pos_err <= aim_pos and rot_err <= aim_rot:
             return result(True)
         jac = geometric_jacobian(robot, poses)[0] * weight[:, None]
-        e_w = err * weight
-        # Joints at a limit that the step would push further out are taken out of the
-        # Jacobian and the step solved again (clamping), so the others do the work.
         # A joint already inside the margin band (a start on its limit) is not pushed in.
         low, high = np.minimum(lo, q), np.maximum(hi, q)
-        free = np.ones(robot.dof, dtype=bool)
-        for _ in range(robot.dof):
-            j_free = jac * free[None, :]
-            dq = j_free.T @ np.linalg.solve(j_free @ j_free.T + eye, e_w)
-            blocked = ((q <= low + 1e-9) & (dq < 0)) | ((q >= high - 1e-9) & (dq > 0))
-            if not (blocked & free).any():
-                break
-            free &= ~blocked
-        dq /= max(1.0, float(np.max(np.abs(dq))) / cfg.step_limit)
-        # A joint that the step would carry past its bound shortens the whole step, so the
-        # step keeps its direction (clipping one joint would bend it).
-        room = np.where(dq > 0, high - q, np.where(dq < 0, low - q, np.inf))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fraction = np.where(np.abs(dq) > 0, room / dq, np.inf)
-        dq *= min(1.0, float(np.min(fraction)))
-        # Halve the step until it lowers the weighted error (a full step can overshoot far
-        # from the goal, where the linearization is poor).
-        cost = float(e_w @ e_w)
-        for _ in range(10):
-            q_new = np.clip(q + dq, low, high)
-            err_new, pos_new, rot_new, poses_new = errors_at(q_new)
-            if float((err_new * weight) @ (err_new * weight)) < cost:
-                break
-            dq = 0.5 * dq
-        else:
+        step = _descent(jac, err, weight, q, low, high, eye, cfg.step_limit, errors_at)
+        if step is None:
             # No step lowers the error: joints at their limits (clamped out of the
             # Jacobian) or a singularity. A redundant arm can move those joints back
             # toward the middle of their range along the full Jacobian's null space (the
@@ -227,39 +198,134 @@ def terminal_stage(
                 err, pos_err, rot_err, poses = errors_at(q)
                 path.append(q.copy())
                 continue
-            return result(
-                False,
-                f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
-                "the goal (a joint limit or a singularity blocks it)",
-            )
+            return result(False, _no_progress(pos_err, rot_err))
+        q_new, (err_new, pos_new, rot_new, poses_new) = step
         if not checker.segments_free(q, q_new[None], cfg.check_step)[0]:
             escaped = _null_space_escape(jac, q, q_new, low, high, cfg, checker, rng)
-            if escaped is not None:
-                q_new = escaped
-                err_new, pos_new, rot_new, poses_new = errors_at(q_new)
-                q, err, pos_err, rot_err, poses = q_new, err_new, pos_new, rot_new, poses_new
-                path.append(q.copy())
-                continue
-            dense, _ = densify(np.stack([q, q_new]), cfg.check_step)
-            ovl, _, _ = overlaps(scene, dense[1:])
-            hit = np.argwhere(ovl > 0.0)
-            box = f"'{scene.expanded_obstacles.names[int(hit[0, 2])]}'" if hit.size else "an"
-            return result(
-                False,
-                f"terminal stage refused: the way to the goal pose ({pos_err:.4f} m / "
-                f"{rot_err:.3f} rad left) passes through obstacle {box} expanded by the "
-                "safety margin a_r + a_o",
-            )
+            if escaped is None:
+                return result(False, _refusal(scene, q, q_new, cfg.check_step, pos_err, rot_err))
+            q_new = escaped
+            err_new, pos_new, rot_new, poses_new = errors_at(q_new)
         q, err, pos_err, rot_err, poses = q_new, err_new, pos_new, rot_new, poses_new
         path.append(q.copy())
     reached = pos_err <= position_tolerance and rot_err <= orientation_tolerance
-    return result(
-        reached,
-        ""
-        if reached
-        else f"terminal stage did not converge in {cfg.max_iters} steps ({pos_err:.2e} m / "
-        f"{rot_err:.2e} rad left)",
+    return result(reached, "" if reached else _not_converged(cfg.max_iters, pos_err, rot_err))
+
+
+_Errors = tuple[np.ndarray, float, float, np.ndarray]
+
+
+def _descent(
+    jac: np.ndarray,
+    err: np.ndarray,
+    weight: np.ndarray,
+    q: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    eye: np.ndarray,
+    step_limit: float,
+    errors_at: Callable[[np.ndarray], _Errors],
+) -> tuple[np.ndarray, _Errors] | None:
+    """The next configuration and its errors: the clamped step, halved until it lowers the
+    weighted error (a full step can overshoot far from the goal, where the linearization is
+    poor); ``None`` when ten halvings do not."""
+    e_w = err * weight
+    dq = _clamped_step(jac, e_w, q, low, high, eye, step_limit)
+    cost = float(e_w @ e_w)
+    for _ in range(10):
+        q_new = np.clip(q + dq, low, high)
+        new = errors_at(q_new)
+        if float((new[0] * weight) @ (new[0] * weight)) < cost:
+            return q_new, new
+        dq = 0.5 * dq
+    return None
+
+
+def _no_progress(pos_err: float, rot_err: float) -> str:
+    return (
+        f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
+        "the goal (a joint limit or a singularity blocks it)"
     )
+
+
+def _not_converged(max_iters: int, pos_err: float, rot_err: float) -> str:
+    return (
+        f"terminal stage did not converge in {max_iters} steps ({pos_err:.2e} m / "
+        f"{rot_err:.2e} rad left)"
+    )
+
+
+def _clamped_step(
+    jac: np.ndarray,
+    e_w: np.ndarray,
+    q: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    eye: np.ndarray,
+    step_limit: float,
+) -> np.ndarray:
+    """The damped-least-squares step on the weighted error ``e_w``: joints at a bound
+    ``low``/``high`` that it would push further out are taken out of the Jacobian and the
+    step solved again (clamping), so the others do the work; then bounded to
+    ``step_limit`` per joint and shortened as a whole where a joint would pass its bound."""
+    free = np.ones(len(q), dtype=bool)
+    for _ in range(len(q)):
+        j_free = jac * free[None, :]
+        dq = j_free.T @ np.linalg.solve(j_free @ j_free.T + eye, e_w)
+        blocked = ((q <= low + 1e-9) & (dq < 0)) | ((q >= high - 1e-9) & (dq > 0))
+        if not (blocked & free).any():
+            break
+        free &= ~blocked
+    dq /= max(1.0, float(np.max(np.abs(dq))) / step_limit)
+    # A joint that the step would carry past its bound shortens the whole step, so the
+    # step keeps its direction (clipping one joint would bend it).
+    room = np.where(dq > 0, high - q, np.where(dq < 0, low - q, np.inf))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = np.where(np.abs(dq) > 0, room / dq, np.inf)
+    dq *= min(1.0, float(np.min(fraction)))
+    return dq
+
+
+def _refusal(
+    scene: Scene,
+    q: np.ndarray,
+    q_new: np.ndarray,
+    check_step: float,
+    pos_err: float,
+    rot_err: float,
+) -> str:
+    """Why the step ``q`` → ``q_new`` is refused, naming the expanded box it enters."""
+    dense, _ = densify(np.stack([q, q_new]), check_step)
+    ovl, _, _ = overlaps(scene, dense[1:])
+    hit = np.argwhere(ovl > 0.0)
+    box = f"'{scene.expanded_obstacles.names[int(hit[0, 2])]}'" if hit.size else "an"
+    return (
+        f"terminal stage refused: the way to the goal pose ({pos_err:.4f} m / "
+        f"{rot_err:.3f} rad left) passes through obstacle {box} expanded by the "
+        "safety margin a_r + a_o"
+    )
+
+
+def _unwind_if_past_limit(
+    robot: RobotModel,
+    q: np.ndarray,
+    err: np.ndarray,
+    poses: np.ndarray,
+    goal: np.ndarray,
+    tcp_idx: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    cfg: TerminalConfig,
+    checker: SegmentChecker,
+) -> np.ndarray | None:
+    """The unwound start when the goal's turn would carry the flange joint past a limit
+    (``None``: no unwind needed or none found)."""
+    # The goal's turn about the flange joint's axis, to first order: only a turn that
+    # ends near or past that joint's limit is worth the sampled search (~0.5 ms).
+    turn = float(err[3:] @ geometric_jacobian(robot, poses)[0][3:, -1])
+    if lo[-1] + UNWIND_BAND <= q[-1] + turn <= hi[-1] - UNWIND_BAND:
+        return None
+    return _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
 
 
 def _null_space_escape(
