@@ -18,7 +18,8 @@ from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning import errors
 from urplanner_core.planning import finish as finish_module
 from urplanner_core.planning.learned import LearnedPlanner
-from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.planning.pipeline import PlanningPipeline, PlanningRequest
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.planning.shortcut import SegmentChecker, ShortcutConfig, shortcut
 from urplanner_core.planning.terminal import TerminalConfig, terminal_stage
 from urplanner_core.planning.timing import TimingError, _spline_paths, time_parameterize
@@ -333,7 +334,7 @@ def test_trainer_goals_are_goals_the_service_accepts():
     scene = load_scene("scenario2_panda_simple")
     accepted, refused = region_acceptance(scene, 4000, 0)
     assert 0.0 < refused["margin"] < 1.0 and accepted < 1.0  # the crate's margin cuts in
-    pipeline = PlanningPipeline(scene, None, PipelineConfig(fallback=False))
+    pipeline = learned_pipeline(scene, None)
     env = ReachEnv(scene, rng=np.random.default_rng(0))
     for _ in range(300):
         goal = env.sample_goal()
@@ -347,9 +348,7 @@ def test_trainer_goals_are_goals_the_service_accepts():
 
 @pytest.fixture(scope="module")
 def default_pipeline(default_scene, default_policy):
-    return PlanningPipeline(
-        default_scene, {"default": default_policy}, PipelineConfig(fallback=False)
-    )
+    return learned_pipeline(default_scene, {"default": default_policy})
 
 
 def _centre(scene):
@@ -485,3 +484,24 @@ def test_frozen_heap_freezes_and_unfreezes():
     with frozen_heap():
         assert gc.get_freeze_count() > 0
     assert gc.get_freeze_count() == 0
+
+
+def test_the_learned_only_adapter_answers_what_the_service_verified(default_scene, default_policy):
+    """``ServicePlanner`` is the learned-only pipeline behind the planner interface: the
+    timed samples by default, the verified joint path with ``timed=False`` (demonstrations),
+    the same answer either way."""
+    from urplanner_core.planning.service_planner import ServicePlanner
+
+    goal = _centre(default_scene)
+    q0 = default_scene.start_configuration
+    response = learned_pipeline(default_scene, {default_policy.name: default_policy}).plan(
+        PlanningRequest(goal, q0), np.random.default_rng(0)
+    )
+    assert response.success and not response.used_fallback, response.message
+    timed = ServicePlanner(default_policy).plan(default_scene, goal, q0, np.random.default_rng(0))
+    joint = ServicePlanner(default_policy, timed=False).plan(
+        default_scene, goal, q0, np.random.default_rng(0)
+    )
+    np.testing.assert_array_equal(timed.path.positions, response.trajectory.positions)
+    np.testing.assert_array_equal(joint.path.positions, response.path.positions)
+    assert learned_pipeline(default_scene, None).config.fallback is False

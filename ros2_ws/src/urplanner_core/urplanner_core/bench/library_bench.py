@@ -27,7 +27,8 @@ from urplanner_core.library.build import Workcell, load_workcell
 from urplanner_core.library.library import LibraryError, PolicyLibrary
 from urplanner_core.library.live import LivePlanner
 from urplanner_core.library.occupancy import containment
-from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
+from urplanner_core.planning.pipeline import PlanningRequest
+from urplanner_core.planning.service_planner import service_config
 from urplanner_core.scene.scene import Scene, scene_from_dict
 from urplanner_core.verify import check_path
 
@@ -80,7 +81,7 @@ def run_layouts(
 ) -> list[dict[str, object]]:
     """One row per layout: goal region, boxes, retrieved entry, learned success, clearance."""
     rng = np.random.default_rng(seed)
-    config = PipelineConfig(fallback=False)
+    config = service_config()
     rows = []
     for k in range(layouts):
         region = k % len(workcell.regions)

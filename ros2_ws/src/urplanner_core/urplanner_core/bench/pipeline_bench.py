@@ -30,6 +30,7 @@ from urplanner_core.planning.pipeline import (
     PlanningPipeline,
     PlanningRequest,
 )
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
@@ -47,7 +48,7 @@ def bench_scene(
 ) -> dict[str, object]:
     """One row: learned (service, fallback off) and RRTConnect on the same goals."""
     scene = load_scene(scene_name)
-    library = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
+    library = learned_pipeline(scene, policies)
     if library.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     policy = library.policies[library.default_policy]

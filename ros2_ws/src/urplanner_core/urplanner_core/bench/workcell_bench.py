@@ -23,6 +23,7 @@ from urplanner_core.evaluation.workcell import CLASSES, classical_pipeline, run_
 from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.planning.config import STAGES as PIPELINE_STAGES
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
+from urplanner_core.planning.service_planner import service_config
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
@@ -37,7 +38,7 @@ def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
     unknown = sorted(set(stages) - STAGES)
     if unknown:
         raise ValueError(f"unknown pipeline stages {unknown} (of {', '.join(sorted(STAGES))})")
-    return PipelineConfig(fallback=False, stages=tuple(s for s in PIPELINE_STAGES if s in stages))
+    return service_config(PipelineConfig(stages=tuple(s for s in PIPELINE_STAGES if s in stages)))
 
 
 def bench_scene(

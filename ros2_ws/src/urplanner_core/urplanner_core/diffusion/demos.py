@@ -176,37 +176,14 @@ def _planner(scene: Scene, source: str):
         from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 
         return OmplPlanner(OmplConfig(algorithm="rrtconnect"))
-    return _LearnedService(scene, source)
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.planning.learned import resolve_policy_path
+    from urplanner_core.planning.service_planner import ServicePlanner
 
-
-class _LearnedService:
-    """A policy's demonstrations as the planner service answers (fallback off): its
-    rollouts with APE2 selection and the pipeline's learned stages (terminal stage, proxy,
-    …), so a goal the rollout alone reaches only to the policy's training orientation still
-    gets its exact pose."""
-
-    def __init__(self, scene: Scene, source: str) -> None:
-        from urplanner_core.agents.policy import load_policy
-        from urplanner_core.planning.learned import resolve_policy_path
-        from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
-
-        policy = load_policy(resolve_policy_path(source), scene)
-        self.pipeline = PlanningPipeline(
-            scene, {policy.name: policy}, PipelineConfig(fallback=False)
-        )
-
-    def plan(
-        self,
-        scene: Scene,
-        base_T_goal: np.ndarray,
-        q_start: np.ndarray,
-        rng: np.random.Generator,
-        timeout: float | None = None,
-    ) -> object:
-        from urplanner_core.planning.pipeline import PlanningRequest
-
-        request = PlanningRequest(base_T_goal, q_start, timeout=timeout or 0.0)
-        return self.pipeline.plan(request, rng)
+    # As the planner service answers (fallback off): its rollouts with APE2 selection and
+    # the pipeline's learned stages (terminal stage, proxy, ...), so a goal the rollout
+    # alone reaches only to the policy's training orientation still gets its exact pose.
+    return ServicePlanner(load_policy(resolve_policy_path(source), scene), timed=False)
 
 
 def is_verified(scene: Scene, q_path: np.ndarray) -> bool:

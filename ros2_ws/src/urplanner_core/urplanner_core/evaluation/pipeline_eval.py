@@ -21,8 +21,8 @@ import numpy as np
 from urplanner_core.agents.policy import Policy
 from urplanner_core.evaluation.harness import Goal
 from urplanner_core.planning.learned import LearnedPlanner
-from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
-from urplanner_core.planning.service_planner import service_config
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.scene.scene import Scene
 
 #: Why the pipeline rejected a goal, classified from the first rollout's attempt line.
@@ -112,7 +112,7 @@ def evaluate_pipeline(
     if not goals:
         raise ValueError("evaluate_pipeline needs at least one goal")
     policy.check_scene(scene)
-    pipeline = PlanningPipeline(scene, {policy.name: policy}, service_config(config))
+    pipeline = learned_pipeline(scene, {policy.name: policy}, config)
     rollout = LearnedPlanner(policy, rollout_select)
     start = scene.start_configuration if q_start is None else np.asarray(q_start, float)
     reached, ok = [], []

@@ -30,7 +30,6 @@ goal). It trains one at a time, as a ``urplanner train`` child process
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -54,6 +53,7 @@ from urplanner_core.library.library import (
 )
 from urplanner_core.library.live import adopted, planning_scene
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.robot.model import RobotModelError, models_dir
 from urplanner_core.scene.scene import Scene, SceneError, load_scene, save_scene, scene_from_dict
 from urplanner_core.training.jobs import (
@@ -155,8 +155,7 @@ def validate_sub_policy(
     Raises ``ValueError`` when the cell's target region has no feasible goal."""
     if goals == 0:
         return Validation(0, 0, 0)
-    settings = dataclasses.replace(config or PipelineConfig(), fallback=False)
-    fresh = PlanningPipeline(cell, {name: policy}, settings)
+    fresh = learned_pipeline(cell, {name: policy}, config)
     feasible = Feasibility(cell)
     rng = np.random.default_rng(seed)
     pipelines: dict[str, PlanningPipeline] = {}
@@ -177,7 +176,7 @@ def validate_sub_policy(
         pipe = pipelines.get(entry.name)
         if pipe is None:
             scene = planning_scene(entry, cell)
-            pipe = PlanningPipeline(scene, {entry.name: adopted(entry.policy, scene)}, settings)
+            pipe = learned_pipeline(scene, {entry.name: adopted(entry.policy, scene)}, config)
             pipelines[entry.name] = pipe
         old = pipe.plan(PlanningRequest(goal, start, policy=entry.name), np.random.default_rng(g))
         before += bool(old.success)

@@ -1,14 +1,19 @@
-"""The planner service's answer as a :class:`~urplanner_core.planning.interface.Planner`.
+"""The planner service's learned answers: the one learned-only adapter.
 
-``urplanner bench planners`` compares planners through that small interface; this adapter
-makes a policy's row count what the service returns (the pipeline with the fallback off:
-terminal stage, shortcut, timing, exact check), not the rollout alone.
+:func:`learned_pipeline` is the service's pipeline with the fallback off (what the policy
+answers itself: every learned stage, terminal stage, shortcut, timing, exact check), for the
+validations, benches and tests; :class:`ServicePlanner` puts it behind the small
+:class:`~urplanner_core.planning.interface.Planner` interface (``urplanner bench planners``
+rows, the demonstrations of a policy), so a policy counts what the service returns, not the
+rollout alone.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -24,15 +29,27 @@ def service_config(config: PipelineConfig | None = None) -> PipelineConfig:
     return replace(config or PipelineConfig(), fallback=False)
 
 
+def learned_pipeline(
+    scene: Scene,
+    policies: Mapping[str, Policy] | str | Path | None,
+    config: PipelineConfig | None = None,
+) -> PlanningPipeline:
+    """The service's pipeline in ``scene`` with the fallback off (``config``'s other
+    settings): learned answers only."""
+    return PlanningPipeline(scene, policies, service_config(config))
+
+
 class ServicePlanner:
     """A :class:`~urplanner_core.planning.interface.Planner` that answers as the service
-    does with the fallback off: the returned path is the timed trajectory's samples, and a
-    goal counts only when the pipeline verified it (``urplanner bench planners`` rows).
+    does with the fallback off: the returned path is the timed trajectory's samples (or,
+    ``timed=False``, the verified joint path that was timed), and a goal counts only when
+    the pipeline verified it.
 
     Args:
         policy: the policy.
         config: pipeline settings (fallback switched off).
         position_tolerance, orientation_tolerance: per request (0 = pipeline defaults).
+        timed: answer the timed samples (``False``: the verified joint path).
     """
 
     ik_free = True
@@ -44,8 +61,10 @@ class ServicePlanner:
         config: PipelineConfig | None = None,
         position_tolerance: float = 0.0,
         orientation_tolerance: float = 0.0,
+        timed: bool = True,
     ) -> None:
         self.policy = policy
+        self.timed = timed
         self.config = service_config(config)
         self.position_tolerance = position_tolerance
         self.orientation_tolerance = orientation_tolerance
@@ -64,7 +83,7 @@ class ServicePlanner:
         """The pipeline's answer as a :class:`PlanResult` (path = the timed samples)."""
         pipeline = self._pipelines.get(id(scene))
         if pipeline is None or pipeline.scene is not scene:
-            pipeline = PlanningPipeline(scene, {self.policy.name: self.policy}, self.config)
+            pipeline = learned_pipeline(scene, {self.policy.name: self.policy}, self.config)
             self._pipelines = {id(scene): pipeline}
         response = pipeline.plan(
             PlanningRequest(
@@ -81,10 +100,6 @@ class ServicePlanner:
             return PlanResult(
                 None, response.message, response.planning_time, PlanStatus.PLANNING_FAILED
             )
-        path = JointPath(
-            scene.robot.joint_names,
-            response.trajectory.positions,
-            self.name,
-            response.planning_time,
-        )
+        positions = response.trajectory.positions if self.timed else response.path.positions
+        path = JointPath(scene.robot.joint_names, positions, self.name, response.planning_time)
         return PlanResult(path, response.message, response.planning_time)

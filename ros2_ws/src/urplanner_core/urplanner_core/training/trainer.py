@@ -721,7 +721,7 @@ class Trainer:
         """
         from urplanner_core.agents.policy import load_policy
         from urplanner_core.evaluation.workcell import run_class, summarize
-        from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline
+        from urplanner_core.planning.service_planner import learned_pipeline
 
         best_json = self.out / "policy_best.json"
         best = (-1.0, -np.inf)
@@ -734,9 +734,7 @@ class Trainer:
         tmp = self.out / "policy_eval.pt.tmp"
         self._save_policy(tmp)
         policy = load_policy(tmp, self.scene)
-        pipeline = PlanningPipeline(
-            self.scene, {policy.name: policy}, PipelineConfig(fallback=False)
-        )
+        pipeline = learned_pipeline(self.scene, {policy.name: policy})
         classes: dict[str, dict[str, float | str]] = {}
         lengths: list[float] = []
         for label in self.validation_classes():
