@@ -256,6 +256,21 @@ def test_refused_updates_change_nothing(scene, update, match):
 # -- live planner --------------------------------------------------------------------------
 
 
+def test_one_routing_rule_for_the_live_planner_and_the_worker_pool(scene, library):
+    """A named policy, a policy trained for the scene, or no library: the live scene's own
+    pipeline answers (and, before any update, a worker built from the same arguments may);
+    otherwise the library retrieves, which the workers cannot."""
+    with_library = LivePlanner(scene, None, PipelineConfig(retries=0), library=library)
+    assert with_library.pipeline.default_policy is None
+    assert not with_library.route("").direct and not with_library.route("").poolable
+    assert with_library.route("tight").direct and with_library.route("tight").poolable
+    alone = LivePlanner(scene, None, PipelineConfig(retries=0))
+    assert alone.route("").direct and alone.route("").poolable
+    alone.update([ObstacleUpdate("add", "crate", "box", (0.05,) * 3, (0.3, 0.5, 0.3))])
+    route = alone.route("")
+    assert route.direct and not route.poolable and route.state.version == 1
+
+
 def test_live_update_retrieval_and_exact_check(scene, library):
     planner = LivePlanner(scene, None, PipelineConfig(retries=0), library=library)
     box = ObstacleUpdate("add", "new_box", "box", (0.1, 0.1, 0.1), (0.3, 0.45, 0.1))

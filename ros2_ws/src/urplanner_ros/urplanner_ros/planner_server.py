@@ -539,7 +539,9 @@ class PlannerServer(Node):
     ) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
-        planner = self.planner if self._pooled(request.policy) else self.live
+        # The workers built the scene the node started with: they answer what the live
+        # planner would answer with that scene's own pipeline (LivePlanner.route).
+        planner = self.planner if self.live.route(request.policy).poolable else self.live
         result = planner.plan(
             PlanningRequest(
                 base_T_goal=base_T_goal,
@@ -553,15 +555,6 @@ class PlannerServer(Node):
             )
         )
         return base_T_goal, result
-
-    def _pooled(self, policy: str) -> bool:
-        """Whether a request goes to the worker pool: the scene is the one the workers
-        built (no update applied) and the live planner would not retrieve from the library
-        (a named policy, a policy trained for the scene, or no library)."""
-        live = self.live
-        if live.version != 0:
-            return False
-        return bool(policy) or live.pipeline.default_policy is not None or live.library is None
 
     def _on_update_scene(
         self, request: UpdateScene.Request, response: UpdateScene.Response

@@ -9,10 +9,11 @@ namespace applies. The robot comes from ``robot_description`` or the scene. At `
 ("start now"), first point = the measured state.
 It re-plans with :class:`~urplanner_core.planning.pipeline.PlanningPipeline` (no service
 round trip) when the goal moved or the arm deviated from the plan. The pipeline runs in a
-worker process (:class:`~urplanner_core.execution.planner_process.PlannerProcess`): in a
-thread of this process it would hold the GIL for most of each plan and starve the rate
-loop. Each new plan is also published whole on ``~/planned_trajectory``, stamped with the
-stamp of the goal message it was planned for (so a recording pairs plan and goal exactly).
+worker process (a :class:`~urplanner_core.execution.planner_pool.PlannerPool` of one, as
+the planner service's workers), called from one planning thread: in a thread of this
+process the pipeline would hold the GIL for most of each plan and starve the rate loop.
+Each new plan is also published whole on ``~/planned_trajectory``, stamped with the stamp
+of the goal message it was planned for (so a recording pairs plan and goal exactly).
 
 Joint states older than ``state_timeout`` (by receive time) → publishing stops with a
 warning until they resume; a goal that cannot be planned for → the arm is held where it
@@ -35,7 +36,7 @@ import dataclasses
 import os
 import threading
 import time
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -44,7 +45,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from urplanner_core.execution.planner_process import PlannerProcess
+from urplanner_core.execution.planner_pool import PlannerPool
+from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.execution.replanner import (
     HOLD,
     STALE,
@@ -140,7 +142,7 @@ class ReplannerNode(Node):
         )
         self.core = Replanner(self.joint_names, params.build(ReplannerConfig, p, PARAMETERS))
         library = p["policy"] or str(models_dir() / "policies")
-        self.planner = PlannerProcess(
+        spec = PipelineSpec(
             p["scene"],
             library if os.path.exists(library) else None,
             params.build(
@@ -152,7 +154,11 @@ class ReplannerNode(Node):
             ),
             robot_description=text,
         )
-        if text and self.planner.default_policy is None:
+        self.planner = PlannerPool(spec, 1)
+        # Plans are asked for one at a time, in order, from this thread (the pool's plan()
+        # blocks while the worker plans; the callbacks stay free).
+        self._planning = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replan")
+        if text and self.planner.info.default_policy is None:
             self.get_logger().warning(
                 "no policy matches the robot_description's robot (joints, position limits, "
                 "kinematics): tracking with the fallback planner only"
@@ -185,7 +191,7 @@ class ReplannerNode(Node):
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"replanner: {p['goal_topic']} → {p['command_topic']} at {p['rate_hz']:g} Hz "
-            f"(policy {self.planner.default_policy or 'none'})"
+            f"(policy {self.planner.info.default_policy or 'none'})"
         )
 
     def _apply_parameters(self, changes: dict[str, params.ParamValue]) -> None:
@@ -311,13 +317,15 @@ class ReplannerNode(Node):
         stamp = goal_stamp
         if stamp is None or (stamp.sec == 0 and stamp.nanosec == 0):
             stamp = self.get_clock().now().to_msg()
-        future = self.planner.submit(PlanningRequest(request.base_T_goal, request.q_start))
+        future = self._planning.submit(
+            self.planner.plan, PlanningRequest(request.base_T_goal, request.q_start)
+        )
         future.add_done_callback(lambda f: self._on_planned(request, stamp, f))
 
     def _on_planned(
         self, request: ReplanRequest, stamp: object, future: Future[PlanningResponse]
     ) -> None:
-        """Runs in the worker pool's thread when a plan is done (or was cancelled)."""
+        """Runs in the planning thread when a plan is done (or was cancelled)."""
         if future.cancelled():
             return
         error = future.exception()
@@ -338,8 +346,11 @@ class ReplannerNode(Node):
             self.plan_pub.publish(msg)
 
     def close(self) -> None:
-        """Stop the planner process."""
+        """Cancel queued plans and stop the planner process (a plan in flight is answered
+        as failed)."""
+        self._planning.shutdown(wait=False, cancel_futures=True)
         self.planner.close()
+        self._planning.shutdown(wait=True)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -83,6 +83,27 @@ class _State:
 
 
 @dataclass(frozen=True)
+class Route:
+    """Where a request goes: the one routing rule of :meth:`LivePlanner.plan` and the
+    service's worker pool (:meth:`LivePlanner.route`).
+
+    Attributes:
+        state: the live state the request plans in (scene version, scene, pipeline).
+        direct: the state's own pipeline answers (a named policy, a policy trained for the
+            scene, or no library); else the library retrieves a sub-policy for the goal.
+    """
+
+    state: _State
+    direct: bool
+
+    @property
+    def poolable(self) -> bool:
+        """A pipeline of the scene the live planner started with may answer it (a worker
+        process built from the same arguments): direct, and no update applied yet."""
+        return self.direct and self.state.version == 0
+
+
+@dataclass(frozen=True)
 class UpdateResult:
     """An applied update: the new scene version, its obstacle count and a message;
     ``changed`` is false for an update that changed nothing (the version is kept), and
@@ -293,13 +314,20 @@ class LivePlanner:
                 self._entry_pipelines.setdefault(key, pipe)
         return pipe
 
+    def route(self, policy: str) -> Route:
+        """Where a request naming ``policy`` ("" = none) goes, in the current state."""
+        state = self._state
+        direct = bool(policy) or state.pipeline.default_policy is not None
+        return Route(state, direct or self.library is None)
+
     def plan(
         self, request: PlanningRequest, rng: np.random.Generator | None = None
     ) -> PlanningResponse:
         """Answer ``request`` in the scene of the state it starts with (module docstring)."""
-        state = self._state
+        route = self.route(request.policy)
+        state = route.state
         base = state.pipeline
-        if request.policy or base.default_policy is not None or self.library is None:
+        if route.direct:
             return dataclasses.replace(base.plan(request, rng), scene_version=state.version)
         goal = np.asarray(request.base_T_goal, dtype=float)
         if goal.shape != (4, 4) or not np.all(np.isfinite(goal)):
