@@ -3,8 +3,7 @@
 # on the desk) as obstacles. Format: urplanner_core/library/build.py.
 name: desk
 scene: desk_scene.yaml
-train: [--critics, "1", --zeta, "5", --episodes, "300", --eval-every, "50", --eval-goals, "15",
-        --threads, "1"]
+train: sub-policy             # the sub-policy recipe (urplanner_core/training/recipe.py)
 regions:
   - name: region1
     volume: {center: [0.45, -0.4, 0.1], size: [0.3, 0.3, 0.2]}

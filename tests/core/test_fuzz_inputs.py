@@ -743,7 +743,7 @@ def test_binary_library_manifest_is_a_message(tmp_path, capsys, command):
     assert _snapshot(library) == before
 
 
-def _workcell(tmp_path: Path, train: list[object]) -> Path:
+def _workcell(tmp_path: Path, train: list[object] | str) -> Path:
     data = yaml.safe_load(WORKCELL.read_text())
     data["scene"] = str(WORKCELL.parent / data["scene"])
     data["train"] = train
@@ -762,6 +762,8 @@ def _workcell(tmp_path: Path, train: list[object]) -> Path:
          "key 'train': argument --episodes: must be in [1, 10000000], got 0"),
         (lambda t: _workcell(t, ["--bogus"]).read_bytes(),
          "key 'train': unrecognized arguments: --bogus"),
+        (lambda t: _workcell(t, "a-recipe").read_bytes(),
+         "key 'train' must be a list of urplanner train options or one of sub-policy"),
         (lambda t: _workcell(t, ["--set", "batch_size=0"]).read_bytes(),
          "key 'train': --set batch_size=0: AgentConfig.memory_capacity must be"),
         (lambda t: _workcell(t, ["--out", "elsewhere"]).read_bytes(),
@@ -769,7 +771,7 @@ def _workcell(tmp_path: Path, train: list[object]) -> Path:
         (lambda t: _workcell(t, ["--ou", "elsewhere"]).read_bytes(),
          "key 'train': --out, --scene, --resume and --overwrite are set by the job itself"),
     ],
-    ids=["binary", "abc", "zero", "unknown", "set", "out", "abbreviated-out"],
+    ids=["binary", "abc", "zero", "unknown", "preset", "set", "out", "abbreviated-out"],
 )  # fmt: skip
 def test_workcell_is_refused_before_any_training(tmp_path, capsys, content, fragment):
     path = tmp_path / "cell.yaml"
@@ -784,6 +786,24 @@ def test_workcell_train_options_that_train_accepts_pass(tmp_path):
     assert load_workcell(WORKCELL).train[:2] == ("--critics", "1")
     cell = load_workcell(_workcell(tmp_path, ["--episodes", 3, "--zeta", 5.0]))
     assert cell.train == ("--episodes", "3", "--zeta", "5.0")
+
+
+def test_the_sub_policy_recipe_is_named_once(tmp_path):
+    """The desk workcell, auto-train and the transfer bench train with the one recipe; its
+    options are the strings the job identities of built libraries hash."""
+    from urplanner_core.library.auto_train import DEFAULT_TRAIN_ARGS
+    from urplanner_core.library.build import load_workcell
+    from urplanner_core.training.recipe import SUB_POLICY, TrainRecipe
+
+    spelled = ("--critics", "1", "--zeta", "5", "--episodes", "300", "--eval-every", "50",
+               "--eval-goals", "15", "--threads", "1")  # fmt: skip
+    assert SUB_POLICY.args() == spelled == DEFAULT_TRAIN_ARGS
+    assert load_workcell(WORKCELL).train == spelled  # "train: sub-policy"
+    assert load_workcell(_workcell(tmp_path, "sub-policy")).train == spelled
+    assert TrainRecipe(zeta=2.5, threads=None).args()[2:4] == ("--zeta", "2.5")
+    assert "--threads" not in TrainRecipe(threads=None).args()
+    with pytest.raises(ValueError, match="episodes"):
+        TrainRecipe(episodes=0)
 
 
 @pytest.mark.parametrize(

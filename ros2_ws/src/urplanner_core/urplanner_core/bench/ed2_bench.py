@@ -39,6 +39,7 @@ from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_core.training.calls import CallConfig
 from urplanner_core.training.experiment import ExperimentConfig, build_trainer
+from urplanner_core.training.recipe import SUB_POLICY
 from urplanner_core.training.trainer import TrainConfig, set_threads
 
 TABLE_VARIANTS = (
@@ -497,7 +498,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--bin", type=int, default=50)
     parser.add_argument("--max-steps", type=int, default=100)
-    parser.add_argument("--zeta", type=float, default=5.0)
+    parser.add_argument("--zeta", type=float, default=SUB_POLICY.zeta)
     parser.add_argument("--samples", type=int, default=800, help="trajectories ED2 generates")
     parser.add_argument("--ed2-steps", type=int, default=ED2Config.train_steps)
     parser.add_argument("--cache", type=Path, default=BenchSetup.cache)

@@ -31,6 +31,7 @@ from urplanner_core.evaluation.policy_eval import evaluate_policy
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.training.calls import CallConfig
+from urplanner_core.training.recipe import SUB_POLICY
 from urplanner_core.training.trainer import TrainConfig, Trainer
 
 TABLE_ALGOS = "ddpg,ape2:1,td3,ape2:2,e3ac,ape2:5"
@@ -210,7 +211,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--bin", type=int, default=100)
     parser.add_argument("--max-steps", type=int, default=100)
-    parser.add_argument("--zeta", type=float, default=5.0)
+    parser.add_argument("--zeta", type=float, default=SUB_POLICY.zeta)
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--interactions", type=int, default=300)
     parser.add_argument(

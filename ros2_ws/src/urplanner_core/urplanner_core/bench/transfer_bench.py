@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ import numpy as np
 from urplanner_core.bench.env_bench import write_section
 from urplanner_core.scene.scene import Scene, load_scene, save_scene, scene_from_dict
 from urplanner_core.training.jobs import TrainJob, run_jobs
+from urplanner_core.training.recipe import SUB_POLICY
 
 CASES = ("raised", "lowered", "smaller", "larger")
 #: Default ``--transfer-set``: a 5x lower actor learning rate and the transfer anchor
@@ -124,9 +126,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--shrink", type=float, default=0.8)
     parser.add_argument("--stretch", type=float, default=1.3)
     parser.add_argument("--keep", default="table,desk", help="obstacles the cases leave as is")
-    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--episodes", type=int, default=SUB_POLICY.episodes)
     parser.add_argument("--eval-every", type=int, default=25)
-    parser.add_argument("--eval-goals", type=int, default=15)
+    parser.add_argument("--eval-goals", type=int, default=SUB_POLICY.eval_goals)
     parser.add_argument("--stable", type=float, default=0.9, help="validation success")
     parser.add_argument(
         "--transfer-set",
@@ -152,11 +154,14 @@ def run(args: argparse.Namespace) -> int:
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     if not seeds or args.parallel < 1:
         raise ValueError("bench transfer: --seeds needs one seed at least, --parallel >= 1")
-    recipe = [
-        "--critics", "1", "--zeta", "5", "--episodes", str(args.episodes),
-        "--eval-every", str(args.eval_every), "--eval-goals", str(args.eval_goals),
-        "--threads", "1",
-    ]  # fmt: skip
+    recipe = list(
+        replace(
+            SUB_POLICY,
+            episodes=args.episodes,
+            eval_every=args.eval_every,
+            eval_goals=args.eval_goals,
+        ).args()
+    )
     transfer = ["--init-from", str(Path(args.base).resolve())]
     for item in overrides:
         transfer += ["--set", item]

@@ -64,12 +64,10 @@ from urplanner_core.training.jobs import (
     job_identity,
     run_jobs,
 )
+from urplanner_core.training.recipe import SUB_POLICY
 
-#: ``urplanner train`` options of a background sub-policy (the recipe of the README).
-DEFAULT_TRAIN_ARGS: tuple[str, ...] = (
-    "--critics", "1", "--zeta", "5", "--episodes", "300", "--eval-every", "50",
-    "--eval-goals", "15", "--threads", "1",
-)  # fmt: skip
+#: ``urplanner train`` options of a background sub-policy (the sub-policy recipe).
+DEFAULT_TRAIN_ARGS: tuple[str, ...] = SUB_POLICY.args()
 #: Seconds a layout must hold still before a query trains for it.
 DEFAULT_SETTLE_S = 10.0
 #: Auto entries a library keeps at most (the oldest is evicted for a new one).

@@ -4,7 +4,7 @@ A workcell file (YAML) names a base scene and its regions (the paper's Fig. 8.3 
 
     name: desk
     scene: desk.yaml              # robot, base pose, fixed obstacles, start, tolerances
-    train: [--critics, 1, --zeta, 5, --episodes, 300, --eval-every, 50, --eval-goals, 15]
+    train: sub-policy             # a recipe (training/recipe.py), or urplanner train options
     regions:
       - name: region1
         volume: {center: [x, y, z], size: [sx, sy, sz]}   # its obstacle space
@@ -43,6 +43,7 @@ from urplanner_core.library.library import MANIFEST, LibraryError, PolicyLibrary
 from urplanner_core.scene.scene import Scene, SceneError, load_scene, save_scene, scene_from_dict
 from urplanner_core.training.cli import check_train_options
 from urplanner_core.training.jobs import Progress, TrainJob, job_identity, run_jobs
+from urplanner_core.training.recipe import PRESETS
 from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: The library's sub-folder of the build's scenes and runs.
@@ -116,8 +117,13 @@ def load_workcell(path: str | os.PathLike[str]) -> Workcell:
     except SceneError as exc:
         raise LibraryError(f"{source}: key 'scene': {exc}") from None
     train = data.get("train", [])
+    if isinstance(train, str) and train in PRESETS:
+        train = list(PRESETS[train].args())
     if not isinstance(train, list) or not all(isinstance(a, str | int | float) for a in train):
-        raise LibraryError(f"{source}: key 'train' must be a list of urplanner train options")
+        raise LibraryError(
+            f"{source}: key 'train' must be a list of urplanner train options or one of "
+            f"{', '.join(sorted(PRESETS))}"
+        )
     try:  # refused now, not after the first job has trained
         check_train_options(train, f"{source}: key 'train'")
     except UserError as exc:
