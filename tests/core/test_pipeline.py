@@ -889,3 +889,34 @@ def test_a_chain_of_fake_stages_answers_with_the_first_verified_candidate(
     only = Chain((first,), chain.finishers)
     failed = PlanningPipeline(scene, None, PipelineConfig(), chain=only).plan(request)
     assert failed.error_code == errors.PLANNING_FAILED and len(failed.attempts) == 2
+
+
+def test_the_readme_example_stage_is_one_module_and_one_line(scene, goal, untrained_policy):
+    """The README's example stage, as written there, in a chain after the rollouts: its
+    candidate (a rollout to the pre-grasp pose, finished by the terminal stage) answers."""
+    from pathlib import Path
+
+    from urplanner_core.planning.chain import Chain, default_chain
+
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    start = readme.index("# planning/stages/approach.py")
+    code = readme[start : readme.index("```", start)]
+    assert len(code.splitlines()) <= 25
+    namespace: dict = {}
+    exec(compile(code, "approach.py", "exec"), namespace)  # noqa: S102 (the repo's README)
+    pre = goal.copy()
+    pre[:3, 3] -= 0.03 * goal[:3, 2]
+    to_pre = OmplPlanner().plan(scene, pre, scene.start_configuration, np.random.default_rng(3))
+    aimed = []
+    fake = _ReachesOnly(pre, to_pre.path, aimed)
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), stages=())
+    base = default_chain(config)
+    chain = Chain((base.stages[0], namespace["Approach"](), *base.stages[1:]), base.finishers)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config, chain=chain,
+                                rollout_planners=fakes(fake))
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake+approach: verified")
+    assert np.allclose(aimed[-1], pre)
+    assert_verified(scene, response, request)
