@@ -206,19 +206,19 @@ class PlanningPipeline:
         # fallback is on, so it keeps the rest of the timeout.
         learned = min(deadline, t0 + config.learned_budget) if config.fallback else deadline
         ctx = StageContext(
-            self.scene,
-            config,
-            req,
-            self.clock,
-            t0,
-            deadline,
-            learned,
-            rng,
-            self.segments,
-            self.exact,
-            policy,
-            None if policy is None else self.policies[policy],
-            None if policy is None else self.planners[policy],
+            scene=self.scene,
+            config=config,
+            request=req,
+            clock=self.clock,
+            t0=t0,
+            deadline=deadline,
+            learned_deadline=learned,
+            rng=rng,
+            segments=self.segments,
+            exact=self.exact,
+            policy=policy,
+            policy_object=None if policy is None else self.policies[policy],
+            planners=None if policy is None else self.planners[policy],
         )
         for stage in self.chain.stages:
             for candidate in stage.candidates(ctx):
