@@ -52,7 +52,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from urplanner_core.agents.policy import Policy, PolicyError
+from urplanner_core.agents.policy import Policy, PolicyError, load_policy_library
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.execution.planner_pool import PlannerPool, default_workers
 from urplanner_core.execution.planner_process import PipelineSpec
@@ -61,8 +62,6 @@ from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningRequest,
     PlanningResponse,
-    frozen_heap,
-    load_policy_library,
 )
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
@@ -135,6 +134,11 @@ PARAMETERS: dict[str, Param] = {
     "min_position_tolerance": _request_default("min_position_tolerance", 0.0),
     "min_orientation_tolerance": _request_default("min_orientation_tolerance", 0.0),
     "shortcut": from_field(PipelineConfig, "shortcut"),
+    "stages": from_field(
+        PipelineConfig,
+        "stages",
+        note="['none'] turns every optional stage off (a ROS string array is never empty).",
+    ),
     "joint_name_map": Param(
         [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
     ),
@@ -210,6 +214,12 @@ def _fits(policy: Policy, scene: Scene) -> bool:
     return True
 
 
+def pipeline_stages(values: list[str]) -> tuple[str, ...]:
+    """The ``stages`` parameter as ``PipelineConfig.stages`` (``none`` and empty entries
+    dropped: ``['none']`` is no optional stage)."""
+    return tuple(v for v in values if v.strip() not in ("", "none"))
+
+
 class PlannerServer(Node):
     """Serves PlanToPose on ``~/plan``; publishes plans and markers (see module docs)."""
 
@@ -232,7 +242,7 @@ class PlannerServer(Node):
         self.resolver = FrameResolver(
             self.base_frame, self.frames, tf_buffer(self), p["tf_timeout"]
         )
-        config = params.build(PipelineConfig, p, PARAMETERS)
+        config = params.build(PipelineConfig, p, PARAMETERS, stages=pipeline_stages(p["stages"]))
         library = p["policy"] or str(models_dir() / "policies")
         policies = library if os.path.exists(library) else None
         # The live planner (urplanner_ros.scene_updates) keeps the scene as updated at
@@ -529,7 +539,9 @@ class PlannerServer(Node):
     ) -> tuple[np.ndarray, PlanningResponse]:
         base_T_goal = self.resolver.to_base(request.goal)
         q_start = self._start_q(request.start_state)
-        planner = self.planner if self._pooled(request.policy) else self.live
+        # The workers built the scene the node started with: they answer what the live
+        # planner would answer with that scene's own pipeline (LivePlanner.route).
+        planner = self.planner if self.live.route(request.policy).poolable else self.live
         result = planner.plan(
             PlanningRequest(
                 base_T_goal=base_T_goal,
@@ -543,15 +555,6 @@ class PlannerServer(Node):
             )
         )
         return base_T_goal, result
-
-    def _pooled(self, policy: str) -> bool:
-        """Whether a request goes to the worker pool: the scene is the one the workers
-        built (no update applied) and the live planner would not retrieve from the library
-        (a named policy, a policy trained for the scene, or no library)."""
-        live = self.live
-        if live.version != 0:
-            return False
-        return bool(policy) or live.pipeline.default_policy is not None or live.library is None
 
     def _on_update_scene(
         self, request: UpdateScene.Request, response: UpdateScene.Response

@@ -24,12 +24,13 @@ from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
+from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningPipeline,
     PlanningRequest,
-    frozen_heap,
 )
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
@@ -47,7 +48,7 @@ def bench_scene(
 ) -> dict[str, object]:
     """One row: learned (service, fallback off) and RRTConnect on the same goals."""
     scene = load_scene(scene_name)
-    library = PlanningPipeline(scene, policies, PipelineConfig(fallback=False))
+    library = learned_pipeline(scene, policies)
     if library.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     policy = library.policies[library.default_policy]

@@ -30,7 +30,6 @@ goal). It trains one at a time, as a ``urplanner train`` child process
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -54,6 +53,7 @@ from urplanner_core.library.library import (
 )
 from urplanner_core.library.live import adopted, planning_scene
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.planning.service_planner import learned_pipeline
 from urplanner_core.robot.model import RobotModelError, models_dir
 from urplanner_core.scene.scene import Scene, SceneError, load_scene, save_scene, scene_from_dict
 from urplanner_core.training.jobs import (
@@ -64,12 +64,10 @@ from urplanner_core.training.jobs import (
     job_identity,
     run_jobs,
 )
+from urplanner_core.training.recipe import SUB_POLICY
 
-#: ``urplanner train`` options of a background sub-policy (the recipe of the README).
-DEFAULT_TRAIN_ARGS: tuple[str, ...] = (
-    "--critics", "1", "--zeta", "5", "--episodes", "300", "--eval-every", "50",
-    "--eval-goals", "15", "--threads", "1",
-)  # fmt: skip
+#: ``urplanner train`` options of a background sub-policy (the sub-policy recipe).
+DEFAULT_TRAIN_ARGS: tuple[str, ...] = SUB_POLICY.args()
 #: Seconds a layout must hold still before a query trains for it.
 DEFAULT_SETTLE_S = 10.0
 #: Auto entries a library keeps at most (the oldest is evicted for a new one).
@@ -155,8 +153,7 @@ def validate_sub_policy(
     Raises ``ValueError`` when the cell's target region has no feasible goal."""
     if goals == 0:
         return Validation(0, 0, 0)
-    settings = dataclasses.replace(config or PipelineConfig(), fallback=False)
-    fresh = PlanningPipeline(cell, {name: policy}, settings)
+    fresh = learned_pipeline(cell, {name: policy}, config)
     feasible = Feasibility(cell)
     rng = np.random.default_rng(seed)
     pipelines: dict[str, PlanningPipeline] = {}
@@ -177,7 +174,7 @@ def validate_sub_policy(
         pipe = pipelines.get(entry.name)
         if pipe is None:
             scene = planning_scene(entry, cell)
-            pipe = PlanningPipeline(scene, {entry.name: adopted(entry.policy, scene)}, settings)
+            pipe = learned_pipeline(scene, {entry.name: adopted(entry.policy, scene)}, config)
             pipelines[entry.name] = pipe
         old = pipe.plan(PlanningRequest(goal, start, policy=entry.name), np.random.default_rng(g))
         before += bool(old.success)
