@@ -118,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
     lines = [
         f"Scene `{scene.name}` ({scene.obstacles.count} obstacles); each size adds that many "
         "2 cm boxes out of reach in one update, plans one request (the same before and "
-        "after, in-process, the scene's policy) and removes the boxes again. CPU = this "
-        "thread's time in the update.",
+        "after, in-process, the full pipeline with its fallback) and removes the boxes "
+        "again. CPU = this thread's time in the update.",
         "",
         "| boxes added | update wall | update CPU | removal wall | plan before | plan after |",
         "|---|---|---|---|---|---|",
