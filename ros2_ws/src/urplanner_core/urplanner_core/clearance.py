@@ -144,19 +144,32 @@ def _sphere_box_bounds(
     return out
 
 
+#: Up to this many robot-box pairs, every configuration's pairs are sorted at once (one
+#: vectorised argsort beats per-configuration candidate selection on small scenes).
+SORT_ALL_PAIRS = 1024
+
+
+def _pair_order(bounds: np.ndarray) -> np.ndarray | None:
+    """Every row's pairs in the order of their bounds, for a scene of few pairs (``None``
+    for many: :func:`_closest` then sorts only the candidates)."""
+    return np.argsort(bounds, axis=1) if bounds.shape[1] <= SORT_ALL_PAIRS else None
+
+
 def _closest(
     row: np.ndarray,
     first: int,
     distance: Callable[[int], float],
     stop_below: float | None = None,
     best: float = math.inf,
+    order: np.ndarray | None = None,
 ) -> tuple[float, int]:
     """The exact minimum over a configuration's pairs by branch and bound: ``row`` holds a
     lower bound per pair, ``first`` its smallest; pairs are checked in the order of their
     bounds, only those whose bound is below the best distance so far (so only those few
     are sorted, not every pair of a scene with thousands of boxes). ``best`` (``inf``) is
     a distance to beat; with ``stop_below``, it stops at the first distance <= it.
-    Returns the best distance and its pair (``best`` and -1 if none beat it)."""
+    ``order``: the row's pairs already sorted by bound (then nothing is selected or sorted
+    here). Returns the best distance and its pair (``best`` and -1 if none beat it)."""
     best_pair = -1
     if row[first] >= best:
         return best, best_pair
@@ -165,8 +178,10 @@ def _closest(
         best, best_pair = d, first
     if stop_below is not None and best <= stop_below:
         return best, best_pair
-    candidates = np.flatnonzero(row < best)
-    for j in candidates[np.argsort(row[candidates], kind="stable")]:
+    if order is None:
+        candidates = np.flatnonzero(row < best)
+        order = candidates[np.argsort(row[candidates], kind="stable")]
+    for j in order:
         if row[j] >= best:
             break
         if j == first:
@@ -510,17 +525,20 @@ class ExactClearance:
             dist[:] = math.inf
             return dist, pair
         bounds = self._lower_bounds(q_model).reshape(n, -1)
+        order = _pair_order(bounds)
         (data, gdata), geom = self._scratch(), self.geometry_model
         check = self._pair_check()
         for k in range(n):
             row = bounds[k]
-            first = int(np.argmin(row))
+            first = int(np.argmin(row)) if order is None else int(order[k, 0])
             if stop_below is not None and row[first] > stop_below:
                 dist[k], pair[k] = row[first], first  # a bound above the threshold is enough
                 continue
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
             check.placed(gdata)
-            best, best_pair = _closest(row, first, check.distance, stop_below)
+            best, best_pair = _closest(
+                row, first, check.distance, stop_below, order=None if order is None else order[k]
+            )
             dist[k], pair[k] = best, best_pair
             if stop_below is not None and best <= stop_below:
                 break
@@ -578,6 +596,7 @@ class ExactClearance:
         if self._pairs == 0:
             return MinimumClearance(math.inf, 0, "", "")
         bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
+        order = _pair_order(bounds)
         lowest = bounds.min(axis=1)
         config_order = np.argsort(lowest, kind="stable")
         (data, gdata), geom = self._scratch(), self.geometry_model
@@ -589,7 +608,10 @@ class ExactClearance:
                 break  # no later configuration can come closer
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
             check.placed(gdata)
-            d, j = _closest(row, int(np.argmin(row)), check.distance, None, best)
+            if order is None:
+                d, j = _closest(row, int(np.argmin(row)), check.distance, None, best)
+            else:
+                d, j = _closest(row, int(order[k, 0]), check.distance, None, best, order[k])
             if d < best:
                 best, best_pair, best_k = d, j, int(k)
         link, obstacle = self._pair_names(best_pair)
