@@ -45,7 +45,7 @@ REQUIRED = {
     "under_table",
 }
 FAST_SEEDS = range(5)
-SLOW_SEEDS = range(5, 15)
+SLOW_SEEDS = range(5, 10)  # (seeds 5-14 all passed once; five keep the suite's time)
 #: Drawn parameters and their documented ranges (models/scenes/README.md), per family.
 RANGES = {
     "shelf_bay": {

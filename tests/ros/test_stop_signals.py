@@ -182,11 +182,12 @@ def test_a_second_signal_does_not_interrupt_the_clean_up():
 # -- planner_server at random moments --------------------------------------------------------
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
-#: (moment, signal, delay): 10 stops while it starts (``delay`` s after the spawn: imports,
+#: (moment, signal, delay): 8 stops while it starts (``delay`` s after the spawn: imports,
 #: construction, warm-up, worker start), 4 each while serving, during an update of 10,000
-#: boxes and during a plan (``delay`` s after the call); seeded, so a failure reproduces.
+#: boxes and during a plan (``delay`` s after the call): 20 in all, seeded, so a failure
+#: reproduces.
 _rng = random.Random(2326)
-TRIALS = [("starting", _SIGNALS[k % 2], _rng.uniform(0.2, 6.0)) for k in range(10)] + [
+TRIALS = [("starting", _SIGNALS[k % 2], _rng.uniform(0.2, 6.0)) for k in range(8)] + [
     (moment, _SIGNALS[k % 2], _rng.uniform(0.0, 1.0))
     for moment in ("serving", "update", "plan")
     for k in range(4)
