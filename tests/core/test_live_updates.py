@@ -15,6 +15,7 @@ import pinocchio as pin
 import pytest
 import yaml
 
+from urplanner_core.bench.update_bench import far_boxes
 from urplanner_core.library.live import LivePlanner, StartCollisionError
 from urplanner_core.library.updates import (
     MAX_NAME_LENGTH,
@@ -38,20 +39,7 @@ SCENE = load_scene("default")
 
 def _far_boxes(n: int, tag: str = "b") -> list[ObstacleUpdate]:
     """``n`` small boxes 1.5–4 m from the base: outside the arm's reach, inside the bound."""
-    rng = np.random.default_rng(n)
-    angle = rng.uniform(0.0, 2.0 * np.pi, n)
-    radius = rng.uniform(1.5, 4.0, n)
-    height = rng.uniform(0.0, 2.0, n)
-    return [
-        ObstacleUpdate(
-            "add",
-            f"{tag}{i}",
-            "box",
-            (0.02, 0.02, 0.02),
-            (float(radius[i] * np.cos(angle[i])), float(radius[i] * np.sin(angle[i])), float(h)),
-        )
-        for i, h in enumerate(height)
-    ]
+    return far_boxes(n, n, tag)
 
 
 def _planner() -> LivePlanner:
