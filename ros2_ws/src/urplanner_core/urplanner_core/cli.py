@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core import demo
     from urplanner_core.bags import analyze as bag_analyze
     from urplanner_core.bench import (
+        cells_bench,
         ed2_bench,
         env_bench,
         library_bench,
@@ -80,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.library import cli as library_cli
     from urplanner_core.scene import cli as scene_cli
     from urplanner_core.training import cli as train_cli
+    from urplanner_core.training import fit as fit_cli
 
     parser = argparse.ArgumentParser(
         prog="urplanner",
@@ -90,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     scene_cli.add_parser(sub)
     train_cli.add_parser(sub)
+    fit_cli.add_parser(sub)
     policy_eval.add_parser(sub)
     ed2_cli.add_parser(sub)
     bag_analyze.add_parser(sub)
@@ -107,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     transfer_bench.add_parser(bench_sub)
     library_bench.add_parser(bench_sub)
     update_bench.add_parser(bench_sub)
+    cells_bench.add_parser(bench_sub)
     return parser
 
 

@@ -2,10 +2,13 @@
 
 ``ed2``: k RRTConnect demonstrations per sub-area train ED2 (Algorithm 1), which then
 generates ``samples`` trajectories; the verified ones fill EM. ``rl``: k rollouts of a
-trained policy per sub-area fill EM directly (the paper's DC-RL). Every intermediate is
-written to a cache folder (``demos.npz``, ``ed2.pt``, ``samples.npz``, ``expert_memory.npz``,
-``expert.json``), and a run with the same settings on the same scene reuses it (so
-``urplanner train --resume`` does not rebuild the EM).
+trained policy per sub-area fill EM directly (the paper's DC-RL). ``demos``: the k
+RRTConnect demonstrations per sub-area fill EM themselves, without ED2 (each is verified
+like every EM trajectory; where ED2's samples mostly collide, as in obstacle-dense cells,
+the demonstrations are the expert data that is left, and they cost no diffusion training).
+Every intermediate is written to a cache folder (``demos.npz``, ``ed2.pt``, ``samples.npz``,
+``expert_memory.npz``, ``expert.json``), and a run with the same settings on the same
+scene reuses it (so ``urplanner train --resume`` does not rebuild the EM).
 """
 
 from __future__ import annotations
@@ -29,13 +32,17 @@ from urplanner_core.diffusion.expert import (
 from urplanner_core.env.reach_env import EnvConfig
 from urplanner_core.scene.scene import Scene
 
+#: Where expert data comes from (``urplanner train --expert``).
+SOURCES = ("ed2", "rl", "demos")
+
 
 @dataclass(frozen=True)
 class ExpertSetup:
     """How the EM is built.
 
     Attributes:
-        source: ``ed2`` (diffused from RRTConnect demonstrations) or ``rl`` (policy rollouts).
+        source: ``ed2`` (diffused from RRTConnect demonstrations), ``rl`` (policy rollouts)
+            or ``demos`` (the RRTConnect demonstrations themselves).
         demos_per_area: k (``ed2``: demonstrations per sub-area; ``rl``: rollouts per
             sub-area, 32 × 25 = 800 by default like the paper's 800 diffused trajectories).
         samples: trajectories ED2 generates (the paper: 800).
@@ -54,8 +61,10 @@ class ExpertSetup:
     sample_batch: int = 200
 
     def __post_init__(self) -> None:
-        if self.source not in ("ed2", "rl"):
-            raise ValueError(f"ExpertSetup.source must be 'ed2' or 'rl', got '{self.source}'")
+        if self.source not in SOURCES:
+            raise ValueError(
+                f"ExpertSetup.source must be one of {', '.join(SOURCES)}, got '{self.source}'"
+            )
         if self.samples < 1 or self.sample_batch < 1:
             raise ValueError("ExpertSetup: samples and sample_batch must be >= 1")
         if self.demos_per_area is not None and self.demos_per_area < 1:
@@ -63,10 +72,10 @@ class ExpertSetup:
 
     @property
     def k(self) -> int:
-        """k with its default resolved (1 for ``ed2``, 32 for ``rl``)."""
+        """k with its default resolved (1 for ``ed2``, 5 for ``demos``, 32 for ``rl``)."""
         if self.demos_per_area is not None:
             return self.demos_per_area
-        return 1 if self.source == "ed2" else 32
+        return {"ed2": 1, "demos": 5}.get(self.source, 32)
 
 
 def generate(
@@ -106,7 +115,7 @@ def build_expert(
             return load_expert_memory(memory_path), report["report"]
     cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    source = RRTCONNECT if setup.source == "ed2" else setup.policy
+    source = setup.policy if setup.source == "rl" else RRTCONNECT
     demos = make_demonstrations(
         scene, setup.k, source, setup.seed, setup.ed2.horizon, progress=progress
     )

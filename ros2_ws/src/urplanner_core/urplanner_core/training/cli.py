@@ -73,6 +73,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     _flag(parser, "--max-steps", EnvConfig, "max_steps", type=int)
     _flag(parser, "--zeta", EnvConfig, "zeta")
     _flag(parser, "--stop-success", TrainConfig, "stop_success", type=float)
+    _flag(parser, "--stop-validation", TrainConfig, "stop_validation", type=float)
     _flag(parser, "--eval-every", TrainConfig, "eval_every")
     _flag(parser, "--eval-goals", TrainConfig, "eval_goals")
     parser.add_argument(
@@ -109,8 +110,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     expert = parser.add_argument_group("expert data (Sec. V)")
     expert.add_argument(
         "--expert",
-        choices=("ed2", "rl"),
-        help="fill an expert memory: ED2-diffused trajectories or rollouts of --expert-policy",
+        choices=("ed2", "rl", "demos"),
+        help="fill an expert memory: ED2-diffused trajectories, rollouts of --expert-policy, "
+        "or the RRTConnect demonstrations themselves (demos: no diffusion)",
     )
     expert.add_argument(
         "--use", choices=("dc", "bc"), default="dc", help="data compensation or BC hybrid"
@@ -118,7 +120,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     expert.add_argument(
         "--demos-per-area",
         type=bounded(int, 1),
-        help="k demonstrations per sub-area (ed2, default 1) / rollouts (rl, default 32)",
+        help="k demonstrations per sub-area (ed2, default 1; demos, default 5) / rollouts "
+        "(rl, default 32)",
     )
     expert.add_argument(
         "--expert-samples", type=bounded(int, 1), default=800, help="trajectories ED2 generates"
@@ -249,6 +252,7 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
         env=EnvConfig(obstacle_reward=args.reward, zeta=args.zeta, max_steps=args.max_steps),
         agent_overrides=agent_overrides(args),
         stop_success=args.stop_success,
+        stop_validation=getattr(args, "stop_validation", None),
         eval_every=getattr(args, "eval_every", 0),
         eval_goals=getattr(args, "eval_goals", 20),
         expert_period=getattr(args, "expert_period", TrainConfig.expert_period),

@@ -167,13 +167,17 @@ class TrainConfig:
             the scene's start toward fixed goals of the region).
         agent_overrides: AgentConfig fields to override (e.g. ``{"batch_size": 32}``).
         stop_success: stop early once the rolling success rate reaches this (``None``: never).
+        stop_validation: with ``eval_every``, stop early once a validation's success reaches
+            this (``None``: never); the validated policy is ``policy_best.pt``
+            (``urplanner fit`` stops a run whose policy answers the cell's calls).
         rolling_window: episodes in the rolling success rate.
         expert_period: T_B of Eq. 5.6 (interaction steps per extra expert row).
         expert_max: B_EM_max of Eq. 5.6.
         expert: where the EM came from, recorded in the policy's metadata: ``None`` (no
-            expert data), ``ed2`` (trajectories diffused by ED2) or ``rl`` (rollouts of a
-            trained policy, DC-RL). The caller builds the EM / BC network and passes them
-            to :class:`Trainer` (``urplanner train --expert`` does).
+            expert data), ``ed2`` (trajectories diffused by ED2), ``rl`` (rollouts of a
+            trained policy, DC-RL) or ``demos`` (the RRTConnect demonstrations themselves).
+            The caller builds the EM / BC network and passes them to :class:`Trainer`
+            (``urplanner train --expert`` does).
         use: ``dc`` (data compensation, Eq. 5.6) or ``bc`` (BC hybrid policy, Eq. 5.5).
         demos_per_area: k, demonstrations per sub-area behind the EM (provenance).
         expert_info: further provenance (ED2 settings, yield, …) for metadata and summary.
@@ -214,6 +218,9 @@ class TrainConfig:
     calls: CallConfig = field(default_factory=CallConfig)
     agent_overrides: dict[str, object] = field(default_factory=dict)
     stop_success: float | None = field(default=None, metadata=in_range(0, 1, low_open=True))
+    stop_validation: float | None = field(
+        default=None, metadata=in_range(0, 1, low_open=True)
+    )
     rolling_window: int = field(default=100, metadata=in_range(1))
     expert_period: float = field(default=2e3, metadata=in_range(0, low_open=True))
     expert_max: int = field(default=32, metadata=in_range(0))
@@ -230,8 +237,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.threads < 0:
             raise ValueError(f"TrainConfig.threads must be >= 0 (0: all cores): {self.threads}")
-        if self.expert not in (None, "ed2", "rl"):
-            raise ValueError(f"TrainConfig.expert must be None, 'ed2' or 'rl': {self.expert!r}")
+        if self.expert not in (None, "ed2", "rl", "demos"):
+            raise ValueError(
+                f"TrainConfig.expert must be None, 'ed2', 'rl' or 'demos': {self.expert!r}"
+            )
         if self.use not in ("dc", "bc"):
             raise ValueError(f"TrainConfig.use must be 'dc' or 'bc', got {self.use!r}")
         if self.expert_period <= 0 or self.expert_max < 0 or self.demos_per_area < 1:
@@ -667,8 +676,9 @@ class Trainer:
             row = self.run_episode()
             self.metrics.append(row)
             every = self.config.eval_every
+            validated = None
             if every and self.episode % every == 0:
-                self.evaluate_and_keep_best()
+                validated = self.evaluate_and_keep_best()
             self._append_metrics(row)
             if self.on_episode is not None:
                 self.on_episode(row)
@@ -686,6 +696,9 @@ class Trainer:
                 and row["rolling_success"] >= stop
                 and (self.episode >= self.config.rolling_window)
             ):
+                break
+            target = self.config.stop_validation
+            if target is not None and validated is not None and validated >= target:
                 break
         bar.close()
         self.save_checkpoint()

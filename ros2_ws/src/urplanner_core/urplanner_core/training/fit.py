@@ -1,0 +1,608 @@
+"""``urplanner fit CELL``: train a new cell's policy until the service answers its calls.
+
+The one command for a new cell (``urplanner train`` stays for experiments). It climbs a
+ladder of training recipes (:func:`ladder`), each a :class:`~urplanner_core.training.jobs.
+TrainJob` in its own folder under ``OUT``:
+
+1. ``recipe``: the README recipe (APE2:1C, ζ = 5, 300 episodes), which learns most cells;
+2. ``critics5``: APE2:5C, where one critic makes no progress (Scenario 1 needed it);
+3. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
+   demonstrations themselves, ``--expert demos``: ED2's samples collide in obstacle-dense
+   cells, and diffusion training costs minutes the budget does not have).
+
+Every rung validates through the planner service's pipeline every 50 episodes (fallback
+off, 1 mm / 0.01 rad, timed, exact-checked: :meth:`Trainer.evaluate_and_keep_best
+<urplanner_core.training.trainer.Trainer.evaluate_and_keep_best>`) and keeps its best
+validated policy; DRL runs are not monotone, so the fit keeps the best policy over all
+rungs, not the last. A rung ends when its validation reaches ``target`` (the cell is
+answered: the fit stops), when it *stalls* (:data:`STALL_EVALS` validations in a row
+without a better one, while below ``target``: the next rung starts), when its episodes
+are done, or when the budget (wall time of all rungs, the expert data included) is spent.
+
+The chosen policy is installed where the service finds it: ``POLICIES/<scene name>.pt``
+with a folder ``POLICIES/<scene name>/`` holding ``fit.json`` (what was tried, why it
+stopped, each rung's validation) and the chosen run's metrics and plots. A policy file
+there that no fit of this cell installed is never replaced without ``overwrite``.
+
+Resumable: ``OUT/fit.json`` records every rung; a rerun skips finished rungs (their job
+identity covers the scene and the options), resumes a rung that was stopped (its
+checkpoint) and goes on while the budget lasts, so a rerun with a larger ``--budget``
+continues a fit that ran out of time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from urplanner_core.errors import UserError
+from urplanner_core.training.jobs import JobError, JobStopped, TrainJob, run_jobs
+
+#: Format of ``fit.json``.
+FIT_FORMAT = "urplanner-fit"
+#: Validations in a row without a better one after which a rung below the target stops.
+STALL_EVALS = 3
+#: A rung is not started with less budget than this left (s): one validation cycle.
+MIN_RUNG_S = 60.0
+#: Episodes between validations in every rung.
+EVAL_EVERY = 50
+#: Goals of each validation class (seen, sequence, jittered).
+EVAL_GOALS = 15
+
+
+@dataclass(frozen=True)
+class Rung:
+    """One training recipe of the fit's ladder.
+
+    Attributes:
+        name: label (its run folder ``OUT/<k>_<name>``).
+        why: why the fit tries it (printed, and recorded in ``fit.json``).
+        args: its ``urplanner train`` options (validation and stop options are added).
+    """
+
+    name: str
+    why: str
+    args: tuple[str, ...]
+
+
+def ladder(
+    seed: int = 0,
+    episodes: int | None = None,
+    eval_every: int = EVAL_EVERY,
+    eval_goals: int = EVAL_GOALS,
+) -> tuple[Rung, ...]:
+    """The fit's recipes, cheapest first (module docstring); ``seed`` seeds the first and
+    each later rung takes the next seed, so a rung is not a rerun of the one before.
+    ``episodes`` replaces every rung's episode count (tests, quick benches)."""
+    base = ("--zeta", "5", "--eval-every", str(eval_every), "--eval-goals", str(eval_goals))
+
+    def count(default: int) -> str:
+        return str(episodes if episodes is not None else default)
+
+    return (
+        Rung(
+            "recipe",
+            "the README recipe: APE2:1C, zeta 5 (learns most cells)",
+            ("--critics", "1", "--episodes", count(300), "--seed", str(seed), *base),
+        ),
+        Rung(
+            "critics5",
+            "five critics (APE2:5C): cells where one critic makes no progress",
+            ("--critics", "5", "--episodes", count(300), "--seed", str(seed + 1), *base),
+        ),
+        Rung(
+            "expert",
+            "APE2:5C with data compensation from RRTConnect's verified solutions "
+            "(k = 5 per sub-area): cells the policy does not find its way through alone",
+            (
+                "--critics", "5", "--episodes", count(400), "--seed", str(seed + 2),
+                "--expert", "demos", "--use", "dc", "--demos-per-area", "5",
+                "--expert-period", "200", *base,
+            ),
+        ),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Settings of a fit.
+
+    Attributes:
+        budget_s: wall time all rungs together may take (s), expert data included.
+        target: validation success (mean over the seen, sequence and jittered classes)
+            at which the cell counts as answered.
+        seed: seed of the first rung.
+        threads: torch threads of each training (``urplanner train --threads``).
+        rungs: names of the ladder's rungs to climb, in order (default: all).
+        episodes: every rung's episodes (``None``: the ladder's, 300 / 300 / 400).
+        eval_every: episodes between validations.
+        eval_goals: goals of each validation class.
+    """
+
+    budget_s: float = 900.0
+    target: float = 0.95
+    seed: int = 0
+    threads: int = 1
+    rungs: tuple[str, ...] = ()
+    episodes: int | None = None
+    eval_every: int = EVAL_EVERY
+    eval_goals: int = EVAL_GOALS
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.budget_s) and self.budget_s > 0):
+            raise ValueError(f"FitConfig.budget_s must be > 0, got {self.budget_s}")
+        if not 0 < self.target <= 1:
+            raise ValueError(f"FitConfig.target must be in (0, 1], got {self.target}")
+        if self.seed < 0 or self.threads < 0:
+            raise ValueError("FitConfig: seed and threads must be >= 0")
+        if (self.episodes is not None and self.episodes < 1) or min(
+            self.eval_every, self.eval_goals
+        ) < 1:
+            raise ValueError("FitConfig: episodes, eval_every and eval_goals must be >= 1")
+        names = [r.name for r in ladder()]
+        unknown = [r for r in self.rungs if r not in names]
+        if unknown:
+            raise ValueError(f"FitConfig.rungs: unknown {unknown} (of {', '.join(names)})")
+
+    def climb(self) -> tuple[Rung, ...]:
+        """The rungs this fit climbs."""
+        rungs = ladder(self.seed, self.episodes, self.eval_every, self.eval_goals)
+        if not self.rungs:
+            return rungs
+        by_name = {r.name: r for r in rungs}
+        return tuple(by_name[name] for name in self.rungs)
+
+
+@dataclass
+class RungResult:
+    """What one rung did (a row of ``fit.json``)."""
+
+    name: str
+    why: str
+    folder: str
+    status: str = "pending"
+    wall_s: float = 0.0
+    success: float | None = None
+    episode: int | None = None
+    tcp_length_m: float | None = None
+    classes: dict[str, float] = field(default_factory=dict)
+    note: str = ""
+
+    def line(self) -> str:
+        """One line for the terminal."""
+        if self.success is None:
+            result = "no validated policy"
+        else:
+            per = ", ".join(f"{k} {100 * v:.0f}%" for k, v in self.classes.items())
+            result = f"validated {100 * self.success:.0f}% ({per}) at episode {self.episode}"
+        note = f"; {self.note}" if self.note else ""
+        return f"{self.name}: {self.status} after {self.wall_s:.0f} s, {result}{note}"
+
+
+@dataclass
+class FitResult:
+    """The outcome of :func:`fit`.
+
+    Attributes:
+        scene: the cell's scene name.
+        status: ``answered`` (the target was reached), ``budget`` (the budget ran out
+            first), ``ladder`` (every rung ran below the target) or ``failed`` (no rung
+            produced a validated policy).
+        rungs: every rung tried, in order.
+        chosen: the rung whose policy was installed (``None`` when none).
+        policy: the installed policy file (``None`` when none).
+        wall_s: wall time of all rungs (s), earlier runs of a resumed fit included.
+    """
+
+    scene: str
+    status: str
+    rungs: list[RungResult]
+    chosen: str | None
+    policy: Path | None
+    wall_s: float
+
+    @property
+    def success(self) -> float:
+        """Validation success of the installed policy (0 when none)."""
+        for rung in self.rungs:
+            if rung.name == self.chosen and rung.success is not None:
+                return rung.success
+        return 0.0
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON data (``fit.json``'s ``result``)."""
+        return {
+            "scene": self.scene,
+            "status": self.status,
+            "chosen": self.chosen,
+            "policy": str(self.policy) if self.policy else None,
+            "success": self.success,
+            "wall_s": self.wall_s,
+            "rungs": [vars(r) for r in self.rungs],
+        }
+
+
+Report = Callable[[str], None]
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_json(path: Path) -> dict[str, object]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _write_json(path: Path, data: dict[str, object]) -> None:
+    from urplanner_core.training.trainer import write_atomic
+
+    write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def _validation(folder: Path) -> tuple[float | None, int | None, float | None, dict[str, float]]:
+    """The best validation of a rung's run (``policy_best.json``)."""
+    record = _read_json(folder / "policy_best.json")
+    if "success_rate" not in record or not (folder / "policy_best.pt").exists():
+        return None, None, None, {}
+    classes = {
+        str(k): float(v.get("learned_success", 0.0))
+        for k, v in dict(record.get("classes") or {}).items()
+        if isinstance(v, dict) and v.get("queries")
+    }
+    tcp = record.get("tcp_length_m")
+    return (
+        float(record["success_rate"]),
+        int(record.get("episode") or 0),
+        float(tcp) if tcp is not None else None,
+        classes,
+    )
+
+
+def _evaluations(folder: Path) -> list[float]:
+    """The validation results of a run so far, in order (``metrics.jsonl``)."""
+    out: list[float] = []
+    try:
+        with (folder / "metrics.jsonl").open() as fh:
+            for line in fh:
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(row, dict) and "eval_success" in row:
+                    out.append(float(row["eval_success"]))
+    except OSError:
+        pass
+    return out
+
+
+def stalled(evaluations: list[float], target: float, window: int = STALL_EVALS) -> bool:
+    """Whether a run below ``target`` made no better validation in its last ``window``."""
+    if len(evaluations) <= window:
+        return False
+    best_before = max(evaluations[:-window])
+    best = max(evaluations)
+    return best < target and max(evaluations[-window:]) <= best_before
+
+
+class _Watch:
+    """Ends a rung's job at the budget's end or when its validations stall."""
+
+    def __init__(self, folder: Path, deadline: float, target: float) -> None:
+        self.folder = folder
+        self.deadline = deadline
+        self.target = target
+        self.stop = threading.Event()
+        self.reason = ""
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> _Watch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._done.wait(1.0):
+            if time.monotonic() >= self.deadline:
+                self.reason = "the budget is spent"
+            elif stalled(_evaluations(self.folder), self.target):
+                self.reason = f"stalled ({STALL_EVALS} validations without a better one)"
+            else:
+                continue
+            self.stop.set()
+            return
+
+
+def _scene_identity(scene_path: Path) -> tuple[str, str]:
+    from urplanner_core.scene.scene import SceneError, load_scene
+
+    try:
+        scene = load_scene(scene_path)
+    except (SceneError, OSError) as exc:
+        raise UserError(f"fit: {exc}") from None
+    return scene.name, scene.content_hash
+
+
+def _install(
+    chosen: RungResult, out: Path, policies: Path, name: str, overwrite: bool, record: dict
+) -> Path:
+    """Copy the chosen rung's policy to ``policies/<name>.pt`` (atomically) with its
+    folder ``policies/<name>/``."""
+    source = out / chosen.folder / "policy_best.pt"
+    target = policies / f"{name}.pt"
+    folder = policies / name
+    mine = _read_json(folder / "fit.json").get("installed_sha256")
+    if target.exists() and not overwrite and _sha256(target) != mine:
+        raise UserError(
+            f"{target} exists and no fit of this cell installed it; pass --overwrite to "
+            "replace it, or --policies DIR to install elsewhere"
+        )
+    policies.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(exist_ok=True)
+    for extra in ("metrics.jsonl", "summary.json", "training.png"):
+        if (out / chosen.folder / extra).exists():
+            shutil.copyfile(out / chosen.folder / extra, folder / extra)
+    if (out / chosen.folder / "policy_best.json").exists():
+        shutil.copyfile(out / chosen.folder / "policy_best.json", folder / "validation.json")
+    tmp = policies / f".{name}.pt.tmp"
+    shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
+    _write_json(folder / "fit.json", {**record, "installed_sha256": _sha256(target)})
+    return target
+
+
+def fit(
+    scene_path: Path,
+    out: Path,
+    policies: Path,
+    config: FitConfig = FitConfig(),
+    overwrite: bool = False,
+    report: Report = print,
+    progress: bool = True,
+) -> FitResult:
+    """Fit the cell ``scene_path`` (module docstring); ``report`` gets one line per event.
+
+    Raises :class:`UserError` for a scene that does not load, an ``OUT`` that holds a
+    fit of another cell, or an installed policy it may not replace.
+    """
+    from tqdm import tqdm
+
+    scene_path = Path(scene_path)
+    name, scene_hash = _scene_identity(scene_path)
+    out = Path(out)
+    state_path = out / "fit.json"
+    state = _read_json(state_path)
+    if state and state.get("scene_hash") != scene_hash:
+        raise UserError(
+            f"{out} holds a fit of another cell (scene '{state.get('scene')}', another "
+            "content hash); give a fresh --out, or remove that folder"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    earlier = {r["name"]: r for r in state.get("rungs", []) if isinstance(r, dict)}
+    spent = sum(float(r.get("wall_s", 0.0)) for r in earlier.values())
+    results: list[RungResult] = []
+    status = "ladder"
+    threads = ("--threads", str(config.threads))
+    for k, rung in enumerate(config.climb()):
+        folder = f"{k}_{rung.name}"
+        old = earlier.get(rung.name, {})
+        result = RungResult(rung.name, rung.why, folder, wall_s=float(old.get("wall_s", 0.0)))
+        results.append(result)
+        job = TrainJob(
+            rung.name,
+            scene_path,
+            out / folder,
+            (*rung.args, "--stop-validation", f"{config.target:g}", *threads),
+        )
+        remaining = config.budget_s - spent
+        if not job.done and remaining < MIN_RUNG_S:
+            result.status = "not started"
+            result.note = f"{max(remaining, 0):.0f} s of the budget left"
+            status = "budget"
+            break
+        report(f"fit {name}: {rung.name}: {rung.why}")
+        t0 = time.monotonic()
+        with (
+            _Watch(out / folder, t0 + remaining, config.target) as watch,
+            tqdm(total=job.episodes, desc=rung.name, unit="ep", disable=not progress) as bar,
+        ):
+
+            def moved(_job: TrainJob, done: int, _total: int) -> None:
+                bar.n = done
+                bar.refresh()
+
+            try:
+                run_jobs([job], progress=moved, stop=watch.stop)
+                result.status = "done"
+            except JobStopped:
+                result.status = "stopped"
+                result.note = watch.reason
+            except JobError as exc:
+                result.status = "failed"
+                result.note = str(exc).strip().splitlines()[-1][:300]
+        wall = time.monotonic() - t0
+        result.wall_s += wall
+        spent += wall
+        result.success, result.episode, result.tcp_length_m, result.classes = _validation(
+            out / folder
+        )
+        report(f"fit {name}: {result.line()}")
+        _write_json(state_path, _state(name, scene_hash, config, results, status, None))
+        if result.success is not None and result.success >= config.target:
+            status = "answered"
+            break
+        if watch.reason == "the budget is spent":
+            status = "budget"
+            break
+    candidates = [r for r in results if r.success is not None]
+    chosen = None
+    if candidates:
+        chosen = max(
+            candidates,
+            key=lambda r: (r.success, -(r.tcp_length_m if r.tcp_length_m is not None else 1e9)),
+        )
+    else:
+        status = "failed"
+    policy = None
+    record = _state(name, scene_hash, config, results, status, chosen)
+    if chosen is not None:
+        policy = _install(chosen, out, Path(policies), name, overwrite, record)
+    _write_json(state_path, record)
+    result = FitResult(name, status, results, chosen.name if chosen else None, policy, spent)
+    why = {
+        "answered": f"validation reached the target {100 * config.target:.0f}%",
+        "budget": f"the budget ({config.budget_s:.0f} s) is spent",
+        "ladder": "every rung ran below the target",
+        "failed": "no rung produced a validated policy",
+    }[status]
+    if policy is not None:
+        report(
+            f"fit {name}: stopped: {why}; installed {chosen.name}'s policy "
+            f"(validation {100 * chosen.success:.0f}%) as {policy} after {spent:.0f} s"
+        )
+    else:
+        report(f"fit {name}: stopped: {why}; nothing installed after {spent:.0f} s")
+    return result
+
+
+def _state(
+    name: str,
+    scene_hash: str,
+    config: FitConfig,
+    results: list[RungResult],
+    status: str,
+    chosen: RungResult | None,
+) -> dict[str, object]:
+    return {
+        "format": FIT_FORMAT,
+        "scene": name,
+        "scene_hash": scene_hash,
+        "budget_s": config.budget_s,
+        "target": config.target,
+        "seed": config.seed,
+        "status": status,
+        "chosen": chosen.name if chosen else None,
+        "wall_s": sum(r.wall_s for r in results),
+        "rungs": [vars(r) for r in results],
+    }
+
+
+def parse_duration(text: str) -> float:
+    """Seconds of ``90``, ``90s``, ``10m``, ``1.5h``; :class:`ValueError` otherwise."""
+    raw = text.strip().lower()
+    scale = {"s": 1.0, "m": 60.0, "h": 3600.0}.get(raw[-1:], None)
+    number = raw[:-1] if scale is not None else raw
+    try:
+        value = float(number) * (scale or 1.0)
+    except ValueError:
+        raise ValueError(f"not a duration: {text!r} (e.g. 600, 90s, 10m, 1.5h)") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"a duration must be > 0: {text!r}")
+    return value
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``urplanner fit``."""
+    parser = sub.add_parser(
+        "fit",
+        help="train a new cell's policy until the service answers its calls (escalating)",
+        description=__doc__.split("\n\n")[0],
+    )
+    parser.add_argument("cell", help="scene name or YAML path of the cell")
+    parser.add_argument(
+        "--budget",
+        default="15m",
+        help="wall time for all training (e.g. 600, 10m, 1h; default 15m); a rerun with a "
+        "larger budget continues",
+    )
+    parser.add_argument(
+        "--out", type=Path, help="run folder (default runs/fit/<scene name>); resumable"
+    )
+    parser.add_argument(
+        "--policies",
+        type=Path,
+        help="where to install the policy (default models/policies, where the service looks)",
+    )
+    parser.add_argument(
+        "--target",
+        type=float,
+        default=FitConfig.target,
+        help="validation success that counts as answered (default 0.95)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first rung")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads per training (0: all cores)"
+    )
+    parser.add_argument(
+        "--rungs",
+        default="",
+        help=f"rungs to climb, comma-separated (default all: "
+        f"{', '.join(r.name for r in ladder())})",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an installed policy of that name that no fit of this cell wrote",
+    )
+    parser.add_argument(
+        "--episodes", type=int, help="every rung's episodes (default the ladder's: 300/300/400)"
+    )
+    parser.add_argument(
+        "--eval-every", type=int, default=EVAL_EVERY, help="episodes between validations"
+    )
+    parser.add_argument(
+        "--eval-goals", type=int, default=EVAL_GOALS, help="goals of each validation class"
+    )
+    parser.add_argument("--no-progress", action="store_true")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the fit; exit 0 when the cell's calls are answered, 1 otherwise."""
+    from urplanner_core.robot.model import models_dir
+
+    try:
+        config = FitConfig(
+            budget_s=parse_duration(args.budget),
+            target=args.target,
+            seed=args.seed,
+            threads=args.threads,
+            rungs=tuple(r.strip() for r in args.rungs.split(",") if r.strip()),
+            episodes=args.episodes,
+            eval_every=args.eval_every,
+            eval_goals=args.eval_goals,
+        )
+    except ValueError as exc:
+        raise UserError(f"fit: {exc}") from None
+    name, _ = _scene_identity(Path(args.cell))
+    scene_path = _scene_path(args.cell)
+    out = args.out or Path("runs") / "fit" / name
+    policies = args.policies or models_dir() / "policies"
+    result = fit(scene_path, out, policies, config, args.overwrite, progress=not args.no_progress)
+    return 0 if result.status == "answered" else 1
+
+
+def _scene_path(cell: str) -> Path:
+    """The YAML file of a scene name or path (as :func:`load_scene` resolves it)."""
+    from urplanner_core.robot.model import models_dir
+
+    source = Path(cell)
+    if not source.suffix and not source.exists():
+        source = models_dir() / "scenes" / f"{source}.yaml"
+    return source
