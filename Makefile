@@ -72,13 +72,18 @@ lint: $(STAMP_REQ)
 	$(VENV)/bin/ruff check .
 
 # The full suite (what CI runs). pytest.ini gives every test a timeout (a hang fails with
-# the stack of every thread instead of blocking the run). PYTEST_ARGS go to pytest.
+# the stack of every thread instead of blocking the run). The tests run in TEST_WORKERS
+# pytest-xdist workers, a module's tests in one worker (--dist loadfile); each worker has
+# ROS domains of its own (tests/conftest.py). TEST_WORKERS=0: one process, no xdist.
+# PYTEST_ARGS go to pytest.
 PYTEST_ARGS ?=
+TEST_WORKERS ?= 2
+XDIST = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 define run_pytest
 	$(ROS_ENV); \
-	domain="$(TEST_DOMAIN_ID)"; export ROS_DOMAIN_ID="$${domain:-$$(( $$$$ % 90 + 10 ))}"; \
-	echo "pytest with ROS_DOMAIN_ID=$$ROS_DOMAIN_ID"; \
-	rc=0; $(PY) -m pytest tests $(1) $(PYTEST_ARGS) || rc=$$?; \
+	domain="$(TEST_DOMAIN_ID)"; export ROS_DOMAIN_ID="$${domain:-$$(( $$$$ % 50 + 1 ))}"; \
+	echo "pytest with ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ($(TEST_WORKERS) workers)"; \
+	rc=0; $(PY) -m pytest tests $(XDIST) $(1) $(PYTEST_ARGS) || rc=$$?; \
 	if [ "$$rc" -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit "$$rc"
 endef

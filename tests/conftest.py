@@ -1,5 +1,30 @@
-"""Shared pytest set-up: keep any ROS 2 traffic of the tests on this machine."""
+"""Shared pytest set-up: keep any ROS 2 traffic of the tests on this machine, and give
+each pytest-xdist worker ROS domains of its own.
+
+``make test`` runs the suite in two xdist workers (``-n 2 --dist loadfile``: a module's
+tests stay in one worker). Worker ``k`` moves ``ROS_DOMAIN_ID`` by :data:`WORKER_SPAN`
+``* k``, and :func:`ros_processes.module_domain` picks a module's domain within
+``WORKER_SPAN - 1`` of that base, so the two workers' nodes never share a domain.
+"""
 
 import os
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+#: Domains between one xdist worker's base and the next's (102 valid domain ids here).
+WORKER_SPAN = 51
+
+
+def _worker_index() -> int:
+    name = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ...; unset without xdist
+    return int(name[2:]) if name.startswith("gw") and name[2:].isdigit() else 0
+
+
+def _move_domain() -> None:
+    index = _worker_index()
+    if index:
+        base = int(os.environ.get("ROS_DOMAIN_ID") or os.getpid() % 90)
+        os.environ["ROS_DOMAIN_ID"] = str((base + WORKER_SPAN * index) % 102)
+
+
+_move_domain()

@@ -338,11 +338,13 @@ def test_bench_planners_cli_writes_docs(tmp_path, capsys):
 def test_rrtconnect_solves_sub_area_goals_of_every_shipped_scene(name):
     scene = load_scene(name)
     planner = OmplPlanner(OmplConfig(algorithm="rrtconnect", time_limit=1.0))
-    goals = _goals(scene, range(25))
+    # Every third of the 25 sub-areas: the region's corners, edges and middle (all 25 took
+    # 6-10 s per scene; the planner benchmark runs the full sets).
+    goals = _goals(scene, range(0, 25, 3))
     ok = 0
     for k, base_T_goal in enumerate(goals):
         result = planner.plan(
             scene, base_T_goal, scene.start_configuration, np.random.default_rng(k)
         )
         ok += evaluate_trial(scene, result, base_T_goal).success
-    assert ok >= 0.9 * len(goals)
+    assert ok >= len(goals) - 1

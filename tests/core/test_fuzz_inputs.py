@@ -461,8 +461,9 @@ def test_policy_scene_is_a_name_never_a_path(tmp_path, capsys):
     err = _refused(
         ["eval", "--policy", path, "--n", "1"],
         capsys,
-        f"policy policy: its scene '{secret}' is not a shipped scene (models/scenes); "
-        "pass --scene",
+        # the name is cut at 80 characters (a path in the file can be any length)
+        f"policy policy: its scene '{str(secret)[:80]}' is not a shipped scene "
+        "(models/scenes); pass --scene",
     )
     assert "SECRET" not in err
 

@@ -20,7 +20,8 @@ from urplanner_ros.demo import _stop, find_executable
 def module_domain(module: str) -> int:
     """A ROS_DOMAIN_ID for one test module, offset from the run's (``make test`` sets it)."""
     base = int(os.environ.get("ROS_DOMAIN_ID") or os.getpid() % 90)
-    return (base + 1 + zlib.crc32(module.encode()) % 60) % 102
+    # Within 1..49 of the base: an xdist worker's base is 51 from the other's (conftest.py).
+    return (base + 1 + zlib.crc32(module.encode()) % 49) % 102
 
 
 def ros_env(domain: int) -> dict[str, str]:

@@ -66,18 +66,35 @@ class ActorCriticAgent:
         self.critics = CriticEnsemble(obs_dim, act_dim, config.critics, config.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critics_target = copy.deepcopy(self.critics).requires_grad_(False)
-        # Fused Adam (one kernel over all parameters): the same update as the default
-        # per-tensor loop, ~2.7x faster for the 5-critic weight stacks on this CPU.
-        self.actor_opt = torch.optim.Adam(
-            self.actor.parameters(), lr=config.lr_actor, fused=True
-        )
-        self.critic_opt = torch.optim.Adam(
-            self.critics.parameters(), lr=config.lr_critic, fused=True
-        )
+        self._actor_opt: torch.optim.Adam | None = None
+        self._critic_opt: torch.optim.Adam | None = None
         self.updates = 0
         self.torch_gen = torch.Generator().manual_seed(seed + 1)
         #: The frozen base actor of a transfer run (:meth:`init_from`), else ``None``.
         self.anchor_actor: Actor | None = None
+
+    # The optimizers are built on first use: a policy loaded for planning never updates,
+    # and the first Adam of a process costs ~1 s (torch imports its optimizer machinery),
+    # once per planner process at start-up. Fused Adam (one kernel over all parameters):
+    # the same update as the default per-tensor loop, ~2.7x faster for the 5-critic weight
+    # stacks on this CPU.
+    @property
+    def actor_opt(self) -> torch.optim.Adam:
+        """The actor's optimizer (built on first use)."""
+        if self._actor_opt is None:
+            self._actor_opt = torch.optim.Adam(
+                self.actor.parameters(), lr=self.config.lr_actor, fused=True
+            )
+        return self._actor_opt
+
+    @property
+    def critic_opt(self) -> torch.optim.Adam:
+        """The critics' optimizer (built on first use)."""
+        if self._critic_opt is None:
+            self._critic_opt = torch.optim.Adam(
+                self.critics.parameters(), lr=self.config.lr_critic, fused=True
+            )
+        return self._critic_opt
 
     # -- acting ------------------------------------------------------------------------
     @property

@@ -51,19 +51,18 @@ class FrozenNets:
             ),
             *rest,
         ]
-        self._folded_lists: tuple[list[np.ndarray], list[np.ndarray]] | None = None
+        self._folded_lists: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]] | None = None
 
     @property
-    def actor_folded(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def actor_folded(self) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
         """The actor's layers with the normalization folded into the first: float32
         weights ``(in, out)`` and biases ``(out,)`` applied to the raw observation (ReLU
-        between layers, tanh at the end), as numba typed lists for the compiled rollout."""
+        between layers, tanh at the end), as tuples of C-contiguous arrays for the compiled
+        rollout (a numba typed list would cost ~0.8 s of compilation in every process)."""
         if self._folded_lists is None:
-            from numba.typed import List
-
             self._folded_lists = (
-                List([np.ascontiguousarray(w) for w, _ in self._actor_folded]),
-                List([np.ascontiguousarray(b) for _, b in self._actor_folded]),
+                tuple(np.ascontiguousarray(w) for w, _ in self._actor_folded),
+                tuple(np.ascontiguousarray(b) for _, b in self._actor_folded),
             )
         return self._folded_lists
 

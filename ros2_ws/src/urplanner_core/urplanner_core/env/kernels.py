@@ -356,8 +356,8 @@ def actor_rollout(
     max_joint_step: float,
     q_low: np.ndarray,
     q_high: np.ndarray,
-    weights: list[np.ndarray],
-    biases: list[np.ndarray],
+    weights: tuple[np.ndarray, ...],
+    biases: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The μ(s) rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`, compiled.
 
@@ -378,8 +378,6 @@ def actor_rollout(
         ``waypoints (n + 1, dof)`` (start first; the overlapping step excluded),
         ``position_errors (n + 1,)`` and the outcome (``ROLLOUT_*``).
     """
-    from numba.typed import List
-
     return _actor_rollout(
         np.ascontiguousarray(q0, dtype=np.float64),
         np.ascontiguousarray(obs0, dtype=np.float64),
@@ -389,8 +387,8 @@ def actor_rollout(
         float(max_joint_step),
         np.ascontiguousarray(q_low, dtype=np.float64),
         np.ascontiguousarray(q_high, dtype=np.float64),
-        weights if isinstance(weights, List) else List(weights),
-        biases if isinstance(biases, List) else List(biases),
+        tuple(np.ascontiguousarray(w, dtype=np.float32) for w in weights),
+        tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
         *data.constants,
     )
 
@@ -405,8 +403,8 @@ def _actor_rollout(
     max_joint_step: float,
     q_low: np.ndarray,
     q_high: np.ndarray,
-    weights: list,
-    biases: list,
+    weights: tuple,
+    biases: tuple,
     axis_k: np.ndarray,
     axis_kk: np.ndarray,
     parent_rot: np.ndarray,
