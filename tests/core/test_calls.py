@@ -349,6 +349,9 @@ def test_bench_workcell_writes_its_table(tmp_path, capsys):
     assert "<!-- begin workcell -->" in text and "| bookshelf_small_0001 |" in text
     rows = [line for line in text.splitlines() if line.startswith("| bookshelf_small_0001")]
     assert [r.split(" | ")[2] for r in rows] == ["seen", "moving"]
+    # The share the policy's own rollout answered sits beside the learned success.
+    assert "| Learned | Rollout | Fallback |" in text
+    assert all(r.split(" | ")[4].endswith("%") for r in rows)
     assert main(["bench", "workcell", "--classes", "bogus"]) == 2
     assert "unknown ['bogus']" in capsys.readouterr().err
     assert main(["bench", "workcell", "--stages", "proxy,warp"]) == 2

@@ -14,6 +14,7 @@ from urplanner_core.agents import load_policy
 from urplanner_core.bench import cells_bench
 from urplanner_core.env import EnvConfig
 from urplanner_core.errors import UserError
+from urplanner_core.evaluation.workcell import rollout_answered
 from urplanner_core.scene import load_scene
 from urplanner_core.scene.families import generate
 from urplanner_core.training import fit as fitting
@@ -178,10 +179,10 @@ def test_bench_cells_names_the_causes_and_the_rollout_share():
         "urplanner:c: goal not reached in 60 steps (position error 0.120 m)",))) == "step cap"
     assert cells_bench.cause(_response(False, (
         "urplanner:c: rollout overlapped an obstacle at step 4",))) == "rollout overlap"
-    assert cells_bench._rollout_answered(_response(True, ("urplanner:c: verified",)))
-    assert not cells_bench._rollout_answered(
+    assert rollout_answered(_response(True, ("urplanner:c: verified",)))
+    assert not rollout_answered(
         _response(True, ("urplanner:c: x", "urplanner:c+proxy: verified")))
-    assert not cells_bench._rollout_answered(_response(True, ("rrtconnect: verified",), True))
+    assert not rollout_answered(_response(True, ("rrtconnect: verified",), True))
     assert cells_bench.cell_seeds(5) == [101, 102, 103, 104, 105]
     assert cells_bench.cell_seeds(2, [7, 9, 11]) == [7, 9]
 

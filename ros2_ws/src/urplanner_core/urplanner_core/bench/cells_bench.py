@@ -82,15 +82,6 @@ def cause(response: object) -> str:
     return re.sub(r"[-+]?\d[\d.e-]*", "#", text)[:60] or "unknown"
 
 
-def _rollout_answered(response: object) -> bool:
-    """Whether the policy's own rollout (no later stage, not the fallback) answered."""
-    if not getattr(response, "success", False) or getattr(response, "used_fallback", False):
-        return False
-    attempts = getattr(response, "attempts", ()) or ()
-    label = attempts[-1].split(": ", 1)[0] if attempts else ""
-    return bool(label) and "+" not in label
-
-
 def _identity(scene_hash: str, fit: dict[str, object], classes: Sequence[str], n: int) -> str:
     payload = {
         "format": RESULT_FORMAT,
@@ -117,7 +108,12 @@ def bench_cell(
     Plain arguments (a Ray task or a spawned process runs it).
     """
     from urplanner_core.bench.workcell_bench import learned_config
-    from urplanner_core.evaluation.workcell import classical_pipeline, run_class, summarize
+    from urplanner_core.evaluation.workcell import (
+        classical_pipeline,
+        rollout_answered,
+        run_class,
+        summarize,
+    )
     from urplanner_core.planning.pipeline import PlanningPipeline
     from urplanner_core.scene.families import generate
     from urplanner_core.training.fit import FitConfig, fit
@@ -170,7 +166,7 @@ def bench_cell(
                 continue
             row: dict[str, object] = dict(summarize(calls))
             misses = [c for c in calls if not c.learned.success]
-            row["rollout_answered"] = float(sum(_rollout_answered(c.learned) for c in calls))
+            row["rollout_answered"] = float(sum(rollout_answered(c.learned) for c in calls))
             row["learned_answered"] = float(sum(c.learned.success for c in calls))
             row["classical_answered"] = float(
                 sum(c.classical.success for c in calls if c.classical is not None)

@@ -100,15 +100,17 @@ def table(results: list[tuple[str, str, dict[str, dict[str, float | str]]]], n: 
         f"{n} feasible queries per class (the service accepts the goal and IK finds a "
         "collision-free configuration for it). Learned: the service pipeline with the "
         "scene's default policy, fallback off (request tolerance 1 mm / 0.01 rad); "
-        "fallback: the share the service with fallback on would answer by RRTConnect; "
+        "rollout: the share the policy's own rollout answered (μ(s) / APE2 selection + "
+        "terminal stage, no later stage); fallback: the share the service with fallback on "
+        "would answer by RRTConnect; "
         "RRTConnect: IK + OMPL RRTConnect + simplification through the same timing and "
         "exact check, same queries. TCP p90 over the queries both answered; ratio: p90 of "
         "learned / RRTConnect TCP per query.",
         "",
-        "| Scene | Policy | Class | Learned | Fallback | p50 / p95 (ms) | RRTConnect "
+        "| Scene | Policy | Class | Learned | Rollout | Fallback | p50 / p95 (ms) | RRTConnect "
         "| RRTConnect p50 (ms) | TCP p90 learned / RRTConnect (m) | TCP ratio p90 "
         "| Max error (mm / mrad) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scene, policy, rows in results:
         for label, r in rows.items():
@@ -122,7 +124,8 @@ def table(results: list[tuple[str, str, dict[str, dict[str, float | str]]]], n: 
             )
             lines.append(
                 f"| {scene} | {policy} | {label} | {_pct(r, 'learned_success')} "
-                f"| {_pct(r, 'fallback_share')} | {r['p50_ms']:.1f} / {r['p95_ms']:.1f} "
+                f"| {_pct(r, 'rollout_share')} | {_pct(r, 'fallback_share')} "
+                f"| {r['p50_ms']:.1f} / {r['p95_ms']:.1f} "
                 f"| {_pct(r, 'classical_success')} | {_num(r, 'classical_p50_ms', '.0f')} "
                 f"| {_num(r, 'tcp_p90')} / {_num(r, 'classical_tcp_p90')} "
                 f"| {_num(r, 'tcp_ratio_p90')} | {err} |"

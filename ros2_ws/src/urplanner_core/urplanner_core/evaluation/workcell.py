@@ -235,15 +235,28 @@ def classical_pipeline(scene: Scene) -> PlanningPipeline:
     return PlanningPipeline(scene, None, PipelineConfig(fallback=True))
 
 
+def rollout_answered(response: PlanningResponse) -> bool:
+    """Whether the policy's own rollout answered: μ(s) or the APE2 selection plus the
+    terminal stage, no later stage (proxy, nominal, via, servo, home, retreat: their
+    candidates are labelled ``<planner>+<stage>``) and not the fallback. The verified
+    candidate is the last of ``attempts``."""
+    if not response.success or response.used_fallback or not response.attempts:
+        return False
+    label = response.attempts[-1].split(": ", 1)[0]
+    return bool(label) and "+" not in label
+
+
 def summarize(calls: list[Call]) -> dict[str, float]:
-    """Per-class numbers: learned success (fallback off), fallback share (the learned failed
-    and the fallback answered), planning time p50/p95, TCP p50/p90 of both on the queries
-    both answered, the per-query TCP ratio p90, largest final errors."""
+    """Per-class numbers: learned success (fallback off), the share the policy's own
+    rollout answered (:func:`rollout_answered`), fallback share (the learned failed and the
+    fallback answered), planning time p50/p95, TCP p50/p90 of both on the queries both
+    answered, the per-query TCP ratio p90, largest final errors."""
     ok = np.array([c.learned.success for c in calls])
     times = np.array([c.learned.planning_time for c in calls])
     out: dict[str, float] = {
         "queries": float(len(calls)),
         "learned_success": float(ok.mean()),
+        "rollout_share": float(np.mean([rollout_answered(c.learned) for c in calls])),
         "p50_ms": 1e3 * float(np.median(times)),
         "p95_ms": 1e3 * float(np.percentile(times, 95)),
     }
