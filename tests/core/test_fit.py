@@ -56,12 +56,13 @@ def test_durations_and_config_are_checked():
     with pytest.raises(ValueError, match="target"):
         fitting.FitConfig(target=0.0)
     names = [r.name for r in fitting.ladder()]
-    assert names == ["recipe", "critics5", "expert"]
+    assert names == ["recipe", "expert", "critics5"]
     # Each rung draws its own seed; the recipe rung is the README's recipe.
     recipe = fitting.ladder(7)[0].args
     assert recipe[recipe.index("--critics") + 1] == "1" and recipe[recipe.index("--seed") + 1]
     assert [r.args[r.args.index("--seed") + 1] for r in fitting.ladder(7)] == ["7", "8", "9"]
-    assert "demos" in fitting.ladder()[2].args
+    assert "demos" in fitting.ladder()[1].args
+    assert [r.share for r in fitting.ladder()] == [0.5, 0.8, 1.0]
 
 
 def test_trainer_stops_once_a_validation_reaches_stop_validation(tmp_path):

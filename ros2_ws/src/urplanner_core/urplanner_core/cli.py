@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
     from urplanner_core.library import cli as library_cli
+    from urplanner_core.robot import radii as robot_cli
     from urplanner_core.scene import cli as scene_cli
     from urplanner_core.training import cli as train_cli
     from urplanner_core.training import fit as fit_cli
@@ -97,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     ed2_cli.add_parser(sub)
     bag_analyze.add_parser(sub)
     library_cli.add_parser(sub)
+    robot_cli.add_parser(sub)
     bench = sub.add_parser("bench", help="benchmarks (timed side by side, not tests)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     env_bench.add_parser(bench_sub)

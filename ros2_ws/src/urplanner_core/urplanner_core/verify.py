@@ -29,14 +29,14 @@ def new_exact_clearance(scene: Scene) -> ExactClearance:
     capsules = None
     if robot.collision == "capsules":
         capsules = []
-        for seg in robot.segments:
+        for seg, radius in zip(robot.segments, robot.segment_radii, strict=True):
             if seg.from_frame != seg.to_frame:
                 raise ValueError(
                     f"robot '{robot.name}': capsule collision needs each segment's two points "
                     f"on one frame (got {seg.from_frame} -> {seg.to_frame})"
                 )
             capsules.append(
-                (seg.from_frame, np.array(seg.from_xyz), np.array(seg.to_xyz), robot.link_radius)
+                (seg.from_frame, np.array(seg.from_xyz), np.array(seg.to_xyz), float(radius))
             )
     return ExactClearance(
         urdf_path=robot.urdf_path,

@@ -83,10 +83,15 @@ def cause(response: object) -> str:
 
 
 def _identity(scene_hash: str, fit: dict[str, object], classes: Sequence[str], n: int) -> str:
+    from urplanner_core.training.fit import FitConfig
+
+    config = FitConfig(**{k: tuple(v) if k == "rungs" else v for k, v in fit.items()})
     payload = {
         "format": RESULT_FORMAT,
         "scene": scene_hash,
         "fit": fit,
+        # the ladder itself (a changed recipe makes earlier results stale)
+        "ladder": [[r.name, list(r.args), r.share] for r in config.climb()],
         "classes": list(classes),
         "n": n,
         "seed": BENCH_SEED,

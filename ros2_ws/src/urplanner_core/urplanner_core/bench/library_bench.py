@@ -42,7 +42,7 @@ def random_layout(
 ) -> Scene:
     """The base scene with random boxes in every region but ``goal_region`` (module doc)."""
     base = workcell.scene
-    margin = base.robot.link_radius + base.safety_offset
+    margin = base.robot.max_radius + base.safety_offset
     data = base.to_dict()
     boxes = list(data["obstacles"])
     target = workcell.regions[goal_region]

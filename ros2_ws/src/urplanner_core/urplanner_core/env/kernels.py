@@ -54,6 +54,7 @@ class KernelData:
     box_half: np.ndarray
     box_lo: np.ndarray
     box_hi: np.ndarray
+    seg_pad: np.ndarray
     rewards: np.ndarray
     voids_goal: bool
 
@@ -100,6 +101,8 @@ class KernelData:
             box_half=np.ascontiguousarray(boxes.slab_half, dtype=f64),
             box_lo=np.ascontiguousarray(boxes.aabb_lo, dtype=f64).reshape(-1, 3),
             box_hi=np.ascontiguousarray(boxes.aabb_hi, dtype=f64).reshape(-1, 3),
+            # boxes expanded by the largest radius; each segment's own: + its pad (<= 0)
+            seg_pad=np.ascontiguousarray(robot.radius_pad, dtype=f64),
             rewards=rewards,
             voids_goal=bool(voids_goal),
         )
@@ -154,6 +157,7 @@ def _evaluate(
     box_half: np.ndarray,
     box_lo: np.ndarray,
     box_hi: np.ndarray,
+    seg_pad: np.ndarray,
     rewards: np.ndarray,
     voids_goal: bool,
 ) -> tuple[np.ndarray, ...]:
@@ -257,7 +261,7 @@ def _evaluate(
                         ps[0] * box_rot[0, col] + ps[1] * box_rot[1, col] + ps[2] * box_rot[2, col]
                     ) + box_trans[col]
                     direction = d0 * box_rot[0, col] + d1 * box_rot[1, col] + d2 * box_rot[2, col]
-                    half = box_half[ax, g]
+                    half = box_half[ax, g] + seg_pad[sg]
                     parallel = abs(direction) < PARALLEL_EPS
                     inv = 1.0 / (PARALLEL_STANDIN if parallel else direction)
                     lo = (-half - start) * inv
@@ -419,6 +423,7 @@ def _actor_rollout(
     box_half: np.ndarray,
     box_lo: np.ndarray,
     box_hi: np.ndarray,
+    seg_pad: np.ndarray,
     rewards: np.ndarray,
     voids_goal: bool,
 ) -> tuple[np.ndarray, np.ndarray, int]:  # pragma: no cover - compiled; tested vs Python
@@ -464,6 +469,7 @@ def _actor_rollout(
             box_half,
             box_lo,
             box_hi,
+            seg_pad,
             rewards,
             voids_goal,
         )

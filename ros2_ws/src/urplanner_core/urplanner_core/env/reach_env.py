@@ -365,7 +365,7 @@ class ReachEnv:
         goal = self.base_T_goal if base_T_goal is None else base_T_goal
         q = np.asarray(q, dtype=float)
         p_start, p_end, tcp = self.robot.segment_points(q)
-        overlap = segment_box_overlap(p_start, p_end, self.boxes)
+        overlap = segment_box_overlap(p_start, p_end, self.boxes, self.scene.segment_pad)
         collided = np.any(overlap > 0.0, axis=(-2, -1))
         r_obstacle = self._obstacle_reward(p_start, p_end, overlap)
         delta_p = goal[:3, 3] - tcp[:, :3, 3]

@@ -24,7 +24,8 @@ def overlaps(scene: Scene, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     """
     p_start, p_end, base_T_tcp = scene.robot.segment_points(q)
     lengths = np.linalg.norm(p_end - p_start, axis=-1)
-    return segment_box_overlap(p_start, p_end, scene.expanded_obstacles), lengths, base_T_tcp
+    ovl = segment_box_overlap(p_start, p_end, scene.expanded_obstacles, scene.segment_pad)
+    return ovl, lengths, base_T_tcp
 
 
 def uoar_reward(scene: Scene, q: np.ndarray) -> np.ndarray:
@@ -37,7 +38,7 @@ def in_collision(scene: Scene, q: np.ndarray) -> np.ndarray:
     """``(B,)`` True where a segment overlaps an expanded box (or ``q`` is out of limits).
     Only the boxes a segment can reach are tested (:attr:`Scene.reachable_obstacles`)."""
     p_start, p_end, _ = scene.robot.segment_points(q)
-    ovl = segment_box_overlap(p_start, p_end, scene.reachable_obstacles)
+    ovl = segment_box_overlap(p_start, p_end, scene.reachable_obstacles, scene.segment_pad)
     hit = np.any(ovl > 0.0, axis=(-2, -1))
     return hit | ~scene.robot.within_limits(q)
 

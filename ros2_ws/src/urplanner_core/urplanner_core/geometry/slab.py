@@ -23,10 +23,15 @@ PARALLEL_STANDIN = 1e-200
 BROAD_PHASE_PAIRS = 2048
 
 
-def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) -> np.ndarray:
+def segment_box_overlap(
+    p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes, pad: np.ndarray | None = None
+) -> np.ndarray:
     """Length of each segment inside each box, l_jg of Eq. 3.7.
 
     p_start, p_end: (..., S, 3) segment endpoints in the world frame.
+    pad: ``(S,)`` added to every half extent for segment ``j`` (per-segment radii: the
+    boxes are expanded by the largest radius and a thinner segment's pad is <= 0; every
+    ``half + pad`` must stay > 0); ``None``: the boxes as they are.
     Returns (..., S, G) overlap lengths in [0, |p_end - p_start|].
 
     Endpoints are mapped into each box frame (T_0^Box), then per axis the slab entry/exit
@@ -47,27 +52,38 @@ def segment_box_overlap(p_start: np.ndarray, p_end: np.ndarray, boxes: Boxes) ->
     # Broad phase: only boxes whose AABB meets the AABB of all segments can overlap them.
     # It pays off only for many segment-box pairs; below that the narrow phase on every box
     # is cheaper than the test (measured: 5 boxes x 16 segments, 73 vs 130 µs).
+    if pad is not None:
+        pad = np.asarray(pad, dtype=float)
+        if pad.shape != batch[-2:-1]:
+            raise ValueError(f"pad must be ({batch[-2]},) per segment, got {pad.shape}")
     if count * int(np.prod(batch[:-1])) <= BROAD_PHASE_PAIRS:
-        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half)
+        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half, pad)
     points = np.concatenate([p_start.reshape(-1, 3), p_end.reshape(-1, 3)])
     lo, hi = points.min(axis=0), points.max(axis=0)
     near = np.all((boxes.aabb_lo <= hi) & (boxes.aabb_hi >= lo), axis=1)
     if near.all():
-        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half)
+        return _overlap(p_start, p_end, boxes.slab_rot, boxes.slab_trans, boxes.slab_half, pad)
     out = np.zeros(batch[:-1] + (count,))
     idx = np.flatnonzero(near)
     if idx.size:
         rot = boxes.slab_rot.reshape(3, 3, count)[:, :, idx].reshape(3, 3 * idx.size)
         trans = boxes.slab_trans.reshape(3, count)[:, idx].reshape(3 * idx.size)
-        out[..., idx] = _overlap(p_start, p_end, rot, trans, boxes.slab_half[:, idx])
+        out[..., idx] = _overlap(p_start, p_end, rot, trans, boxes.slab_half[:, idx], pad)
     return out
 
 
 def _overlap(
-    p_start: np.ndarray, p_end: np.ndarray, rot: np.ndarray, trans: np.ndarray, half: np.ndarray
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    half: np.ndarray,
+    pad: np.ndarray | None = None,
 ) -> np.ndarray:
     """Narrow phase of :func:`segment_box_overlap` on boxes in the slab layout (g boxes)."""
     count = half.shape[1]
+    if pad is not None:
+        half = half + pad[:, None, None]  # (S, 3, g): segment j's own expansion
     batch = np.broadcast_shapes(p_start.shape, p_end.shape)
     delta = p_end - p_start
     length = np.sqrt(np.einsum("...i,...i->...", delta, delta))

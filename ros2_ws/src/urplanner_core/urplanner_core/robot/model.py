@@ -43,12 +43,14 @@ class RobotModelError(ValueError):
 
 @dataclass(frozen=True)
 class SegmentSpec:
-    """A link segment between two points rigidly attached to chain frames."""
+    """A link segment between two points rigidly attached to chain frames, with its capsule
+    radius (``None``: the robot's :attr:`RobotModel.link_radius`)."""
 
     from_frame: str
     from_xyz: tuple[float, float, float]
     to_frame: str
     to_xyz: tuple[float, float, float]
+    radius: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,7 +65,10 @@ class RobotModel:
         acceleration_limits: ``(dof,)`` (rad/s^2), from the spec (URDF has none).
         base_frame: the frame all poses are expressed in.
         tcp_frame: the tool centre point frame.
-        link_radius: a_r, radius of the cylinders encapsulating the segments (m).
+        link_radius: a_r, radius of the cylinders encapsulating the segments (m); with
+            per-segment radii (:attr:`SegmentSpec.radius`), the radius of the segments that
+            give none (:attr:`segment_radii` has every segment's, :attr:`max_radius` the
+            largest).
         segments: the consolidated link segments (Sec. III-A).
         chain: batched-FK description holding the segment frames and the TCP frame.
         urdf_path: the URDF file (``None`` for a DH model or a URDF given as a string).
@@ -91,6 +96,7 @@ class RobotModel:
     collision: str = "capsules"
     _seg_joint: np.ndarray = field(init=False, repr=False)
     _seg_local: np.ndarray = field(init=False, repr=False)
+    _seg_radius: np.ndarray = field(init=False, repr=False)
     _tcp_index: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -98,8 +104,19 @@ class RobotModel:
             if arr.shape != (self.dof,):
                 raise RobotModelError(f"robot '{self.name}': limit arrays must have {self.dof}")
             arr.setflags(write=False)
-        if self.link_radius <= 0:
+        if not (math.isfinite(self.link_radius) and self.link_radius > 0):
             raise RobotModelError(f"robot '{self.name}': link_radius must be > 0")
+        radii = np.array(
+            [self.link_radius if s.radius is None else float(s.radius) for s in self.segments]
+        )
+        bad = np.flatnonzero(~np.isfinite(radii) | (radii <= 0))
+        if bad.size:
+            raise RobotModelError(
+                f"robot '{self.name}': segments[{int(bad[0])}].radius must be > 0, got "
+                f"{radii[bad[0]]}"
+            )
+        radii.setflags(write=False)
+        object.__setattr__(self, "_seg_radius", radii)
         frames = []
         points = []
         for seg in self.segments:
@@ -140,6 +157,28 @@ class RobotModel:
         """``(2 S, 3)`` read-only: each segment end point in its :attr:`segment_joint`
         frame (constant: the links are rigid)."""
         return self._seg_local
+
+    @property
+    def segment_radii(self) -> np.ndarray:
+        """``(S,)`` read-only: each segment's capsule radius (m)."""
+        return self._seg_radius
+
+    @property
+    def max_radius(self) -> float:
+        """The largest segment radius (m): the obstacles' expansion that holds for every
+        segment (:attr:`Scene.expanded_obstacles`)."""
+        return float(self._seg_radius.max())
+
+    @property
+    def radius_pad(self) -> np.ndarray:
+        """``(S,)``: each segment's radius less :attr:`max_radius` (<= 0; zeros for one
+        radius). A segment's own expansion of a box is the common one plus its pad."""
+        return self._seg_radius - self.max_radius
+
+    @property
+    def per_segment_radii(self) -> bool:
+        """Whether the segments' radii differ (else every segment has :attr:`link_radius`)."""
+        return bool(np.any(self._seg_radius != self.link_radius))
 
     @property
     def tcp_index(self) -> int:
@@ -347,7 +386,17 @@ def load_robot_spec(path: str | os.PathLike[str]) -> RobotModel:
             if not isinstance(point, dict) or "frame" not in point:
                 raise _spec_error(source, f"{key}.{end}", "needs a 'frame'")
             ends.append((str(point["frame"]), _xyz(point.get("xyz"), source, f"{key}.{end}")))
-        segments.append(SegmentSpec(ends[0][0], ends[0][1], ends[1][0], ends[1][1]))
+        seg_radius = seg.get("radius")
+        if seg_radius is not None:
+            try:
+                seg_radius = float(seg_radius)
+            except (TypeError, ValueError):
+                raise _spec_error(source, f"{key}.radius", "must be a number (m)") from None
+            if not (math.isfinite(seg_radius) and 0 < seg_radius <= 1.0):
+                raise _spec_error(source, f"{key}.radius", "must be in (0, 1] m")
+        segments.append(
+            SegmentSpec(ends[0][0], ends[0][1], ends[1][0], ends[1][1], seg_radius)
+        )
     accel = data.get("acceleration_limits")
     if accel is not None:
         if not isinstance(accel, list) or len(accel) != len(joints):

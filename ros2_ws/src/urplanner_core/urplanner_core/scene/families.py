@@ -984,7 +984,7 @@ def _region_gap(scene: Scene, q: np.ndarray) -> float:
 def _start_problem(scene: Scene, q: np.ndarray) -> str | None:
     """Why ``q`` is not a start for ``scene``: within a_r + a_o + :data:`START_CLEARANCE` of
     an obstacle, or its TCP within :data:`START_GAP` of the target region."""
-    margin = scene.robot.link_radius + scene.safety_offset + START_CLEARANCE
+    margin = scene.robot.max_radius + scene.safety_offset + START_CLEARANCE
     boxes = scene.obstacles.transformed(scene.base_T_world).expanded(margin)
     problem = start_collision(scene, q, boxes)
     if problem is not None:
@@ -1080,7 +1080,8 @@ def _ik_solve(
             fresh = np.flatnonzero(done & ~found[owner])
             if fresh.size:
                 p_start, p_end, _ = robot.segment_points(q[fresh])
-                free = ~np.any(segment_box_overlap(p_start, p_end, expanded) > 0.0, axis=(1, 2))
+                ovl = segment_box_overlap(p_start, p_end, expanded, scene.segment_pad)
+                free = ~np.any(ovl > 0.0, axis=(1, 2))
                 for row in fresh[free]:
                     if not found[owner[row]]:
                         found[owner[row]] = True
@@ -1171,7 +1172,7 @@ def generate(family: str, seed: int) -> GeneratedCell:
         raise SceneError(f"seed must be an integer >= 0, got {seed!r}")
     seed = int(seed)
     robot = _robot()
-    margin = robot.link_radius + SAFETY_OFFSET
+    margin = robot.max_radius + SAFETY_OFFSET
     rng = np.random.default_rng(seed)
     name = f"{fam.name}_{seed:04d}"
     why = "no draw made a cell"

@@ -40,7 +40,7 @@ class GoalCheck:
         #: Joint 1's origin (on its axis, so fixed) and an upper bound of its TCP distance.
         self.shoulder, self.reach = scene.robot.reach()
         self._real = scene.obstacles.transformed(scene.base_T_world)
-        self._expanded = scene.expanded_obstacles
+        self._expanded = scene.goal_obstacles
         self._real_inv = self._real.box_T_world
         self._expanded_inv = self._expanded.box_T_world
 

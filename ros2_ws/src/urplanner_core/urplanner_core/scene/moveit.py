@@ -330,7 +330,7 @@ def region_report(
     by_obstacle: dict[str, tuple[tuple[str, float], ...]] = {}
     families = (
         ("obstacle", scene.obstacles.transformed(scene.base_T_world)),
-        ("margin", scene.expanded_obstacles),
+        ("margin", scene.goal_obstacles),
     )
     for kind, boxes in families:
         chosen = sampled == REFUSALS.index(kind)
@@ -615,7 +615,7 @@ def _safety_offset_hint(scene: Scene, tcp: np.ndarray, report: RegionReport) -> 
         points = _base_points(scene, _region_points(region, CHECK_SAMPLES, CHECK_SEED))
         local = np.einsum("gij,bj->bgi", inv[:, :3, :3], points) + inv[None, :, :3, 3]
         gap = (np.abs(local) - real.half_extents[None]).max(axis=2)
-        clearance = max(clearance, float(gap.min()) - scene.robot.link_radius)
+        clearance = max(clearance, float(gap.min()) - (scene.goal_margin - scene.safety_offset))
     offset = np.floor((clearance - 1e-9) * 1000.0) / 1000.0
     if not 0.0 < offset < scene.safety_offset:
         return ""

@@ -158,9 +158,43 @@ class Scene:
 
     @cached_property
     def expanded_obstacles(self) -> Boxes:
-        """Obstacles in the robot base frame, expanded by a_r + a_o (Sec. III-A)."""
-        margin = self.robot.link_radius + self.safety_offset
+        """Obstacles in the robot base frame, expanded by a_r + a_o (Sec. III-A). With
+        per-segment radii a_r is the largest (:attr:`RobotModel.max_radius`), and a segment
+        tests these boxes shrunk by its :attr:`segment_pad`."""
+        margin = self.robot.max_radius + self.safety_offset
         return self.obstacles.transformed(self.base_T_world).expanded(margin)
+
+    @property
+    def segment_pad(self) -> np.ndarray | None:
+        """``(S,)`` per-segment change of :attr:`expanded_obstacles`' half extents (each
+        segment's radius less the largest, <= 0), ``None`` for one radius: segment ``k``
+        meets box ``g`` expanded by its own r_k + a_o."""
+        return self.robot.radius_pad if self.robot.per_segment_radii else None
+
+    @cached_property
+    def goal_margin(self) -> float:
+        """The expansion of the goal rule (:mod:`urplanner_core.scene.goals`): a_o plus the
+        radius of the segments that end at the TCP (the largest of them; a_r with one
+        radius or when none ends there)."""
+        robot = self.robot
+        if not robot.per_segment_radii:
+            return robot.link_radius + self.safety_offset
+        q = robot.clip(np.zeros(robot.dof))
+        p_start, p_end, base_T_tcp = robot.segment_points(q)
+        tcp = base_T_tcp[:3, 3] if base_T_tcp.ndim == 2 else base_T_tcp[0, :3, 3]
+        at = (np.linalg.norm(p_start - tcp, axis=-1) < 1e-6) | (
+            np.linalg.norm(p_end - tcp, axis=-1) < 1e-6
+        )
+        radius = float(robot.segment_radii[at].max()) if at.any() else robot.max_radius
+        return radius + self.safety_offset
+
+    @cached_property
+    def goal_obstacles(self) -> Boxes:
+        """Obstacles in the base frame expanded by :attr:`goal_margin` (the same boxes as
+        :attr:`expanded_obstacles` for one radius)."""
+        if not self.robot.per_segment_radii:
+            return self.expanded_obstacles
+        return self.obstacles.transformed(self.base_T_world).expanded(self.goal_margin)
 
     @cached_property
     def reachable_obstacles(self) -> Boxes:
@@ -331,6 +365,8 @@ def robot_content(robot: RobotModel) -> dict[str, object]:
         "segment_local": _rounded(robot.segment_local),
         "tcp": [int(chain.frame_joint[tcp]), _rounded(chain.joint_T_frame[tcp])],
         "link_radius": _rounded(robot.link_radius),
+        # Only with per-segment radii: one-radius robots keep the hashes they had.
+        **({"segment_radii": _rounded(robot.segment_radii)} if robot.per_segment_radii else {}),
     }
 
 
@@ -631,12 +667,12 @@ def start_collision(scene: Scene, q: np.ndarray, expanded: Boxes | None = None) 
     if not expanded.count:
         return None
     p_start, p_end, _ = robot.segment_points(np.asarray(q, dtype=float))
-    overlap = segment_box_overlap(p_start, p_end, expanded)  # (S, G)
+    overlap = segment_box_overlap(p_start, p_end, expanded, scene.segment_pad)  # (S, G)
     if not np.any(overlap > 0.0):
         return None
     seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
     hits = int(np.count_nonzero(np.any(overlap > 0.0, axis=0)))
-    margin = robot.link_radius + scene.safety_offset
+    margin = float(robot.segment_radii[seg]) + scene.safety_offset
     return (
         f"in collision: link segment {seg} runs {overlap[seg, box]:.3f} m inside obstacle "
         f"'{expanded.names[box]}' expanded by a_r + a_o = {margin:.3f} m"
@@ -665,7 +701,7 @@ def check_scene_semantics(scene: Scene, region: bool = True) -> None:
     functions to the boxes they touch.
     """
     where = str(scene.source) if scene.source else f"scene '{scene.name}'"
-    robot, expanded = scene.robot, scene.expanded_obstacles
+    robot, expanded = scene.robot, scene.goal_obstacles
     boxes = scene.obstacles
     centres, sizes = boxes.world_T_box[:, :3, 3], 2.0 * boxes.half_extents
     outside = obstacle_outside_workspace(scene, centres, sizes)
@@ -711,7 +747,7 @@ def check_scene_semantics(scene: Scene, region: bool = True) -> None:
         )
     near = ~far & ~inside
     if near.any():
-        margin = robot.link_radius + scene.safety_offset
+        margin = scene.goal_margin
         parts.append(
             f"{np.count_nonzero(near)} within the safety margin a_r + a_o = {margin:.3f} m of "
             f"an obstacle (least depth {d_margin[near].min():.3f} m)"

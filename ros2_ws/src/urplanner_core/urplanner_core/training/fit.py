@@ -5,10 +5,13 @@ ladder of training recipes (:func:`ladder`), each a :class:`~urplanner_core.trai
 TrainJob` in its own folder under ``OUT``:
 
 1. ``recipe``: the README recipe (APE2:1C, ζ = 5, 300 episodes), which learns most cells;
-2. ``critics5``: APE2:5C, where one critic makes no progress (Scenario 1 needed it);
-3. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
+   it may take half the budget;
+2. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
    demonstrations themselves, ``--expert demos``: ED2's samples collide in obstacle-dense
-   cells, and diffusion training costs minutes the budget does not have).
+   cells, and diffusion training costs minutes the budget does not have); up to 80 % of the
+   budget;
+3. ``critics5``: APE2:5C without expert data (Scenario 1 needed five critics), with what is
+   left.
 
 Every rung validates through the planner service's pipeline every 50 episodes (fallback
 off, 1 mm / 0.01 rad, timed, exact-checked: :meth:`Trainer.evaluate_and_keep_best
@@ -17,7 +20,8 @@ validated policy; DRL runs are not monotone, so the fit keeps the best policy ov
 rungs, not the last. A rung ends when its validation reaches ``target`` (the cell is
 answered: the fit stops), when it *stalls* (:data:`STALL_EVALS` validations in a row
 without a better one, while below ``target``: the next rung starts), when its episodes
-are done, or when the budget (wall time of all rungs, the expert data included) is spent.
+are done, or at its share of the budget (wall time of all rungs, the expert data included;
+the next rung starts) or the budget's end.
 
 The chosen policy is installed where the service finds it: ``POLICIES/<scene name>.pt``
 with a folder ``POLICIES/<scene name>/`` holding ``fit.json`` (what was tried, why it
@@ -67,11 +71,14 @@ class Rung:
         name: label (its run folder ``OUT/<k>_<name>``).
         why: why the fit tries it (printed, and recorded in ``fit.json``).
         args: its ``urplanner train`` options (validation and stop options are added).
+        share: the most of the whole budget it may take while later rungs wait (the last
+            rung that runs takes what is left).
     """
 
     name: str
     why: str
     args: tuple[str, ...]
+    share: float = 1.0
 
 
 def ladder(
@@ -93,21 +100,24 @@ def ladder(
             "recipe",
             "the README recipe: APE2:1C, zeta 5 (learns most cells)",
             ("--critics", "1", "--episodes", count(300), "--seed", str(seed), *base),
-        ),
-        Rung(
-            "critics5",
-            "five critics (APE2:5C): cells where one critic makes no progress",
-            ("--critics", "5", "--episodes", count(300), "--seed", str(seed + 1), *base),
+            share=0.5,
         ),
         Rung(
             "expert",
             "APE2:5C with data compensation from RRTConnect's verified solutions "
             "(k = 5 per sub-area): cells the policy does not find its way through alone",
             (
-                "--critics", "5", "--episodes", count(400), "--seed", str(seed + 2),
+                "--critics", "5", "--episodes", count(400), "--seed", str(seed + 1),
                 "--expert", "demos", "--use", "dc", "--demos-per-area", "5",
                 "--expert-period", "200", *base,
             ),
+            share=0.8,
+        ),
+        Rung(
+            "critics5",
+            "five critics (APE2:5C) without expert data: cells where one critic makes no "
+            "progress",
+            ("--critics", "5", "--episodes", count(300), "--seed", str(seed + 2), *base),
         ),
     )  # fmt: skip
 
@@ -320,7 +330,7 @@ class _Watch:
     def _run(self) -> None:
         while not self._done.wait(1.0):
             if time.monotonic() >= self.deadline:
-                self.reason = "the budget is spent"
+                self.reason = "the budget is spent"  # the whole budget, or this rung's share
             elif stalled(_evaluations(self.folder), self.target):
                 self.reason = f"stalled ({STALL_EVALS} validations without a better one)"
             else:
@@ -411,6 +421,8 @@ def fit(
             (*rung.args, "--stop-validation", f"{config.target:g}", *threads),
         )
         remaining = config.budget_s - spent
+        last = k == len(config.climb()) - 1
+        allowed = remaining if last else min(remaining, rung.share * config.budget_s)
         if not job.done and remaining < MIN_RUNG_S:
             result.status = "not started"
             result.note = f"{max(remaining, 0):.0f} s of the budget left"
@@ -419,7 +431,7 @@ def fit(
         report(f"fit {name}: {rung.name}: {rung.why}")
         t0 = time.monotonic()
         with (
-            _Watch(out / folder, t0 + remaining, config.target) as watch,
+            _Watch(out / folder, t0 + allowed, config.target) as watch,
             tqdm(total=job.episodes, desc=rung.name, unit="ep", disable=not progress) as bar,
         ):
 
@@ -447,7 +459,7 @@ def fit(
         if result.success is not None and result.success >= config.target:
             status = "answered"
             break
-        if watch.reason == "the budget is spent":
+        if watch.reason == "the budget is spent" and spent >= config.budget_s - MIN_RUNG_S:
             status = "budget"
             break
     candidates = [r for r in results if r.success is not None]
