@@ -209,8 +209,11 @@ def test_bench_cells_runs_and_resumes_a_family(tmp_path, capsys):
     from urplanner_core.cli import main
 
     argv = ["bench", "cells", "--families", "tote", "--cells", "1", "--n", "2", "--episodes",
-            "2", "--eval-every", "1", "--eval-goals", "1", "--classes", "seen",
-            "--work", str(tmp_path / "work"), "--out", str(tmp_path / "b.md")]
+            "2", "--eval-every", "1", "--eval-goals", "1", "--classes", "seen", "--rungs",
+            "recipe", "--work", str(tmp_path / "work"), "--out", str(tmp_path / "b.md")]
+    # Two cells on two worker processes first; then the family alone resumes from them.
+    assert main([*argv[:3], "tote,shelf_bay", *argv[4:], "--parallel", "2"]) == 0
+    assert (tmp_path / "work" / "shelf_bay" / "101" / "result.json").exists()
     assert main(argv) == 0
     result = json.loads((tmp_path / "work" / "tote" / "101" / "result.json").read_text())
     assert result["classes"]["seen"]["queries"] == 2.0

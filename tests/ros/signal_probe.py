@@ -8,7 +8,10 @@ so the test knows where a signal landed. Modes:
 - ``spin``: a node without a timer spins (only the signal machinery can wake it);
 - ``callback``: a callback of the main thread runs a long Python loop;
 - ``worker``: a callback on another thread of a multi-threaded executor blocks in a sleep;
-- ``hang``: the node's ``close()`` never returns (the deadline must end the process).
+- ``hang``: the node's ``close()`` never returns (the deadline must end the process);
+- ``swallow``: building the node swallows the first KeyboardInterrupt (as Python does for
+  one raised inside a ctypes callback, e.g. numba's object cache while a kernel loads),
+  says ``swallowed`` and goes on to spin: the signal must be delivered again.
 """
 
 from __future__ import annotations
@@ -36,6 +39,12 @@ class Probe(Node):
         if MODE == "construct":
             while True:
                 sum(range(1000))
+        if MODE == "swallow":
+            try:
+                while True:
+                    sum(range(1000))
+            except KeyboardInterrupt:
+                say("swallowed")
         super().__init__("signal_probe")
         if MODE in ("callback", "worker"):
             self._gc = self.create_guard_condition(self._long)

@@ -153,6 +153,19 @@ def test_a_signal_in_every_phase_ends_the_node_with_its_clean_up(mode, sig):
         assert "not waiting for the threads still running" in child.log, child.log
 
 
+def test_a_swallowed_interrupt_is_delivered_again_until_the_clean_up_starts():
+    child = _probe("swallow")
+    try:
+        assert child.wait_line("constructing"), child.log
+        status, took, lingering = child.stop_within(signal.SIGTERM, EXIT_BOUND_S)
+    finally:
+        child.kill_group()
+    assert status == 0, f"status {status} after {took:.1f} s:\n{child.log}"
+    # The first KeyboardInterrupt was lost in construction; the next one ended the spin.
+    assert "swallowed" in child.log and "spinning" in child.log and "closed" in child.log
+    assert not lingering
+
+
 def test_a_clean_up_that_never_ends_is_cut_off_with_every_thread_s_stack():
     child = _probe("hang", grace=1.0)
     try:

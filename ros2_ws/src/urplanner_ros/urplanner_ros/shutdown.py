@@ -18,6 +18,11 @@ and :class:`Interrupts` handles both signals:
   and sends the main thread a no-op ``SIGURG`` (a blocking system call returns EINTR).
   So no node needs a timer to stop, and a signal during a long callback on another
   thread still ends the spin.
+- A KeyboardInterrupt can be lost: raised inside a ctypes callback (numba's object cache
+  notifies llvmlite through one while a kernel compiles or loads), Python prints
+  "Exception ignored" and goes on. Until the clean-up starts, the signal is therefore
+  delivered again every :data:`REDELIVER_S` s (the same signal, to the main thread), so
+  one that was swallowed lands at the next.
 - From the first signal on, a deadline runs: if the process has not ended
   ``grace`` s later (a clean-up stuck behind a long C call or a stuck thread), the stack of
   every thread goes to stderr and the process exits with :data:`FORCED_EXIT_STATUS`.
@@ -58,6 +63,8 @@ EXIT_JOIN_S = 1.0
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Set (to anything) to have :meth:`Interrupts.install` say when the handlers are in place.
 TRACE_ENV = "URPLANNER_STOP_TRACE"
+#: Seconds between deliveries of a stop signal that did not start the clean-up yet.
+REDELIVER_S = 1.0
 #: Sent to the main thread to interrupt a blocking system call (ignored by default).
 _WAKE_SIGNAL = signal.SIGURG
 
@@ -78,6 +85,9 @@ class Interrupts:
         #: Name of the first signal received (``None``: none yet).
         self.received: str | None = None
         self._raised = False
+        self._holding = False
+        self._signum = 0
+        self._redeliver_thread: threading.Thread | None = None
         self._guard: object | None = None
         self._guard_lock = threading.Lock()
         self._deadline: threading.Timer | None = None
@@ -128,13 +138,26 @@ class Interrupts:
     def hold(self) -> None:
         """From now on signals do not raise (the clean-up runs; the deadline still holds)."""
         self._raised = True
+        self._holding = True
 
     def _handler(self, signum: int, frame: object) -> None:
         self.received = self.received or signal.Signals(signum).name
+        self._signum = self._signum or signum
         if self._raised:
             return  # the clean-up runs: the deadline ends it if it hangs
         self._raised = True
         raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    def _redeliver(self) -> None:
+        """Deliver the stop signal again until the clean-up starts (module docs)."""
+        while not self._stopping.wait(REDELIVER_S):
+            if self._holding:
+                return
+            self._raised = False
+            try:
+                signal.pthread_kill(self._main, self._signum or signal.SIGINT)
+            except (OSError, ProcessLookupError):
+                return
 
     def _watch(self) -> None:
         while not self._stopping.is_set():
@@ -150,6 +173,11 @@ class Interrupts:
                 self._deadline = threading.Timer(self.grace, self._expire)
                 self._deadline.daemon = True
                 self._deadline.start()
+            if self._redeliver_thread is None:
+                self._redeliver_thread = threading.Thread(
+                    target=self._redeliver, name="urplanner-redeliver", daemon=True
+                )
+                self._redeliver_thread.start()
             with self._guard_lock:
                 guard = self._guard
             if guard is not None:
@@ -233,6 +261,7 @@ def run_node(
         status = run(node)
         return 0 if status is None else int(status)
     except (KeyboardInterrupt, ExternalShutdownException, *stop):
+        interrupts.hold()  # at once: no delivery of the signal again from here on
         return interrupted_status
     except RuntimeError:
         # An executor whose context was shut down under it (RCLError "the given context

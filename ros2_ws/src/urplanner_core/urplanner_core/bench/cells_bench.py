@@ -29,7 +29,6 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
@@ -287,6 +286,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--budget", default="15m", help="urplanner fit's budget per cell")
     parser.add_argument("--target", type=float, default=FitConfig.target)
     parser.add_argument("--episodes", type=int, help="urplanner fit --episodes (quick runs)")
+    parser.add_argument("--rungs", default="", help="urplanner fit --rungs (default all)")
     parser.add_argument("--eval-every", type=int, default=EVAL_EVERY)
     parser.add_argument("--eval-goals", type=int, default=EVAL_GOALS)
     parser.add_argument(
@@ -334,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             eval_every=args.eval_every,
             eval_goals=args.eval_goals,
+            rungs=tuple(r.strip() for r in args.rungs.split(",") if r.strip()),
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -350,8 +351,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.parallel == 1:
         results = [bench_cell(*t) for t in tasks]
     else:
-        with ProcessPoolExecutor(args.parallel, mp_context=get_context("spawn")) as pool:
-            results = list(pool.map(bench_cell, *zip(*tasks, strict=True)))
+        results = _run_local(tasks, args.parallel)
     body = table(results, classes, args.n)
     print(body)
     if args.out:
@@ -361,6 +361,26 @@ def run(args: argparse.Namespace) -> int:
         write_section(args.out, args.section, command, body)
         print(f"wrote {args.out}")
     return 0
+
+
+def _run_local(tasks: list[tuple], parallel: int) -> list[dict[str, object]]:
+    """The cells on ``parallel`` spawned worker processes. The workers (and the trainings
+    they run) end with this process: they watch it (:func:`~urplanner_core.lifetime.
+    exit_with_parent`), and an interrupt here terminates them."""
+    import os
+
+    from urplanner_core.lifetime import exit_with_parent
+
+    pool = get_context("spawn").Pool(parallel, exit_with_parent, (os.getpid(),))
+    try:
+        results = pool.starmap(bench_cell, tasks, chunksize=1)
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.close()
+        pool.join()
+    return results
 
 
 def _run_ray(tasks: list[tuple], address: str) -> list[dict[str, object]]:

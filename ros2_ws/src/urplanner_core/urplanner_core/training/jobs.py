@@ -42,7 +42,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -347,12 +347,23 @@ def run_jobs(
     halt = stop if stop is not None else threading.Event()
     reporter = _Reporter(jobs, progress)
     if address is None:
-        with ThreadPoolExecutor(max_workers=parallel) as pool:
-            futures = [pool.submit(run_job, job, halt, grace_s) for job in jobs]
-            pending: set[Future] = set(futures)
+        finished = threading.Event()
+
+        def one(job: TrainJob) -> JobResult:
             try:
-                while pending:
-                    _, pending = wait(pending, timeout=poll_s, return_when=FIRST_COMPLETED)
+                return run_job(job, halt, grace_s)
+            finally:
+                finished.set()
+
+        with ThreadPoolExecutor(max_workers=parallel) as pool:
+            futures = [pool.submit(one, job) for job in jobs]
+            try:
+                # Not concurrent.futures.wait: a KeyboardInterrupt between the locks it
+                # takes one by one leaves a future's lock held, and the worker that
+                # finishes that future (after ending its child) then waits on it forever.
+                while not all(f.done() for f in futures):
+                    finished.wait(poll_s)
+                    finished.clear()
                     reporter.poll()
             except BaseException:
                 halt.set()  # the pool joins its threads on the way out: end their children
