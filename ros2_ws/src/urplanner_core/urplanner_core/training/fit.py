@@ -61,6 +61,8 @@ MIN_RUNG_S = 60.0
 EVAL_EVERY = 50
 #: Goals of each validation class (seen, sequence, jittered).
 EVAL_GOALS = 15
+#: Why a rung stopped at the end of the whole budget.
+BUDGET_SPENT = "the budget is spent"
 
 
 @dataclass(frozen=True)
@@ -310,10 +312,11 @@ def stalled(evaluations: list[float], target: float, window: int = STALL_EVALS) 
 class _Watch:
     """Ends a rung's job at the budget's end or when its validations stall."""
 
-    def __init__(self, folder: Path, deadline: float, target: float) -> None:
+    def __init__(self, folder: Path, deadline: float, target: float, share: bool) -> None:
         self.folder = folder
         self.deadline = deadline
         self.target = target
+        self.share = share
         self.stop = threading.Event()
         self.reason = ""
         self._done = threading.Event()
@@ -330,7 +333,7 @@ class _Watch:
     def _run(self) -> None:
         while not self._done.wait(1.0):
             if time.monotonic() >= self.deadline:
-                self.reason = "the budget is spent"  # the whole budget, or this rung's share
+                self.reason = "its share of the budget is spent" if self.share else BUDGET_SPENT
             elif stalled(_evaluations(self.folder), self.target):
                 self.reason = f"stalled ({STALL_EVALS} validations without a better one)"
             else:
@@ -431,7 +434,7 @@ def fit(
         report(f"fit {name}: {rung.name}: {rung.why}")
         t0 = time.monotonic()
         with (
-            _Watch(out / folder, t0 + allowed, config.target) as watch,
+            _Watch(out / folder, t0 + allowed, config.target, allowed < remaining) as watch,
             tqdm(total=job.episodes, desc=rung.name, unit="ep", disable=not progress) as bar,
         ):
 
@@ -459,7 +462,7 @@ def fit(
         if result.success is not None and result.success >= config.target:
             status = "answered"
             break
-        if watch.reason == "the budget is spent" and spent >= config.budget_s - MIN_RUNG_S:
+        if watch.reason == BUDGET_SPENT or spent >= config.budget_s - MIN_RUNG_S:
             status = "budget"
             break
     candidates = [r for r in results if r.success is not None]
