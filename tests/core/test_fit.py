@@ -225,3 +225,23 @@ def test_bench_cells_runs_and_resumes_a_family(tmp_path, capsys):
     assert "| tote | 101 |" in capsys.readouterr().out
     assert main(["bench", "cells", "--families", "nope", "--work", str(tmp_path / "w")]) == 2
     assert "--families: unknown ['nope']" in capsys.readouterr().err
+
+
+def test_a_rung_is_stopped_when_it_stalls_or_its_time_is_up(tmp_path):
+    import time
+
+    rows = [{"episode": k} for k in range(10)]
+    for k, value in ((1, 0.2), (3, 0.1), (5, 0.2), (7, 0.0)):
+        rows[k]["eval_success"] = value
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    far = time.monotonic() + 600
+    with fitting._Watch(tmp_path, far, 0.95, share=False) as watch:
+        assert watch.stop.wait(30)
+    assert watch.reason.startswith("stalled")
+    (tmp_path / "metrics.jsonl").write_text("")
+    with fitting._Watch(tmp_path, time.monotonic(), 0.95, share=True) as watch:
+        assert watch.stop.wait(30)
+    assert watch.reason == "its share of the budget is spent"
+    with fitting._Watch(tmp_path, time.monotonic(), 0.95, share=False) as watch:
+        assert watch.stop.wait(30)
+    assert watch.reason == fitting.BUDGET_SPENT
