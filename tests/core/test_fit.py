@@ -56,13 +56,13 @@ def test_durations_and_config_are_checked():
     with pytest.raises(ValueError, match="target"):
         fitting.FitConfig(target=0.0)
     names = [r.name for r in fitting.ladder()]
-    assert names == ["recipe", "expert", "critics5"]
+    assert names == ["expert", "recipe", "critics5"]
     # Each rung draws its own seed; the recipe rung is the README's recipe.
-    recipe = fitting.ladder(7)[0].args
+    recipe = fitting.ladder(7)[1].args
     assert recipe[recipe.index("--critics") + 1] == "1" and recipe[recipe.index("--seed") + 1]
     assert [r.args[r.args.index("--seed") + 1] for r in fitting.ladder(7)] == ["7", "8", "9"]
-    assert "demos" in fitting.ladder()[1].args
-    assert [r.share for r in fitting.ladder()] == [0.5, 0.8, 1.0]
+    assert "demos" in fitting.ladder()[0].args
+    assert [r.share for r in fitting.ladder()] == [0.6, 0.9, 1.0]
 
 
 def test_trainer_stops_once_a_validation_reaches_stop_validation(tmp_path):
@@ -102,7 +102,7 @@ def test_fit_trains_installs_and_resumes(cell, tmp_path):
     record = json.loads((policies / scene.name / "fit.json").read_text())
     assert record["chosen"] == "recipe" and record["scene_hash"] == scene.content_hash
     assert (policies / scene.name / "validation.json").exists()
-    assert any("recipe: the README recipe" in line for line in lines)
+    assert any("recipe: the former README recipe" in line for line in lines)
     assert any("installed" in line for line in lines)
     if result.success >= 0.01:
         assert result.status == "answered"

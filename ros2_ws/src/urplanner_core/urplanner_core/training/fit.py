@@ -4,12 +4,13 @@ The one command for a new cell (``urplanner train`` stays for experiments). It c
 ladder of training recipes (:func:`ladder`), each a :class:`~urplanner_core.training.jobs.
 TrainJob` in its own folder under ``OUT``:
 
-1. ``recipe``: the README recipe (APE2:1C, ζ = 5, 300 episodes), which learns most cells;
-   it may take half the budget;
-2. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
+1. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
    demonstrations themselves, ``--expert demos``: ED2's samples collide in obstacle-dense
-   cells, and diffusion training costs minutes the budget does not have); up to 80 % of the
-   budget;
+   cells, and diffusion training costs minutes the budget does not have); up to 60 % of the
+   budget. On the generated cells it validated 100 % at its first validation where the
+   recipe had stalled at 62-89 % (``docs/benchmarks.md``, "Generated cells");
+2. ``recipe``: the former README recipe (APE2:1C, ζ = 5, 300 episodes, no expert data);
+   up to 90 % of the budget;
 3. ``critics5``: APE2:5C without expert data (Scenario 1 needed five critics), with what is
    left.
 
@@ -99,21 +100,21 @@ def ladder(
 
     return (
         Rung(
-            "recipe",
-            "the README recipe: APE2:1C, zeta 5 (learns most cells)",
-            ("--critics", "1", "--episodes", count(300), "--seed", str(seed), *base),
-            share=0.5,
-        ),
-        Rung(
             "expert",
             "APE2:5C with data compensation from RRTConnect's verified solutions "
-            "(k = 5 per sub-area): cells the policy does not find its way through alone",
+            "(k = 5 per sub-area): learns shelves and walls at its first validation",
             (
-                "--critics", "5", "--episodes", count(400), "--seed", str(seed + 1),
+                "--critics", "5", "--episodes", count(400), "--seed", str(seed),
                 "--expert", "demos", "--use", "dc", "--demos-per-area", "5",
                 "--expert-period", "200", *base,
             ),
-            share=0.8,
+            share=0.6,
+        ),
+        Rung(
+            "recipe",
+            "the former README recipe: APE2:1C, zeta 5, no expert data",
+            ("--critics", "1", "--episodes", count(300), "--seed", str(seed + 1), *base),
+            share=0.9,
         ),
         Rung(
             "critics5",
