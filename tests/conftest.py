@@ -1,5 +1,6 @@
-"""Shared pytest set-up: keep any ROS 2 traffic of the tests on this machine, and give
-each pytest-xdist worker ROS domains of its own.
+"""Shared pytest set-up: keep any ROS 2 traffic of the tests on this machine, give each
+pytest-xdist worker ROS domains of its own, and let the processes the tests start see
+SIGINT.
 
 ``make test`` runs the suite in two xdist workers (``-n 2 --dist loadfile``: a module's
 tests stay in one worker). Worker ``k`` moves ``ROS_DOMAIN_ID`` by :data:`WORKER_SPAN`
@@ -8,8 +9,17 @@ tests stay in one worker). Worker ``k`` moves ``ROS_DOMAIN_ID`` by :data:`WORKER
 """
 
 import os
+import signal
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+# A suite started in the background by a non-interactive shell (`make test &`, a CI
+# runner's job) inherits SIGINT ignored, and every process it starts would too: a node
+# that gets SIGINT before it installs its handlers, or a plain script, would never see
+# it. The tests send SIGINT as a terminal or `ros2 launch` does, to processes whose SIGINT
+# is in its default state, so the suite puts it back (children then start with SIG_DFL).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: Domains between one xdist worker's base and the next's (102 valid domain ids here).
 WORKER_SPAN = 51
