@@ -235,13 +235,16 @@ def test_a_rung_is_stopped_when_it_stalls_or_its_time_is_up(tmp_path):
         rows[k]["eval_success"] = value
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     far = time.monotonic() + 600
-    with fitting._Watch(tmp_path, far, 0.95, share=False) as watch:
+    with fitting._Watch(tmp_path, far, 0.95, False, far) as watch:
         assert watch.stop.wait(30)
     assert watch.reason.startswith("stalled")
-    (tmp_path / "metrics.jsonl").write_text("")
-    with fitting._Watch(tmp_path, time.monotonic(), 0.95, share=True) as watch:
+    # At its share, a rung with a validation stops; one without goes on to the budget's end.
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"eval_success": 0.5}) + "\n")
+    with fitting._Watch(tmp_path, time.monotonic(), 0.95, True, far) as watch:
         assert watch.stop.wait(30)
     assert watch.reason == "its share of the budget is spent"
-    with fitting._Watch(tmp_path, time.monotonic(), 0.95, share=False) as watch:
+    (tmp_path / "metrics.jsonl").write_text("")
+    with fitting._Watch(tmp_path, time.monotonic(), 0.95, True, time.monotonic() + 3) as watch:
+        assert not watch.stop.wait(1.5)  # no validation yet: not stopped at the share
         assert watch.stop.wait(30)
     assert watch.reason == fitting.BUDGET_SPENT

@@ -22,7 +22,8 @@ rungs, not the last. A rung ends when its validation reaches ``target`` (the cel
 answered: the fit stops), when it *stalls* (:data:`STALL_EVALS` validations in a row
 without a better one, while below ``target``: the next rung starts), when its episodes
 are done, or at its share of the budget (wall time of all rungs, the expert data included;
-the next rung starts) or the budget's end.
+the next rung starts; a rung without a validation yet goes on to its first) or the
+budget's end.
 
 The chosen policy is installed where the service finds it: ``POLICIES/<scene name>.pt``
 with a folder ``POLICIES/<scene name>/`` holding ``fit.json`` (what was tried, why it
@@ -313,11 +314,14 @@ def stalled(evaluations: list[float], target: float, window: int = STALL_EVALS) 
 class _Watch:
     """Ends a rung's job at the budget's end or when its validations stall."""
 
-    def __init__(self, folder: Path, deadline: float, target: float, share: bool) -> None:
+    def __init__(
+        self, folder: Path, deadline: float, target: float, share: bool, budget_end: float
+    ) -> None:
         self.folder = folder
         self.deadline = deadline
         self.target = target
         self.share = share
+        self.budget_end = budget_end
         self.stop = threading.Event()
         self.reason = ""
         self._done = threading.Event()
@@ -333,7 +337,12 @@ class _Watch:
 
     def _run(self) -> None:
         while not self._done.wait(1.0):
-            if time.monotonic() >= self.deadline:
+            now = time.monotonic()
+            if now >= self.budget_end:
+                self.reason = BUDGET_SPENT
+            elif now >= self.deadline and (not self.share or _evaluations(self.folder)):
+                # A rung at its share goes on to its first validation (else its time
+                # bought nothing), within the whole budget.
                 self.reason = "its share of the budget is spent" if self.share else BUDGET_SPENT
             elif stalled(_evaluations(self.folder), self.target):
                 self.reason = f"stalled ({STALL_EVALS} validations without a better one)"
@@ -435,7 +444,9 @@ def fit(
         report(f"fit {name}: {rung.name}: {rung.why}")
         t0 = time.monotonic()
         with (
-            _Watch(out / folder, t0 + allowed, config.target, allowed < remaining) as watch,
+            _Watch(
+                out / folder, t0 + allowed, config.target, allowed < remaining, t0 + remaining
+            ) as watch,
             tqdm(total=job.episodes, desc=rung.name, unit="ep", disable=not progress) as bar,
         ):
 
