@@ -30,11 +30,16 @@ def _worker_index() -> int:
     return int(name[2:]) if name.startswith("gw") and name[2:].isdigit() else 0
 
 
+#: Holds this worker's base domain, kept apart from ROS_DOMAIN_ID (which some test modules
+#: set for their in-process nodes): ros_processes.module_domain counts from it.
+BASE_ENV = "URPLANNER_TEST_DOMAIN_BASE"
+
+
 def _move_domain() -> None:
-    index = _worker_index()
-    if index:
-        base = int(os.environ.get("ROS_DOMAIN_ID") or os.getpid() % 90)
-        os.environ["ROS_DOMAIN_ID"] = str((base + WORKER_SPAN * index) % 102)
+    base = int(os.environ.get("ROS_DOMAIN_ID") or os.getpid() % 50 + 1)
+    base = (base + WORKER_SPAN * _worker_index()) % 102
+    os.environ["ROS_DOMAIN_ID"] = str(base)
+    os.environ[BASE_ENV] = str(base)
 
 
 _move_domain()

@@ -19,7 +19,12 @@ from urplanner_ros.demo import _stop, find_executable
 
 def module_domain(module: str) -> int:
     """A ROS_DOMAIN_ID for one test module, offset from the run's (``make test`` sets it)."""
-    base = int(os.environ.get("ROS_DOMAIN_ID") or os.getpid() % 90)
+    # The worker's base (conftest.py), not ROS_DOMAIN_ID, which modules set for their nodes.
+    base = int(
+        os.environ.get("URPLANNER_TEST_DOMAIN_BASE")
+        or os.environ.get("ROS_DOMAIN_ID")
+        or os.getpid() % 50 + 1
+    )
     # Within 1..49 of the base: an xdist worker's base is 51 from the other's (conftest.py).
     return (base + 1 + zlib.crc32(module.encode()) % 49) % 102
 

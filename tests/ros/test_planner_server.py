@@ -32,6 +32,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from ros_processes import module_domain  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
@@ -64,7 +65,7 @@ CALL_TIMEOUT = 20.0
 @pytest.fixture(scope="module")
 def ros():
     """Context, the server on a background executor, and a client node."""
-    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 80 + 12)
+    os.environ["ROS_DOMAIN_ID"] = str(module_domain(__name__))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env = ReachEnv(SCENE, EnvConfig(), np.random.default_rng(0))
     offset, scale = env.observation_normalization()
