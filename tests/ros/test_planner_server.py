@@ -482,3 +482,35 @@ def test_the_robot_description_scene_names_its_robot_and_writes_no_file(tmp_path
     assert list(tmp_path.iterdir()) == []
     by_name = scene_with_robot(SCENE, "panda", "")
     assert by_name.robot_ref == "panda" and by_name.content_hash == SCENE.content_hash
+
+
+def test_a_burst_of_fifty_clients_at_the_documented_depth_is_queued_not_dropped(ros):
+    """Finding 6 of issue 23: the server's endpoints keep 100 requests (SERVICE_QOS), and a
+    burst of 50 clients calling with the depth urplanner_move and the README give them
+    (SERVICE_QOS) is answered in full. (Clients of rclpy's default depth 10 lost 9 of 50
+    answers here, after another test's plan: a service's replies share one topic, and a
+    reader of depth 10 can drop its own among the others'.)"""
+    server = ros["server"]
+    for service in (server.service, server.update_service):
+        assert service.qos_profile.depth >= 100
+        assert service.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    clients = [
+        ros["node"].create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
+        for _ in range(50)
+    ]
+    try:
+        for client in clients:
+            assert client.wait_for_service(timeout_sec=CALL_TIMEOUT)
+        # Refused at once (a start outside the limits): the burst, not planning, is tested.
+        futures = [
+            c.call_async(request(start_state=start_msg(_out_of_limits_start()))) for c in clients
+        ]
+        deadline = time.monotonic() + 3 * CALL_TIMEOUT
+        while not all(f.done() for f in futures) and time.monotonic() < deadline:
+            ros["exec"].spin_once(timeout_sec=0.05)
+        answered = sum(f.done() for f in futures)
+        assert answered == 50, f"{50 - answered} of 50 clients got no answer"
+        assert all(f.result().error_code == R.START_STATE_INVALID for f in futures)
+    finally:
+        for client in clients:
+            ros["node"].destroy_client(client)

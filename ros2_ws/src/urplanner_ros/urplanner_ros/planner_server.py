@@ -332,6 +332,7 @@ class PlannerServer(Node):
             UpdateScene,
             "~/update_scene",
             self._on_update_scene,
+            qos_profile=SERVICE_QOS,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self._publish_trigger = self.create_guard_condition(
