@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from urplanner_core.errors import UserError
-from urplanner_core.training.jobs import JobError, JobStopped, TrainJob, run_jobs
+from urplanner_core.training.jobs import JobError, JobStopped, TrainJob, _read_json, run_jobs
 
 #: Format of ``fit.json``.
 FIT_FORMAT = "urplanner-fit"
@@ -250,14 +250,6 @@ Report = Callable[[str], None]
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _read_json(path: Path) -> dict[str, object]:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def _write_json(path: Path, data: dict[str, object]) -> None:
