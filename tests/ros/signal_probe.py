@@ -41,6 +41,7 @@ class Probe(Node):
                 sum(range(1000))
         if MODE == "swallow":
             try:
+                say("swallowing")  # inside the try: the signal may come from here on
                 while True:
                     sum(range(1000))
             except KeyboardInterrupt:

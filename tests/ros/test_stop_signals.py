@@ -156,7 +156,7 @@ def test_a_signal_in_every_phase_ends_the_node_with_its_clean_up(mode, sig):
 def test_a_swallowed_interrupt_is_delivered_again_until_the_clean_up_starts():
     child = _probe("swallow")
     try:
-        assert child.wait_line("constructing"), child.log
+        assert child.wait_line("swallowing"), child.log
         status, took, lingering = child.stop_within(signal.SIGTERM, EXIT_BOUND_S)
     finally:
         child.kill_group()
