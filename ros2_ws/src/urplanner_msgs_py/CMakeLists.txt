@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ObstacleUpdate.msg"
   "msg/ReplannerStatus.msg"
   "msg/TrainingStatus.msg"
+  "srv/PlanCartesian.srv"
   "srv/PlanToPose.srv"
   "srv/UpdateScene.srv"
   "action/MoveToPose.action"

@@ -24,6 +24,7 @@ Semantics:
 
 from __future__ import annotations
 
+import copy
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -264,6 +265,9 @@ class ExactClearance:
     0.1 ms), so one instance serves any number of threads at once.
     """
 
+    #: ``(R, G)`` pairs skipped by this checker (:meth:`allowing`); ``None``: none.
+    _allowed: np.ndarray | None = None
+
     def __init__(
         self,
         urdf_path: Path | str | None,
@@ -277,6 +281,7 @@ class ExactClearance:
         convex_meshes: bool = True,
         joint_frames: JointFramesFn | None = None,
         urdf_xml: str | None = None,
+        attached: Sequence[tuple[str, str, np.ndarray, np.ndarray]] = (),
     ) -> None:
         """Build the reduced model, robot collision geometry and obstacle boxes.
 
@@ -298,6 +303,9 @@ class ExactClearance:
             many configurations then take one numpy pass instead of a pinocchio placement
             update per configuration. It must describe the same URDF (tested for the
             shipped robots).
+        attached: boxes the robot holds, ``(name, frame, frame_T_box (4, 4), half_extents
+            (3,))``: checked against every obstacle as robot geometry of ``frame`` (their
+            link is reported as ``attached:<name>``).
         """
         if (urdf_path is None) == (urdf_xml is None):
             raise ValueError("ExactClearance needs one URDF: urdf_path or urdf_xml")
@@ -342,11 +350,28 @@ class ExactClearance:
                 )
                 geom.addGeometryObject(obj)
 
+        held: dict[int, str] = {}
+        for name, frame, frame_T_box, half_extents in attached:
+            if not model.existFrame(frame):
+                raise ValueError(f"attached object '{name}': unknown frame '{frame}'")
+            half_box = np.asarray(half_extents, dtype=float)
+            if half_box.shape != (3,) or not np.all(half_box > 0.0):
+                raise ValueError(f"attached object '{name}': half extents must be 3 values > 0")
+            box_pose = np.asarray(frame_T_box, dtype=float)
+            fid = model.getFrameId(frame)
+            f = model.frames[fid]
+            obj = pin.GeometryObject(
+                f"attached_{name}", f.parentJoint, fid,
+                f.placement * pin.SE3(box_pose[:3, :3], box_pose[:3, 3]),
+                coal.Box(*(2.0 * half_box)),
+            )  # fmt: skip
+            held[geom.addGeometryObject(obj)] = f"attached:{name}"
+
         # Robot geometries: (name of link, geometry object index); ignored ones dropped.
         self._robot_ids: list[int] = []
         self._robot_links: list[str] = []
         for gid, obj in enumerate(geom.geometryObjects):
-            link = model.frames[obj.parentFrame].name
+            link = held.get(gid) or model.frames[obj.parentFrame].name
             if link in ignored:
                 continue
             if convex_meshes and isinstance(obj.geometry, coal.BVHModelBase):
@@ -458,6 +483,56 @@ class ExactClearance:
         """Link (or capsule frame) of each checked robot geometry, (R,)."""
         return tuple(self._robot_links)
 
+    def links_moving_with(self, joint: str) -> tuple[str, ...]:
+        """The checked links (:attr:`robot_links`, once each, in order) whose geometry is
+        rigid in the frame of actuated joint ``joint`` (its parent joint in the reduced
+        model: locked joints and fixed links after it included)."""
+        if joint not in self.joint_names:
+            raise ValueError(f"links_moving_with: '{joint}' is not an actuated joint")
+        jid = self.model.getJointId(joint)
+        links: dict[str, None] = {}
+        for gid, link in zip(self._robot_ids, self._robot_links, strict=True):
+            if self.geometry_model.geometryObjects[gid].parentJoint == jid:
+                links[link] = None
+        return tuple(links)
+
+    def allowing(self, links: Sequence[str], obstacles: Sequence[str]) -> ExactClearance:
+        """A view of this checker that skips every pair (robot geometry of a link in
+        ``links``, box named in ``obstacles``): allowed contacts, e.g. a hand's with the
+        part it grasps (MoveIt's allowed collision matrix for robot x obstacle pairs).
+
+        The view is a shallow copy: it shares the model, geometry, boxes and per-thread
+        work data and costs an ``(R, G)`` mask. Skipped pairs get the lower bound ``+inf``,
+        so they are never computed; a configuration whose pairs are all skipped has the
+        distance ``inf``. Views compose: ``allowing`` on a view skips its pairs as well.
+
+        links: robot links (or capsule frames, ``attached:<name>`` for held objects); a
+            frame of the model without checked geometry skips nothing.
+        obstacles: box names (:attr:`obstacle_names`); unknown ones raise ``ValueError``.
+        """
+        wanted_boxes = {str(o) for o in obstacles}
+        unknown = sorted(wanted_boxes - set(self.obstacle_names))
+        if unknown:
+            known = ", ".join(self.obstacle_names) or "none"
+            raise ValueError(
+                f"allowing: unknown obstacles {', '.join(unknown)} (obstacles: {known})"
+            )
+        wanted_links = {str(n) for n in links}
+        stray = sorted(
+            n for n in wanted_links - set(self._robot_links) if not self.model.existFrame(n)
+        )
+        if stray:
+            raise ValueError(f"allowing: unknown links {', '.join(stray)}")
+        mask = np.zeros((len(self._robot_links), len(self.obstacle_names)), dtype=bool)
+        if self._allowed is not None:
+            mask |= self._allowed
+        rows = [r for r, link in enumerate(self._robot_links) if link in wanted_links]
+        cols = [g for g, name in enumerate(self.obstacle_names) if name in wanted_boxes]
+        mask[np.ix_(rows, cols)] = True
+        view = copy.copy(self)
+        view._allowed = mask
+        return view
+
     def _to_model_q(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=float)
         if q.ndim != 2 or q.shape[1] != self.dof:
@@ -487,17 +562,22 @@ class ExactClearance:
         return centres
 
     def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
-        """Sphere lower bounds on the signed distance, (N, R, G)."""
+        """Sphere lower bounds on the signed distance, (N, R, G); ``+inf`` for the pairs
+        :meth:`allowing` skips (so branch and bound never computes them)."""
         centres = self._sphere_centres(q_model)
         if len(self._half):
-            return _sphere_box_bounds(
+            bounds = _sphere_box_bounds(
                 np.ascontiguousarray(centres),
                 np.ascontiguousarray(self._box_T_base[:, :3, :3]),
                 np.ascontiguousarray(self._box_T_base[:, :3, 3]),
                 np.ascontiguousarray(self._half, dtype=float),
                 np.ascontiguousarray(self._sphere_radius, dtype=float),
             )
-        return self._lower_bounds_numpy(centres)
+        else:
+            bounds = self._lower_bounds_numpy(centres)
+        if self._allowed is not None:
+            bounds[:, self._allowed] = math.inf
+        return bounds
 
     def _lower_bounds_numpy(self, centres: np.ndarray) -> np.ndarray:
         """:meth:`_lower_bounds` from sphere centres ``(N, R, 3)`` as NumPy array operations

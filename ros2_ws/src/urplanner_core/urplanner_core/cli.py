@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         cells_bench,
         ed2_bench,
         env_bench,
+        joint_goal_bench,
         library_bench,
         pipeline_bench,
         planner_bench,
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     library_bench.add_parser(bench_sub)
     update_bench.add_parser(bench_sub)
     cells_bench.add_parser(bench_sub)
+    joint_goal_bench.add_parser(bench_sub)
     return parser
 
 

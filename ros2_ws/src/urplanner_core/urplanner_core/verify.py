@@ -14,7 +14,8 @@ def exact_clearance(scene: Scene) -> ExactClearance:
     """The exact clearance checker of a scene (cached per scene object).
 
     Uses the URDF collision meshes when the robot spec says ``collision: meshes``, else
-    capsules around the link segments with radius a_r; the URDF file, or the URDF text of
+    capsules around the link segments with radius a_r, plus the boxes the robot holds
+    (:mod:`urplanner_core.scene.attached`); the URDF file, or the URDF text of
     a robot built from text (a ``robot_description``). The cached checker holds only the
     scene's immutable collision model (its work data is per thread), so threads share it.
     """
@@ -30,6 +31,8 @@ def new_exact_clearance(scene: Scene) -> ExactClearance:
     if robot.collision == "capsules":
         capsules = []
         for seg, radius in zip(robot.segments, robot.segment_radii, strict=True):
+            if seg.attached:
+                continue  # a held object: its box below, not its enclosing capsules
             if seg.from_frame != seg.to_frame:
                 raise ValueError(
                     f"robot '{robot.name}': capsule collision needs each segment's two points "
@@ -49,6 +52,7 @@ def new_exact_clearance(scene: Scene) -> ExactClearance:
         capsules=capsules,
         ignore_links=[robot.base_frame],
         joint_frames=robot.joint_frames,
+        attached=[(o.name, o.frame, o.frame_T_box, o.half_extents) for o in robot.attached],
     )
 
 

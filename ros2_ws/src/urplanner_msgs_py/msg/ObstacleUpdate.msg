@@ -4,12 +4,19 @@
 byte ADD=0
 byte MOVE=1
 byte REMOVE=2
+# Attach the obstacle to the robot's tool frame where the hand is now (the latest
+# /joint_states), like MoveIt's AttachedCollisionObject: it leaves the scene and moves with
+# the hand, checked as a part of the robot (no primitive or pose needed).
+byte ATTACH=3
+# Put a held object back among the obstacles where the hand holds it now.
+byte DETACH=4
 
 # The obstacle's name (unique in the scene). ADD of an existing name replaces it (as
-# MoveIt's ADD); MOVE and REMOVE of an unknown name are refused.
+# MoveIt's ADD); MOVE, REMOVE and ATTACH of an unknown name, DETACH of one the robot does
+# not hold, and ADD or ATTACH of a name the robot holds are refused.
 string id
 
-# ADD, MOVE or REMOVE.
+# ADD, MOVE, REMOVE, ATTACH or DETACH.
 byte operation
 
 # The shape (ADD only): BOX (dimensions x, y, z: full sizes) or CYLINDER (dimensions

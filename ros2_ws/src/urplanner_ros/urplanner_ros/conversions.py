@@ -132,20 +132,22 @@ def joint_state_to_q(
     joint_names: Sequence[str],
     name_map: Mapping[str, str] | None = None,
     ignored: Sequence[str] = (),
+    what: str = "start state",
+    code: int = errors.INVALID_ROBOT_STATE,
 ) -> np.ndarray:
     """``q (dof,)`` in the robot's joint order from a JointState matched by name.
 
     Names pass through ``name_map`` first; names in ``ignored`` (e.g. gripper fingers the
     robot model locks) are skipped. Unknown, duplicate or missing names, or a position list
-    of another length, are INVALID_ROBOT_STATE.
+    of another length, are ``code`` (INVALID_ROBOT_STATE), the message naming ``what``.
     """
     name_map = name_map or {}
     names = [name_map.get(n, n) for n in msg.name]
     positions = list(msg.position)
     if len(positions) != len(names):
         raise ConversionError(
-            errors.INVALID_ROBOT_STATE,
-            f"start state has {len(names)} names but {len(positions)} positions",
+            code,
+            f"{what} has {len(names)} names but {len(positions)} positions",
         )
     index = {n: i for i, n in enumerate(joint_names)}
     q = np.full(len(joint_names), np.nan)
@@ -154,19 +156,19 @@ def joint_state_to_q(
             continue
         if name not in index:
             raise ConversionError(
-                errors.INVALID_ROBOT_STATE,
-                f"start state names unknown joint '{name}' (robot joints: "
+                code,
+                f"{what} names unknown joint '{name}' (robot joints: "
                 f"{', '.join(joint_names)})",
             )
         if not math.isnan(q[index[name]]):
-            raise ConversionError(errors.INVALID_ROBOT_STATE, f"joint '{name}' given twice")
+            raise ConversionError(code, f"{what}: joint '{name}' given twice")
         if not math.isfinite(value):
-            raise ConversionError(errors.INVALID_ROBOT_STATE, f"joint '{name}' is {value}")
+            raise ConversionError(code, f"{what}: joint '{name}' is {value}")
         q[index[name]] = value
     missing = [n for n in joint_names if math.isnan(q[index[n]])]
     if missing:
         raise ConversionError(
-            errors.INVALID_ROBOT_STATE, f"start state lacks joints {', '.join(missing)}"
+            code, f"{what} lacks joints {', '.join(missing)}"
         )
     return q
 
@@ -266,8 +268,27 @@ def scene_markers(
     target.scale.z = max(float(region.size[2]), 0.002)
     target.color = _color(0.2, 0.8, 0.2, 0.3)
     markers.append(target)
+    markers += held_markers(scene)
     markers += plan_markers(frame_id, tcp_path, base_T_goal)
     return MarkerArray(markers=markers)
+
+
+def held_markers(scene: Scene) -> list[Marker]:
+    """The objects the robot holds, as cubes locked to their frame (the TCP): RViz moves
+    them with the hand through TF, as MoveIt shows attached collision objects. The first
+    marker clears the namespace, so a detached object's cube goes away."""
+    clear = Marker(ns="attached", id=0, action=Marker.DELETEALL)
+    markers = [clear]
+    for k, obj in enumerate(scene.robot.attached):
+        cube = Marker(ns="attached", id=k, type=Marker.CUBE, action=Marker.ADD)
+        cube.header.frame_id = obj.frame
+        cube.frame_locked = True
+        cube.pose = matrix_to_pose(obj.frame_T_box)
+        cube.scale.x, cube.scale.y, cube.scale.z = (2.0 * obj.half_extents).tolist()
+        cube.color = _color(0.9, 0.6, 0.1, 0.9)
+        cube.text = obj.name
+        markers.append(cube)
+    return markers
 
 
 def plan_markers(

@@ -20,7 +20,12 @@ With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 (in its own callback group, at a cost linear in the boxes; refused beyond ``max_obstacles``,
 outside the workspace bound, or into the start state; every answer names the scene version),
 and with the ``library`` parameter a policy library answers scenes no policy was trained
-for (:mod:`urplanner_ros.scene_updates`, :mod:`urplanner_core.library.live`).
+for (:mod:`urplanner_ros.scene_updates`, :mod:`urplanner_core.library.live`); its ATTACH
+and DETACH make an obstacle a part of the robot, held in the tool frame, and put it back.
+``~/plan_cartesian`` (``PlanCartesian``, like MoveIt's ``compute_cartesian_path``) moves the
+tool along straight lines, with the obstacles a request allows the hand to touch
+(:mod:`urplanner_ros.cartesian_service`); PlanToPose's ``goal_joint_state`` is a joint-space
+goal.
 
 The ``MoveToPose`` action (:mod:`urplanner_ros.move_action`) plans a goal the same way,
 executes it on ``command_topic`` and monitors it. The robot comes from the latched
@@ -40,15 +45,18 @@ other parameter is refused with the reason (they are read at start-up).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import os
 import threading
 import traceback
 
 import numpy as np
+from geometry_msgs.msg import Pose
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
@@ -58,6 +66,11 @@ from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.execution.planner_pool import PlannerPool, default_workers
 from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.planning import errors
+from urplanner_core.planning.cartesian import (
+    CartesianRequest,
+    CartesianResponse,
+    plan_cartesian,
+)
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningRequest,
@@ -66,8 +79,15 @@ from urplanner_core.planning.pipeline import (
 from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import Scene, load_scene
 from urplanner_msgs_py.action import MoveToPose
-from urplanner_msgs_py.srv import PlanToPose, UpdateScene
-from urplanner_ros import conversions, diagnostics, params, scene_updates, shutdown
+from urplanner_msgs_py.srv import PlanCartesian, PlanToPose, UpdateScene
+from urplanner_ros import (
+    cartesian_service,
+    conversions,
+    diagnostics,
+    params,
+    scene_updates,
+    shutdown,
+)
 from urplanner_ros import description as robot_description
 from urplanner_ros.description import (  # noqa: F401  (re-exported: the robot_description API)
     ROBOT_DESCRIPTION_REF,
@@ -325,6 +345,13 @@ class PlannerServer(Node):
             qos_profile=SERVICE_QOS,
             callback_group=self._plan_group,
         )
+        self.cartesian_service = self.create_service(
+            PlanCartesian,
+            "~/plan_cartesian",
+            self._on_plan_cartesian,
+            qos_profile=SERVICE_QOS,
+            callback_group=self._plan_group,
+        )
         # Its own group on the multi-threaded executor: a long update (the build runs in
         # its callback, holding no lock requests need) delays neither plans nor the
         # parameter services; updates wait for each other.
@@ -538,7 +565,25 @@ class PlannerServer(Node):
     def _plan(
         self, request: PlanToPose.Request | MoveToPose.Goal
     ) -> tuple[np.ndarray, PlanningResponse]:
-        base_T_goal = self.resolver.to_base(request.goal)
+        waypoints = list(getattr(request, "cartesian_waypoints", ()))
+        if waypoints:
+            base_T_goal, answer, version = self._cartesian(
+                request.goal.header, request.start_state, waypoints,
+                cartesian_service.cartesian_request(
+                    np.eye(4)[None], np.zeros(0), request.allowed_contacts,
+                    path_tolerance=request.position_tolerance,
+                    velocity_scaling=request.max_velocity_scaling_factor,
+                    acceleration_scaling=request.max_acceleration_scaling_factor,
+                    timeout=request.timeout,
+                ),
+            )  # fmt: skip
+            robot = self.live.scene.robot
+            return base_T_goal, cartesian_service.as_planning_response(answer, robot, version)
+        q_goal = self._goal_q(request.goal_joint_state)
+        if q_goal is None:
+            base_T_goal = self.resolver.to_base(request.goal)
+        else:
+            base_T_goal = self.scene.robot.tcp_pose(q_goal)
         q_start = self._start_q(request.start_state)
         # The workers built the scene the node started with: they answer what the live
         # planner would answer with that scene's own pipeline (LivePlanner.route).
@@ -553,9 +598,77 @@ class PlannerServer(Node):
                 position_tolerance=request.position_tolerance,
                 orientation_tolerance=request.orientation_tolerance,
                 timeout=request.timeout,
+                q_goal=q_goal,
             )
         )
         return base_T_goal, result
+
+    def _goal_q(self, msg: JointState) -> np.ndarray | None:
+        """A joint-space goal's configuration (``None``: the message is empty, a pose
+        goal); ConversionError (INVALID_GOAL_CONSTRAINTS) for names that do not match."""
+        if not (msg.name or msg.position):
+            return None
+        robot = self.scene.robot
+        return conversions.joint_state_to_q(
+            msg, robot.joint_names, self.joint_map, tuple(robot.locked_joints),
+            what="goal joint state", code=errors.INVALID_GOAL_CONSTRAINTS,
+        )  # fmt: skip
+
+    def _cartesian(
+        self,
+        header: Header,
+        start_state: JointState,
+        waypoints: list[Pose],
+        template: CartesianRequest,
+    ) -> tuple[np.ndarray, CartesianResponse, int]:
+        """Plan a straight-line motion in the live scene's current state: the last
+        waypoint (base frame), the core's answer and the scene version it was planned in.
+        ``template``: a :class:`~urplanner_core.planning.cartesian.CartesianRequest` with
+        the request's settings (its waypoints and start are replaced)."""
+        poses = cartesian_service.waypoints_to_base(header, waypoints, self.resolver.to_base)
+        q_start = self._start_q(start_state)
+        state = self.live.route("").state
+        request = dataclasses.replace(template, waypoints=poses, q_start=q_start)
+        pipeline = state.pipeline
+        answer = plan_cartesian(state.scene, pipeline.exact, request, pipeline.config)
+        return poses[-1], answer, state.version
+
+    def _on_plan_cartesian(
+        self, request: PlanCartesian.Request, response: PlanCartesian.Response
+    ) -> PlanCartesian.Response:
+        """``~/plan_cartesian``: the achieved part of a straight-line tool motion (never
+        raises: an unexpected error is answered FAILURE and the node keeps serving)."""
+        try:
+            base_T_goal, answer, version = self._cartesian(
+                request.header, request.start_state, list(request.waypoints),
+                cartesian_service.cartesian_request(
+                    np.eye(4)[None], np.zeros(0), request.allowed_contacts,
+                    request.max_step, request.jump_threshold, request.path_tolerance,
+                    request.avoid_collisions, request.max_velocity_scaling_factor,
+                    request.max_acceleration_scaling_factor, request.timeout,
+                ),
+            )  # fmt: skip
+        except conversions.ConversionError as exc:
+            response.error_code, response.message = int(exc.code), str(exc)
+            return response
+        except Exception as exc:  # the node must answer every request and keep serving
+            self.get_logger().error(f"Cartesian request failed: {traceback.format_exc()}")
+            response.error_code, response.message = errors.FAILURE, f"internal error: {exc!r}"
+            return response
+        cartesian_service.fill(
+            answer, response, self.base_frame, self.external_joint_names(), version
+        )
+        self.stats.add(
+            float(answer.planning_time),
+            answer.success,
+            False,
+            f"{errors.name(answer.error_code)}: {answer.message}",
+        )
+        if answer.trajectory is not None:
+            path = cartesian_service.tcp_path(self.live.scene.robot, answer)
+            self._to_publish.append((path, response.trajectory, base_T_goal))
+            self._publish_trigger.trigger()
+        return response
 
     def _on_update_scene(
         self, request: UpdateScene.Request, response: UpdateScene.Response

@@ -81,6 +81,8 @@ _OPERATIONS = {
     ObstacleUpdateMsg.ADD: "add",
     ObstacleUpdateMsg.MOVE: "move",
     ObstacleUpdateMsg.REMOVE: "remove",
+    ObstacleUpdateMsg.ATTACH: "attach",
+    ObstacleUpdateMsg.DETACH: "detach",
 }
 _SHAPES = {SolidPrimitive.BOX: "box", SolidPrimitive.CYLINDER: "cylinder"}
 
@@ -117,7 +119,7 @@ def updates_from_msg(
         if operation != "add":
             shape = "box"
         fields.append((operation, msg.id, shape, tuple(msg.primitive.dimensions)))
-        if operation != "remove":
+        if operation in ("add", "move"):
             p, q = msg.pose.position, msg.pose.orientation
             posed.append(k)
             positions.append((p.x, p.y, p.z))
@@ -214,8 +216,9 @@ def handle(
     """Apply an ``UpdateScene`` request to ``planner`` and fill ``response``; a refused
     one fills the reason and changes nothing.
 
-    ``q_start``: the start state an update must not put in collision (the latest joint
-    states; ``None``: the scene's start configuration), unless the request's
+    ``q_start``: the robot's configuration (the latest joint states; ``None``: the scene's
+    start configuration): where the hand is for ATTACH and DETACH, and the start state an
+    update must not put in collision, unless the request's
     ``allow_start_collision``. ``max_obstacles``: the cap on the obstacles afterwards,
     checked on the ids alone before anything else, so an oversized request is refused at
     once. The message summarizes (counts per operation, the first names)."""

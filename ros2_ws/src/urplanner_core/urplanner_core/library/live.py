@@ -228,8 +228,9 @@ class LivePlanner:
 
         Args:
             updates: the batch, applied in order.
-            q_start: the start state the obstacles it adds or moves must keep free (with
-                the a_r + a_o margin; default: the scene's start configuration);
+            q_start: the robot's configuration: the start state the obstacles it adds or
+                moves must keep free (with the a_r + a_o margin), and where the hand is for
+                attach and detach (default: the scene's start configuration);
                 :class:`StartCollisionError` otherwise, unless ``allow_start_collision``.
             allow_start_collision: apply it anyway (the message says so).
             max_obstacles: the most obstacles the scene may hold afterwards (``None``: no
@@ -243,7 +244,8 @@ class LivePlanner:
                     old.version, count, f"no change: scene version {old.version} "
                     f"({count} obstacles)", changed=False,
                 )  # fmt: skip
-            scene = apply_updates(old.scene, updates, max_obstacles)
+            q_now = old.scene.start_configuration if q_start is None else q_start
+            scene = apply_updates(old.scene, updates, max_obstacles, q_now)
             if _same_obstacles(old.scene.obstacles, scene.obstacles):
                 return UpdateResult(
                     old.version, count, f"no change ({describe(updates)} leaves the "
@@ -256,7 +258,8 @@ class LivePlanner:
                     f"the start state would be {collision} (set allow_start_collision to "
                     "apply it anyway)"
                 )
-            pipeline = PlanningPipeline(scene, self._policies, self.config)
+            policies = self._held_policies(old, updates, scene)
+            pipeline = PlanningPipeline(scene, policies, self.config)
             pipeline.warm_up()
             version = old.version + 1
             with self._update_lock:
@@ -278,6 +281,19 @@ class LivePlanner:
             return UpdateResult(
                 version, scene.obstacles.count, message, start_collision=collision or ""
             )
+
+    def _held_policies(
+        self, old: _State, updates: Sequence[ObstacleUpdate], scene: Scene
+    ) -> dict[str, Policy]:
+        """The policies of the new state: those for exact scenes, and, when the batch only
+        attaches or detaches objects, the policies the old state planned with, adopted for
+        the new scene (the workcell the policy learned is the same; the held object is a
+        part of the robot in its rollouts' collision tests, and the exact check of every
+        answer)."""
+        if not all(u.operation in ("attach", "detach") for u in updates):
+            return self._policies
+        usable = {name: old.pipeline.policies[name] for name in old.pipeline.planners}
+        return {**self._policies, **{n: adopted(p, scene) for n, p in usable.items()}}
 
     @staticmethod
     def _start_collision(

@@ -1,4 +1,5 @@
-"""Obstacle updates of a live scene: add, move and remove boxes (and cylinders).
+"""Obstacle updates of a live scene: add, move and remove boxes (and cylinders); attach
+one to the robot's hand and detach it.
 
 An :class:`ObstacleUpdate` mirrors one MoveIt ``CollisionObject`` operation on one
 ``shape_msgs/SolidPrimitive`` with a pose, in the scene's world frame:
@@ -8,12 +9,18 @@ An :class:`ObstacleUpdate` mirrors one MoveIt ``CollisionObject`` operation on o
   (``dimensions`` = height, radius: SolidPrimitive's order; it becomes its bounding
   oriented box, 2r × 2r × h about the cylinder's axis, the pose's z);
 - ``move``: obstacle ``name`` gets the new pose (size and shape kept);
-- ``remove``: obstacle ``name`` leaves the scene.
+- ``remove``: obstacle ``name`` leaves the scene;
+- ``attach``: obstacle ``name`` becomes a part of the robot, held in the TCP frame where
+  the hand is at the configuration the batch is applied with (MoveIt's
+  ``AttachedCollisionObject``; :mod:`urplanner_core.scene.attached`);
+- ``detach``: the held object ``name`` is put back among the obstacles where the hand
+  holds it at that configuration.
 
 :func:`apply_updates` validates a whole batch first and applies it all or not at all: a
 NaN, a zero or negative size, a non-unit quaternion, an unknown operation or shape, an
-unknown name to move or remove, a name longer than :data:`MAX_NAME_LENGTH`, a box outside
-the workspace bound of scene files
+unknown name to move, remove, attach or detach (or an attach or detach without the
+robot's configuration, an add or attach of a name the robot holds), a name longer than
+:data:`MAX_NAME_LENGTH`, a box outside the workspace bound of scene files
 (:func:`~urplanner_core.scene.scene.obstacle_outside_workspace`: extents up to
 :data:`~urplanner_core.scene.scene.MAX_OBSTACLE_SIZE`, centres within
 :data:`~urplanner_core.scene.scene.MAX_OBSTACLE_DISTANCE` of the robot base), or more
@@ -34,10 +41,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from urplanner_core.geometry.boxes import Boxes, quat_xyzw_to_matrix
+from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from urplanner_core.robot.model import AttachedObject
+from urplanner_core.scene.attached import attach_pose, robot_holding, world_pose
 from urplanner_core.scene.scene import Scene, obstacle_outside_workspace
 
-OPERATIONS = ("add", "move", "remove")
+OPERATIONS = ("add", "move", "remove", "attach", "detach")
 SHAPES = ("box", "cylinder")
 #: Quaternions may be off unit length by this much (then normalised), as scene files.
 QUAT_TOL = 1e-3
@@ -87,9 +96,9 @@ def count_after(names: Iterable[str], operations: Iterable[tuple[str, str]]) -> 
     only, so a batch over a cap is refused before its updates are validated."""
     present = set(names)
     for operation, name in operations:
-        if operation == "add":
+        if operation in ("add", "detach"):
             present.add(name)
-        elif operation == "remove":
+        elif operation in ("remove", "attach"):
             present.discard(name)
     return len(present)
 
@@ -160,11 +169,17 @@ def _name(update: ObstacleUpdate, k: int) -> str:
 
 
 def apply_updates(
-    scene: Scene, updates: Sequence[ObstacleUpdate], max_obstacles: int | None = None
+    scene: Scene,
+    updates: Sequence[ObstacleUpdate],
+    max_obstacles: int | None = None,
+    q: np.ndarray | None = None,
 ) -> Scene:
     """``scene`` with ``updates`` applied in order (all or nothing; module docstring);
-    ``max_obstacles``: the most obstacles the result may hold (``None``: no cap)."""
+    ``max_obstacles``: the most obstacles the result may hold (``None``: no cap); ``q``:
+    the robot's configuration, which attach and detach need (where the hand is)."""
     old = scene.obstacles
+    held: dict[str, AttachedObject] = {obj.name: obj for obj in scene.robot.attached}
+    holding_changed = False
     if max_obstacles is not None:
         count = count_after(old.names, ((u.operation, u.name) for u in updates))
         problem = cap_problem(count, max_obstacles)
@@ -182,9 +197,36 @@ def apply_updates(
                 f"{where}: unknown operation (expected {', '.join(OPERATIONS)})"
             )
         current = slots.get(name)
+        if update.operation in ("attach", "detach"):
+            q_held = _configuration(scene, q, where)
+        if update.operation in ("add", "attach") and name in held:
+            raise SceneUpdateError(f"{where}: the robot holds an object of that name; detach it")
+        if update.operation == "detach":
+            if name not in held:
+                known = listed(list(held)) or "none"
+                raise SceneUpdateError(f"{where}: the robot holds no such object (held: {known})")
+            obj = held.pop(name)
+            pose = world_pose(scene, obj, q_held)
+            size = (2.0 * np.asarray(obj.half_extents)).tolist()
+            quat = matrix_to_quat_xyzw(pose[:3, :3]).tolist()
+            slots[name] = (k, pose[:3, 3].tolist(), quat, size)
+            holding_changed = True
+            continue
         if update.operation != "add" and current is None:
             known = listed(list(slots)) or "none"
             raise SceneUpdateError(f"{where}: no obstacle of that name (obstacles: {known})")
+        if update.operation == "attach":
+            if isinstance(current, tuple):
+                box = np.eye(4)
+                box[:3, :3] = quat_xyzw_to_matrix(np.array(current[2], dtype=float))
+                box[:3, 3] = current[1]
+                half_box = np.asarray(current[3], dtype=float) / 2.0
+            else:
+                box, half_box = old.world_T_box[current], old.half_extents[current]
+            held[name] = attach_pose(scene, box, half_box, name, q_held)
+            del slots[name]
+            holding_changed = True
+            continue
         if update.operation == "remove":
             del slots[name]
             continue
@@ -227,13 +269,31 @@ def apply_updates(
         raise SceneUpdateError(f"the updated scene is invalid: {exc}") from None
     # Every field a scene file's obstacle needs was validated above (names unique and
     # non-empty, finite poses, unit quaternions, positive extents, the workspace bound).
+    if holding_changed:
+        robot = robot_holding(scene.robot, tuple(held.values()))
+        return dataclasses.replace(scene, obstacles=boxes, robot=robot)
     return dataclasses.replace(scene, obstacles=boxes)
 
 
+def _configuration(scene: Scene, q: np.ndarray | None, where: str) -> np.ndarray:
+    """The robot configuration an attach or detach is applied at, checked."""
+    robot = scene.robot
+    if q is None:
+        raise SceneUpdateError(f"{where}: needs the robot's configuration (where the hand is)")
+    q_arr = np.asarray(q, dtype=float)
+    if q_arr.shape != (robot.dof,) or not np.all(np.isfinite(q_arr)):
+        raise SceneUpdateError(
+            f"{where}: the configuration must be {robot.dof} finite joint positions, got "
+            f"shape {q_arr.shape}"
+        )
+    return q_arr
+
+
 def touched_names(updates: Sequence[ObstacleUpdate], scene: Scene) -> list[str]:
-    """Obstacles of ``scene`` (the updated one) that ``updates`` added or moved."""
+    """Obstacles of ``scene`` (the updated one) that ``updates`` added or moved (not the
+    detached ones: the hand holds them where they are, in contact by design)."""
     present = set(scene.obstacles.names)
-    seen = dict.fromkeys(u.name for u in updates if u.operation != "remove")
+    seen = dict.fromkeys(u.name for u in updates if u.operation in ("add", "move"))
     return [name for name in seen if name in present]
 
 

@@ -4,10 +4,13 @@ In order (:class:`Finishers`, built by :func:`~urplanner_core.planning.chain.def
 
 1. :class:`TerminalFinisher`: a learned candidate goes through the terminal stage
    (:mod:`~urplanner_core.planning.terminal`): from where the rollout stopped, the TCP is
-   servoed onto the goal to the request's tolerance, each step checked;
+   servoed onto the goal to the request's tolerance, each step checked; for a joint goal,
+   the joint servo (:mod:`~urplanner_core.planning.joint_servo`) instead: a checked joint
+   line onto the goal configuration;
 2. :class:`ShortcutFinisher`: the greedy shortcut (:mod:`~urplanner_core.planning.shortcut`)
    straightens a learned path; the unshortened path stays the second alternative;
-3. :class:`PoseCheck`: the final pose within the request's tolerances;
+3. :class:`PoseCheck`: the final pose within the request's tolerances (and, for a joint
+   goal, the last point on the goal configuration);
 4. for each alternative path in turn (the shortcut one, then *the unshortened retry*):
    :class:`Timing` (TOPP-RA within the scaled limits) and :class:`ExactCheck` (pinocchio +
    coal, real boxes) of the *timed samples*, the spline the controller will follow. The
@@ -29,6 +32,7 @@ from urplanner_core.clearance import ExactClearance
 from urplanner_core.env.space import densify
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning import errors
+from urplanner_core.planning.joint_servo import joint_servo
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.request import PlanningResponse
 from urplanner_core.planning.shortcut import shortcut
@@ -103,13 +107,27 @@ class PathFinisher(Protocol):
 
 
 class TerminalFinisher:
-    """The terminal stage from a learned candidate's last configuration."""
+    """The terminal stage from a learned candidate's last configuration: the TCP servo onto
+    the goal pose, or for a joint goal the joint servo onto the goal configuration."""
 
     def __call__(self, draft: Draft, ctx: StageContext) -> str | None:
         """Append the terminal stage's waypoints; its message when it does not reach."""
         if not draft.candidate.learned:
             return None
         path, req = draft.paths[0], ctx.request
+        if req.q_goal is not None:
+            servo = joint_servo(
+                ctx.segments,
+                path,
+                req.q_goal,
+                ctx.terminal.check_step,
+                ctx.config.max_joint_step,
+            )
+            if servo.path is None:
+                return servo.message
+            draft.paths = [servo.path]
+            draft.notes.append(servo.message)
+            return None
         terminal = terminal_stage(
             ctx.scene,
             path[-1],
@@ -140,12 +158,21 @@ class ShortcutFinisher:
         return None
 
 
+#: A joint goal's answer ends this close to the goal configuration (rad, every joint).
+JOINT_GOAL_TOLERANCE = 1e-6
+
+
 class PoseCheck:
-    """The final pose within the request's tolerances."""
+    """The final pose within the request's tolerances; for a joint goal, the last point on
+    the goal configuration as well (within :data:`JOINT_GOAL_TOLERANCE`)."""
 
     def __call__(self, draft: Draft, ctx: StageContext) -> str | None:
         """Measure the final pose errors; the miss when they are out of tolerance."""
         req = ctx.request
+        if req.q_goal is not None:
+            gap = float(np.abs(draft.paths[0][-1] - req.q_goal).max())
+            if gap > JOINT_GOAL_TOLERANCE:
+                return f"final configuration {gap:.2e} rad off the joint goal"
         base_T_tcp = ctx.scene.robot.tcp_pose(draft.paths[0][-1])
         pos_err = float(np.linalg.norm(base_T_tcp[:3, 3] - req.base_T_goal[:3, 3]))
         rot_err = float(rotation_angle(base_T_tcp[:3, :3], req.base_T_goal[:3, :3]))

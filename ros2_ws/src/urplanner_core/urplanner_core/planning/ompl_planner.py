@@ -156,6 +156,59 @@ class OmplPlanner:
         q_goal = ik.best_free
         if q_goal is None:
             return fail(PlanStatus.NO_IK_SOLUTION, "no collision-free IK solution")
+        return self._search_from(scene, q_start, q_goal, rng, timeout, t0)
+
+    def plan_to_configuration(
+        self,
+        scene: Scene,
+        q_goal: np.ndarray,
+        q_start: np.ndarray,
+        rng: np.random.Generator,
+        timeout: float | None = None,
+    ) -> PlanResult:
+        """Plan ``q_start (dof,)`` → the goal configuration ``q_goal (dof,)`` itself: the
+        search of :meth:`plan` without its IK (a joint-space goal, as MoveIt's joint
+        constraints give it). The path's last state is ``q_goal``."""
+        t0 = time.perf_counter()
+        robot = scene.robot
+        q_start = np.asarray(q_start, dtype=float)
+        q_goal = np.asarray(q_goal, dtype=float)
+        for label, q in (("q_start", q_start), ("q_goal", q_goal)):
+            if q.shape != (robot.dof,):
+                raise ValueError(f"{label} must be ({robot.dof},), got {q.shape}")
+        if in_collision(scene, q_start[None])[0]:
+            return PlanResult(
+                None,
+                "start configuration in collision or limits",
+                time.perf_counter() - t0,
+                PlanStatus.START_INVALID,
+            )
+        if in_collision(scene, q_goal[None])[0]:
+            return PlanResult(
+                None,
+                "goal configuration in collision or limits",
+                time.perf_counter() - t0,
+                PlanStatus.PLANNING_FAILED,
+            )
+        return self._search_from(scene, q_start, q_goal, rng, timeout, t0)
+
+    def _search_from(
+        self,
+        scene: Scene,
+        q_start: np.ndarray,
+        q_goal: np.ndarray,
+        rng: np.random.Generator,
+        timeout: float | None,
+        t0: float,
+    ) -> PlanResult:
+        """The search ``q_start`` → ``q_goal`` (both valid) in what is left of ``timeout``
+        after ``t0``, its path finally checked."""
+        cfg = self.config
+        robot = scene.robot
+
+        def fail(status: PlanStatus, message: str) -> PlanResult:
+            return PlanResult(None, message, time.perf_counter() - t0, status)
+
         deadline = None if timeout is None else t0 + timeout
         budget = cfg.time_limit
         if deadline is not None:

@@ -16,6 +16,13 @@ One request goes through these steps, each with the MoveIt error code it can end
    unshortened path retried when the shortcut one fails. The first candidate that passes is
    the answer.
 
+A joint goal (``PlanningRequest.q_goal``, MoveIt's joint constraints) is validated as a
+configuration (limits, collision), planned by the learned stages toward its TCP pose and
+finished by the joint servo (:mod:`~urplanner_core.planning.joint_servo`: a checked joint
+line onto the goal configuration, from the candidate's end or an earlier waypoint); the
+servo stage tries the direct joint line from the start, and the fallback is RRTConnect
+straight to the goal configuration, without IK. Its answer ends on ``q_goal``.
+
 The request tolerances are the service's (``PipelineConfig.position_tolerance``, default
 1 mm, down to ``min_position_tolerance`` 0.1 mm; the same for orientation, 0.01 rad down to
 0.001 rad). The scene's ``tolerances`` are the policy's training target (its reach
@@ -43,6 +50,7 @@ from urplanner_core.agents.policy import Policy, PolicyError, load_policy_librar
 from urplanner_core.clearance import ExactClearance
 from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.planning import errors, interface
+from urplanner_core.planning.cartesian import CartesianRequest, CartesianResponse, plan_cartesian
 from urplanner_core.planning.chain import Chain, default_chain
 from urplanner_core.planning.config import (
     REQUEST_DEFAULTS,
@@ -269,3 +277,8 @@ class PlanningPipeline:
         ``None`` when there is none."""
         offset = self.config.proxy_max_offset
         return nominal_goal(self.scene, self.policies[policy], base_T_goal, offset)
+
+    def plan_cartesian(self, request: CartesianRequest) -> CartesianResponse:
+        """A straight-line tool motion in this pipeline's scene, with its exact checker,
+        settings and clock (:func:`~urplanner_core.planning.cartesian.plan_cartesian`)."""
+        return plan_cartesian(self.scene, self.exact, request, self.config, self.clock)

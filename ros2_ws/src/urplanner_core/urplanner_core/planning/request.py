@@ -14,15 +14,21 @@ from urplanner_core.planning.config import PipelineConfig
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.timing import TimedTrajectory
 from urplanner_core.scene.goals import GoalCheck
-from urplanner_core.scene.scene import Scene
+from urplanner_core.scene.scene import Scene, start_collision
 
 
 @dataclass(frozen=True)
 class PlanningRequest:
     """One planning query, already in the robot base frame and joint order.
 
+    The goal is a TCP pose (``base_T_goal``) or, as MoveIt's joint constraints give it, a
+    joint configuration (``q_goal``): with ``q_goal`` set, ``base_T_goal`` is ignored (it may
+    be ``None``), the goal pose is the forward kinematics of ``q_goal`` and the answer's last
+    point is ``q_goal`` itself (:mod:`~urplanner_core.planning.joint_servo`).
+
     Attributes:
-        base_T_goal: ``(4, 4)`` goal TCP pose in the robot base frame.
+        base_T_goal: ``(4, 4)`` goal TCP pose in the robot base frame (``None`` or ignored
+            with ``q_goal``).
         q_start: ``(dof,)`` start configuration (rad).
         policy: policy name ("" = the one trained for the scene).
         velocity_scaling, acceleration_scaling: fractions of the limits (0 = default).
@@ -31,9 +37,12 @@ class PlanningRequest:
         orientation_tolerance: allowed final rotation angle to the goal (rad; 0 = the
             pipeline's default, 0.01 rad).
         timeout: wall-clock budget (s; 0 = default).
+        q_goal: ``(dof,)`` goal configuration (rad), or ``None`` for a pose goal. It must be
+            finite, within the joint limits (INVALID_GOAL_CONSTRAINTS, naming the joint) and
+            out of contact in the parameterized and the exact check (GOAL_IN_COLLISION).
     """
 
-    base_T_goal: np.ndarray
+    base_T_goal: np.ndarray | None
     q_start: np.ndarray
     policy: str = ""
     velocity_scaling: float = 0.0
@@ -41,6 +50,7 @@ class PlanningRequest:
     position_tolerance: float = 0.0
     orientation_tolerance: float = 0.0
     timeout: float = 0.0
+    q_goal: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -56,7 +66,8 @@ class PlanningResponse:
         path_length: TCP path length of the trajectory (m).
         min_clearance: exact minimum robot-obstacle distance along the trajectory (m).
         position_error, orientation_error: measured at the last point (m, rad).
-        policy_used: policy of the learned rollout, or ``rrtconnect`` for the fallback.
+        policy_used: policy of the learned rollout, ``joint line`` for the direct joint
+            line of a joint goal, or ``rrtconnect`` for the fallback.
         used_fallback: the classical fallback produced the trajectory.
         attempts: one line per candidate tried, with its outcome.
         tcp_path: ``(N, 3)`` TCP positions along the trajectory (base frame, m), the
@@ -100,7 +111,11 @@ class Rejected(Exception):
 
 @dataclass(frozen=True)
 class Resolved:
-    """A validated request with its defaults filled in."""
+    """A validated request with its defaults filled in.
+
+    ``base_T_goal`` is always the goal pose (for a joint goal, the TCP pose of ``q_goal``);
+    ``q_goal`` is the validated goal configuration, ``None`` for a pose goal.
+    """
 
     base_T_goal: np.ndarray
     q_start: np.ndarray
@@ -109,6 +124,7 @@ class Resolved:
     position_tolerance: float
     orientation_tolerance: float
     timeout: float
+    q_goal: np.ndarray | None = None
 
 
 def resolve(
@@ -120,15 +136,31 @@ def resolve(
 ) -> Resolved:
     """``request`` validated against ``config``'s bounds and the scene, its zero fields
     replaced by ``config``'s defaults; :class:`Rejected` (with the MoveIt code) if it
-    cannot be planned."""
-    goal = _goal_pose(request.base_T_goal)
+    cannot be planned.
+
+    A joint goal (``request.q_goal``) is checked as a configuration instead of by the goal
+    pose rule (:class:`GoalCheck`): its TCP is reachable by construction, and the
+    configuration check of every link segment covers the TCP's own segment.
+    """
+    if request.q_goal is not None:
+        q_goal: np.ndarray | None = _joint_goal(request.q_goal, scene)
+        goal = scene.robot.tcp_pose(q_goal)
+    elif request.base_T_goal is None:
+        raise Rejected(
+            errors.INVALID_GOAL_CONSTRAINTS, "the request has no goal (neither pose nor joints)"
+        )
+    else:
+        q_goal, goal = None, _goal_pose(request.base_T_goal)
     vel, acc, pos_tol, rot_tol, timeout = _limits(request, config)
     q = _start_state(request.q_start, scene, exact)
-    refusal = goal_check.refusal(goal[:3, 3], pos_tol)
-    if refusal is not None:
-        code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
-        raise Rejected(code, refusal.message)
-    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout)
+    if q_goal is not None:
+        _joint_goal_free(q_goal, scene, exact)
+    else:
+        refusal = goal_check.refusal(goal[:3, 3], pos_tol)
+        if refusal is not None:
+            code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
+            raise Rejected(code, refusal.message)
+    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal)
 
 
 def _goal_pose(base_T_goal: np.ndarray) -> np.ndarray:
@@ -235,3 +267,50 @@ def _start_state(q_start: np.ndarray, scene: Scene, exact: ExactClearance) -> np
             f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
         )
     return q
+
+
+def _joint_goal(q_goal: np.ndarray, scene: Scene) -> np.ndarray:
+    """The goal configuration, checked: ``dof`` finite values within the joint limits
+    (INVALID_GOAL_CONSTRAINTS, as MoveIt answers joint constraints it cannot meet)."""
+    robot = scene.robot
+    q = np.asarray(q_goal, dtype=float)
+    if q.shape != (robot.dof,):
+        raise Rejected(
+            errors.INVALID_GOAL_CONSTRAINTS,
+            f"joint goal must be {robot.dof} joint positions ({', '.join(robot.joint_names)}), "
+            f"got shape {q.shape}",
+        )
+    bad = np.flatnonzero(~np.isfinite(q))
+    if bad.size:
+        j = int(bad[0])
+        raise Rejected(
+            errors.INVALID_GOAL_CONSTRAINTS,
+            f"joint goal: {robot.joint_names[j]} = {q[j]} is not a finite number",
+        )
+    outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+    if outside.size:
+        j = int(outside[0])
+        raise Rejected(
+            errors.INVALID_GOAL_CONSTRAINTS,
+            f"joint goal: {robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
+            f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
+        )
+    return q
+
+
+def _joint_goal_free(q_goal: np.ndarray, scene: Scene, exact: ExactClearance) -> None:
+    """GOAL_IN_COLLISION unless the goal configuration is out of the expanded obstacles
+    (a_r + a_o, the parameterized space every path is planned in) and out of contact."""
+    dist = float(exact.distances(q_goal[None]).min())
+    if in_collision(scene, q_goal[None])[0]:
+        why = start_collision(scene, q_goal)
+        raise Rejected(
+            errors.GOAL_IN_COLLISION,
+            f"goal configuration {why or 'overlaps an obstacle expanded by a_r + a_o'} "
+            f"(exact clearance {dist:.4f} m)",
+        )
+    if dist <= 0.0:
+        raise Rejected(
+            errors.GOAL_IN_COLLISION,
+            f"goal configuration is in contact with an obstacle (exact distance {dist:.4f} m)",
+        )

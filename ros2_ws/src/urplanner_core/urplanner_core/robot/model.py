@@ -51,6 +51,25 @@ class SegmentSpec:
     to_frame: str
     to_xyz: tuple[float, float, float]
     radius: float | None = None
+    #: Name of the attached object this segment encloses ("" for the arm's own links).
+    attached: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class AttachedObject:
+    """A box held by the robot (MoveIt's ``AttachedCollisionObject``): rigid in ``frame``.
+
+    Attributes:
+        name: the obstacle's name (it leaves the scene's obstacles while attached).
+        frame: the chain frame it is fixed in (the TCP frame).
+        frame_T_box: ``(4, 4)`` its pose in ``frame``.
+        half_extents: ``(3,)`` half sizes (m).
+    """
+
+    name: str
+    frame: str
+    frame_T_box: np.ndarray
+    half_extents: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +95,9 @@ class RobotModel:
         package_dirs: where ``package://`` mesh URIs resolve.
         locked_joints: non-actuated joints (e.g. fingers) and the value they are locked at.
         collision: ``"meshes"`` (URDF collision geometry) or ``"capsules"`` (segments).
+        attached: held objects (:mod:`urplanner_core.scene.attached`): each is a box for
+            the exact check and capsules (segments marked with its name) for the
+            parameterized space.
     """
 
     name: str
@@ -94,6 +116,8 @@ class RobotModel:
     package_dirs: tuple[Path, ...] = ()
     locked_joints: Mapping[str, float] = field(default_factory=dict)
     collision: str = "capsules"
+    #: Objects the robot holds; their enclosing segments are the last of :attr:`segments`.
+    attached: tuple[AttachedObject, ...] = ()
     _seg_joint: np.ndarray = field(init=False, repr=False)
     _seg_local: np.ndarray = field(init=False, repr=False)
     _seg_radius: np.ndarray = field(init=False, repr=False)

@@ -214,6 +214,16 @@ def _request_joints(
     return start, goal
 
 
+def read_request_joints(
+    request_path: str | os.PathLike[str], joints: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The start state and the joint-space goal (``goal_constraints[0]``) of a
+    MotionPlanRequest YAML, ``(dof,)`` each in the order of ``joints``, as the import reads
+    them (the start not clipped); :class:`SceneError` names a missing or malformed key."""
+    source = Path(request_path)
+    return _request_joints(_read_yaml(source), joints, source)
+
+
 # --- what the planner service accepts of a target region -------------------------------
 
 _KIND_TEXT = {

@@ -1,6 +1,7 @@
 """The classical fallback: IK + OMPL RRTConnect when every learned candidate failed (with
-``PipelineConfig.fallback``), in the time the learned stages left. OMPL seeds one
-process-wide generator, so the searches of concurrent requests take turns."""
+``PipelineConfig.fallback``), in the time the learned stages left; for a joint goal,
+RRTConnect straight to the goal configuration, no IK. OMPL seeds one process-wide
+generator, so the searches of concurrent requests take turns."""
 
 from __future__ import annotations
 
@@ -37,6 +38,11 @@ class Fallback:
         req = ctx.request
         with self._lock:
             left = ctx.deadline - ctx.clock()
-            result = self.planner.plan(ctx.scene, req.base_T_goal, req.q_start, ctx.rng, left)
+            if req.q_goal is not None:
+                result = self.planner.plan_to_configuration(
+                    ctx.scene, req.q_goal, req.q_start, ctx.rng, left
+                )
+            else:
+                result = self.planner.plan(ctx.scene, req.base_T_goal, req.q_start, ctx.rng, left)
         ctx.last_status = result.status
         yield Candidate(FALLBACK_NAME, result, None, FALLBACK_NAME)
