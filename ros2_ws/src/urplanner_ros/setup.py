@@ -27,6 +27,7 @@ setup(
             "fake_arm = urplanner_ros.fake_arm:main",
             "basket = urplanner_ros.basket:main",
             "task_executive = urplanner_ros.task_executive:main",
+            "pick_place = urplanner_ros.pick_place:main",
             "recorder = urplanner_ros.recorder:main",
             "urplanner_demo = urplanner_ros.demo:main",
             "planner_server = urplanner_ros.planner_server:main",

@@ -9,7 +9,12 @@
    ``--basket-seconds``;
 4. everything stops cleanly: SIGINT, then SIGTERM after a timeout, SIGKILL as the last
    resort, newest process first, the recorder last; no process outlives the demo;
-5. ``urplanner bag analyze`` runs on the bag: the table and the plot paths are printed.
+5. ``urplanner bag analyze`` runs on the bag: the table and the plot paths are printed;
+6. the pick-and-place phase (``--pick-task``, default ``models/tasks/bookshelf_pick.yaml``;
+   empty: skipped): ``recorder``, ``planner_server`` and ``fake_arm`` start again in the
+   task's scene and ``pick_place`` runs the cycle (pre-grasp, approach, attach, retreat,
+   carry, place, detach, depart, home), each segment planned, exact-checked and executed;
+   its bag's analysis lists the cycle per segment.
 
 Every child gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and one ``ROS_DOMAIN_ID``
 (``--domain-id``, else the inherited one, else one derived from the PID). Executables are
@@ -31,6 +36,8 @@ from datetime import datetime
 from pathlib import Path
 
 PACKAGE = "urplanner_ros"
+#: The shipped pick-and-place task (a name in ``models/tasks``, or a task file's path).
+DEFAULT_PICK_TASK = "bookshelf_pick"
 PLANNED = "/urplanner/planned_trajectory"
 #: Topics the demo records.
 TOPICS = (
@@ -271,8 +278,72 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"{name}: {path}")
     for line in demo_counts(out / "executive.jsonl", analysis):
         print(line)
+    if args.pick_task:
+        status = max(status, run_pick_phase(args, env, out / "pick", t0))
     print(f"urplanner_demo: finished in {time.monotonic() - t0:.1f} s")
     return status
+
+
+#: Topics the pick-and-place phase records.
+PICK_TOPICS = (
+    "/joint_states",
+    PLANNED,
+    "/pick_place/pick_cycle",
+    "/urplanner/move_to_pose/_action/feedback",
+)
+
+
+def run_pick_phase(args: argparse.Namespace, env: dict[str, str], out: Path, t0: float) -> int:
+    """The pick-and-place phase (module docstring, step 6); returns its exit status."""
+    from urplanner_core.bags.analyze import analyze_bag, format_table
+    from urplanner_core.execution.pick_cycle import load_pick_task
+    from urplanner_core.robot.model import models_dir
+    from urplanner_core.scene.scene import load_scene
+
+    task_path = Path(args.pick_task)
+    if not task_path.suffix:
+        task_path = models_dir() / "tasks" / f"{args.pick_task}.yaml"
+    task = load_pick_task(task_path)
+    scene_ref = task.scene
+    if not scene_ref.endswith((".yaml", ".yml")):
+        scene_ref = str(models_dir() / "scenes" / f"{task.scene}.yaml")
+    bag = out / "bag"
+    procs = Processes(env, out / "logs")
+    try:
+        procs.start("recorder", ros_args({"topics": list(PICK_TOPICS), "output": str(bag)}))
+        procs.start("planner_server", ros_args({"scene": scene_ref}))
+        procs.start("fake_arm", ros_args({"scene": scene_ref}))
+        recording = tuple(f"recording {t} " for t in ("/joint_states", PLANNED))
+        if not procs.wait_for_log("recorder", recording, args.startup_timeout):
+            raise RuntimeError(f"pick phase: nodes not up: see {procs.logs}")
+        print(f"[{time.monotonic() - t0:5.1f} s] pick phase: planner_server on {task.scene} up")
+        pick = procs.start(
+            "pick_place",
+            ros_args(
+                {
+                    "task": str(task_path.resolve()),
+                    "row_subscribers": 1,  # the recorder
+                    "results_path": str(out / "pick.jsonl"),
+                }
+            ),
+            console=True,
+        )
+        try:
+            code = pick.wait(timeout=args.executive_timeout)
+        except subprocess.TimeoutExpired:
+            print("urplanner_demo: pick_place timed out", file=sys.stderr)
+            code = 1
+        procs.stop("pick_place")
+        procs.stop("fake_arm")
+        procs.stop("planner_server")
+        procs.stop("recorder")
+    except BaseException:
+        procs.stop_all()
+        raise
+    analysis = analyze_bag(bag, load_scene(scene_ref))
+    print(format_table(analysis))
+    print(f"[{time.monotonic() - t0:5.1f} s] pick cycle done (exit {code}); bag {bag}")
+    return int(code != 0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -287,6 +358,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="(s)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    parser.add_argument(
+        "--pick-task",
+        default=DEFAULT_PICK_TASK,
+        help="pick-and-place task of the last phase: a name in models/tasks or a file ('' = "
+        "skip it)",
+    )
     return parser
 
 

@@ -41,6 +41,7 @@ import argparse
 import bisect
 import csv
 import dataclasses
+import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -59,6 +60,9 @@ from urplanner_core.verify import check_path
 
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+STRING = "std_msgs/msg/String"
+#: Topic suffix of the pick-and-place rows (``/pick_place/pick_cycle``).
+PICK_SUFFIX = "/pick_cycle"
 PLAN_SUFFIXES = ("planned_trajectory", "episode_trajectory")
 #: Relative excess over a joint limit that still counts as within it.
 LIMIT_TOLERANCE = 1e-3
@@ -131,6 +135,9 @@ class BagAnalysis:
     recovered: tuple[Recovery, ...] = ()
     missing: dict[str, tuple[int, int]] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    #: The pick-and-place segments the ``pick_place`` node reported (its ``~/pick_cycle``
+    #: rows: name, kind, code, learned, fallback, fraction, times), in order.
+    segments: list[dict[str, object]] = field(default_factory=list)
 
     def integrity_lines(self) -> list[str]:
         """What was lost or is doubtful, one line each (none for an intact bag)."""
@@ -316,6 +323,18 @@ def _training_row(msg: object, time: float) -> dict[str, object]:
     }
 
 
+def _segment_row(text: str, time: float, topic: str, notes: list[str]) -> dict[str, object]:
+    """One pick-cycle row (a JSON object); an unreadable one becomes a row saying so."""
+    try:
+        row = json.loads(text)
+    except ValueError:
+        row = None
+    if not isinstance(row, dict):
+        notes.append(f"{topic}: a row that is not a JSON object: {text[:60]!r}")
+        return {"name": "?", "kind": "?", "code": "unreadable", "ok": False, "time": time}
+    return {**row, "time": time}
+
+
 def _stamp(msg: object, recorded: int) -> int:
     """Header stamp (ns), or the recording time when the stamp is zero."""
     ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -443,6 +462,7 @@ def analyze_bag(
             and (
                 c.topic in chosen
                 or c.msgtype in (TRAINING_STATUS, MOVE_FEEDBACK_MESSAGE)
+                or (c.msgtype == STRING and c.topic.endswith(PICK_SUFFIX))
                 or (c.msgtype == POSE_STAMPED and (not goal_topics or c.topic in goal_topics))
             )
         ]
@@ -454,6 +474,7 @@ def analyze_bag(
         pending: list[tuple[str, int, float, bytes, int]] = []
         counters: dict[str, int] = {}
         training: list[dict[str, object]] = []
+        segments: list[dict[str, object]] = []
         executions: dict[tuple[str, bytes], ExecutionReport] = {}
         for conn, stamp, raw in reader.messages(connections=wanted):
             t = (stamp - start) * 1e-9
@@ -475,6 +496,8 @@ def analyze_bag(
                 goal_by_stamp[_stamp(msg, stamp)] = goals[at]
             elif conn.msgtype == TRAINING_STATUS:
                 training.append(_training_row(msg, t))
+            elif conn.msgtype == STRING:
+                segments.append(_segment_row(msg.data, t, conn.topic, notes))
             elif conn.msgtype == MOVE_FEEDBACK_MESSAGE:
                 key = (conn.topic, bytes(msg.goal_id.uuid))
                 previous = executions.get(key)
@@ -522,6 +545,7 @@ def analyze_bag(
         tuple(recoveries),
         missing,
         tuple(notes),
+        segments,
     )
 
 
@@ -559,6 +583,7 @@ def format_table(analysis: BagAnalysis) -> str:
     ok = sum(r.success for r in analysis.trajectories)
     lines.append(f"trajectories: {n}, successful: {ok}")
     lines += _execution_lines(analysis.executions)
+    lines += _segment_lines(analysis.segments)
     if analysis.training:
         last = analysis.training[-1]
         lines.append(
@@ -567,6 +592,33 @@ def format_table(analysis: BagAnalysis) -> str:
             f"{last['total_episodes']}, rolling success {last['rolling_success_rate']:.2f}"
         )
     return "\n".join(lines)
+
+
+def _segment_lines(segments: list[dict[str, object]]) -> list[str]:
+    """The pick cycle: one row per segment, then how many passed."""
+    if not segments:
+        return []
+    lines = [f"{'segment':<10} {'kind':<9} {'code':<16} {'by':<22} {'plan_ms':>7} "
+             f"{'fraction':>8} {'exec':<9} ok"]  # fmt: skip
+    for row in segments:
+        fraction = row.get("fraction")
+        by = str(row.get("policy", "")) + (" (fallback)" if row.get("fallback") else "")
+        plan_ms = row.get("planning_time")
+        lines.append(
+            f"{str(row.get('name', '?')):<10} {str(row.get('kind', '?')):<9} "
+            f"{str(row.get('code', '?')):<16} {by[:22]:<22} "
+            f"{_fmt(plan_ms if isinstance(plan_ms, float | int) else math.nan, 1e3, 0):>7} "
+            f"{_fmt(fraction if isinstance(fraction, float | int) else math.nan):>8} "
+            f"{str(row.get('outcome', '')):<9} {'yes' if row.get('ok') else 'no'}"
+        )
+    ok = sum(bool(r.get("ok")) for r in segments)
+    learned = [r for r in segments if r.get("learned")]
+    fallback = sum(bool(r.get("fallback")) for r in learned)
+    lines.append(
+        f"pick cycle: {len(segments)} segments, {ok} ok; {len(learned)} learned segments, "
+        f"{fallback} answered by the fallback"
+    )
+    return lines
 
 
 def _execution_lines(executions: list[ExecutionReport]) -> list[str]:

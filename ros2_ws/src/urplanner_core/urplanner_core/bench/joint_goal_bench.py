@@ -29,12 +29,16 @@ tool axis by the import's pre-grasp distance: the configuration whose TCP pose i
 imported scene's target-region centre. ``--goal grasp`` asks for the request's goal itself,
 which the service refuses as GOAL_IN_COLLISION: each such problem is reported as skipped.
 
-The safety offset a_o: the import is tried at each of ``--safety-offsets`` in turn
-(largest first), as ``import-moveit`` suggests a smaller ``--safety-offset`` when the
-target region needs one (table_pick's grasps hold the tool 0.104 m above the table, inside
-the default margin); the first offset at which the scene imports and the service accepts
-the start and the goal configuration is used. A problem refused at every offset is counted
-and listed as skipped, with the reason of the last offset tried; it is not dropped.
+The safety offset a_o and the target region: the import is tried at each of
+``--safety-offsets`` in turn (largest first), as ``import-moveit`` suggests a smaller
+``--safety-offset`` when the target region needs one (table_pick's grasps hold the tool
+0.104 m above the table, inside the default margin), first with the import's default
+10 × 10 cm target region (the shipped scenes' import, so their policies apply), then with
+a point region (the goal's pre-grasp pose alone: the bench asks for one goal, and the
+import refuses a scene whose whole region the service would not accept). The first try at
+which the scene imports and the service accepts the start and the goal configuration is
+used. A problem refused at every try is counted and listed as skipped, with the tries and
+the last one's reason; it is not dropped.
 
 Times are in-process wall times of ``PlanningPipeline.plan`` after a warm-up (no ROS).
 """
@@ -69,6 +73,9 @@ from urplanner_core.verify import new_exact_clearance
 DATASETS = ("bookshelf_small_panda", "table_pick_panda")
 #: The safety offsets a_o (m) the import tries, in order.
 SAFETY_OFFSETS = (0.05, 0.04, 0.03, 0.02, 0.01, 0.0)
+#: The target-region sizes (m) the import tries, in order: its default (the shipped scenes'
+#: import), then a point (the goal's pre-grasp pose alone).
+REGION_SIZES = ((0.1, 0.1, 0.0), (0.0, 0.0, 0.0))
 GOALS = ("pregrasp", "grasp")
 #: What answered a query of the service (``answered_by``).
 ANSWERS = ("policy", "joint line", "fallback")
@@ -160,6 +167,7 @@ class Problem:
         q_goal: ``(dof,)`` the goal configuration asked for (``None`` when skipped).
         safety_offset: a_o of the import (m; NaN when skipped).
         pregrasp: the import's pre-grasp distance (m; NaN when skipped).
+        region: the imported target region's size (m; ``()`` when skipped).
         skipped: why the problem is not planned (``""``: it is).
     """
 
@@ -169,6 +177,7 @@ class Problem:
     q_goal: np.ndarray | None = None
     safety_offset: float = math.nan
     pregrasp: float = math.nan
+    region: tuple[float, ...] = ()
     skipped: str = ""
 
 
@@ -181,8 +190,9 @@ def load_problem(
     config: PipelineConfig | None = None,
 ) -> Problem:
     """Import problem ``index`` of ``dataset`` and pick its goal configuration (module
-    docstring): the first of ``offsets`` at which the scene imports and the service
-    (``config``'s validation) accepts the start and the goal; else the problem, skipped."""
+    docstring): the first of :data:`REGION_SIZES` and, for each, of ``offsets`` at which
+    the scene imports and the service (``config``'s validation) accepts the start and the
+    goal; else the problem, skipped."""
     if goal not in GOALS:
         raise ValueError(f"goal must be one of {GOALS}, got {goal!r}")
     config = config or PipelineConfig()
@@ -196,37 +206,64 @@ def load_problem(
         _, q_request = read_request_joints(request_path, robot.joint_names)
     except SceneError as exc:
         return Problem(dataset, index, skipped=f"request: {exc}")
-    reason = ""
-    for offset in offsets:
+    refusals: list[tuple[tuple[float, ...], float, str]] = []
+    for region, offset in ((r, o) for r in REGION_SIZES for o in offsets):
         try:
             imported = import_moveit(
                 scene_path,
                 request_path,
                 safety_offset=offset,
+                region_size=region,
                 pregrasp="auto",
                 name=scene_name(dataset, index),
             )
         except SceneError as exc:
-            reason = f"import at a_o = {offset:g} m: {_after_path(str(exc))}"
+            refusals.append((region, offset, f"import refused: {_after_path(str(exc))}"))
             continue
         scene = imported.scene
         q_goal: np.ndarray | None = q_request
         if goal == "pregrasp":
             q_goal = backed_off_configuration(scene.robot, q_request, imported.pregrasp)
             if q_goal is None:
-                reason = (
-                    f"a_o = {offset:g} m: the goal configuration does not back off "
-                    f"{imported.pregrasp:.3f} m along its tool axis within the joint limits"
+                refusals.append(
+                    (
+                        region,
+                        offset,
+                        f"the goal configuration does not back off {imported.pregrasp:.3f} m "
+                        "along its tool axis within the joint limits",
+                    )
                 )
                 continue
         request = PlanningRequest(None, scene.start_configuration, q_goal=q_goal)
         try:
             resolve(request, config, scene, GoalCheck(scene), new_exact_clearance(scene))
         except Rejected as exc:
-            reason = f"a_o = {offset:g} m: {exc}"
+            refusals.append((region, offset, str(exc)))
             continue
-        return Problem(dataset, index, scene, q_goal, offset, imported.pregrasp)
-    return Problem(dataset, index, skipped=reason or "no safety offset to try")
+        return Problem(dataset, index, scene, q_goal, offset, imported.pregrasp, region)
+    return Problem(dataset, index, skipped=_skip_reason(refusals, offsets))
+
+
+def region_text(size: Sequence[float]) -> str:
+    """A target region's size for the table: ``point`` or ``0.1 × 0.1 × 0 m``."""
+    if not any(size):
+        return "point region"
+    return " × ".join(f"{v:g}" for v in size) + " m region"
+
+
+def _skip_reason(
+    refusals: Sequence[tuple[tuple[float, ...], float, str]], offsets: Sequence[float]
+) -> str:
+    """Why a problem is skipped: what was tried, and the last try's reason."""
+    if not refusals:
+        return "no safety offset to try"
+    region, offset, why = refusals[-1]
+    last = f"a_o = {offset:g} m, {region_text(region)}"
+    if len(refusals) == 1:
+        return f"{last}: {why}"
+    regions = " and ".join(dict.fromkeys(region_text(r) for r, _, _ in refusals))
+    tried = ", ".join(f"{o:g}" for o in offsets)
+    return f"refused at a_o = {tried} m with the {regions}; at {last}: {why}"
 
 
 def _after_path(message: str) -> str:
@@ -282,6 +319,7 @@ class Query:
     safety_offset: float
     pregrasp: float
     policy: str
+    region: str = ""
     skipped: str = ""
     service: Outcome | None = None
     rrtconnect: Outcome | None = None
@@ -297,7 +335,9 @@ def run_query(
     alone (module docstring), the same seed for both."""
     name = scene_name(problem.dataset, problem.index)
     if problem.scene is None or problem.q_goal is None:
-        return Query(problem.dataset, problem.index, name, math.nan, math.nan, "", problem.skipped)
+        return Query(
+            problem.dataset, problem.index, name, math.nan, math.nan, "", skipped=problem.skipped
+        )
     scene, q_goal = problem.scene, problem.q_goal
     service = PlanningPipeline(scene, policies, config)
     classical = PlanningPipeline(scene, None, dataclasses.replace(config, stages=()))
@@ -315,6 +355,7 @@ def run_query(
         problem.safety_offset,
         problem.pregrasp,
         service.default_policy or "",
+        region_text(problem.region),
         service=answers["service"],
         rrtconnect=answers["rrtconnect"],
     )
@@ -435,13 +476,14 @@ def table(rows: Sequence[dict[str, object]], queries: Sequence[Query], goal: str
         lines += ["", "Per problem (service | RRTConnect):", ""]
         for q in planned:
             lines.append(
-                f"- {q.scene} (a_o {q.safety_offset:g} m, policy {q.policy or '-'}): "
+                f"- {q.scene} (a_o {q.safety_offset:g} m, {q.region}, pre-grasp "
+                f"{q.pregrasp:.3f} m, policy {q.policy or '-'}): "
                 f"{_outcome(q.service)} | {_outcome(q.rrtconnect)}"
             )
     skipped = [q for q in queries if q.skipped]
     if skipped:
         lines += ["", "Skipped:", ""]
-        lines += [f"- {q.scene}: {_short(q.skipped)}" for q in skipped]
+        lines += [f"- {q.scene}: {_short(q.skipped, 400)}" for q in skipped]
     return "\n".join(lines)
 
 
