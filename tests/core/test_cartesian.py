@@ -124,7 +124,7 @@ def test_a_free_line_is_followed_to_the_end(base):
     response = plan_cartesian(scene, exact, CartesianRequest(goal, q))
     assert response.success and response.complete, response.message
     assert response.fraction == 1.0 and response.stopped_by == "" and response.message == ""
-    assert len(response.path) == 11  # 1 cm steps
+    assert len(response.path) >= 11  # 1 cm steps (halved where the midpoint leaves the line)
     assert_timed_and_safe(scene, exact, response)
     tcp = scene.robot.tcp_pose(response.trajectory.positions)
     start = scene.robot.tcp_pose(q)

@@ -298,4 +298,6 @@ def test_bench_joint_goals_reports_a_refused_goal_as_skipped(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| bookshelf_small_panda | 1 | 1 | 0 (0) |" in printed
     assert "Skipped:" in printed
-    assert "- bookshelf_small_0001: a_o = 0.05 m: goal configuration in collision" in printed
+    (line,) = [x for x in printed.splitlines() if x.startswith("- bookshelf_small_0001: ")]
+    assert "refused at a_o = 0.05 m with the 0.1 × 0.1 × 0 m region and the point region" in line
+    assert "goal configuration in collision" in line and "exact clearance" in line

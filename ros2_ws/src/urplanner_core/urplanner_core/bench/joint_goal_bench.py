@@ -261,7 +261,7 @@ def _skip_reason(
     last = f"a_o = {offset:g} m, {region_text(region)}"
     if len(refusals) == 1:
         return f"{last}: {why}"
-    regions = " and ".join(dict.fromkeys(region_text(r) for r, _, _ in refusals))
+    regions = " and the ".join(dict.fromkeys(region_text(r) for r, _, _ in refusals))
     tried = ", ".join(f"{o:g}" for o in offsets)
     return f"refused at a_o = {tried} m with the {regions}; at {last}: {why}"
 
