@@ -127,6 +127,18 @@ class Processes:
                 return _stop(proc, sigint_timeout, sigterm_timeout)
         raise KeyError(name)
 
+    def finish(self, name: str, timeout: float) -> int:
+        """Wait up to ``timeout`` s for the named child to exit by itself, then stop it;
+        its exit status (1 when it had to be stopped)."""
+        proc = dict(self.children)[name]
+        try:
+            code = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            print(f"urplanner_demo: {name} timed out", file=sys.stderr)
+            code = 1
+        self.stop(name)
+        return code
+
     def stop_all(self) -> None:
         """Stop every child, newest first."""
         while self.children:
@@ -220,7 +232,7 @@ def run_demo(args: argparse.Namespace) -> int:
         if not procs.wait_for_log("recorder", recording, args.startup_timeout):
             raise RuntimeError(f"planner_server / fake_arm / recorder not up: see {procs.logs}")
         print(f"[{time.monotonic() - t0:5.1f} s] planner_server, fake_arm and recorder up")
-        executive = procs.start(
+        procs.start(
             "task_executive",
             ros_args(
                 {
@@ -233,12 +245,7 @@ def run_demo(args: argparse.Namespace) -> int:
             ),
             console=True,
         )
-        try:
-            code = executive.wait(timeout=args.executive_timeout)
-        except subprocess.TimeoutExpired:
-            print("urplanner_demo: task_executive timed out", file=sys.stderr)
-            code = 1
-        procs.stop("task_executive")
+        code = procs.finish("task_executive", args.executive_timeout)
         status = max(status, int(code != 0))
         print(f"[{time.monotonic() - t0:5.1f} s] task executive done (exit {code})")
 
@@ -317,7 +324,7 @@ def run_pick_phase(args: argparse.Namespace, env: dict[str, str], out: Path, t0:
         if not procs.wait_for_log("recorder", recording, args.startup_timeout):
             raise RuntimeError(f"pick phase: nodes not up: see {procs.logs}")
         print(f"[{time.monotonic() - t0:5.1f} s] pick phase: planner_server on {task.scene} up")
-        pick = procs.start(
+        procs.start(
             "pick_place",
             ros_args(
                 {
@@ -328,12 +335,7 @@ def run_pick_phase(args: argparse.Namespace, env: dict[str, str], out: Path, t0:
             ),
             console=True,
         )
-        try:
-            code = pick.wait(timeout=args.executive_timeout)
-        except subprocess.TimeoutExpired:
-            print("urplanner_demo: pick_place timed out", file=sys.stderr)
-            code = 1
-        procs.stop("pick_place")
+        code = procs.finish("pick_place", args.executive_timeout)
         procs.stop("fake_arm")
         procs.stop("planner_server")
         procs.stop("recorder")

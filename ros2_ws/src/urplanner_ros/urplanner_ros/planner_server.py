@@ -45,10 +45,10 @@ other parameter is refused with the reason (they are read at start-up).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import os
 import threading
 import traceback
+from collections.abc import Sequence
 
 import numpy as np
 from geometry_msgs.msg import Pose
@@ -66,11 +66,7 @@ from urplanner_core.execution.monitor import Tolerances
 from urplanner_core.execution.planner_pool import PlannerPool, default_workers
 from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.planning import errors
-from urplanner_core.planning.cartesian import (
-    CartesianRequest,
-    CartesianResponse,
-    plan_cartesian,
-)
+from urplanner_core.planning.cartesian import CartesianResponse
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningRequest,
@@ -568,14 +564,11 @@ class PlannerServer(Node):
         waypoints = list(getattr(request, "cartesian_waypoints", ()))
         if waypoints:
             base_T_goal, answer, version = self._cartesian(
-                request.goal.header, request.start_state, waypoints,
-                cartesian_service.cartesian_request(
-                    np.eye(4)[None], np.zeros(0), request.allowed_contacts,
-                    path_tolerance=request.position_tolerance,
-                    velocity_scaling=request.max_velocity_scaling_factor,
-                    acceleration_scaling=request.max_acceleration_scaling_factor,
-                    timeout=request.timeout,
-                ),
+                request.goal.header, request.start_state, waypoints, request.allowed_contacts,
+                path_tolerance=request.position_tolerance,
+                velocity_scaling=request.max_velocity_scaling_factor,
+                acceleration_scaling=request.max_acceleration_scaling_factor,
+                timeout=request.timeout,
             )  # fmt: skip
             robot = self.live.scene.robot
             return base_T_goal, cartesian_service.as_planning_response(answer, robot, version)
@@ -619,19 +612,19 @@ class PlannerServer(Node):
         header: Header,
         start_state: JointState,
         waypoints: list[Pose],
-        template: CartesianRequest,
+        allowed_contacts: Sequence[str],
+        **settings: float | bool,
     ) -> tuple[np.ndarray, CartesianResponse, int]:
         """Plan a straight-line motion in the live scene's current state: the last
         waypoint (base frame), the core's answer and the scene version it was planned in.
-        ``template``: a :class:`~urplanner_core.planning.cartesian.CartesianRequest` with
-        the request's settings (its waypoints and start are replaced)."""
+        ``settings``: the request's other fields
+        (:func:`~urplanner_ros.cartesian_service.cartesian_request`)."""
         poses = cartesian_service.waypoints_to_base(header, waypoints, self.resolver.to_base)
-        q_start = self._start_q(start_state)
+        request = cartesian_service.cartesian_request(
+            poses, self._start_q(start_state), allowed_contacts, **settings
+        )
         state = self.live.route("").state
-        request = dataclasses.replace(template, waypoints=poses, q_start=q_start)
-        pipeline = state.pipeline
-        answer = plan_cartesian(state.scene, pipeline.exact, request, pipeline.config)
-        return poses[-1], answer, state.version
+        return poses[-1], state.pipeline.plan_cartesian(request), state.version
 
     def _on_plan_cartesian(
         self, request: PlanCartesian.Request, response: PlanCartesian.Response
@@ -641,12 +634,12 @@ class PlannerServer(Node):
         try:
             base_T_goal, answer, version = self._cartesian(
                 request.header, request.start_state, list(request.waypoints),
-                cartesian_service.cartesian_request(
-                    np.eye(4)[None], np.zeros(0), request.allowed_contacts,
-                    request.max_step, request.jump_threshold, request.path_tolerance,
-                    request.avoid_collisions, request.max_velocity_scaling_factor,
-                    request.max_acceleration_scaling_factor, request.timeout,
-                ),
+                request.allowed_contacts, max_step=request.max_step,
+                jump_threshold=request.jump_threshold, path_tolerance=request.path_tolerance,
+                avoid_collisions=request.avoid_collisions,
+                velocity_scaling=request.max_velocity_scaling_factor,
+                acceleration_scaling=request.max_acceleration_scaling_factor,
+                timeout=request.timeout,
             )  # fmt: skip
         except conversions.ConversionError as exc:
             response.error_code, response.message = int(exc.code), str(exc)

@@ -33,12 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
+from urplanner_core.geometry.boxes import Boxes
+from urplanner_core.geometry.slab import segment_box_overlap
 from urplanner_core.library.live import LivePlanner
 from urplanner_core.library.updates import ObstacleUpdate, SceneUpdateError
 from urplanner_core.planning import errors
 from urplanner_core.planning.cartesian import CartesianRequest, plan_cartesian
 from urplanner_core.planning.pipeline import PlanningRequest
 from urplanner_core.scene.scene import Scene, SceneError
+from urplanner_core.verify import exact_clearance
+from urplanner_core.yaml_input import YamlInputError, read_yaml
 
 #: Segment kinds.
 POSE, CARTESIAN, JOINT, ATTACH, DETACH = "pose", "cartesian", "joint", "attach", "detach"
@@ -188,7 +192,7 @@ def pick_cycle(
     grasp = _advanced(pre_grasp, depth)
     up = scene.base_T_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
     boards = supports(scene, obj)
-    place_pre = _place_pre_pose(scene, obj, pre_grasp, grasp, boards, place_offsets)
+    place_pre = _place_pre_pose(scene, obj, pre_grasp, boards, place_offsets)
     place = _advanced(place_pre, depth)
     lifted = _raised(grasp, lift, up)
     return [
@@ -224,8 +228,6 @@ def backed_off(
     """The pre-grasp configuration on the grasp configuration's arm branch: the end of the
     straight tool line from ``q_grasp`` back to ``pre_grasp`` (:class:`SceneError` if the
     line is blocked)."""
-    from urplanner_core.verify import exact_clearance
-
     answer = plan_cartesian(
         scene, exact_clearance(scene), CartesianRequest(pre_grasp[None], q_grasp,
                                                         allowed_contacts=allowed),
@@ -239,45 +241,32 @@ def _place_pre_pose(
     scene: Scene,
     obj: str,
     pre_grasp: np.ndarray,
-    grasp: np.ndarray,
     boards: tuple[str, ...],
     offsets: Sequence[tuple[float, float]],
 ) -> np.ndarray:
     """The first sideways shift of the pre-grasp pose where the object fits when put down
-    (its box clear of every obstacle but ``boards`` by the safety offset)."""
-    from urplanner_core.geometry.boxes import Boxes
-    from urplanner_core.geometry.slab import segment_box_overlap
-
+    there (moved by the same shift): its 12 edges and 3 axes, as segments, overlap none of
+    the obstacles but ``boards`` expanded by the safety offset."""
     boxes = scene.obstacles
     g = boxes.names.index(obj)
     others = [k for k in range(boxes.count) if k != g and boxes.names[k] not in boards]
-    base_T_obj = scene.base_T_world @ boxes.world_T_box[g]
-    obj_in_grasp = np.linalg.inv(grasp) @ base_T_obj
-    x_axis, y_axis = pre_grasp[:3, 0], pre_grasp[:3, 1]
     kept = Boxes(
         tuple(boxes.names[k] for k in others),
         boxes.world_T_box[others],
         boxes.half_extents[others],
     ).transformed(scene.base_T_world).expanded(scene.safety_offset)
+    base_T_obj = scene.base_T_world @ boxes.world_T_box[g]
+    signs = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T
+    pairs = [(i, j) for i in range(8) for j in range(i + 1, 8)
+             if np.count_nonzero(signs[i] != signs[j]) == 1]  # fmt: skip
+    local_a = np.vstack([signs[[i for i, _ in pairs]], -np.eye(3)]) * boxes.half_extents[g]
+    local_b = np.vstack([signs[[j for _, j in pairs]], np.eye(3)]) * boxes.half_extents[g]
+    rot, centre = base_T_obj[:3, :3], base_T_obj[:3, 3]
     for dx, dy in offsets:
-        shift = dx * x_axis + dy * y_axis
-        placed = grasp.copy()
-        placed[:3, 3] += shift
-        box = placed @ obj_in_grasp
-        half = boxes.half_extents[g]
-        # The object's edges as segments against the expanded boxes: no overlap = it fits.
-        corners = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * half
-        pts = corners @ box[:3, :3].T + box[:3, 3]
-        p_a, p_b = [], []
-        for i in range(8):
-            for j in range(i + 1, 8):
-                if np.count_nonzero(corners[i] != corners[j]) == 1:
-                    p_a.append(pts[i])
-                    p_b.append(pts[j])
-        p_a.extend([box[:3, 3]])
-        p_b.extend([box[:3, 3] + 1e-6])
-        overlap = segment_box_overlap(np.array(p_a), np.array(p_b), kept)
-        if not np.any(overlap > 0.0):
+        shift = dx * pre_grasp[:3, 0] + dy * pre_grasp[:3, 1]
+        p_a = local_a @ rot.T + centre + shift
+        p_b = local_b @ rot.T + centre + shift
+        if not np.any(segment_box_overlap(p_a, p_b, kept) > 0.0):
             out = pre_grasp.copy()
             out[:3, 3] += shift
             return out
@@ -306,16 +295,11 @@ def run_pick_cycle(
             rows.append(SegmentResult(seg.name, seg.kind, errors.SUCCESS, result.message))
             continue
         if seg.kind == CARTESIAN:
-            state = live.route("").state
-            pipe = state.pipeline
-            answer = plan_cartesian(
-                state.scene, pipe.exact,
-                CartesianRequest(
-                    seg.waypoints, q, allowed_contacts=seg.allowed,
-                    path_tolerance=seg.path_tolerance,
-                ),
-                pipe.config,
+            request = CartesianRequest(
+                seg.waypoints, q, allowed_contacts=seg.allowed,
+                path_tolerance=seg.path_tolerance,
             )  # fmt: skip
+            answer = live.route("").state.pipeline.plan_cartesian(request)
             row = SegmentResult(
                 seg.name, seg.kind, answer.error_code, answer.message,
                 planning_time=answer.planning_time, fraction=answer.fraction,
@@ -369,8 +353,6 @@ TASK_KEYS = ("scene", "object", "grasp_configuration", "approach", "lift")
 def load_pick_task(path: str | Path) -> PickTask:
     """Read a task file (:class:`SceneError` naming the file and key when it is
     malformed)."""
-    from urplanner_core.yaml_input import YamlInputError, read_yaml
-
     source = Path(path)
     try:
         data = read_yaml(source, "pick task")

@@ -245,14 +245,9 @@ def _start_state(q_start: np.ndarray, scene: Scene, exact: ExactClearance) -> np
             errors.INVALID_ROBOT_STATE,
             f"start state must be {robot.dof} finite joint positions, got shape {q.shape}",
         )
-    outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
-    if outside.size:
-        j = int(outside[0])
-        raise Rejected(
-            errors.START_STATE_INVALID,
-            f"start state: {robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
-            f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
-        )
+    outside = _outside_limits(q, scene)
+    if outside:
+        raise Rejected(errors.START_STATE_INVALID, f"start state: {outside}")
     if in_collision(scene, q[None])[0]:
         dist = float(exact.distances(q[None]).min())
         raise Rejected(
@@ -287,15 +282,24 @@ def _joint_goal(q_goal: np.ndarray, scene: Scene) -> np.ndarray:
             errors.INVALID_GOAL_CONSTRAINTS,
             f"joint goal: {robot.joint_names[j]} = {q[j]} is not a finite number",
         )
-    outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
-    if outside.size:
-        j = int(outside[0])
-        raise Rejected(
-            errors.INVALID_GOAL_CONSTRAINTS,
-            f"joint goal: {robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
-            f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]",
-        )
+    outside = _outside_limits(q, scene)
+    if outside:
+        raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, f"joint goal: {outside}")
     return q
+
+
+def _outside_limits(q: np.ndarray, scene: Scene) -> str | None:
+    """``panda_joint2 = 1.9000 rad is outside its limits [...]`` for the first joint of
+    ``q`` outside its position limits; ``None`` when all are within them."""
+    robot = scene.robot
+    outside = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+    if not outside.size:
+        return None
+    j = int(outside[0])
+    return (
+        f"{robot.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
+        f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]"
+    )
 
 
 def _joint_goal_free(q_goal: np.ndarray, scene: Scene, exact: ExactClearance) -> None:
