@@ -166,6 +166,29 @@ def test_a_swallowed_interrupt_is_delivered_again_until_the_clean_up_starts():
     assert not lingering
 
 
+def _frame_in(path: str):
+    """A live frame whose code comes from file ``path``."""
+    scope: dict[str, object] = {}
+    exec(compile("import sys\nframe = sys._getframe()", path, "exec"), scope)
+    return scope["frame"]
+
+
+def test_no_interrupt_is_raised_inside_llvmlite_or_numba_until_the_main_thread_leaves():
+    native = _frame_in(os.path.join(os.sep, "venv", "llvmlite", "binding", "ffi.py"))
+    ours = _frame_in(os.path.join(os.sep, "src", "urplanner_ros", "node.py"))
+    assert shutdown.in_native_code(native) and not shutdown.in_native_code(ours)
+    assert not shutdown.in_native_code(None)
+    interrupts = shutdown.Interrupts(grace=None)
+    # In llvmlite (a ctypes callback, a finalizer): noted, not raised, retried soon.
+    interrupts._handler(signal.SIGINT, native)
+    assert interrupts.received == "SIGINT" and interrupts._deferred
+    # Out of it: the interrupt is raised, once.
+    with pytest.raises(KeyboardInterrupt, match="SIGINT"):
+        interrupts._handler(signal.SIGINT, ours)
+    assert not interrupts._deferred
+    interrupts._handler(signal.SIGINT, ours)  # the clean-up runs: nothing raised
+
+
 def test_a_clean_up_that_never_ends_is_cut_off_with_every_thread_s_stack():
     child = _probe("hang", grace=1.0)
     try:

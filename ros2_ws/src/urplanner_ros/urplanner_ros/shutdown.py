@@ -23,6 +23,11 @@ and :class:`Interrupts` handles both signals:
   "Exception ignored" and goes on. Until the clean-up starts, the signal is therefore
   delivered again every :data:`REDELIVER_S` s (the same signal, to the main thread), so
   one that was swallowed lands at the next.
+- The handler never raises inside numba's or llvmlite's code (a frame of theirs on the main
+  thread's stack, :data:`NATIVE_PACKAGES`): an exception there interrupts llvmlite's ctypes
+  callbacks and finalizers half way, which left LLVM's heap corrupt (the process aborted,
+  "corrupted size vs. prev_size"). The signal is then only noted, and delivered again every
+  :data:`DEFERRED_RETRY_S` s until the main thread is out of that code.
 - From the first signal on, a deadline runs: if the process has not ended
   ``grace`` s later (a clean-up stuck behind a long C call or a stuck thread), the stack of
   every thread goes to stderr and the process exits with :data:`FORCED_EXIT_STATUS`.
@@ -38,6 +43,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from types import FrameType
 from typing import NoReturn, TypeVar
 
 import rclpy
@@ -65,6 +71,12 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 TRACE_ENV = "URPLANNER_STOP_TRACE"
 #: Seconds between deliveries of a stop signal that did not start the clean-up yet.
 REDELIVER_S = 1.0
+#: Seconds between deliveries while the main thread is in numba or llvmlite (module docs).
+DEFERRED_RETRY_S = 0.1
+#: Packages the handler raises no KeyboardInterrupt in (path parts of their frames' files).
+NATIVE_PACKAGES = (f"{os.sep}llvmlite{os.sep}", f"{os.sep}numba{os.sep}")
+#: Frames of the interrupted stack :func:`in_native_code` looks at.
+NATIVE_STACK_DEPTH = 64
 #: Sent to the main thread to interrupt a blocking system call (ignored by default).
 _WAKE_SIGNAL = signal.SIGURG
 
@@ -86,6 +98,7 @@ class Interrupts:
         self.received: str | None = None
         self._raised = False
         self._holding = False
+        self._deferred = False
         self._signum = 0
         self._redeliver_thread: threading.Thread | None = None
         self._guard: object | None = None
@@ -145,12 +158,16 @@ class Interrupts:
         self._signum = self._signum or signum
         if self._raised:
             return  # the clean-up runs: the deadline ends it if it hangs
+        if in_native_code(frame):
+            self._deferred = True  # delivered again shortly (module docs)
+            return
+        self._deferred = False
         self._raised = True
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
     def _redeliver(self) -> None:
         """Deliver the stop signal again until the clean-up starts (module docs)."""
-        while not self._stopping.wait(REDELIVER_S):
+        while not self._stopping.wait(DEFERRED_RETRY_S if self._deferred else REDELIVER_S):
             if self._holding:
                 return
             self._raised = False
@@ -198,6 +215,18 @@ class Interrupts:
         sys.stderr.flush()
         faulthandler.dump_traceback(all_threads=True)
         os._exit(self.status)
+
+
+def in_native_code(frame: FrameType | None) -> bool:
+    """Whether the stack of ``frame`` (a signal handler's interrupted frame) runs code of
+    :data:`NATIVE_PACKAGES` (within its innermost :data:`NATIVE_STACK_DEPTH` frames)."""
+    for _ in range(NATIVE_STACK_DEPTH):
+        if frame is None:
+            return False
+        if any(part in frame.f_code.co_filename for part in NATIVE_PACKAGES):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _ignore(signum: int, frame: object) -> None:
