@@ -173,13 +173,16 @@ def _frame_in(path: str):
     return scope["frame"]
 
 
-def test_no_interrupt_is_raised_inside_llvmlite_or_numba_until_the_main_thread_leaves():
+def test_no_interrupt_is_raised_inside_llvmlite_s_binding_until_the_main_thread_leaves():
     native = _frame_in(os.path.join(os.sep, "venv", "llvmlite", "binding", "ffi.py"))
     ours = _frame_in(os.path.join(os.sep, "src", "urplanner_ros", "node.py"))
+    # Numba's compiler is plain Python: a cold compile must stay interruptible.
+    compiler = _frame_in(os.path.join(os.sep, "venv", "numba", "core", "compiler.py"))
     assert shutdown.in_native_code(native) and not shutdown.in_native_code(ours)
+    assert not shutdown.in_native_code(compiler)
     assert not shutdown.in_native_code(None)
     interrupts = shutdown.Interrupts(grace=None)
-    # In llvmlite (a ctypes callback, a finalizer): noted, not raised, retried soon.
+    # In llvmlite's binding (a ctypes callback, a finalizer): noted, retried soon.
     interrupts._handler(signal.SIGINT, native)
     assert interrupts.received == "SIGINT" and interrupts._deferred
     # Out of it: the interrupt is raised, once.

@@ -23,11 +23,13 @@ and :class:`Interrupts` handles both signals:
   "Exception ignored" and goes on. Until the clean-up starts, the signal is therefore
   delivered again every :data:`REDELIVER_S` s (the same signal, to the main thread), so
   one that was swallowed lands at the next.
-- The handler never raises inside numba's or llvmlite's code (a frame of theirs on the main
-  thread's stack, :data:`NATIVE_PACKAGES`): an exception there interrupts llvmlite's ctypes
-  callbacks and finalizers half way, which left LLVM's heap corrupt (the process aborted,
-  "corrupted size vs. prev_size"). The signal is then only noted, and delivered again every
-  :data:`DEFERRED_RETRY_S` s until the main thread is out of that code.
+- The handler never raises inside llvmlite's ctypes binding (a frame of
+  :data:`NATIVE_PACKAGES` on the main thread's stack): an exception there interrupts its
+  ctypes callbacks and finalizers half way, which left LLVM's heap corrupt (the process
+  aborted, "corrupted size vs. prev_size"). The signal is then only noted, and delivered
+  again every :data:`DEFERRED_RETRY_S` s until the main thread is out of that code. Numba's
+  own compiler is pure Python and stays interruptible: a cold compile takes longer than the
+  stop's bound.
 - From the first signal on, a deadline runs: if the process has not ended
   ``grace`` s later (a clean-up stuck behind a long C call or a stuck thread), the stack of
   every thread goes to stderr and the process exits with :data:`FORCED_EXIT_STATUS`.
@@ -71,10 +73,10 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 TRACE_ENV = "URPLANNER_STOP_TRACE"
 #: Seconds between deliveries of a stop signal that did not start the clean-up yet.
 REDELIVER_S = 1.0
-#: Seconds between deliveries while the main thread is in numba or llvmlite (module docs).
+#: Seconds between deliveries while the main thread is in llvmlite's binding (module docs).
 DEFERRED_RETRY_S = 0.1
-#: Packages the handler raises no KeyboardInterrupt in (path parts of their frames' files).
-NATIVE_PACKAGES = (f"{os.sep}llvmlite{os.sep}", f"{os.sep}numba{os.sep}")
+#: Code the handler raises no KeyboardInterrupt in (path parts of their frames' files).
+NATIVE_PACKAGES = (f"{os.sep}llvmlite{os.sep}binding{os.sep}",)
 #: Frames of the interrupted stack :func:`in_native_code` looks at.
 NATIVE_STACK_DEPTH = 64
 #: Sent to the main thread to interrupt a blocking system call (ignored by default).
