@@ -184,6 +184,9 @@ def test_bench_cells_names_the_causes_and_the_rollout_share():
     assert not rollout_answered(
         _response(True, ("urplanner:c: x", "urplanner:c+proxy: verified")))
     assert not rollout_answered(_response(True, ("rrtconnect: verified",), True))
+    # The APE2-selection rollout is the policy's own; a stage after it is not.
+    assert rollout_answered(_response(True, ("urplanner:c: x", "urplanner:c+ape2: verified")))
+    assert not rollout_answered(_response(True, ("urplanner:c+ape2+via: verified",)))
     assert cells_bench.cell_seeds(5) == [101, 102, 103, 104, 105]
     assert cells_bench.cell_seeds(2, [7, 9, 11]) == [7, 9]
 

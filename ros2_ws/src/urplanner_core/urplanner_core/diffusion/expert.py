@@ -205,3 +205,83 @@ def load_expert_memory(path: str | os.PathLike[str]) -> ReplayBuffer:
     memory = ReplayBuffer(max(1, n), arrays["obs"].shape[1], arrays["actions"].shape[1])
     memory.add_many(*(arrays[k] for k in _KEYS))
     return memory
+
+
+def goal_of_observation(env: ReachEnv, obs: np.ndarray) -> np.ndarray:
+    """``(B, 4, 4)`` ``base_T_goal`` of observations ``(B, obs_dim)`` (their goal features:
+    position and the first two rotation columns, :func:`~urplanner_core.env.reach_env.
+    pose_features`)."""
+    dof = env.action_dim
+    g = np.asarray(obs, dtype=float)[:, dof + 9 : dof + 18]
+    out = np.zeros((len(g), 4, 4))
+    out[:, 3, 3] = 1.0
+    out[:, :3, 3] = g[:, :3]
+    out[:, :3, 0] = g[:, 3:6]
+    out[:, :3, 1] = g[:, 6:9]
+    out[:, :3, 2] = np.cross(g[:, 3:6], g[:, 6:9])
+    return out
+
+
+def respaced(path: np.ndarray, step: float) -> np.ndarray:
+    """``path (T, dof)`` resampled at equal joint-space steps of ``step`` (∞-norm; the
+    last one shorter): the same polyline, traversed at the action bound's full speed."""
+    path = np.asarray(path, dtype=float)
+    arc = np.r_[0.0, np.cumsum(np.abs(np.diff(path, axis=0)).max(axis=1))]
+    if arc[-1] <= 0.0:
+        return path[:1].copy()
+    keep = np.r_[True, np.diff(arc) > 0.0]
+    arc, path = arc[keep], path[keep]
+    s = np.r_[np.arange(0.0, arc[-1], step), arc[-1]]
+    return np.stack([np.interp(s, arc, path[:, j]) for j in range(path.shape[1])], axis=1)
+
+
+def corrective_rows(
+    env: ReachEnv,
+    memory: ReplayBuffer,
+    rng: np.random.Generator,
+    copies: int = 3,
+    noise_steps: float = 3.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(s, a)`` pairs to clone from EM's demonstrations, with noisy corrective copies.
+
+    Each demonstration of EM (its rows share one goal) is first traversed at full speed:
+    its configurations are :func:`respaced` at ``max_joint_step``, so every action but the
+    last has a joint at the bound, and its end is held (one row with action 0). Fewer,
+    consistent steps leave μ_BC fewer decisions to get wrong than the demonstrations'
+    irregular spacing (an RRTConnect path resampled to N_D waypoints).
+
+    Behaviour cloning learns the demonstrated states only, so a small error of μ_BC leads
+    to states no demonstration visited and the errors compound (DART, Laskey et al. 2017:
+    inject noise into the demonstrations and label the disturbed states with the expert's
+    correction). Each of ``copies`` disturbs every row's configuration by Gaussian noise of
+    a standard deviation drawn uniformly in ``[0, noise_steps · max_joint_step]`` (within
+    the joint bounds) and labels it with the action toward the demonstration's next
+    configuration, ``clip((q_{t+1} − q̃) / max_joint_step, −1, 1)``, under the row's own
+    goal. Only states whose segments overlap no expanded box are kept. Returns
+    ``(obs, actions)``.
+    """
+    if copies < 0 or noise_steps < 0:
+        raise ValueError("corrective_rows: copies and noise_steps must be >= 0")
+    obs, actions, _, next_obs, _ = memory.gather(np.arange(memory.size()))
+    dof, step = env.action_dim, env.max_joint_step
+    goals = goal_of_observation(env, obs)
+    low, high = env.joint_bounds
+    changed = np.any(np.diff(goals.reshape(len(goals), -1), axis=0) != 0.0, axis=1)
+    starts = np.flatnonzero(np.r_[True, changed])
+    ends = np.r_[starts[1:], len(goals)]
+    out_obs, out_act = [], []
+    for a, b in zip(starts, ends, strict=True):
+        demo = np.concatenate([obs[a:b, :dof], next_obs[b - 1 : b, :dof]]).astype(float)
+        path = respaced(demo, step)
+        targets = np.concatenate([path[1:], path[-1:]])  # the end is held
+        for k in range(copies + 1):
+            q = path
+            if k:
+                sigma = rng.uniform(0.0, noise_steps, size=(len(path), 1)) * step
+                q = np.clip(path + rng.standard_normal(path.shape) * sigma, low, high)
+            ev = env.evaluate(q, goals[a])
+            free = ~ev.collided
+            out_obs.append(ev.obs[free].astype(obs.dtype))
+            act = np.clip((targets - q) / step, -1.0, 1.0)
+            out_act.append(act[free].astype(actions.dtype))
+    return np.concatenate(out_obs), np.concatenate(out_act)

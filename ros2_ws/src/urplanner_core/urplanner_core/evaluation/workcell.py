@@ -236,14 +236,16 @@ def classical_pipeline(scene: Scene) -> PlanningPipeline:
 
 
 def rollout_answered(response: PlanningResponse) -> bool:
-    """Whether the policy's own rollout answered: μ(s) or the APE2 selection plus the
-    terminal stage, no later stage (proxy, nominal, via, servo, home, retreat: their
-    candidates are labelled ``<planner>+<stage>``) and not the fallback. The verified
+    """Whether the policy's own rollout answered: μ(s) (``urplanner:<policy>``) or the APE2
+    selection (``urplanner:<policy>+ape2``) plus the terminal stage, no later stage (proxy,
+    nominal, via, servo, home, retreat: their candidates are labelled
+    ``<planner>+<stage>``) and not the fallback. The verified
     candidate is the last of ``attempts``."""
     if not response.success or response.used_fallback or not response.attempts:
         return False
     label = response.attempts[-1].split(": ", 1)[0]
-    return bool(label) and "+" not in label
+    label = label.removesuffix("+ape2")  # the APE2-selection rollout (LearnedPlanner.name)
+    return label.startswith("urplanner:") and "+" not in label
 
 
 def summarize(calls: list[Call]) -> dict[str, float]:

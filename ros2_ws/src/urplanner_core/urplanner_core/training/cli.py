@@ -91,6 +91,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="start from this policy's networks (transfer learning; same robot and shape)",
     )
     _flag(parser, "--critic-warmup", TrainConfig, "critic_warmup")
+    _flag(parser, "--bc-start", TrainConfig, "bc_start")
+    _flag(parser, "--bc-rounds", TrainConfig, "bc_rounds")
     parser.add_argument("--no-progress", action="store_true")
     calls = parser.add_argument_group("call distribution (urplanner_core.training.calls)")
     calls.add_argument(
@@ -263,6 +265,8 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
         threads=getattr(args, "threads", 1),
         init_from=getattr(args, "init_from", None),
         critic_warmup=getattr(args, "critic_warmup", TrainConfig.critic_warmup),
+        bc_start=getattr(args, "bc_start", 0),
+        bc_rounds=getattr(args, "bc_rounds", 0),
     )
 
 
@@ -270,6 +274,8 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
     """The experiment that ``urplanner train``'s options describe."""
     train = train_config(args)
     if train.expert is None:
+        if train.bc_start:
+            raise UserError("--bc-start clones expert data: give --expert ed2, rl or demos")
         return ExperimentConfig(train)
     from urplanner_core.diffusion.build import ExpertSetup
     from urplanner_core.diffusion.cli import ed2_config

@@ -6,9 +6,13 @@ TrainJob` in its own folder under ``OUT``:
 
 1. ``expert``: APE2:5C with data compensation from RRTConnect's verified solutions (the
    demonstrations themselves, ``--expert demos``: ED2's samples collide in obstacle-dense
-   cells, and diffusion training costs minutes the budget does not have); up to 60 % of the
-   budget. On the generated cells it validated 100 % at its first validation where the
-   recipe had stalled at 62-89 % (``docs/benchmarks.md``, "Generated cells");
+   cells, and diffusion training costs minutes the budget does not have), starting from
+   the behaviour clone of those demonstrations with corrective noisy copies
+   (``--bc-start``, :class:`~urplanner_core.training.trainer.TrainConfig`), which is
+   validated before the first episode: where it answers the cell, no episode is trained;
+   up to 60 % of the budget. Without the clone it validated 100 % at its first validation
+   on some generated cells where the recipe had stalled at 62-89 %, and 0 % on others
+   after 50 episodes (``docs/benchmarks.md``, "Generated cells");
 2. ``recipe``: the former README recipe (APE2:1C, ζ = 5, 300 episodes, no expert data);
    up to 90 % of the budget;
 3. ``critics5``: APE2:5C without expert data (Scenario 1 needed five critics), with what is
@@ -63,6 +67,12 @@ MIN_RUNG_S = 60.0
 EVAL_EVERY = 50
 #: Goals of each validation class (seen, sequence, jittered).
 EVAL_GOALS = 15
+#: Behaviour-cloning steps of the expert rung's start (``urplanner train --bc-start``) and
+#: its correction rounds (``--bc-rounds``). On generated shelf and cage cells the clone
+#: alone validated 73 % and 69 %, with corrective copies at full speed 98 % and 87 %, and
+#: after two correction rounds 100 % and 96 % (45 validation calls, before any episode).
+BC_START = 6000
+BC_ROUNDS = 2
 #: Why a rung stopped at the end of the whole budget.
 BUDGET_SPENT = "the budget is spent"
 
@@ -103,11 +113,12 @@ def ladder(
         Rung(
             "expert",
             "APE2:5C with data compensation from RRTConnect's verified solutions "
-            "(k = 5 per sub-area): learns shelves and walls at its first validation",
+            "(k = 5 per sub-area), starting from their behaviour clone",
             (
                 "--critics", "5", "--episodes", count(400), "--seed", str(seed),
                 "--expert", "demos", "--use", "dc", "--demos-per-area", "5",
-                "--expert-period", "200", *base,
+                "--expert-period", "200", "--bc-start", str(BC_START),
+                "--bc-rounds", str(BC_ROUNDS), *base,
             ),
             share=0.6,
         ),

@@ -76,6 +76,8 @@ SETTING_FLAGS = {
     "expert": "--expert",
     "use": "--use",
     "init_from": "--init-from",
+    "bc_start": "--bc-start",
+    "bc_rounds": "--bc-rounds",
 }
 
 
@@ -201,7 +203,22 @@ class TrainConfig:
             alone (the actor stays the base's): the base's critics valued another cell, and
             full actor updates through them undo a policy that already works (a transfer
             run without it fell from 93 % to 40 % validation by episode 75). 0 = none;
-            without ``init_from`` it does nothing.
+            with ``bc_start`` the same for the cloned actor; otherwise it does nothing.
+        bc_start: with an expert memory used for data compensation, this many gradient
+            steps of behaviour cloning (:mod:`urplanner_core.training.clone`: MSE on EM's
+            demonstrations at full speed and noisy copies labelled back onto them) before
+            the first episode: the actor starts as μ_BC, its anchor
+            (``AgentConfig.anchor``) is μ_BC, the first ``critic_warmup`` updates train the
+            critics alone, and μ_BC is validated as episode 0 (with ``eval_every``), so
+            ``policy_best.pt`` is never worse than the clone. DC alone leaves the actor to
+            find the demonstrated way through the critics; on generated shelf cells 50
+            APE2:5C episodes with DC validated 0 % where μ_BC alone validated 73 %. The
+            clone is seeded by ``seed``, so a resume rebuilds the anchor (the same without
+            ``bc_rounds``; the expert's plans are time-limited). 0 = off.
+        bc_rounds: with ``bc_start``, correction rounds before the run: μ_BC is rolled
+            out on training calls, IK + RRTConnect plans from where it fails join the
+            expert memory, and μ_BC is fitted again (DAgger-style,
+            :mod:`urplanner_core.training.clone`). 0 = the clone of EM alone.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
             make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
@@ -233,6 +250,8 @@ class TrainConfig:
     threads: int = field(default=1, metadata=in_range(0, 1024))
     init_from: Path | None = None
     critic_warmup: int = field(default=2000, metadata=in_range(0))
+    bc_start: int = field(default=0, metadata=in_range(0, 10_000_000))
+    bc_rounds: int = field(default=0, metadata=in_range(0, 100))
 
     def __post_init__(self) -> None:
         if self.threads < 0:
@@ -249,6 +268,8 @@ class TrainConfig:
             )
         if self.eval_every < 0 or self.eval_goals < 1:
             raise ValueError("TrainConfig: eval_every must be >= 0 and eval_goals >= 1")
+        if self.bc_start and self.use != "dc":
+            raise ValueError("TrainConfig.bc_start needs --use dc (data compensation)")
         check_ranges(self)
 
     def agent_config(self) -> AgentConfig:
@@ -317,7 +338,12 @@ class Trainer:
             self.agent.config.memory_capacity, self.env.obs_dim, self.env.action_dim
         )
         self.expert = expert
+        self._expert_given = expert.size() if expert is not None else 0
         self.hybrid = hybrid
+        if config.bc_start:
+            if expert is None or expert.size() == 0:
+                raise RunError("--bc-start needs expert data (--expert ed2, rl or demos)")
+            self._clone_expert()
         self.on_episode = on_episode
         self.episode = 0
         self.total_steps = 0
@@ -382,13 +408,46 @@ class Trainer:
             "demos_per_area": cfg.demos_per_area,
             "expert_period": cfg.expert_period,
             "expert_max": cfg.expert_max,
-            "expert_transitions": self.expert.size() if self.expert is not None else 0,
+            # The memory as given: bc_rounds' corrections are planned again on a resume.
+            "expert_transitions": self._expert_given,
             "hybrid": (
                 {"phi": self.hybrid.phi, "n_d": self.hybrid.n_d} if self.hybrid else None
             ),
             "init_from": str(cfg.init_from) if cfg.init_from is not None else None,
-            "critic_warmup": cfg.critic_warmup if cfg.init_from is not None else 0,
+            "critic_warmup": cfg.critic_warmup if self._warm_start else 0,
+            "bc_start": cfg.bc_start,
+            "bc_rounds": cfg.bc_rounds,
         }
+
+    @property
+    def _warm_start(self) -> bool:
+        """Whether the actor starts from a working policy (a base or μ_BC)."""
+        return self.config.init_from is not None or self.config.bc_start > 0
+
+    def _clone_expert(self) -> None:
+        """``bc_start``: μ_BC of the expert memory (after ``bc_rounds`` correction rounds,
+        which grow the memory) becomes the actor, its target and its anchor
+        (:class:`TrainConfig`, :mod:`urplanner_core.training.clone`)."""
+        import copy
+
+        from urplanner_core.training.clone import clone_expert
+
+        bc, self.expert, report = clone_expert(
+            self.scene,
+            self.env,
+            self.expert,
+            self.calls,
+            self.agent.config.hidden,
+            self.config.bc_start,
+            self.config.seed,
+            self.config.bc_rounds,
+        )
+        agent = self.agent
+        agent.actor.load_state_dict(bc.actor.state_dict())
+        agent.actor_target.load_state_dict(bc.actor.state_dict())
+        if agent.config.anchor > 0:
+            agent.anchor_actor = copy.deepcopy(agent.actor).requires_grad_(False)
+        self.base_metadata.update(report.to_dict())
 
     def _check_settings(self, recorded: object) -> None:
         """Refuse a resume whose settings differ from the checkpoint's, naming them."""
@@ -603,10 +662,7 @@ class Trainer:
                         cfg.batch_size,
                         self._batch_expert_rows(),
                     )
-                    warm = (
-                        self.config.init_from is not None
-                        and agent.updates < self.config.critic_warmup
-                    )
+                    warm = self._warm_start and agent.updates < self.config.critic_warmup
                     info = agent.update(batch, actor=not warm)
                     critic_losses.append(info["critic_loss"])
                     if "actor_loss" in info:
@@ -652,6 +708,7 @@ class Trainer:
 
         check_out(self.out, resume, overwrite)
         self.out.mkdir(parents=True, exist_ok=True)
+        answered = False
         if resume:
             self.load_checkpoint()
         else:
@@ -659,11 +716,16 @@ class Trainer:
                 (self.out / name).unlink(missing_ok=True)
             self.metrics = []
             self._rewrite_metrics()
-            if self.base_metadata and self.config.eval_every:
-                # Transfer: the base policy is validated first, so the kept policy is never
-                # worse on the validation calls than the one the run started from; its
-                # success is recorded (episode 0 of the time to a stable policy).
-                self.base_metadata["init_from_validation"] = self.evaluate_and_keep_best()
+            if self._warm_start and self.config.eval_every:
+                # Transfer or μ_BC: the starting policy is validated first, so the kept
+                # policy is never worse on the validation calls than the one the run
+                # started from; its success is recorded (episode 0 of the time to a stable
+                # policy).
+                key = "init_from" if self.config.init_from is not None else "bc_start"
+                first = self.evaluate_and_keep_best()
+                self.base_metadata[f"{key}_validation"] = first
+                target = self.config.stop_validation
+                answered = target is not None and first >= target
         bar = tqdm(
             total=self.config.episodes,
             initial=self.episode,
@@ -672,7 +734,8 @@ class Trainer:
             unit="ep",
             dynamic_ncols=True,
         )
-        while self.episode < self.config.episodes:
+        # The starting policy (transfer base, μ_BC) may already answer: no episode then.
+        while self.episode < self.config.episodes and not answered:
             row = self.run_episode()
             self.metrics.append(row)
             every = self.config.eval_every
