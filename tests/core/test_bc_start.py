@@ -188,9 +188,11 @@ def test_correction_rounds_add_expert_plans_from_where_the_clone_fails(scene, me
 
     env = ReachEnv(scene, EnvConfig(max_steps=40))
     trainer = Trainer(scene, _config(tmp_path), expert=memory)
+    lines = []
     bc, grown, report = clone.clone_expert(
-        scene, env, memory, trainer.calls, (32, 32), 200, seed=0, rounds=1
+        scene, env, memory, trainer.calls, (32, 32), 200, seed=0, rounds=1, report=lines.append
     )
+    assert len(lines) == 3 and "correction round 1/1" in lines[1]
     assert report.failed[0] > 0 and report.corrections[0] > 0
     assert grown.size() == memory.size() + report.transitions > memory.size()
     old = memory.gather(np.arange(memory.size()))

@@ -13,7 +13,7 @@ too). μ_BC is fitted again on the grown memory after every round.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -152,20 +152,31 @@ def clone_expert(
     steps: int,
     seed: int,
     rounds: int = 0,
+    report: Callable[[str], None] = lambda _text: None,
 ) -> tuple[BCPolicy, ReplayBuffer, CloneReport]:
     """μ_BC after ``rounds`` correction rounds; returns it, the expert memory grown by the
-    corrections (``memory`` itself when none was added) and the report."""
+    corrections (``memory`` itself when none was added) and the report; ``report`` gets
+    a line per fit and round."""
     from urplanner_core.diffusion.expert import trajectory_transitions
 
-    report = CloneReport()
+    done = CloneReport()
     rng = np.random.default_rng([seed, 11])
     probe = ReachEnv(scene, env.config, np.random.default_rng([seed, 12]))
-    bc, report.rows, report.loss = fit_clone(env, memory, hidden, steps, seed)
-    for _ in range(rounds):
+
+    def fitted() -> None:
+        report(f"clone: mu_BC fitted to {done.rows} rows ({steps} steps, loss {done.loss:.3f})")
+
+    bc, done.rows, done.loss = fit_clone(env, memory, hidden, steps, seed)
+    fitted()
+    for k in range(rounds):
         paths, failed = corrections(scene, probe, bc, calls, rng)
-        report.rollouts = ROLLOUTS
-        report.failed.append(failed)
-        report.corrections.append(len(paths))
+        done.rollouts = ROLLOUTS
+        done.failed.append(failed)
+        done.corrections.append(len(paths))
+        report(
+            f"clone: correction round {k + 1}/{rounds}: {failed} of {ROLLOUTS} rollouts "
+            f"failed, {len(paths)} verified RRTConnect plans added"
+        )
         if not paths:
             break
         parts = [trajectory_transitions(probe, p) for p in paths]
@@ -173,8 +184,9 @@ def clone_expert(
         new = [np.concatenate([o, *(getattr(p, key) for p in parts)])
                for o, key in zip(old, ("obs", "actions", "rewards", "next_obs", "dones"),
                                  strict=True)]
-        report.transitions += len(new[1]) - memory.size()
+        done.transitions += len(new[1]) - memory.size()
         memory = ReplayBuffer(len(new[1]), env.obs_dim, env.action_dim)
         memory.add_many(*new)
-        bc, report.rows, report.loss = fit_clone(env, memory, hidden, steps, seed)
-    return bc, memory, report
+        bc, done.rows, done.loss = fit_clone(env, memory, hidden, steps, seed)
+        fitted()
+    return bc, memory, done

@@ -340,10 +340,6 @@ class Trainer:
         self.expert = expert
         self._expert_given = expert.size() if expert is not None else 0
         self.hybrid = hybrid
-        if config.bc_start:
-            if expert is None or expert.size() == 0:
-                raise RunError("--bc-start needs expert data (--expert ed2, rl or demos)")
-            self._clone_expert()
         self.on_episode = on_episode
         self.episode = 0
         self.total_steps = 0
@@ -353,6 +349,10 @@ class Trainer:
         self.note: Callable[[str], None] = lambda text: print(
             f"urplanner: train: {text}", file=sys.stderr
         )
+        if config.bc_start:
+            if expert is None or expert.size() == 0:
+                raise RunError("--bc-start needs expert data (--expert ed2, rl or demos)")
+            self._clone_expert()
 
     def _init_from(self, path: Path) -> None:
         from urplanner_core.agents.policy import PolicyError, load_policy
@@ -441,6 +441,7 @@ class Trainer:
             self.config.bc_start,
             self.config.seed,
             self.config.bc_rounds,
+            report=self.note,
         )
         agent = self.agent
         agent.actor.load_state_dict(bc.actor.state_dict())
