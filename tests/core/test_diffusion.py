@@ -178,6 +178,51 @@ def test_sub_area_index_and_demo_file(scene, tmp_path):
     assert back.scene_hash == scene.content_hash
 
 
+def test_demonstrations_within_a_time_budget_take_turns_and_skip_what_fails(
+    scene, monkeypatch
+):
+    """With ``time_budget`` the sub-areas take turns, a sub-area whose attempts all fail is
+    skipped (without a budget it is refused), and generation stops when the time is spent."""
+    from types import SimpleNamespace
+
+    from urplanner_core.diffusion import demos as demos_module
+
+    free = _free_path(scene)
+    calls = []
+
+    class Stub:
+        def __init__(self, fail_every: int = 0, sleep: float = 0.0) -> None:
+            self.fail_every, self.sleep = fail_every, sleep
+
+        def plan(self, scene, goal, q_start, rng, timeout):
+            import time
+
+            calls.append(timeout)
+            time.sleep(self.sleep)
+            fail = self.fail_every and len(calls) % self.fail_every == 0
+            return SimpleNamespace(path=None if fail else SimpleNamespace(positions=free))
+
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub())
+    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
+    assert out.sub_area.tolist() == [0, 1, 2, 3, 0, 1, 2, 3]
+    assert max(calls) <= 10.0
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(fail_every=2))
+    calls.clear()
+    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
+    assert out.sub_area.tolist() == [0, 2, 0, 2]  # every second query fails: skipped
+    calls.clear()
+    with pytest.raises(ValueError, match="sub-area 0"):  # its second demonstration
+        make_demonstrations(scene, 2, per_axis=2, attempts=1)
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(sleep=0.2))
+    calls.clear()
+    out = make_demonstrations(scene, 5, per_axis=2, attempts=1, time_budget=0.5)
+    assert 1 <= len(out) < 20 and len(calls) == len(out)
+    assert calls[-1] < 0.5  # a query gets what is left of the budget, not the timeout
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(fail_every=1))
+    with pytest.raises(ValueError, match="no verified demonstration in 1 s"):
+        make_demonstrations(scene, 1, per_axis=1, attempts=1, time_budget=1.0)
+
+
 # -- expert memory ------------------------------------------------------------------------
 def test_colliding_trajectory_never_reaches_the_expert_memory(scene, monkeypatch):
     free, bad = _free_path(scene), _colliding_path(scene)

@@ -50,6 +50,9 @@ class ExpertSetup:
         ed2: the ED2 model and its training.
         seed: seeds demonstrations and sampling.
         sample_batch: trajectories per reverse-process batch.
+        demo_budget_s: wall time (s) for the RRTConnect demonstrations
+            (:func:`~urplanner_core.diffusion.demos.make_demonstrations`'s
+            ``time_budget``); ``None``: all ``per_axis² · k`` of them, however long.
     """
 
     source: str = "ed2"
@@ -59,6 +62,7 @@ class ExpertSetup:
     ed2: ED2Config = field(default_factory=ED2Config)
     seed: int = 0
     sample_batch: int = 200
+    demo_budget_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -69,6 +73,8 @@ class ExpertSetup:
             raise ValueError("ExpertSetup: samples and sample_batch must be >= 1")
         if self.demos_per_area is not None and self.demos_per_area < 1:
             raise ValueError("ExpertSetup: demos_per_area must be >= 1")
+        if self.demo_budget_s is not None and not self.demo_budget_s > 0:
+            raise ValueError("ExpertSetup: demo_budget_s must be > 0")
 
     @property
     def k(self) -> int:
@@ -117,7 +123,13 @@ def build_expert(
     t0 = time.perf_counter()
     source = setup.policy if setup.source == "rl" else RRTCONNECT
     demos = make_demonstrations(
-        scene, setup.k, source, setup.seed, setup.ed2.horizon, progress=progress
+        scene,
+        setup.k,
+        source,
+        setup.seed,
+        setup.ed2.horizon,
+        progress=progress,
+        time_budget=setup.demo_budget_s,
     )
     demos.save(cache / "demos.npz")
     report: dict[str, object] = {

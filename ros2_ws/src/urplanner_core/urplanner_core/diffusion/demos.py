@@ -22,6 +22,7 @@ the policy file), ``k`` (demonstrations per sub-area), ``per_axis``, ``seed``, a
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -203,6 +204,7 @@ def make_demonstrations(
     attempts: int = 20,
     timeout: float = 10.0,
     progress: bool = False,
+    time_budget: float | None = None,
 ) -> Demonstrations:
     """``k`` verified demonstrations per sub-area, ``(per_axis² · k, n_d, dof)`` in all.
 
@@ -216,6 +218,12 @@ def make_demonstrations(
         per_axis: sub-areas per axis of the target region.
         attempts: goals tried per demonstration before giving up (``ValueError``).
         timeout: per-query planning timeout (s).
+        time_budget: wall time (s) for all of them. With it, the sub-areas take turns
+            (one demonstration each, then the next round), a sub-area without a verified
+            demonstration in ``attempts`` is skipped instead of refused, and generation
+            stops when the time is spent (``ValueError`` only when not one was found):
+            on a cell where RRTConnect needs seconds per query and misses half of them,
+            125 demonstrations took 14 minutes. ``None``: every one, sub-area by sub-area.
     """
     from tqdm import tqdm
 
@@ -228,28 +236,45 @@ def make_demonstrations(
     cell = region.size / np.array([per_axis, per_axis, 1.0])
     trajs, goals, rots, areas = [], [], [], []
     bar = tqdm(total=len(centres) * k, desc=f"demos ({source})", disable=not progress)
-    for area, centre in enumerate(centres):
-        for _ in range(k):
-            for _ in range(attempts):
-                pos = centre + (rng.random(3) - 0.5) * cell
-                _, rot = region.sample(rng, 1)
-                base_T_goal = scene.goal_in_base(pos, rot[0])
-                result = planner.plan(scene, base_T_goal, scene.start_configuration, rng, timeout)
-                if result.path is None:
-                    continue
-                traj = resample(result.path.positions, n_d)
-                if is_verified(scene, traj):
-                    break
-            else:
+    if time_budget is None:
+        order = [a for a in range(len(centres)) for _ in range(k)]
+    else:
+        order = [a for _ in range(k) for a in range(len(centres))]
+    end = None if time_budget is None else time.perf_counter() + time_budget
+    for area in order:
+        if end is not None and time.perf_counter() >= end:
+            break
+        found = None
+        for _ in range(attempts):
+            pos = centres[area] + (rng.random(3) - 0.5) * cell
+            _, rot = region.sample(rng, 1)
+            base_T_goal = scene.goal_in_base(pos, rot[0])
+            left = timeout if end is None else min(timeout, end - time.perf_counter())
+            if left <= 0:
+                break
+            result = planner.plan(scene, base_T_goal, scene.start_configuration, rng, left)
+            if result.path is None:
+                continue
+            traj = resample(result.path.positions, n_d)
+            if is_verified(scene, traj):
+                found = traj
+                break
+        if found is None:
+            if end is None:
                 raise ValueError(
                     f"make_demonstrations: no verified demonstration for sub-area {area} in "
                     f"{attempts} attempts ({source})"
                 )
-            trajs.append(traj)
-            goals.append(pos)
-            rots.append(rot[0])
-            areas.append(area)
-            bar.update(1)
+            continue
+        trajs.append(found)
+        goals.append(pos)
+        rots.append(rot[0])
+        areas.append(area)
+        bar.update(1)
+    if not trajs:
+        raise ValueError(
+            f"make_demonstrations: no verified demonstration in {time_budget:g} s ({source})"
+        )
     bar.close()
     return Demonstrations(
         trajectories=np.array(trajs),

@@ -126,6 +126,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(rl, default 32)",
     )
     expert.add_argument(
+        "--demo-budget",
+        type=bounded(float, 0, low_open=True),
+        help="wall time (s) for the RRTConnect demonstrations: sub-areas take turns and "
+        "generation stops when it is spent (default: all of them, however long)",
+    )
+    expert.add_argument(
         "--expert-samples", type=bounded(int, 1), default=800, help="trajectories ED2 generates"
     )
     expert.add_argument("--expert-policy", default="default", help="policy rolled out for rl")
@@ -287,6 +293,7 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
         policy=args.expert_policy,
         ed2=ed2_config(args, args.seed),
         seed=args.seed,
+        demo_budget_s=getattr(args, "demo_budget", None),
     )
     return ExperimentConfig(
         replace(train, expert=None),

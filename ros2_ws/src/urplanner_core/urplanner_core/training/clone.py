@@ -35,6 +35,8 @@ BACKOFF = 5
 NEAR = 0.05
 #: Planning time of one correction (s).
 PLAN_TIMEOUT = 5.0
+#: Wall time of one round's corrections (s): later failures of the round get no plan.
+ROUND_BUDGET_S = 90.0
 
 
 @dataclass
@@ -118,14 +120,18 @@ def corrections(
     rollouts: int = ROLLOUTS,
     backoff: int = BACKOFF,
     timeout: float = PLAN_TIMEOUT,
+    budget_s: float = ROUND_BUDGET_S,
 ) -> tuple[list[np.ndarray], int]:
     """Expert plans from where μ_BC's rollouts fail (module docstring): ``(verified joint
-    paths, failed rollouts)``."""
+    paths, failed rollouts)``; no plan starts after ``budget_s``."""
+    import time
+
     from urplanner_core.diffusion.demos import RRTCONNECT, _planner, is_verified
 
     planner = _planner(scene, RRTCONNECT)
     paths: list[np.ndarray] = []
     failed = 0
+    end = time.perf_counter() + budget_s
     for _ in range(rollouts):
         call = calls.sample(rng)
         reached, path, hit = rollout(env, bc, call.base_T_goal, call.q_start)
@@ -135,9 +141,10 @@ def corrections(
         k = len(path) - 1 if hit is None else max(0, hit - backoff)
         while k > 0 and in_collision(scene, path[k][None])[0]:
             k -= 1
-        if in_collision(scene, path[k][None])[0]:
+        left = min(timeout, end - time.perf_counter())
+        if left <= 0 or in_collision(scene, path[k][None])[0]:
             continue
-        result = planner.plan(scene, call.base_T_goal, path[k], rng, timeout)
+        result = planner.plan(scene, call.base_T_goal, path[k], rng, left)
         if result.path is not None and is_verified(scene, result.path.positions):
             paths.append(np.asarray(result.path.positions, dtype=float))
     return paths, failed

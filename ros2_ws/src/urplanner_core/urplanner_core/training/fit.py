@@ -73,6 +73,10 @@ EVAL_GOALS = 15
 #: after two correction rounds 100 % and 96 % (45 validation calls, before any episode).
 BC_START = 6000
 BC_ROUNDS = 2
+#: Wall time of the expert rung's RRTConnect demonstrations (s; ``--demo-budget``): on a
+#: generated bins cell where RRTConnect took 2-4 s per query and missed half of them, the
+#: 125 demonstrations alone took 866 s of a 900 s budget.
+DEMO_BUDGET_S = 240.0
 #: Why a rung stopped at the end of the whole budget.
 BUDGET_SPENT = "the budget is spent"
 
@@ -117,8 +121,8 @@ def ladder(
             (
                 "--critics", "5", "--episodes", count(400), "--seed", str(seed),
                 "--expert", "demos", "--use", "dc", "--demos-per-area", "5",
-                "--expert-period", "200", "--bc-start", str(BC_START),
-                "--bc-rounds", str(BC_ROUNDS), *base,
+                "--expert-period", "200", "--demo-budget", f"{DEMO_BUDGET_S:g}",
+                "--bc-start", str(BC_START), "--bc-rounds", str(BC_ROUNDS), *base,
             ),
             share=0.6,
         ),
