@@ -202,23 +202,26 @@ def test_demonstrations_within_a_time_budget_take_turns_and_skip_what_fails(
             fail = self.fail_every and len(calls) % self.fail_every == 0
             return SimpleNamespace(path=None if fail else SimpleNamespace(positions=free))
 
-    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub())
+    limits = []
+    monkeypatch.setattr(demos_module, "_planner",
+                        lambda scene, source, *limit: limits.append(limit) or Stub())
     out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
     assert out.sub_area.tolist() == [0, 1, 2, 3, 0, 1, 2, 3]
-    assert max(calls) <= 10.0
-    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(fail_every=2))
+    assert limits == [(demos_module.BUDGETED_SEARCH_S,)]  # a longer search than the baseline
+    assert max(calls) <= demos_module.BUDGETED_SEARCH_S + 2.0
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(fail_every=2))
     calls.clear()
     out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
     assert out.sub_area.tolist() == [0, 2, 0, 2]  # every second query fails: skipped
     calls.clear()
     with pytest.raises(ValueError, match="sub-area 0"):  # its second demonstration
         make_demonstrations(scene, 2, per_axis=2, attempts=1)
-    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(sleep=0.2))
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(sleep=0.2))
     calls.clear()
     out = make_demonstrations(scene, 5, per_axis=2, attempts=1, time_budget=0.5)
     assert 1 <= len(out) < 20 and len(calls) == len(out)
     assert calls[-1] < 0.5  # a query gets what is left of the budget, not the timeout
-    monkeypatch.setattr(demos_module, "_planner", lambda scene, source: Stub(fail_every=1))
+    monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(fail_every=1))
     with pytest.raises(ValueError, match="no verified demonstration in 1 s"):
         make_demonstrations(scene, 1, per_axis=1, attempts=1, time_budget=1.0)
 

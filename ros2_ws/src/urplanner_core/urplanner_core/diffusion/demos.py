@@ -172,11 +172,22 @@ def resample(path: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(s, arc, path[:, j]) for j in range(path.shape[1])], axis=1)
 
 
-def _planner(scene: Scene, source: str):
+#: RRTConnect's search time per demonstration under a ``time_budget`` (s): the baseline's
+#: 4 s missed half of the goals of a generated bins cell under a load of 3 on 2 cores,
+#: where 15 s found every one in about 4 s.
+BUDGETED_SEARCH_S = 10.0
+#: Goals tried per demonstration under a ``time_budget`` before its sub-area is skipped.
+BUDGETED_ATTEMPTS = 3
+
+
+def _planner(scene: Scene, source: str, time_limit: float | None = None):
     if source == RRTCONNECT:
         from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 
-        return OmplPlanner(OmplConfig(algorithm="rrtconnect"))
+        config = OmplConfig(algorithm="rrtconnect")
+        if time_limit is not None:
+            config = OmplConfig(algorithm="rrtconnect", time_limit=time_limit)
+        return OmplPlanner(config)
     from urplanner_core.agents.policy import load_policy
     from urplanner_core.planning.learned import resolve_policy_path
     from urplanner_core.planning.service_planner import ServicePlanner
@@ -219,9 +230,11 @@ def make_demonstrations(
         attempts: goals tried per demonstration before giving up (``ValueError``).
         timeout: per-query planning timeout (s).
         time_budget: wall time (s) for all of them. With it, the sub-areas take turns
-            (one demonstration each, then the next round), a sub-area without a verified
-            demonstration in ``attempts`` is skipped instead of refused, and generation
-            stops when the time is spent (``ValueError`` only when not one was found):
+            (one demonstration each, then the next round), RRTConnect searches up to
+            :data:`BUDGETED_SEARCH_S` per goal, a sub-area without a verified
+            demonstration in :data:`BUDGETED_ATTEMPTS` (or ``attempts``, if fewer) goals is
+            skipped instead of refused, and generation stops when the time is spent
+            (``ValueError`` only when not one was found):
             on a cell where RRTConnect needs seconds per query and misses half of them,
             125 demonstrations took 14 minutes. ``None``: every one, sub-area by sub-area.
     """
@@ -231,7 +244,12 @@ def make_demonstrations(
         raise ValueError("make_demonstrations: k and per_axis must be >= 1")
     region = scene.target_region
     rng = np.random.default_rng(seed)
-    planner = _planner(scene, source)
+    if time_budget is None:
+        planner = _planner(scene, source)
+    else:
+        planner = _planner(scene, source, BUDGETED_SEARCH_S)
+        attempts = min(attempts, BUDGETED_ATTEMPTS)
+        timeout = max(timeout, BUDGETED_SEARCH_S + 2.0)
     centres = region.sub_area_centres(per_axis)
     cell = region.size / np.array([per_axis, per_axis, 1.0])
     trajs, goals, rots, areas = [], [], [], []
