@@ -11,7 +11,6 @@ import torch
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.diffusion.expert import (
     corrective_rows,
-    goal_of_observation,
     respaced,
     trajectory_transitions,
 )
@@ -48,10 +47,10 @@ def memory(scene) -> ReplayBuffer:
     return mem
 
 
-def test_goal_of_observation_is_the_observed_goal(scene, memory):
+def test_goal_poses_are_the_observed_goals(scene, memory):
     env = ReachEnv(scene)
     obs = memory.gather(np.arange(memory.size()))[0]
-    goals = goal_of_observation(env, obs)
+    goals = env.goal_poses(obs)
     again = np.stack([env.evaluate(obs[i : i + 1, : env.action_dim], goals[i]).obs[0]
                       for i in range(0, len(obs), 7)])
     np.testing.assert_allclose(again, obs[::7], atol=1e-5)
@@ -80,10 +79,10 @@ def test_corrective_rows_label_disturbed_free_states_back_onto_the_path(scene, m
     assert np.all(np.abs(out_act) <= 1.0)
     # The demonstrations at full speed: all but the last two actions have a joint at the
     # bound, and the end is held.
-    goals = goal_of_observation(env, out_obs)
+    goals = env.goal_poses(out_obs)
     q = out_obs[:, :dof].astype(float)
-    n = int(np.flatnonzero(np.any(np.diff(obs[:, dof + 9 : dof + 18], axis=0) != 0, axis=1))[0]
-            ) + 1  # the first demonstration's rows
+    poses = env.goal_poses(obs).reshape(len(obs), -1)
+    n = int(np.flatnonzero(np.any(np.diff(poses, axis=0) != 0, axis=1))[0]) + 1  # demo 1's rows
     demo = np.concatenate([obs[:n, :dof], next_obs[n - 1 : n, :dof]]).astype(float)
     fast = respaced(demo, step)
     np.testing.assert_allclose(q[: len(fast)], fast, atol=1e-5)

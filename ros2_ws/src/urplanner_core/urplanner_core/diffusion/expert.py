@@ -207,21 +207,6 @@ def load_expert_memory(path: str | os.PathLike[str]) -> ReplayBuffer:
     return memory
 
 
-def goal_of_observation(env: ReachEnv, obs: np.ndarray) -> np.ndarray:
-    """``(B, 4, 4)`` ``base_T_goal`` of observations ``(B, obs_dim)`` (their goal features:
-    position and the first two rotation columns, :func:`~urplanner_core.env.reach_env.
-    pose_features`)."""
-    dof = env.action_dim
-    g = np.asarray(obs, dtype=float)[:, dof + 9 : dof + 18]
-    out = np.zeros((len(g), 4, 4))
-    out[:, 3, 3] = 1.0
-    out[:, :3, 3] = g[:, :3]
-    out[:, :3, 0] = g[:, 3:6]
-    out[:, :3, 1] = g[:, 6:9]
-    out[:, :3, 2] = np.cross(g[:, 3:6], g[:, 6:9])
-    return out
-
-
 def respaced(path: np.ndarray, step: float) -> np.ndarray:
     """``path (T, dof)`` resampled at equal joint-space steps of ``step`` (∞-norm; the
     last one shorter): the same polyline, traversed at the action bound's full speed."""
@@ -264,7 +249,7 @@ def corrective_rows(
         raise ValueError("corrective_rows: copies and noise_steps must be >= 0")
     obs, actions, _, next_obs, _ = memory.gather(np.arange(memory.size()))
     dof, step = env.action_dim, env.max_joint_step
-    goals = goal_of_observation(env, obs)
+    goals = env.goal_poses(obs)
     low, high = env.joint_bounds
     changed = np.any(np.diff(goals.reshape(len(goals), -1), axis=0) != 0.0, axis=1)
     starts = np.flatnonzero(np.r_[True, changed])

@@ -46,6 +46,18 @@ def pose_features(base_T: np.ndarray) -> np.ndarray:
     return np.concatenate([base_T[:, :3, 3], base_T[:, :3, 0], base_T[:, :3, 1]], axis=-1)
 
 
+def pose_from_features(features: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`pose_features`: ``(B, 9)`` → ``(B, 4, 4)`` poses."""
+    f = np.asarray(features, dtype=float)
+    out = np.zeros((len(f), 4, 4))
+    out[:, 3, 3] = 1.0
+    out[:, :3, 3] = f[:, :3]
+    out[:, :3, 0] = f[:, 3:6]
+    out[:, :3, 1] = f[:, 6:9]
+    out[:, :3, 2] = np.cross(f[:, 3:6], f[:, 6:9])
+    return out
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Environment settings (defaults follow Table I and the scene).
@@ -208,6 +220,12 @@ class ReachEnv:
         self.episode_success = False
         self._obs = np.zeros(self.obs_dim)
         self._peeked: tuple[np.ndarray, np.ndarray, Evaluation] | None = None
+
+    def goal_poses(self, obs: np.ndarray) -> np.ndarray:
+        """``(B, 4, 4)`` ``base_T_goal`` of observations ``(B, obs_dim)`` (their goal
+        features, laid out as :meth:`evaluate` writes them)."""
+        dof = self.action_dim
+        return pose_from_features(np.asarray(obs)[:, dof + 9 : dof + 18])
 
     def observation_normalization(self) -> tuple[np.ndarray, np.ndarray]:
         """Fixed ``(offset, scale)`` ``(obs_dim,)`` mapping observations to roughly [−1, 1].
