@@ -182,7 +182,8 @@ def test_demonstrations_within_a_time_budget_take_turns_and_skip_what_fails(
     scene, monkeypatch
 ):
     """With ``time_budget`` the sub-areas take turns, a sub-area whose attempts all fail is
-    skipped (without a budget it is refused), and generation stops when the time is spent."""
+    skipped (without a budget it is refused), and generation stops when the time is spent
+    (the former goal rule, so that every demonstration is a call of the stub planner)."""
     from types import SimpleNamespace
 
     from urplanner_core.diffusion import demos as demos_module
@@ -205,25 +206,25 @@ def test_demonstrations_within_a_time_budget_take_turns_and_skip_what_fails(
     limits = []
     monkeypatch.setattr(demos_module, "_planner",
                         lambda scene, source, *limit: limits.append(limit) or Stub())
-    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
+    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, consistent=False, time_budget=60.0)
     assert out.sub_area.tolist() == [0, 1, 2, 3, 0, 1, 2, 3]
     assert limits == [(demos_module.BUDGETED_SEARCH_S,)]  # a longer search than the baseline
     assert max(calls) <= demos_module.BUDGETED_SEARCH_S + 2.0
     monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(fail_every=2))
     calls.clear()
-    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, time_budget=60.0)
+    out = make_demonstrations(scene, 2, per_axis=2, attempts=1, consistent=False, time_budget=60.0)
     assert out.sub_area.tolist() == [0, 2, 0, 2]  # every second query fails: skipped
     calls.clear()
     with pytest.raises(ValueError, match="sub-area 0"):  # its second demonstration
-        make_demonstrations(scene, 2, per_axis=2, attempts=1)
+        make_demonstrations(scene, 2, per_axis=2, attempts=1, consistent=False)
     monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(sleep=0.2))
     calls.clear()
-    out = make_demonstrations(scene, 5, per_axis=2, attempts=1, time_budget=0.5)
+    out = make_demonstrations(scene, 5, per_axis=2, attempts=1, consistent=False, time_budget=0.5)
     assert 1 <= len(out) < 20 and len(calls) == len(out)
     assert calls[-1] < 0.5  # a query gets what is left of the budget, not the timeout
     monkeypatch.setattr(demos_module, "_planner", lambda scene, source, *limit: Stub(fail_every=1))
     with pytest.raises(ValueError, match="no verified demonstration in 1 s"):
-        make_demonstrations(scene, 1, per_axis=1, attempts=1, time_budget=1.0)
+        make_demonstrations(scene, 1, per_axis=1, attempts=1, consistent=False, time_budget=1.0)
 
 
 # -- expert memory ------------------------------------------------------------------------
@@ -369,3 +370,37 @@ def test_train_cli_expert_ed2_dc_end_to_end(tmp_path, monkeypatch):
     meta = load_policy(out / "policy.pt").metadata
     assert meta["expert"] == "ed2" and meta["expert_use"] == "dc"
     assert meta["expert_generated"] == 6
+
+
+def test_consistent_demonstrations_share_a_posture_and_a_route(tmp_path):
+    """The classical expert's demonstrations of a cage cell arrive in neighbouring
+    configurations and share their way in: the goal configuration closest to one reference
+    posture, reached along one reference route (the former rule, IK closest to the start and
+    RRTConnect per goal, ended demonstrations to goals centimetres apart on other wrist
+    branches)."""
+    from urplanner_core.diffusion.demos import along_route, goal_configuration
+    from urplanner_core.scene.families import generate
+
+    path = tmp_path / "cage.yaml"
+    path.write_text(generate("cage", 101).text)
+    cage = load_scene(path)
+    demos = make_demonstrations(cage, 1, seed=0, per_axis=3)
+    assert len(demos) == 9
+    ends = demos.trajectories[:, -1]
+    spread = np.abs(ends - ends.mean(axis=0)).max()
+    assert spread < 1.0, f"goal configurations {spread:.2f} rad apart"
+    for traj in demos.trajectories:
+        np.testing.assert_allclose(traj[0], cage.start_configuration)
+        assert path_is_free(cage, traj)
+    # The rule's parts: the posture's IK solution reaches the goal; a route is followed up
+    # to its first vertex with a free line to the goal, and refused where none has one.
+    rng = np.random.default_rng(0)
+    goal = cage.goal_in_base(demos.goals[0], demos.goal_rotations[0])
+    q_goal = goal_configuration(cage, goal, ends[0], rng)
+    assert q_goal is not None
+    np.testing.assert_allclose(cage.robot.tcp_pose(q_goal)[:3, 3], goal[:3, 3], atol=1e-3)
+    route = np.array([cage.start_configuration, q_goal])
+    np.testing.assert_allclose(along_route(cage, route, q_goal)[-1], q_goal)
+    blocked = cage.start_configuration.copy()
+    blocked[1] = cage.robot.upper[1] + 1.0  # out of limits: no line from it is free
+    assert along_route(cage, np.array([blocked]), q_goal) is None

@@ -23,7 +23,7 @@ import torch
 
 from urplanner_core.agents.buffer import ReplayBuffer
 from urplanner_core.diffusion.ddpm import ED2Config, build_model, save_ed2, train_ed2
-from urplanner_core.diffusion.demos import RRTCONNECT, make_demonstrations
+from urplanner_core.diffusion.demos import GOAL_RULE, RRTCONNECT, make_demonstrations
 from urplanner_core.diffusion.expert import (
     fill_expert_memory,
     load_expert_memory,
@@ -112,6 +112,7 @@ def build_expert(
         "scene_hash": scene.content_hash,
         "env_config": asdict(env_config),
         "setup": json.loads(json.dumps(asdict(setup))),
+        "demo_goal_rule": GOAL_RULE,
     }
     report_path = cache / "expert.json"
     memory_path = cache / "expert_memory.npz"

@@ -34,6 +34,15 @@ from urplanner_core.scene.scene import Scene, TargetRegion
 
 DEMOS_FORMAT = "urplanner-demos"
 DEMOS_VERSION = 1
+#: How the classical expert picks a demonstration's goal configuration (``make_demonstrations``
+#: ``consistent=True``); part of the expert cache's key, so caches of the former rule rebuild.
+GOAL_RULE = "reference-posture-and-route"
+#: IK runs per goal (fresh random seeds each) while no free solution lies within
+#: :data:`NEAR_POSTURE` of the reference posture: the damped least squares from the
+#: posture itself does not always converge, and the random seeds then land on any branch.
+IK_TRIES = 4
+#: Joint-space distance (rad, 2-norm) from the reference posture that ends the IK runs.
+NEAR_POSTURE = 1.0
 RRTCONNECT = "rrtconnect"
 
 
@@ -205,6 +214,60 @@ def is_verified(scene: Scene, q_path: np.ndarray) -> bool:
     return path_is_free(scene, q_path) and check_path(scene, q_path).min_distance > 0.0
 
 
+def reference_posture(scene: Scene, rng: np.random.Generator) -> np.ndarray | None:
+    """The posture the classical expert's demonstrations arrive in: the collision-free IK
+    solution closest to the start configuration at the target region's centre (nominal
+    orientation); ``None`` when IK finds none there."""
+    from urplanner_core.env.space import in_collision
+    from urplanner_core.planning.ik import IKConfig, solve_ik
+
+    region = scene.target_region
+    base_T_goal = scene.goal_in_base(region.center, region.rotation)
+    ik = solve_ik(
+        scene.robot, base_T_goal, rng, scene.start_configuration, IKConfig(),
+        in_collision=lambda q: in_collision(scene, q),
+    )
+    return ik.best_free
+
+
+def goal_configuration(
+    scene: Scene, base_T_goal: np.ndarray, posture: np.ndarray, rng: np.random.Generator
+) -> np.ndarray | None:
+    """The collision-free IK solution of ``base_T_goal`` closest to ``posture`` (seeded from
+    it), ``None`` without one. Ranked by closeness to one posture, neighbouring goals get
+    neighbouring configurations; ranked by closeness to each query's start, IK's random
+    seeds flip wrist and elbow branches from goal to goal (on a cage cell, demonstrations to
+    goals 3 cm apart ended a median 2.6 rad apart), and a policy cloned from them averages
+    the branches."""
+    from urplanner_core.env.space import in_collision
+    from urplanner_core.planning.ik import IKConfig, solve_ik
+
+    best, gap = None, np.inf
+    for _ in range(IK_TRIES):
+        ik = solve_ik(
+            scene.robot, base_T_goal, rng, posture, IKConfig(),
+            in_collision=lambda q: in_collision(scene, q),
+        )
+        q = ik.best_free
+        if q is not None and np.linalg.norm(q - posture) < gap:
+            best, gap = q, float(np.linalg.norm(q - posture))
+        if gap <= NEAR_POSTURE:
+            break
+    return best
+
+
+def along_route(scene: Scene, route: np.ndarray, q_goal: np.ndarray) -> np.ndarray | None:
+    """``route (T, dof)`` (a free path from the start) up to its first vertex from which the
+    straight joint line to ``q_goal`` is free, then that line; ``None`` when no vertex has
+    one. Demonstrations that share a route share their way through the cell, so that a
+    policy cloned from them does not average RRTConnect's random detours."""
+    for i in range(len(route)):
+        leg = np.array([route[i], q_goal])
+        if path_is_free(scene, leg):
+            return np.vstack([route[: i + 1], q_goal[None]])
+    return None
+
+
 def make_demonstrations(
     scene: Scene,
     k: int,
@@ -216,6 +279,7 @@ def make_demonstrations(
     timeout: float = 10.0,
     progress: bool = False,
     time_budget: float | None = None,
+    consistent: bool = True,
 ) -> Demonstrations:
     """``k`` verified demonstrations per sub-area, ``(per_axis² · k, n_d, dof)`` in all.
 
@@ -237,6 +301,9 @@ def make_demonstrations(
             (``ValueError`` only when not one was found):
             on a cell where RRTConnect needs seconds per query and misses half of them,
             125 demonstrations took 14 minutes. ``None``: every one, sub-area by sub-area.
+        consistent: RRTConnect plans to the goal configuration closest to one
+            :func:`reference_posture` (:func:`goal_configuration`) instead of the IK
+            solution closest to the start; ``False``: the latter, as before.
     """
     from tqdm import tqdm
 
@@ -250,6 +317,15 @@ def make_demonstrations(
         planner = _planner(scene, source, BUDGETED_SEARCH_S)
         attempts = min(attempts, BUDGETED_ATTEMPTS)
         timeout = max(timeout, BUDGETED_SEARCH_S + 2.0)
+    posture = route = None
+    if consistent and source == RRTCONNECT:
+        posture = reference_posture(scene, np.random.default_rng([seed, 3]))
+        if posture is not None:
+            found = planner.plan_to_configuration(
+                scene, posture, scene.start_configuration, np.random.default_rng([seed, 4]),
+                timeout,
+            )
+            route = None if found.path is None else np.asarray(found.path.positions)
     centres = region.sub_area_centres(per_axis)
     cell = region.size / np.array([per_axis, per_axis, 1.0])
     trajs, goals, rots, areas = [], [], [], []
@@ -270,7 +346,18 @@ def make_demonstrations(
             left = timeout if end is None else min(timeout, end - time.perf_counter())
             if left <= 0:
                 break
-            result = planner.plan(scene, base_T_goal, scene.start_configuration, rng, left)
+            start = scene.start_configuration
+            if posture is None:
+                result = planner.plan(scene, base_T_goal, start, rng, left)
+            else:
+                q_goal = goal_configuration(scene, base_T_goal, posture, rng)
+                if q_goal is None:
+                    continue
+                path = None if route is None else along_route(scene, route, q_goal)
+                if path is not None and is_verified(scene, resample(path, n_d)):
+                    found = resample(path, n_d)
+                    break
+                result = planner.plan_to_configuration(scene, q_goal, start, rng, left)
             if result.path is None:
                 continue
             traj = resample(result.path.positions, n_d)

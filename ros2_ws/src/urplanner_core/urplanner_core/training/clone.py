@@ -33,6 +33,8 @@ ROLLOUTS = 40
 BACKOFF = 5
 #: A rollout that ends without overlap this close to its goal (m) needs no correction.
 NEAR = 0.05
+#: A demonstration's state with its TCP this close to its goal (m) shows its arrival posture.
+ARRIVED = 0.01
 #: Planning time of one correction (s).
 PLAN_TIMEOUT = 5.0
 #: Wall time of one round's corrections (s): later failures of the round get no plan.
@@ -111,24 +113,44 @@ def rollout(env: ReachEnv, bc: BCPolicy, goal: np.ndarray, q_start: np.ndarray) 
     return bool(error <= NEAR), np.array(path), None
 
 
+def goal_postures(env: ReachEnv, memory: ReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
+    """Where the expert memory's demonstrations arrive: ``(goal positions (n, 3),
+    configurations (n, dof))`` of the rows whose next state has the TCP within
+    :data:`ARRIVED` of its goal (positions in the base frame)."""
+    dof = env.action_dim
+    nxt = memory.gather(np.arange(memory.size()))[3]
+    tcp, goal = nxt[:, dof : dof + 3], nxt[:, dof + 9 : dof + 12]
+    end = np.linalg.norm(tcp - goal, axis=1) <= ARRIVED
+    return goal[end], nxt[end, :dof]
+
+
 def corrections(
     scene: Scene,
     env: ReachEnv,
     bc: BCPolicy,
     calls: CallSampler,
     rng: np.random.Generator,
+    postures: tuple[np.ndarray, np.ndarray] | None = None,
     rollouts: int = ROLLOUTS,
     backoff: int = BACKOFF,
     timeout: float = PLAN_TIMEOUT,
     budget_s: float = ROUND_BUDGET_S,
 ) -> tuple[list[np.ndarray], int]:
     """Expert plans from where μ_BC's rollouts fail (module docstring): ``(verified joint
-    paths, failed rollouts)``; no plan starts after ``budget_s``."""
+    paths, failed rollouts)``; no plan starts after ``budget_s``.
+
+    With ``postures`` (:func:`goal_postures`) a correction ends in the goal configuration
+    closest to the posture of the demonstration whose goal is nearest, so that corrections
+    teach the demonstrations' way of arriving, not whichever IK solution lies nearest to
+    the failure state; without, IK ranks by closeness to the correction's start.
+    """
     import time
 
     from urplanner_core.diffusion.demos import RRTCONNECT, _planner, is_verified
+    from urplanner_core.planning.ik import solve_ik
 
     planner = _planner(scene, RRTCONNECT)
+    have_postures = postures is not None and len(postures[0]) > 0
     paths: list[np.ndarray] = []
     failed = 0
     end = time.perf_counter() + budget_s
@@ -144,7 +166,16 @@ def corrections(
         left = min(timeout, end - time.perf_counter())
         if left <= 0 or in_collision(scene, path[k][None])[0]:
             continue
-        result = planner.plan(scene, call.base_T_goal, path[k], rng, left)
+        if have_postures:
+            assert postures is not None
+            near = np.argmin(np.linalg.norm(postures[0] - call.base_T_goal[:3, 3], axis=1))
+            ik = solve_ik(scene.robot, call.base_T_goal, rng, postures[1][near],
+                          planner.config.ik, in_collision=lambda q: in_collision(scene, q))
+            if ik.best_free is None:
+                continue
+            result = planner.plan_to_configuration(scene, ik.best_free, path[k], rng, left)
+        else:
+            result = planner.plan(scene, call.base_T_goal, path[k], rng, left)
         if result.path is not None and is_verified(scene, result.path.positions):
             paths.append(np.asarray(result.path.positions, dtype=float))
     return paths, failed
@@ -176,7 +207,7 @@ def clone_expert(
     bc, done.rows, done.loss = fit_clone(env, memory, hidden, steps, seed)
     fitted()
     for k in range(rounds):
-        paths, failed = corrections(scene, probe, bc, calls, rng)
+        paths, failed = corrections(scene, probe, bc, calls, rng, goal_postures(env, memory))
         done.rollouts = ROLLOUTS
         done.failed.append(failed)
         done.corrections.append(len(paths))
