@@ -202,3 +202,19 @@ def test_correction_rounds_add_expert_plans_from_where_the_clone_fails(scene, me
     reached, path, hit = clone.rollout(env, bc, scene.goal_in_base(
         scene.target_region.center, np.eye(3)), scene.start_configuration)
     assert path.shape[1] == scene.robot.dof and (hit is None or hit < len(path))
+
+
+def test_goal_postures_are_where_the_demonstrations_arrive(scene, memory):
+    """Corrections aim at the arrival posture of the nearest demonstration: the memory's
+    rows whose TCP is at its goal, with that goal (base frame) and configuration."""
+    from urplanner_core.training.clone import ARRIVED, goal_postures
+
+    env = ReachEnv(scene)
+    goals, postures = goal_postures(env, memory)
+    assert len(goals) >= 2 and postures.shape == (len(goals), scene.robot.dof)
+    for goal, q in zip(goals, postures, strict=True):
+        assert np.linalg.norm(scene.robot.tcp_pose(q)[:3, 3] - goal) <= ARRIVED + 1e-9
+    ends = memory.gather(np.arange(memory.size()))[3][:, : env.action_dim]
+    last = [ends[29 - 1], ends[-1]]  # each 30-waypoint path's last step
+    for q in last:
+        assert np.min(np.abs(postures - q).max(axis=1)) < 1e-9
