@@ -378,7 +378,14 @@ def test_consistent_demonstrations_share_a_posture_and_a_route(tmp_path):
     posture, reached along one reference route (the former rule, IK closest to the start and
     RRTConnect per goal, ended demonstrations to goals centimetres apart on other wrist
     branches)."""
-    from urplanner_core.diffusion.demos import along_route, goal_configuration
+    from urplanner_core.diffusion.demos import (
+        ROUTE_CHECK_STEP,
+        along_route,
+        goal_configuration,
+        reference_posture,
+        reference_route,
+    )
+    from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
     from urplanner_core.scene.families import generate
 
     path = tmp_path / "cage.yaml"
@@ -401,6 +408,11 @@ def test_consistent_demonstrations_share_a_posture_and_a_route(tmp_path):
     np.testing.assert_allclose(cage.robot.tcp_pose(q_goal)[:3, 3], goal[:3, 3], atol=1e-3)
     route = np.array([cage.start_configuration, q_goal])
     np.testing.assert_allclose(along_route(cage, route, q_goal)[-1], q_goal)
+    posture = reference_posture(cage, np.random.default_rng(1))
+    planner = OmplPlanner(OmplConfig(algorithm="rrtconnect"))
+    route = reference_route(cage, planner, posture, np.random.default_rng(2), 10.0)
+    np.testing.assert_allclose(route[[0, -1]], [cage.start_configuration, posture])
+    assert path_is_free(cage, route, ROUTE_CHECK_STEP)
     blocked = cage.start_configuration.copy()
     blocked[1] = cage.robot.upper[1] + 1.0  # out of limits: no line from it is free
     assert along_route(cage, np.array([blocked]), q_goal) is None

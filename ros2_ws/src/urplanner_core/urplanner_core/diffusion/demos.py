@@ -25,12 +25,16 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from urplanner_core.env.space import path_is_free
 from urplanner_core.safe_io import ARRAY_LIMIT, InputFileError, open_bounded
 from urplanner_core.scene.scene import Scene, TargetRegion
+
+if TYPE_CHECKING:
+    from urplanner_core.planning.ompl_planner import OmplPlanner
 
 DEMOS_FORMAT = "urplanner-demos"
 DEMOS_VERSION = 1
@@ -41,6 +45,9 @@ GOAL_RULE = "reference-posture-and-route"
 #: :data:`NEAR_POSTURE` of the reference posture: the damped least squares from the
 #: posture itself does not always converge, and the random seeds then land on any branch.
 IK_TRIES = 4
+#: Plans tried for the reference route, and the step (rad) its check densifies to.
+ROUTE_TRIES = 3
+ROUTE_CHECK_STEP = 0.002
 #: Joint-space distance (rad, 2-norm) from the reference posture that ends the IK runs.
 NEAR_POSTURE = 1.0
 RRTCONNECT = "rrtconnect"
@@ -256,6 +263,29 @@ def goal_configuration(
     return best
 
 
+def reference_route(
+    scene: Scene,
+    planner: OmplPlanner,
+    posture: np.ndarray,
+    rng: np.random.Generator,
+    timeout: float,
+) -> np.ndarray | None:
+    """An RRTConnect route from the start to ``posture`` that stays free however it is
+    resampled: checked at :data:`ROUTE_CHECK_STEP` and verified at its vertices, so that
+    the demonstrations that share it do not fail their own check where a grazing contact
+    falls between one resampling's points; up to :data:`ROUTE_TRIES` plans, else ``None``."""
+    for _ in range(ROUTE_TRIES):
+        found = planner.plan_to_configuration(
+            scene, posture, scene.start_configuration, rng, timeout
+        )
+        if found.path is None:
+            continue
+        route = np.asarray(found.path.positions, dtype=float)
+        if path_is_free(scene, route, ROUTE_CHECK_STEP) and is_verified(scene, route):
+            return route
+    return None
+
+
 def along_route(scene: Scene, route: np.ndarray, q_goal: np.ndarray) -> np.ndarray | None:
     """``route (T, dof)`` (a free path from the start) up to its first vertex from which the
     straight joint line to ``q_goal`` is free, then that line; ``None`` when no vertex has
@@ -321,11 +351,8 @@ def make_demonstrations(
     if consistent and source == RRTCONNECT:
         posture = reference_posture(scene, np.random.default_rng([seed, 3]))
         if posture is not None:
-            found = planner.plan_to_configuration(
-                scene, posture, scene.start_configuration, np.random.default_rng([seed, 4]),
-                timeout,
-            )
-            route = None if found.path is None else np.asarray(found.path.positions)
+            route = reference_route(scene, planner, posture, np.random.default_rng([seed, 4]),
+                                    timeout)
     centres = region.sub_area_centres(per_axis)
     cell = region.size / np.array([per_axis, per_axis, 1.0])
     trajs, goals, rots, areas = [], [], [], []
