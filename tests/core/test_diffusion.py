@@ -416,3 +416,41 @@ def test_consistent_demonstrations_share_a_posture_and_a_route(tmp_path):
     blocked = cage.start_configuration.copy()
     blocked[1] = cage.robot.upper[1] + 1.0  # out of limits: no line from it is free
     assert along_route(cage, np.array([blocked]), q_goal) is None
+
+
+@pytest.mark.parametrize("independent", [False, True])
+def test_the_expert_setup_and_the_cli_choose_the_demonstrations_rule(
+    scene, tmp_path, monkeypatch, independent
+):
+    """``ExpertSetup.independent_demos`` (``urplanner train --independent-demos``) and
+    ``urplanner ed2 demos --independent`` plan each demonstration on its own, as the paper;
+    by default they share the reference posture and route."""
+    from urplanner_core.cli import main
+    from urplanner_core.diffusion import build, cli
+    from urplanner_core.env.reach_env import EnvConfig
+
+    seen = []
+
+    def stub(*args, consistent=True, **kwargs):
+        seen.append(consistent)
+        raise ValueError("stub: no demonstrations")
+
+    monkeypatch.setattr(build, "make_demonstrations", stub)
+    monkeypatch.setattr(cli, "make_demonstrations", stub)
+    setup = build.ExpertSetup(source="demos", demos_per_area=1, independent_demos=independent)
+    with pytest.raises(ValueError, match="stub"):
+        build.build_expert(scene, setup, EnvConfig(), tmp_path / "em")
+    flags = ["--independent"] if independent else []
+    with pytest.raises(ValueError, match="stub"):
+        main(["ed2", "demos", "--k", "1", "--out", str(tmp_path / "d.npz"), *flags])
+    assert seen == [not independent, not independent]
+
+
+def test_train_independent_demos_flag_reaches_the_expert_setup():
+    from urplanner_core.cli import build_parser
+    from urplanner_core.training.cli import experiment_config
+
+    base = ["train", "--scene", "default", "--expert", "demos", "--out", "x"]
+    for flags, independent in (([], False), (["--independent-demos"], True)):
+        config = experiment_config(build_parser().parse_args(base + flags))
+        assert config.expert.independent_demos is independent

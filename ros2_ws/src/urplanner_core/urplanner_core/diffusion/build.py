@@ -53,6 +53,9 @@ class ExpertSetup:
         demo_budget_s: wall time (s) for the RRTConnect demonstrations
             (:func:`~urplanner_core.diffusion.demos.make_demonstrations`'s
             ``time_budget``); ``None``: all ``per_axis² · k`` of them, however long.
+        independent_demos: each RRTConnect demonstration plans to the IK solution closest
+            to the start on its own (the paper's demonstrations) instead of sharing one
+            reference posture and route (``make_demonstrations``' ``consistent``).
     """
 
     source: str = "ed2"
@@ -63,6 +66,7 @@ class ExpertSetup:
     seed: int = 0
     sample_batch: int = 200
     demo_budget_s: float | None = None
+    independent_demos: bool = False
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -131,6 +135,7 @@ def build_expert(
         setup.ed2.horizon,
         progress=progress,
         time_budget=setup.demo_budget_s,
+        consistent=not setup.independent_demos,
     )
     demos.save(cache / "demos.npz")
     report: dict[str, object] = {

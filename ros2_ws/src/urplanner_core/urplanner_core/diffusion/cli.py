@@ -79,6 +79,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     demos.add_argument("--n-d", type=WAYPOINTS, default=80, help="waypoints per demonstration")
     demos.add_argument("--seed", type=SEED, default=0)
+    demos.add_argument(
+        "--independent",
+        action="store_true",
+        help="each demonstration plans to the IK solution nearest the start on its own, as "
+        "in the paper (default: one reference posture and route for all)",
+    )
     demos.add_argument("--out", type=Path, required=True, help=".npz to write")
     demos.add_argument("--no-progress", action="store_true")
     demos.set_defaults(func=run_demos)
@@ -110,7 +116,13 @@ def run_demos(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     t0 = time.perf_counter()
     demos = make_demonstrations(
-        scene, args.k, args.source, args.seed, args.n_d, progress=not args.no_progress
+        scene,
+        args.k,
+        args.source,
+        args.seed,
+        args.n_d,
+        progress=not args.no_progress,
+        consistent=not args.independent,
     )
     demos.save(args.out)
     elapsed = time.perf_counter() - t0

@@ -132,6 +132,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "generation stops when it is spent (default: all of them, however long)",
     )
     expert.add_argument(
+        "--independent-demos",
+        action="store_true",
+        help="each RRTConnect demonstration plans to the IK solution nearest the start on its "
+        "own, as in the paper (default: one reference posture and route for all)",
+    )
+    expert.add_argument(
         "--expert-samples", type=bounded(int, 1), default=800, help="trajectories ED2 generates"
     )
     expert.add_argument("--expert-policy", default="default", help="policy rolled out for rl")
@@ -294,6 +300,7 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
         ed2=ed2_config(args, args.seed),
         seed=args.seed,
         demo_budget_s=getattr(args, "demo_budget", None),
+        independent_demos=getattr(args, "independent_demos", False),
     )
     return ExperimentConfig(
         replace(train, expert=None),
