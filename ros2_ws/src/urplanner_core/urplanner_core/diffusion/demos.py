@@ -331,9 +331,12 @@ def make_demonstrations(
             (``ValueError`` only when not one was found):
             on a cell where RRTConnect needs seconds per query and misses half of them,
             125 demonstrations took 14 minutes. ``None``: every one, sub-area by sub-area.
-        consistent: RRTConnect plans to the goal configuration closest to one
-            :func:`reference_posture` (:func:`goal_configuration`) instead of the IK
-            solution closest to the start; ``False``: the latter, as before.
+        consistent: (RRTConnect only) every demonstration ends in the goal configuration
+            closest to one :func:`reference_posture` (:func:`goal_configuration`) and
+            follows one :func:`reference_route` as far as it can (:func:`along_route`);
+            RRTConnect plans to that configuration where the route gives no verified
+            path. ``False``: each plans to the IK solution closest to the start on its own
+            (the paper's demonstrations). The route counts against ``time_budget``.
     """
     from tqdm import tqdm
 
@@ -347,6 +350,7 @@ def make_demonstrations(
         planner = _planner(scene, source, BUDGETED_SEARCH_S)
         attempts = min(attempts, BUDGETED_ATTEMPTS)
         timeout = max(timeout, BUDGETED_SEARCH_S + 2.0)
+    end = None if time_budget is None else time.perf_counter() + time_budget
     posture = route = None
     if consistent and source == RRTCONNECT:
         posture = reference_posture(scene, np.random.default_rng([seed, 3]))
@@ -361,7 +365,6 @@ def make_demonstrations(
         order = [a for a in range(len(centres)) for _ in range(k)]
     else:
         order = [a for _ in range(k) for a in range(len(centres))]
-    end = None if time_budget is None else time.perf_counter() + time_budget
     for area in order:
         if end is not None and time.perf_counter() >= end:
             break
