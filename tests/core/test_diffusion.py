@@ -454,3 +454,37 @@ def test_train_independent_demos_flag_reaches_the_expert_setup():
     for flags, independent in (([], False), (["--independent-demos"], True)):
         config = experiment_config(build_parser().parse_args(base + flags))
         assert config.expert.independent_demos is independent
+
+
+def test_without_a_reference_route_the_first_demonstration_becomes_the_route(
+    tmp_path, monkeypatch
+):
+    """Where RRTConnect finds no route to the reference posture (a cage whose opening it
+    rarely threads), the first verified demonstration's plan is the route the others follow:
+    one search instead of one per demonstration."""
+    from urplanner_core.diffusion import demos as demos_module
+    from urplanner_core.scene.families import generate
+
+    path = tmp_path / "cage.yaml"
+    path.write_text(generate("cage", 101).text)
+    cage = load_scene(path)
+    searches = []
+    real = demos_module._planner
+
+    def counted(scene, source, *limit):
+        planner = real(scene, source, *limit)
+        search = planner.plan_to_configuration
+
+        def plan_to_configuration(*args, **kwargs):
+            searches.append(1)
+            return search(*args, **kwargs)
+
+        planner.plan_to_configuration = plan_to_configuration
+        return planner
+
+    monkeypatch.setattr(demos_module, "_planner", counted)
+    monkeypatch.setattr(demos_module, "reference_route", lambda *args, **kwargs: None)
+    demos = make_demonstrations(cage, 1, seed=0, per_axis=2)
+    assert len(demos) == 4 and len(searches) == 1
+    for traj in demos.trajectories:
+        assert path_is_free(cage, traj)

@@ -286,6 +286,13 @@ def reference_route(
     return None
 
 
+def _as_route(scene: Scene, path: np.ndarray) -> np.ndarray | None:
+    """``path`` as the demonstrations' route where no :func:`reference_route` was found
+    (RRTConnect misses most queries in the cell): the first verified demonstration's plan,
+    if it passes the route's finer check."""
+    return path if path_is_free(scene, path, ROUTE_CHECK_STEP) else None
+
+
 def along_route(scene: Scene, route: np.ndarray, q_goal: np.ndarray) -> np.ndarray | None:
     """``route (T, dof)`` (a free path from the start) up to its first vertex from which the
     straight joint line to ``q_goal`` is free, then that line; ``None`` when no vertex has
@@ -393,6 +400,8 @@ def make_demonstrations(
             traj = resample(result.path.positions, n_d)
             if is_verified(scene, traj):
                 found = traj
+                if posture is not None and route is None:
+                    route = _as_route(scene, np.asarray(result.path.positions, dtype=float))
                 break
         if found is None:
             if end is None:
