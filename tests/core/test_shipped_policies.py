@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +37,13 @@ def test_shipped_policy_loads_and_is_documented(path: Path):
     policy = load_policy(path)
     policy.check_scene(load_scene(policy.scene_name))
     folder = path.with_suffix("")
-    for name in ("metrics.jsonl", "summary.json", "training.png"):
+    for name in ("summary.json", "training.png"):
         assert (folder / name).stat().st_size > 0, f"{folder / name} missing"
+    if (folder / "metrics.jsonl").stat().st_size == 0:
+        # A fit whose behaviour clone answered the cell trained no episode: its record is
+        # the episode-0 validation and the fit's report.
+        assert json.loads((folder / "validation.json").read_text())["episode"] == 0
+        assert json.loads((folder / "fit.json").read_text())["status"] == "answered"
     readme = (path.parent / "README.md").read_text()
     assert f"`{path.name}`" in readme
 
