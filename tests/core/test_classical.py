@@ -124,6 +124,13 @@ def test_rrtstar_spends_its_full_time_limit_and_timeout_bounds_the_query(scene, 
     assert budgets == [0.5]
     assert result.planning_time >= 0.9 * 0.5
     budgets.clear()
+    # IK answered at once (its result from the first query), so that a busy machine cannot
+    # spend the whole timeout on IK before the search starts.
+    solved = ompl_planner.solve_ik(
+        scene.robot, base_T_goal, np.random.default_rng(0), q0, planner.config.ik,
+        in_collision=lambda q: ompl_planner.in_collision(scene, q),
+    )
+    monkeypatch.setattr(ompl_planner, "solve_ik", lambda *args, **kwargs: solved)
     planner = OmplPlanner(OmplConfig(algorithm="rrtstar", time_limit=4.0))
     result = planner.plan(scene, base_T_goal, q0, np.random.default_rng(0), timeout=0.6)
     # The 0.6 s timeout, not the 4 s limit, bounded the search (less the time IK took) ...
