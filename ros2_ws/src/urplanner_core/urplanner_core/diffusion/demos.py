@@ -221,20 +221,27 @@ def is_verified(scene: Scene, q_path: np.ndarray) -> bool:
     return path_is_free(scene, q_path) and check_path(scene, q_path).min_distance > 0.0
 
 
+def nearest_free_ik(
+    scene: Scene, base_T_goal: np.ndarray, reference: np.ndarray, rng: np.random.Generator
+) -> np.ndarray | None:
+    """The collision-free IK solution of ``base_T_goal`` closest to ``reference`` (and seeded
+    from it) in one IK run, ``None`` without one."""
+    from urplanner_core.env.space import in_collision
+    from urplanner_core.planning.ik import IKConfig, solve_ik
+
+    return solve_ik(
+        scene.robot, base_T_goal, rng, reference, IKConfig(),
+        in_collision=lambda q: in_collision(scene, q),
+    ).best_free
+
+
 def reference_posture(scene: Scene, rng: np.random.Generator) -> np.ndarray | None:
     """The posture the classical expert's demonstrations arrive in: the collision-free IK
     solution closest to the start configuration at the target region's centre (nominal
     orientation); ``None`` when IK finds none there."""
-    from urplanner_core.env.space import in_collision
-    from urplanner_core.planning.ik import IKConfig, solve_ik
-
     region = scene.target_region
     base_T_goal = scene.goal_in_base(region.center, region.rotation)
-    ik = solve_ik(
-        scene.robot, base_T_goal, rng, scene.start_configuration, IKConfig(),
-        in_collision=lambda q: in_collision(scene, q),
-    )
-    return ik.best_free
+    return nearest_free_ik(scene, base_T_goal, scene.start_configuration, rng)
 
 
 def goal_configuration(
@@ -246,16 +253,9 @@ def goal_configuration(
     seeds flip wrist and elbow branches from goal to goal (on a cage cell, demonstrations to
     goals 3 cm apart ended a median 2.6 rad apart), and a policy cloned from them averages
     the branches."""
-    from urplanner_core.env.space import in_collision
-    from urplanner_core.planning.ik import IKConfig, solve_ik
-
     best, gap = None, np.inf
     for _ in range(IK_TRIES):
-        ik = solve_ik(
-            scene.robot, base_T_goal, rng, posture, IKConfig(),
-            in_collision=lambda q: in_collision(scene, q),
-        )
-        q = ik.best_free
+        q = nearest_free_ik(scene, base_T_goal, posture, rng)
         if q is not None and np.linalg.norm(q - posture) < gap:
             best, gap = q, float(np.linalg.norm(q - posture))
         if gap <= NEAR_POSTURE:

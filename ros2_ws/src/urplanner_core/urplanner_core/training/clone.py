@@ -146,8 +146,12 @@ def corrections(
     """
     import time
 
-    from urplanner_core.diffusion.demos import RRTCONNECT, _planner, is_verified
-    from urplanner_core.planning.ik import solve_ik
+    from urplanner_core.diffusion.demos import (
+        RRTCONNECT,
+        _planner,
+        is_verified,
+        nearest_free_ik,
+    )
 
     planner = _planner(scene, RRTCONNECT)
     have_postures = postures is not None and len(postures[0]) > 0
@@ -169,11 +173,10 @@ def corrections(
         if have_postures:
             assert postures is not None
             near = np.argmin(np.linalg.norm(postures[0] - call.base_T_goal[:3, 3], axis=1))
-            ik = solve_ik(scene.robot, call.base_T_goal, rng, postures[1][near],
-                          planner.config.ik, in_collision=lambda q: in_collision(scene, q))
-            if ik.best_free is None:
+            q_goal = nearest_free_ik(scene, call.base_T_goal, postures[1][near], rng)
+            if q_goal is None:
                 continue
-            result = planner.plan_to_configuration(scene, ik.best_free, path[k], rng, left)
+            result = planner.plan_to_configuration(scene, q_goal, path[k], rng, left)
         else:
             result = planner.plan(scene, call.base_T_goal, path[k], rng, left)
         if result.path is not None and is_verified(scene, result.path.positions):
