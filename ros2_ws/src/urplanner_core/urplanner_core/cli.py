@@ -72,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         library_bench,
         pipeline_bench,
         planner_bench,
+        profile_bench,
         train_bench,
         transfer_bench,
         update_bench,
@@ -107,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     ed2_bench.add_parser(bench_sub)
     planner_bench.add_parser(bench_sub)
     pipeline_bench.add_parser(bench_sub)
+    profile_bench.add_parser(bench_sub)
     for name in ROS_BENCHMARKS:
         _add_ros_benchmark(bench_sub, name)
     workcell_bench.add_parser(bench_sub)

@@ -11,6 +11,12 @@ them, refused goals redrawn) go to
   through the same timing and exact check (the classical baseline, in the same run).
 
 Times are in-process wall times of ``PlanningPipeline.plan`` (no ROS round trip).
+
+Goals the service refuses before planning (the goal rules of
+:mod:`~urplanner_core.scene.goals`: beyond reach, inside an obstacle or its margin, or a
+pose that puts the hand in an obstacle) are counted with their latency; each is then given
+to IK + OMPL RRTConnect directly, without the service's rules, and one it answers is a false
+refusal.
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.evaluation.pipeline_eval import evaluate_pipeline
 from urplanner_core.execution.heap import frozen_heap
+from urplanner_core.planning import errors
+from urplanner_core.planning.ompl_planner import OmplConfig, OmplPlanner
 from urplanner_core.planning.pipeline import (
     PipelineConfig,
     PlanningPipeline,
@@ -35,6 +43,8 @@ from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
+#: The codes of a goal refused before planning (with the fallback off, no stage gives them).
+REFUSAL_CODES = (errors.GOAL_IN_COLLISION, errors.NO_IK_SOLUTION)
 
 
 def bench_scene(
@@ -78,6 +88,18 @@ def bench_scene(
         rrt_len.append(response.path_length)
         rrt_time.append(response.planning_time)
     rrt_ok_arr, rrt_len_arr = np.array(rrt_ok), np.array(rrt_len)
+    refused = np.isin(learned.codes, REFUSAL_CODES)
+    # Each refused goal to IK + RRTConnect itself, past the service's goal rules.
+    direct_rrt = OmplPlanner(OmplConfig(algorithm="rrtconnect"))
+    false_refusals = 0
+    for g in np.flatnonzero(refused):
+        result = direct_rrt.plan(
+            scene, goal_list[g].in_base(scene), scene.start_configuration,
+            np.random.default_rng([seed, int(g)]),
+        )
+        false_refusals += int(result.success)
+    times = learned.planning_times
+    reachable = learned.successes | rrt_ok_arr
     learned_len = np.full(len(goal_list), np.nan)
     learned_len[learned.successes] = learned.tcp_lengths
     both = learned.successes & rrt_ok_arr
@@ -87,6 +109,17 @@ def bench_scene(
         "goals": len(goal_list),
         "learned": learned,
         "rrt_success": float(rrt_ok_arr.mean()),
+        "reachable": int(reachable.sum()),
+        "learned_of_reachable": float(learned.successes[reachable].mean())
+        if reachable.any()
+        else np.nan,
+        "answer_ms": 1e3 * times[learned.successes] if learned.successes.any() else None,
+        "refused": int(refused.sum()),
+        "refused_p95_ms": 1e3 * float(np.percentile(times[refused], 95))
+        if refused.any()
+        else np.nan,
+        "false_refusals": false_refusals,
+        "rrt_reaches": int(rrt_ok_arr.sum()) + false_refusals,
         "rrt_p50_ms": 1e3 * float(np.median(rrt_time)),
         "rrt_tcp": float(np.mean(rrt_len_arr[rrt_ok_arr])) if rrt_ok_arr.any() else np.nan,
         "both": int(both.sum()),
@@ -109,13 +142,19 @@ def table(
         f"samples); rollout: the {select} rollout alone within the scene's training tolerance "
         "(not what the service returns). RRTConnect: IK + OMPL RRTConnect + OMPL "
         "simplification through the same timing and exact check. TCP lengths are of the "
-        "timed trajectories; 'both' compares the goals both answered.",
+        "timed trajectories; 'both' compares the goals both answered. Reachable: goals the "
+        "learned or RRTConnect answered. Direct: answered by the policy's own rollout (μ(s) "
+        "or APE2 selection + terminal stage), no later stage. p50 / p90 are of the learned "
+        "answers. Refused: goals the service refused before planning (goal rules), their p95 "
+        "latency, and how many of them IK + RRTConnect answers without those rules (false "
+        "refusals, of the goals RRTConnect reaches).",
         "",
-        "| Scene | Policy | Goals | Learned success | Rollout | Rejected | Max error (mm / mrad) "
-        "| p50 / p90 (ms) | TCP before → after shortcut (m) | Min clearance (cm) "
+        "| Scene | Policy | Goals | Learned success | Of reachable | Direct | Rollout "
+        "| Rejected | Max error (mm / mrad) | p50 / p90 (ms) | Refused: goals, p95 (ms), false "
+        "| TCP before → after shortcut (m) | Min clearance (cm) "
         "| RRTConnect success | RRTConnect p50 (ms) | TCP both: learned / RRTConnect (m) "
         "| Learned ≤ RRTConnect |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ev = r["learned"]
@@ -125,15 +164,28 @@ def table(
             if ok
             else "-"
         )
-        p50, p90 = (1e3 * np.percentile(ev.planning_times, q) for q in (50, 90))
+        answers = r["answer_ms"]
+        speed = (
+            "{:.1f} / {:.1f}".format(*np.percentile(answers, [50, 90]))
+            if answers is not None
+            else "-"
+        )
+        refused = (
+            f"{r['refused']}, {r['refused_p95_ms']:.1f}, "
+            f"{r['false_refusals']} of {r['rrt_reaches']}"
+            if r["refused"]
+            else f"0, -, 0 of {r['rrt_reaches']}"
+        )
         tcp = (
             f"{np.mean(ev.unshortened_lengths):.3f} → {np.mean(ev.tcp_lengths):.3f}" if ok else "-"
         )
         clear = f"{100 * ev.min_clearances.min():.2f}" if ok else "-"
         lines.append(
             f"| {r['scene']} | {r['policy']} | {r['goals']} | {100 * ev.pipeline_success:.1f}% "
+            f"| {100 * r['learned_of_reachable']:.1f}% ({r['reachable']}) "
+            f"| {100 * ev.direct_share:.1f}% "
             f"| {100 * ev.rollout_success:.1f}% | {ev.reasons_text()} | {err} "
-            f"| {p50:.1f} / {p90:.1f} | {tcp} | {clear} | {100 * r['rrt_success']:.1f}% "
+            f"| {speed} | {refused} | {tcp} | {clear} | {100 * r['rrt_success']:.1f}% "
             f"| {r['rrt_p50_ms']:.1f} | {r['learned_tcp_both']:.3f} / {r['rrt_tcp_both']:.3f} "
             f"({r['both']} goals) | {100 * r['shorter_share']:.0f}% |"
         )

@@ -20,6 +20,7 @@ import numpy as np
 
 from urplanner_core.agents.policy import Policy
 from urplanner_core.evaluation.harness import Goal
+from urplanner_core.evaluation.workcell import rollout_answered
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
 from urplanner_core.planning.service_planner import learned_pipeline
@@ -28,7 +29,11 @@ from urplanner_core.scene.scene import Scene
 #: Why the pipeline rejected a goal, classified from the first rollout's attempt line.
 REASONS = (
     ("not reached", r"not reached|capture radius"),
-    ("refused", r"goal position lies|beyond the arm's reach|below the smallest|^start state"),
+    (
+        "refused",
+        r"goal position lies|goal pose puts|beyond the arm's reach|below the smallest"
+        r"|^start state",
+    ),
     ("overlap", r"overlapped"),
     ("terminal stage", r"terminal stage"),
     ("final pose", r"final pose off"),
@@ -63,6 +68,9 @@ class PipelineEvaluation:
         unshortened_lengths: ``(n_ok,)`` TCP length before the shortcut (m).
         min_clearances: ``(n_ok,)`` exact minimum distance along each trajectory (m).
         successes: ``(goals,)`` pipeline success per goal.
+        direct: ``(goals,)`` answered by the policy's own rollout, μ(s) or APE2 selection
+            plus the terminal stage, no later stage (:func:`rollout_answered`).
+        codes: ``(goals,)`` the response's MoveIt error code per goal.
     """
 
     goals: int
@@ -76,6 +84,13 @@ class PipelineEvaluation:
     unshortened_lengths: np.ndarray
     min_clearances: np.ndarray
     successes: np.ndarray
+    direct: np.ndarray
+    codes: np.ndarray
+
+    @property
+    def direct_share(self) -> float:
+        """Share of the goals the direct rollouts answered (no later stage)."""
+        return float(np.mean(self.direct))
 
     def reasons_text(self) -> str:
         """``"3 not reached, 1 timing"`` (or ``"-"``)."""
@@ -115,7 +130,7 @@ def evaluate_pipeline(
     pipeline = learned_pipeline(scene, {policy.name: policy}, config)
     rollout = LearnedPlanner(policy, rollout_select)
     start = scene.start_configuration if q_start is None else np.asarray(q_start, float)
-    reached, ok = [], []
+    reached, ok, direct, codes = [], [], [], []
     reasons: Counter[str] = Counter()
     pos, rot, times, tcp, unshort, clear = [], [], [], [], [], []
     for g, goal in enumerate(goals):
@@ -134,6 +149,8 @@ def evaluate_pipeline(
         )
         times.append(response.planning_time)
         ok.append(response.success)
+        direct.append(rollout_answered(response))
+        codes.append(response.error_code)
         if response.success:
             pos.append(response.position_error)
             rot.append(response.orientation_error)
@@ -155,4 +172,6 @@ def evaluate_pipeline(
         unshortened_lengths=np.array(unshort),
         min_clearances=np.array(clear),
         successes=np.array(ok, dtype=bool),
+        direct=np.array(direct, dtype=bool),
+        codes=np.array(codes, dtype=int),
     )

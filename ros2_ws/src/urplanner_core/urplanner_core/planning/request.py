@@ -160,6 +160,9 @@ def resolve(
         if refusal is not None:
             code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
             raise Rejected(code, refusal.message)
+        refusal = goal_check.pose_refusal(goal, pos_tol, rot_tol)
+        if refusal is not None:
+            raise Rejected(errors.GOAL_IN_COLLISION, refusal.message)
     return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal)
 
 

@@ -295,6 +295,32 @@ class RobotModel:
             return pts[0, :, 0], pts[0, :, 1], tcp[0]
         return pts[:, :, 0], pts[:, :, 1], tcp
 
+    def tcp_fixed_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Which segment end points are rigid in the TCP frame, and where.
+
+        Returns ``fixed (2 S,)`` bool and ``tcp_p (2 S, 3)``: the points (layout of
+        :attr:`segment_joint`) whose position in the TCP frame no joint changes (the hand's
+        segments and, for the Panda, the flange end of the wrist's), and that position (zeros
+        where not fixed). A goal pose alone places them, whatever configuration reaches it
+        (:meth:`~urplanner_core.scene.goals.GoalCheck.pose_refusal`). Found numerically
+        over configurations drawn within the limits, so it holds for any chain.
+        """
+        cached = self.__dict__.get("_tcp_fixed")
+        if cached is not None:
+            return cached
+        rng = np.random.default_rng(0)
+        q = rng.uniform(self.lower, self.upper, (8, self.dof))
+        p_start, p_end, tcp = self.segment_points(q)
+        pts = np.stack([p_start, p_end], axis=2).reshape(len(q), -1, 3)
+        inv_r = np.transpose(tcp[:, :3, :3], (0, 2, 1))
+        local = np.einsum("bij,bkj->bki", inv_r, pts - tcp[:, None, :3, 3])
+        fixed = np.all(np.ptp(local, axis=0) < 1e-9, axis=1)
+        tcp_p = np.where(fixed[:, None], local[0], 0.0)
+        fixed.setflags(write=False)
+        tcp_p.setflags(write=False)
+        object.__setattr__(self, "_tcp_fixed", (fixed, tcp_p))
+        return fixed, tcp_p
+
     def segment_lengths(self, q: np.ndarray) -> np.ndarray:
         """``(B, S)`` segment lengths ``L_j`` (constant for rigid links)."""
         start, end, _ = self.segment_points(q)

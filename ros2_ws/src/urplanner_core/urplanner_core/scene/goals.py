@@ -8,6 +8,15 @@ The planner service refuses a goal before planning when its TCP position
 - lies inside an obstacle expanded by the safety margin a_r + a_o, where no link may be:
   ``"margin"``.
 
+A pose goal is refused as well when the goal pose alone puts a link segment in collision
+(:meth:`GoalCheck.pose_refusal`): the segments rigid in the TCP frame (the hand, a held
+object) sit where the goal pose puts them in every configuration that reaches it, so when
+one of them overlaps an expanded obstacle, no collision-free configuration of the
+parameterized space reaches the goal, and neither the learned stages nor IK + RRTConnect
+(which plan in the same space) can answer it. The test is exact, not a guess: it takes the
+request's tolerances off the boxes first, so a pose within tolerance of the goal is refused
+only if it collides as well. It costs one slab test of a few segments.
+
 The trainer draws its goals through the same rule (:meth:`GoalCheck.accepts`), so it never
 trains toward a goal the service would refuse, and ``urplanner scene check`` reports the
 share of the target region the rule accepts and why the rest is refused.
@@ -19,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from urplanner_core.geometry.slab import segment_box_overlap
 from urplanner_core.scene.scene import Scene
 
 #: Refusal kinds, in the order they are tested.
@@ -43,6 +53,77 @@ class GoalCheck:
         self._expanded = scene.goal_obstacles
         self._real_inv = self._real.box_T_world
         self._expanded_inv = self._expanded.box_T_world
+        # The pose rule (pose_refusal): the end points rigid in the TCP frame, the segments
+        # with both ends rigid and the rigid ends of the others, in the parameterized space.
+        robot = scene.robot
+        self._robot = robot
+        self._offset = scene.safety_offset
+        self._boxes = scene.reachable_obstacles
+        self._boxes_inv = self._boxes.box_T_world
+        fixed, tcp_p = robot.tcp_fixed_points()
+        self._fixed = fixed
+        self._fixed_p = tcp_p
+        self._fixed_span = np.linalg.norm(tcp_p, axis=1).max(initial=0.0)
+        pad = scene.segment_pad
+        self._pad = np.zeros(robot.n_segments) if pad is None else np.asarray(pad, float)
+        pairs = fixed.reshape(-1, 2)
+        length = np.linalg.norm(tcp_p[1::2] - tcp_p[0::2], axis=1)
+        self._rigid = np.flatnonzero(pairs.all(axis=1) & (length > 1e-9))
+        one = pairs.any(axis=1) & ~pairs.all(axis=1)
+        self._ends = np.flatnonzero(np.repeat(one, 2) & fixed)
+
+    def pose_refusal(
+        self,
+        base_T_goal: np.ndarray,
+        position_tolerance: float = 0.0,
+        orientation_tolerance: float = 0.0,
+    ) -> GoalRefusal | None:
+        """Why no collision-free configuration reaches the pose ``base_T_goal (4, 4)`` (base
+        frame) within the tolerances (m, rad): a segment rigid in the TCP frame overlaps an
+        obstacle expanded by its r_k + a_o (kind ``"pose"``), or ``None`` when none does
+        (see the module docstring).
+
+        Every point rigid in the TCP frame at ``x`` moves by at most ``position_tolerance +
+        orientation_tolerance * |x|`` between the goal and a pose within tolerance of it; the
+        boxes shrink by that much before the test, so the refusal holds for every such pose.
+        """
+        if self._boxes.count == 0 or not self._fixed.any():
+            return None
+        goal = np.asarray(base_T_goal, dtype=float)
+        shrink = position_tolerance + orientation_tolerance * self._fixed_span
+        world = self._fixed_p @ goal[:3, :3].T + goal[:3, 3]
+        pad = self._pad - shrink
+        if self._rigid.size:
+            k = self._rigid
+            overlap = segment_box_overlap(world[2 * k], world[2 * k + 1], self._boxes, pad[k])
+            if np.any(overlap > 0.0):
+                seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
+                return self._pose_message(int(k[seg]), int(box), float(overlap[seg, box]))
+        if self._ends.size:
+            p = world[self._ends]
+            local = np.einsum("gij,bj->bgi", self._boxes_inv[:, :3, :3], p)
+            local += self._boxes_inv[None, :, :3, 3]
+            half = self._boxes.half_extents[None] + pad[self._ends // 2][:, None, None]
+            inside = np.all(np.abs(local) < half, axis=2)
+            if inside.any():
+                end, box = np.argwhere(inside)[0]
+                return self._pose_message(int(self._ends[end] // 2), int(box), 0.0)
+        return None
+
+    def _pose_message(self, seg: int, box: int, overlap: float) -> GoalRefusal:
+        """The ``"pose"`` refusal of segment ``seg`` in box ``box``."""
+        spec = self._robot.segments[seg]
+        what = f"the held object '{spec.attached}'" if spec.attached else (
+            f"link segment {seg} ({spec.from_frame} → {spec.to_frame})"
+        )
+        depth = f" runs {overlap:.3f} m" if overlap > 0 else " ends"
+        margin = float(self._robot.segment_radii[seg]) + self._offset
+        return GoalRefusal(
+            "pose",
+            f"goal pose puts {what}, which is rigid in the TCP frame,{depth} inside obstacle "
+            f"'{self._boxes.names[box]}' expanded by a_r + a_o = {margin:.3f} m: no "
+            "collision-free configuration reaches this pose",
+        )
 
     def kinds(self, p_goal: np.ndarray, position_tolerance: float = 0.0) -> np.ndarray:
         """Refusal index per goal position ``(B, 3)`` (base frame): ``(B,)`` int.

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from urplanner_core.planning.config import PipelineConfig
 from urplanner_core.planning.ik import IKConfig, solve_ik
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
@@ -190,12 +191,19 @@ class CallSampler:
             _, rot = region.sample(rng, 1)
             pos = rng.uniform(self.low_goal, self.high_goal)
             goal = self.scene.goal_in_base(pos, rot[0])
-            if self._check.accepts(goal[None, :3, 3])[0]:
+            if self._check.accepts(goal[None, :3, 3])[0] and self._pose_ok(goal):
                 return goal
         raise ValueError(
             f"scene '{self.scene.name}': no goal the planner service accepts in {DRAWS} "
             "draws from the target region (see `urplanner scene check`)"
         )
+
+    def _pose_ok(self, goal: np.ndarray) -> bool:
+        """The service's pose rule at its default tolerances: no goal whose pose alone puts
+        the hand in an obstacle (no configuration reaches it; the service refuses it)."""
+        assert self._check is not None
+        tolerances = (PipelineConfig.position_tolerance, PipelineConfig.orientation_tolerance)
+        return self._check.pose_refusal(goal, *tolerances) is None
 
     def _moving_end(self, rng: np.random.Generator, goal: np.ndarray) -> np.ndarray | None:
         """Where a moving goal goes: an accepted position of the grown region within
