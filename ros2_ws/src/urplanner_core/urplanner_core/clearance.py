@@ -37,7 +37,7 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-from urplanner_core.env.space import densify
+from urplanner_core.geometry.interpolation import densify
 
 
 class BoxesLike(Protocol):
@@ -93,7 +93,7 @@ class MinimumClearance:
 def densify_with_waypoints(
     q_path: np.ndarray, max_step: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`urplanner_core.env.space.densify` plus where the original waypoints are.
+    """:func:`urplanner_core.geometry.interpolation.densify` plus where the original waypoints are.
 
     Inserts configurations so that no joint moves more than ``max_step`` between them.
     q_path: (T, dof). Returns ``(q_dense (N, dof), owner (N,), is_waypoint (N,))``:

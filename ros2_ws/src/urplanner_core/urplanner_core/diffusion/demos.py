@@ -31,6 +31,7 @@ import numpy as np
 
 from urplanner_core.env.space import path_is_free
 from urplanner_core.safe_io import ARRAY_LIMIT, InputFileError, open_bounded
+from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.scene import Scene, TargetRegion
 
 if TYPE_CHECKING:
@@ -241,7 +242,7 @@ def reference_posture(scene: Scene, rng: np.random.Generator) -> np.ndarray | No
     orientation); ``None`` when IK finds none there."""
     region = scene.target_region
     base_T_goal = scene.goal_in_base(region.center, region.rotation)
-    return nearest_free_ik(scene, base_T_goal, scene.start_configuration, rng)
+    return nearest_free_ik(scene, base_T_goal, planning_start(scene), rng)
 
 
 def goal_configuration(
@@ -276,7 +277,7 @@ def reference_route(
     falls between one resampling's points; up to :data:`ROUTE_TRIES` plans, else ``None``."""
     for _ in range(ROUTE_TRIES):
         found = planner.plan_to_configuration(
-            scene, posture, scene.start_configuration, rng, timeout
+            scene, posture, planning_start(scene), rng, timeout
         )
         if found.path is None:
             continue
@@ -383,7 +384,7 @@ def make_demonstrations(
             left = timeout if end is None else min(timeout, end - time.perf_counter())
             if left <= 0:
                 break
-            start = scene.start_configuration
+            start = planning_start(scene)
             if posture is None:
                 result = planner.plan(scene, base_T_goal, start, rng, left)
             else:

@@ -33,6 +33,7 @@ from urplanner_core.geometry.rewards import (
     reached,
 )
 from urplanner_core.geometry.slab import segment_box_overlap, uoar
+from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 
@@ -212,7 +213,7 @@ class ReachEnv:
         self._kernel_boxes = None
         self.obs_dim = self.robot.dof + 9 + 9 + 3 + 3 + 2
         self.action_dim = self.robot.dof
-        self.q = scene.start_configuration.copy()
+        self.q = planning_start(scene).copy()
         self.base_T_goal = np.eye(4)
         self.steps = 0
         self.collided = False
@@ -279,7 +280,7 @@ class ReachEnv:
         self.base_T_goal = np.asarray(
             self.sample_goal() if base_T_goal is None else base_T_goal, dtype=float
         )
-        start = self.scene.start_configuration if q_start is None else np.asarray(q_start)
+        start = planning_start(self.scene) if q_start is None else np.asarray(q_start)
         if start.shape != (self.robot.dof,):
             raise ValueError(f"q_start must have {self.robot.dof} joints")
         self.q = self.robot.clip(start.astype(float))

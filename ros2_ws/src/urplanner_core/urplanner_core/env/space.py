@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from urplanner_core.geometry.interpolation import densify
 from urplanner_core.geometry.slab import segment_box_overlap, uoar
 from urplanner_core.scene.scene import Scene
 
@@ -41,34 +42,6 @@ def in_collision(scene: Scene, q: np.ndarray) -> np.ndarray:
     ovl = segment_box_overlap(p_start, p_end, scene.reachable_obstacles, scene.segment_pad)
     hit = np.any(ovl > 0.0, axis=(-2, -1))
     return hit | ~scene.robot.within_limits(q)
-
-
-def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray]:
-    """Linearly interpolate a joint path so no joint moves more than ``max_step`` rad.
-
-    Args:
-        q_path: ``(T, dof)`` waypoints.
-        max_step: largest joint change between consecutive returned configurations.
-
-    Returns:
-        ``(T', dof)`` configurations and ``(T',)`` index of the original segment each one
-        ends (``i`` for configurations on the way from waypoint ``i - 1`` to ``i``).
-    """
-    q_path = np.asarray(q_path, dtype=float)
-    if q_path.ndim != 2 or len(q_path) == 0:
-        raise ValueError("q_path must be (T, dof) with T >= 1")
-    if max_step <= 0:
-        raise ValueError("max_step must be > 0")
-    delta = np.diff(q_path, axis=0)
-    steps = np.abs(delta).max(axis=1, initial=0.0)
-    # Sub-steps per segment, then for every output configuration its segment and fraction.
-    n = np.maximum(1, np.ceil(steps / max_step - 1e-12).astype(int))
-    seg = np.repeat(np.arange(len(delta)), n)
-    first = np.cumsum(n) - n
-    frac = (np.arange(len(seg)) - np.repeat(first, n) + 1) / np.repeat(n, n)
-    dense = q_path[seg] + frac[:, None] * delta[seg]
-    owner = np.concatenate([np.zeros(1, dtype=int), seg + 1])
-    return np.concatenate([q_path[:1], dense]), owner
 
 
 def first_collision(scene: Scene, q_path: np.ndarray, max_step: float = 0.01) -> int | None:

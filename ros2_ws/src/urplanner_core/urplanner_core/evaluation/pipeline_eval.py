@@ -158,7 +158,8 @@ def evaluate_pipeline(
             unshort.append(response.unshortened_length)
             clear.append(response.min_clearance)
         else:
-            first = response.attempts[0].split(": ", 1)[-1] if response.attempts else ""
+            tried = [a for a in response.attempts if not a.startswith("escape: ")]
+            first = tried[0].split(": ", 1)[-1] if tried else ""
             reasons[failure_reason(first or response.message)] += 1
     return PipelineEvaluation(
         goals=len(goals),

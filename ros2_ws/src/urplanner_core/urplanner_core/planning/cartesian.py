@@ -479,11 +479,20 @@ def _lines(
 
 
 def _checked_start(ctx: _Context, settings: _Settings) -> np.ndarray:
-    """The start checked as a planning request's (:func:`_start_state`); a start within
+    """The start checked as a planning request's (:func:`_start_state`, but a start within
+    the margin gets no escape line); a start within
     the margin of (or touching) allowed obstacles only with the hand is accepted, and
     with ``avoid_collisions`` off only the exact check applies."""
     try:
-        return _start_state(settings.q_start, ctx.scene, ctx.exact)
+        q, escape, clearance = _start_state(settings.q_start, ctx.scene, ctx.exact)
+        if escape is None:
+            return q
+        # A straight tool line starts where the tool is: no escape line in front of it.
+        raise Rejected(
+            errors.START_STATE_IN_COLLISION,
+            "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
+            f"(exact clearance {clearance:.4f} m)",
+        )
     except Rejected as exc:
         lenient = settings.allowed or not settings.avoid_collisions
         if exc.code != errors.START_STATE_IN_COLLISION or not lenient:

@@ -245,6 +245,10 @@ class Finishers:
             if failure is not None:
                 ctx.attempts.append(f"{label}: {failure}")
                 return None
+        escape = ctx.request.escape
+        if escape is not None:
+            # A start within the margin: the candidates begin at its escape line's end.
+            draft.paths = [np.vstack([escape[:-1], p]) for p in draft.paths]
         q_path = self._verified(draft, ctx)
         if q_path is None:
             ctx.attempts.append(f"{label}: " + "; ".join(draft.notes))

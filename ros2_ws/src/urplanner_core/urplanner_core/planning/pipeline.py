@@ -16,6 +16,11 @@ One request goes through these steps, each with the MoveIt error code it can end
    unshortened path retried when the shortcut one fails. The first candidate that passes is
    the answer.
 
+A start within the safety margin whose capsules are clear of the obstacles is planned from
+the end of its escape line (:mod:`~urplanner_core.scene.escape`), and every candidate gets
+that line in front of it before timing and the exact check, so the answer starts where the
+robot is.
+
 A joint goal (``PlanningRequest.q_goal``, MoveIt's joint constraints) is validated as a
 configuration (limits, collision), planned by the learned stages toward its TCP pose and
 finished by the joint servo (:mod:`~urplanner_core.planning.joint_servo`: a checked joint
@@ -228,6 +233,13 @@ class PlanningPipeline:
             policy_object=None if policy is None else self.policies[policy],
             planners=None if policy is None else self.planners[policy],
         )
+        if req.escape is not None:
+            turn = float(np.abs(req.escape[-1] - req.escape[0]).max())
+            ctx.attempts.append(
+                f"escape: the start is within the safety margin a_r + a_o (exact clearance "
+                f"{req.escape_clearance:.4f} m); the answer begins with a {turn:.3f} rad "
+                "joint line out of it"
+            )
         for stage in self.chain.stages:
             for candidate in stage.candidates(ctx):
                 done = self.chain.finishers.finish(candidate, ctx)

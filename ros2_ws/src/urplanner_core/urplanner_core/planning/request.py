@@ -13,6 +13,7 @@ from urplanner_core.planning import errors
 from urplanner_core.planning.config import PipelineConfig
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.timing import TimedTrajectory
+from urplanner_core.scene.escape import ESCAPE_RADII, ESCAPE_STEP, escape_path
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene, start_collision
 
@@ -125,6 +126,12 @@ class Resolved:
     orientation_tolerance: float
     timeout: float
     q_goal: np.ndarray | None = None
+    #: ``(2, dof)`` for a start within the safety margin: the request's start and the
+    #: configuration out of the margin that ``q_start`` then is
+    #: (:func:`~urplanner_core.scene.escape.escape_path`); every answer begins with it.
+    escape: np.ndarray | None = None
+    #: The request's start's exact clearance (m) when it needed an escape.
+    escape_clearance: float = math.nan
 
 
 def resolve(
@@ -152,7 +159,7 @@ def resolve(
     else:
         q_goal, goal = None, _goal_pose(request.base_T_goal)
     vel, acc, pos_tol, rot_tol, timeout = _limits(request, config)
-    q = _start_state(request.q_start, scene, exact)
+    q, escape, clearance = _start_state(request.q_start, scene, exact)
     if q_goal is not None:
         _joint_goal_free(q_goal, scene, exact)
     else:
@@ -163,7 +170,7 @@ def resolve(
         refusal = goal_check.pose_refusal(goal, pos_tol, rot_tol)
         if refusal is not None:
             raise Rejected(errors.GOAL_IN_COLLISION, refusal.message)
-    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal)
+    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal, escape, clearance)
 
 
 def _goal_pose(base_T_goal: np.ndarray) -> np.ndarray:
@@ -239,8 +246,13 @@ def _limits(
     return vel, acc, pos_tol, rot_tol, timeout
 
 
-def _start_state(q_start: np.ndarray, scene: Scene, exact: ExactClearance) -> np.ndarray:
-    """The start configuration, checked: finite, within the limits, out of contact."""
+def _start_state(
+    q_start: np.ndarray, scene: Scene, exact: ExactClearance
+) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """The start planning begins from, checked: finite, within the limits, out of contact;
+    for a start within the safety margin, its escape (:mod:`urplanner_core.scene.escape`):
+    ``(q, escape, exact clearance)``, the escape ``None`` and the clearance ``nan`` when the
+    start is out of the margin."""
     robot = scene.robot
     q = np.asarray(q_start, dtype=float)
     if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
@@ -251,20 +263,29 @@ def _start_state(q_start: np.ndarray, scene: Scene, exact: ExactClearance) -> np
     outside = _outside_limits(q, scene)
     if outside:
         raise Rejected(errors.START_STATE_INVALID, f"start state: {outside}")
-    if in_collision(scene, q[None])[0]:
-        dist = float(exact.distances(q[None]).min())
-        raise Rejected(
-            errors.START_STATE_IN_COLLISION,
-            "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
-            f"(exact clearance {dist:.4f} m)",
-        )
     dist = float(exact.distances(q[None]).min())
     if dist <= 0.0:
         raise Rejected(
             errors.START_STATE_IN_COLLISION,
             f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
         )
-    return q
+    if in_collision(scene, q[None])[0]:
+        # The capsule rule first (the scene's own start escapes the same way for training),
+        # then lines that the exact mesh check clears.
+        escape = escape_path(scene, q)
+        if escape is None:
+            escape = escape_path(
+                scene, q, lambda line: exact.is_collision_free(line, max_step=ESCAPE_STEP)
+            )
+        if escape is None:
+            raise Rejected(
+                errors.START_STATE_IN_COLLISION,
+                "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
+                f"(exact clearance {dist:.4f} m), and no straight joint line of up to "
+                f"{ESCAPE_RADII[-1]:g} rad leads out of the margin clear of the obstacles",
+            )
+        return escape[-1].copy(), escape, dist
+    return q, None, math.nan
 
 
 def _joint_goal(q_goal: np.ndarray, scene: Scene) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 
 from urplanner_core.geometry.boxes import Boxes, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from urplanner_core.robot.model import load_robot
+from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.goals import REFUSALS, GoalCheck, region_acceptance
 from urplanner_core.scene.scene import (
     Scene,
@@ -562,6 +563,7 @@ def import_moveit(
         data["target_region"]["center"] = (tcp[:3, 3] - distance * tcp[:3, 2]).tolist()
         scene = scene_from_dict(data, source)
     check_scene_semantics(scene, region=False)  # the start (clipped from the request) must be free
+    planning_start(scene)  # within the margin: out of contact and with an escape (exact check)
     report = region_report(scene)
     if not report.fully_accepted:
         what = "the target region"

@@ -680,15 +680,43 @@ def start_collision(scene: Scene, q: np.ndarray, expanded: Boxes | None = None) 
     )
 
 
+def _axis_inside(scene: Scene, q: np.ndarray) -> str | None:
+    """Why the robot at ``q`` is certainly in collision: a link segment's axis (radius 0)
+    runs inside a real obstacle; ``None`` otherwise."""
+    real = scene.obstacles.transformed(scene.base_T_world)
+    if not real.count:
+        return None
+    p_start, p_end, _ = scene.robot.segment_points(np.asarray(q, dtype=float))
+    overlap = segment_box_overlap(p_start, p_end, real)
+    if not np.any(overlap > 0.0):
+        return None
+    seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
+    return (
+        f"link segment {seg}'s axis runs {overlap[seg, box]:.3f} m inside obstacle "
+        f"'{real.names[box]}' itself"
+    )
+
+
+def capsule_boxes(scene: Scene) -> Boxes:
+    """The real obstacles (base frame) expanded by the largest segment radius only (a_o = 0;
+    a thinner segment meets them through its pad, as in the parameterized space): a
+    configuration clear of them keeps its capsules, and so its meshes, out of the obstacles
+    (a start within the safety margin that is clear of them escapes it:
+    :mod:`urplanner_core.scene.escape`)."""
+    return scene.obstacles.transformed(scene.base_T_world).expanded(scene.robot.max_radius)
+
+
 def check_scene_semantics(scene: Scene, region: bool = True) -> None:
     """Raise :class:`SceneError` for a scene that parses but cannot be planned in.
 
     - an obstacle outside the workspace bound (:func:`obstacle_outside_workspace`: an
       extent above :data:`MAX_OBSTACLE_SIZE` or a centre farther than
       :data:`MAX_OBSTACLE_DISTANCE` from the robot base);
-    - the start configuration overlaps an obstacle expanded by a_r + a_o
-      (:func:`start_collision`: the message gives the obstacle, the segment and how far it
-      runs inside);
+    - the start configuration is certainly in collision: a link segment's axis runs inside
+      an obstacle (the message gives the obstacle, the segment and how far it runs inside
+      the margin a_r + a_o, :func:`start_collision`). A start that is only within the
+      margin loads; whether it is out of contact and can escape the margin is decided with
+      the exact mesh check where it is planned from (:mod:`urplanner_core.scene.escape`);
     - the planner service accepts no goal of the target region (its centre, 8 corners and
       :data:`REGION_CHECK_SAMPLES` drawn goals are all beyond the arm's reach, inside an
       obstacle or within its safety margin; the message gives the distances). A region
@@ -709,8 +737,11 @@ def check_scene_semantics(scene: Scene, region: bool = True) -> None:
         g, why = outside
         raise SceneError(f"{where}: key 'obstacles': obstacle '{boxes.names[g]}': {why}")
     problem = start_collision(scene, scene.start_configuration)
-    if problem is not None:
-        raise SceneError(f"{where}: key 'start_configuration': {problem}")
+    if problem is not None and _axis_inside(scene, scene.start_configuration):
+        raise SceneError(
+            f"{where}: key 'start_configuration': {problem}, and "
+            f"{_axis_inside(scene, scene.start_configuration)}"
+        )
     if not region:
         return
     target = scene.target_region

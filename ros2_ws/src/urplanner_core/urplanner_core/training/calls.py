@@ -35,6 +35,7 @@ import numpy as np
 
 from urplanner_core.planning.config import PipelineConfig
 from urplanner_core.planning.ik import IKConfig, solve_ik
+from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 
@@ -231,7 +232,7 @@ class CallSampler:
             self.scene.robot,
             goal,
             rng,
-            self.scene.start_configuration,
+            planning_start(self.scene),
             IKConfig(seeds=8, max_iters=100, position_tolerance=1e-3,
                      orientation_tolerance=1e-2),
             self.in_collision,
@@ -246,7 +247,7 @@ class CallSampler:
         pool = self.pool_states
         weights = np.array([cfg.start_scene, cfg.start_goal, cfg.start_near], dtype=float)
         kind = ("scene", "goal", "near")[rng.choice(3, p=weights / weights.sum())]
-        start = np.clip(self.scene.start_configuration, self.low, self.high)
+        start = np.clip(planning_start(self.scene), self.low, self.high)
         if kind == "scene":
             return start, kind
         if kind == "goal":
