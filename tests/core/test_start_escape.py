@@ -134,3 +134,19 @@ def test_a_straight_tool_line_gets_no_escape(fitted: Scene):
     response = pipeline.plan_cartesian(CartesianRequest(q_start=q, waypoints=[target]))
     assert response.error_code == errors.START_STATE_IN_COLLISION
     assert "safety margin" in response.message
+
+
+def test_scene_check_reports_the_escape(fitted: Scene, tmp_path, capsys):
+    import yaml
+
+    from urplanner_core.cli import main
+
+    scene = _near_wall(fitted, 0.020, 0.025)
+    path = tmp_path / "wall.yaml"
+    path.write_text(yaml.safe_dump(scene.to_dict()))
+    assert main(["scene", "check", str(path)]) == 0
+    assert "start within the safety margin a_r + a_o" in capsys.readouterr().out
+    contact = _near_wall(fitted, -0.02, -0.001)
+    path.write_text(yaml.safe_dump(contact.to_dict()))
+    assert main(["scene", "check", str(path)]) != 0
+    assert "in contact" in capsys.readouterr().err

@@ -8,9 +8,11 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from urplanner_core.errors import UserError
+from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.families import FAMILIES, generate
 from urplanner_core.scene.moveit import (
     CHECK_SAMPLES,
@@ -153,7 +155,14 @@ def _list(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     for ref in args.scenes:
         scene = load_scene(ref)
+        start = planning_start(scene)  # SceneError: a start within the margin without escape
         print("ok", summary(scene))
+        if start is not scene.start_configuration:
+            turn = float(np.abs(start - scene.start_configuration).max())
+            print(
+                "  start within the safety margin a_r + a_o: planning begins with a "
+                f"{turn:.3f} rad joint line out of it (the trainer starts at its end)"
+            )
         print("  " + region_report(scene, samples=args.samples).line())
     return 0
 
