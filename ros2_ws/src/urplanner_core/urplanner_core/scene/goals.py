@@ -63,7 +63,8 @@ class GoalCheck:
         fixed, tcp_p = robot.tcp_fixed_points()
         self._fixed = fixed
         self._fixed_p = tcp_p
-        self._fixed_span = np.linalg.norm(tcp_p, axis=1).max(initial=0.0)
+        self._point_span = np.linalg.norm(tcp_p, axis=1)
+        self._segment_span = self._point_span.reshape(-1, 2).max(axis=1)
         pad = scene.segment_pad
         self._pad = np.zeros(robot.n_segments) if pad is None else np.asarray(pad, float)
         pairs = fixed.reshape(-1, 2)
@@ -84,13 +85,15 @@ class GoalCheck:
         (see the module docstring).
 
         Every point rigid in the TCP frame at ``x`` moves by at most ``position_tolerance +
-        orientation_tolerance * |x|`` between the goal and a pose within tolerance of it; the
-        boxes shrink by that much before the test, so the refusal holds for every such pose.
+        orientation_tolerance * |x|`` between the goal and a pose within tolerance of it; each
+        segment's boxes shrink by that much (``|x|`` of its farther end) before the test, so
+        the refusal holds for every such pose.
         """
         if self._boxes.count == 0 or not self._fixed.any():
             return None
         goal = np.asarray(base_T_goal, dtype=float)
-        shrink = position_tolerance + orientation_tolerance * self._fixed_span
+        # Per segment: its points move at most tol_p + tol_r * (its farthest end's |x|).
+        shrink = position_tolerance + orientation_tolerance * self._segment_span
         world = self._fixed_p @ goal[:3, :3].T + goal[:3, 3]
         pad = self._pad - shrink
         if self._rigid.size:
@@ -103,7 +106,9 @@ class GoalCheck:
             p = world[self._ends]
             local = np.einsum("gij,bj->bgi", self._boxes_inv[:, :3, :3], p)
             local += self._boxes_inv[None, :, :3, 3]
-            half = self._boxes.half_extents[None] + pad[self._ends // 2][:, None, None]
+            reach = position_tolerance + orientation_tolerance * self._point_span[self._ends]
+            end_pad = self._pad[self._ends // 2] - reach
+            half = self._boxes.half_extents[None] + end_pad[:, None, None]
             inside = np.all(np.abs(local) < half, axis=2)
             if inside.any():
                 end, box = np.argwhere(inside)[0]
