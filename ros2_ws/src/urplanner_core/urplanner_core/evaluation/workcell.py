@@ -62,12 +62,6 @@ class Feasibility:
         """Whether ``base_T_goal (4, 4)`` (base frame) is feasible."""
         if not self.check.accepts(base_T_goal[None, :3, 3])[0]:
             return False
-        # A pose that puts the hand in an obstacle has no free solution within IK's own
-        # convergence tolerance (10x its thresholds): skip IK (same answer, faster).
-        ik = self.ik
-        tolerances = (10 * ik.position_tolerance, 10 * ik.orientation_tolerance)
-        if self.check.pose_refusal(base_T_goal, *tolerances) is not None:
-            return False
         result = solve_ik(
             self.scene.robot,
             base_T_goal,
