@@ -110,6 +110,9 @@ def bench_scene(
         "learned": learned,
         "rrt_success": float(rrt_ok_arr.mean()),
         "reachable": int(reachable.sum()),
+        "direct_of_reachable": float(learned.direct[reachable].mean())
+        if reachable.any()
+        else np.nan,
         "learned_of_reachable": float(learned.successes[reachable].mean())
         if reachable.any()
         else np.nan,
@@ -144,7 +147,8 @@ def table(
         "simplification through the same timing and exact check. TCP lengths are of the "
         "timed trajectories; 'both' compares the goals both answered. Reachable: goals the "
         "learned or RRTConnect answered. Direct: answered by the policy's own rollout (μ(s) "
-        "or APE2 selection + terminal stage), no later stage. p50 / p90 are of the learned "
+        "or APE2 selection + terminal stage), no later stage (of all goals, and in brackets "
+        "of the reachable ones). p50 / p90 are of the learned "
         "answers. Refused: goals the service refused before planning (goal rules), their p95 "
         "latency, and how many of them IK + RRTConnect answers without those rules (false "
         "refusals, of the goals RRTConnect reaches).",
@@ -183,7 +187,7 @@ def table(
         lines.append(
             f"| {r['scene']} | {r['policy']} | {r['goals']} | {100 * ev.pipeline_success:.1f}% "
             f"| {100 * r['learned_of_reachable']:.1f}% ({r['reachable']}) "
-            f"| {100 * ev.direct_share:.1f}% "
+            f"| {100 * ev.direct_share:.1f}% ({100 * r['direct_of_reachable']:.1f}%) "
             f"| {100 * ev.rollout_success:.1f}% | {ev.reasons_text()} | {err} "
             f"| {speed} | {refused} | {tcp} | {clear} | {100 * r['rrt_success']:.1f}% "
             f"| {r['rrt_p50_ms']:.1f} | {r['learned_tcp_both']:.3f} / {r['rrt_tcp_both']:.3f} "
