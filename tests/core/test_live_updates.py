@@ -279,7 +279,7 @@ def test_a_box_enclosing_the_start_is_refused_unless_allowed():
         planner.update([enclosure])
     message = str(info.value)
     assert message.startswith("the start state would be in collision: link segment ")
-    assert "inside obstacle 'enclosure' expanded by a_r + a_o = " in message
+    assert "inside obstacle 'enclosure' expanded by a_r (its capsule) = " in message
     assert message.endswith("(set allow_start_collision to apply it anyway)")
     assert planner.version == 0 and planner.scene is SCENE
     result = planner.update([enclosure], allow_start_collision=True)

@@ -150,3 +150,42 @@ def test_scene_check_reports_the_escape(fitted: Scene, tmp_path, capsys):
     path.write_text(yaml.safe_dump(contact.to_dict()))
     assert main(["scene", "check", str(path)]) != 0
     assert "in contact" in capsys.readouterr().err
+
+
+def test_a_live_update_into_the_margin_only_is_applied_and_planned_from():
+    from urplanner_core.library.live import LivePlanner, StartCollisionError
+    from urplanner_core.library.updates import ObstacleUpdate
+    from urplanner_core.scene.scene import capsule_boxes
+
+    scene = scene_with_obstacles(load_scene("default"), Boxes.empty(), name="open")
+    q = scene.start_configuration
+    tcp = scene.world_T_base @ scene.robot.tcp_pose(q)
+
+    def centre(gap: float) -> np.ndarray:
+        return tcp[:3, 3] + np.array([0.0, -gap, 0.0])
+
+    def wall(gap: float) -> ObstacleUpdate:
+        return ObstacleUpdate("add", "wall", dimensions=(0.4, 0.02, 0.4),
+                              position=tuple(centre(gap).tolist()))
+
+    def kind(gap: float) -> str:
+        walled = _wall(scene, gap)
+        if start_collision(walled, q, capsule_boxes(walled), 0.0):
+            return "capsules"
+        return "margin" if start_collision(walled, q) else "free"
+
+    gaps = np.arange(0.05, 0.30, 0.005)
+    into = next(g for g in gaps if kind(g) == "capsules")
+    margin = next(g for g in gaps if kind(g) == "margin")
+    planner = LivePlanner(scene, None, PipelineConfig(fallback=True))
+    # Into the capsules: refused, nothing changed.
+    with pytest.raises(StartCollisionError, match=r"expanded by a_r \(its capsule\)"):
+        planner.update([wall(into)])
+    # Within a_r + a_o of the arm but clear of its capsules: applied, and planned from.
+    result = planner.update([wall(margin)])
+    assert result.version == 1 and not result.start_collision
+    goal = scene.robot.tcp_pose(q + np.array([0.3, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0]))
+    response = planner.plan(PlanningRequest(goal, q))
+    assert response.success, response.message
+    assert response.attempts[0].startswith("escape: ")
+    np.testing.assert_allclose(response.trajectory.positions[0], q, atol=1e-9)

@@ -12,9 +12,11 @@ sub-policies trained in the background when none applies.
   empty one, or one that leaves the obstacles as they were ("no change", version kept).
   The build takes time linear in the obstacles and holds no lock that requests or
   :meth:`LivePlanner.set_request_defaults` wait for (updates wait for each other). An
-  update that would put the start state in collision with the expanded obstacles (one it
-  adds or moves; :func:`~urplanner_core.scene.scene.start_collision`, the rule of scene
-  files) is refused (:class:`StartCollisionError`) unless the caller allows it.
+  update that would put the start state's capsules into an obstacle it adds or moves
+  (:func:`~urplanner_core.scene.scene.start_collision` against the boxes expanded by the
+  radii only) is refused (:class:`StartCollisionError`) unless the caller allows it; one
+  that only brings an obstacle within the safety margin a_o is applied, and plans from
+  there escape the margin first (:mod:`urplanner_core.scene.escape`).
 - Each request is answered, in this order, by a policy trained for exactly the current
   scene (content hash, as :class:`~urplanner_core.planning.pipeline.PlanningPipeline`
   picks them), else by the sub-policy the library retrieves for the goal
@@ -56,7 +58,7 @@ from urplanner_core.planning.pipeline import (
     PlanningRequest,
     PlanningResponse,
 )
-from urplanner_core.scene.scene import Scene, scene_from_dict, start_collision
+from urplanner_core.scene.scene import Scene, capsule_boxes, scene_from_dict, start_collision
 
 
 class BackgroundTrainer(Protocol):
@@ -229,7 +231,7 @@ class LivePlanner:
         Args:
             updates: the batch, applied in order.
             q_start: the robot's configuration: the start state the obstacles it adds or
-                moves must keep free (with the a_r + a_o margin), and where the hand is for
+                moves must keep clear of its capsules, and where the hand is for
                 attach and detach (default: the scene's start configuration);
                 :class:`StartCollisionError` otherwise, unless ``allow_start_collision``.
             allow_start_collision: apply it anyway (the message says so).
@@ -300,7 +302,9 @@ class LivePlanner:
         scene: Scene, updates: Sequence[ObstacleUpdate], q_start: np.ndarray | None
     ) -> str | None:
         """Why ``q_start`` (else the scene's start) overlaps an obstacle ``updates`` added or
-        moved, expanded by a_r + a_o; ``None`` when it does not."""
+        moved, expanded by the capsules' radii (a_o = 0); ``None`` when it does not. An
+        obstacle that only comes within the safety margin is applied: plans from there
+        begin with a line out of the margin (:mod:`urplanner_core.scene.escape`)."""
         robot = scene.robot
         q = scene.start_configuration if q_start is None else np.asarray(q_start, float)
         if q.shape != (robot.dof,) or not np.all(np.isfinite(q)):
@@ -313,9 +317,9 @@ class LivePlanner:
             return None
         index = {name: g for g, name in enumerate(scene.obstacles.names)}
         rows = np.array([index[name] for name in touched])
-        expanded = scene.expanded_obstacles
-        boxes = Boxes(tuple(touched), expanded.world_T_box[rows], expanded.half_extents[rows])
-        return start_collision(scene, q, boxes)
+        capsules = capsule_boxes(scene)
+        boxes = Boxes(tuple(touched), capsules.world_T_box[rows], capsules.half_extents[rows])
+        return start_collision(scene, q, boxes, offset=0.0)
 
     def _entry_pipeline(self, state: _State, entry: LibraryEntry) -> PlanningPipeline:
         key = (state.version, entry.name)

@@ -658,10 +658,13 @@ def obstacle_outside_workspace(
     )
 
 
-def start_collision(scene: Scene, q: np.ndarray, expanded: Boxes | None = None) -> str | None:
+def start_collision(
+    scene: Scene, q: np.ndarray, expanded: Boxes | None = None, offset: float | None = None
+) -> str | None:
     """Why the robot at ``q`` overlaps one of the ``expanded`` boxes (base frame; default:
     the scene's obstacles expanded by a_r + a_o), naming the obstacle, the link segment and
-    how far it runs inside; ``None`` when it is free."""
+    how far it runs inside; ``None`` when it is free. ``offset``: the a_o the boxes were
+    expanded by besides the radius (for the message; default the scene's)."""
     robot = scene.robot
     expanded = scene.expanded_obstacles if expanded is None else expanded
     if not expanded.count:
@@ -672,10 +675,12 @@ def start_collision(scene: Scene, q: np.ndarray, expanded: Boxes | None = None) 
         return None
     seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
     hits = int(np.count_nonzero(np.any(overlap > 0.0, axis=0)))
-    margin = float(robot.segment_radii[seg]) + scene.safety_offset
+    a_o = scene.safety_offset if offset is None else offset
+    margin = float(robot.segment_radii[seg]) + a_o
+    what = "a_r + a_o" if a_o > 0 else "a_r (its capsule)"
     return (
         f"in collision: link segment {seg} runs {overlap[seg, box]:.3f} m inside obstacle "
-        f"'{expanded.names[box]}' expanded by a_r + a_o = {margin:.3f} m"
+        f"'{expanded.names[box]}' expanded by {what} = {margin:.3f} m"
         + (f" (and {hits - 1} more obstacles)" if hits > 1 else "")
     )
 
