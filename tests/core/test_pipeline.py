@@ -920,3 +920,56 @@ def test_the_readme_example_stage_is_one_module_and_one_line(scene, goal, untrai
     assert response.attempts[-1].startswith("urplanner:fake+approach: verified")
     assert np.allclose(aimed[-1], pre)
     assert_verified(scene, response, request)
+
+
+def test_the_terminal_stage_backs_up_the_rollout_when_refused_at_its_end(
+    scene, untrained_policy, monkeypatch
+):
+    """Refused from the rollout's last waypoint (its last steps crowd an obstacle), the
+    terminal stage is tried from earlier waypoints within its capture radius, and the
+    answer is the rollout cut there plus that servo, verified as any other."""
+    from urplanner_core.planning import finish as finish_module
+    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.path import JointPath
+    from urplanner_core.planning.terminal import TerminalResult
+
+    robot = scene.robot
+    q_goal = scene.start_configuration + np.array([0.3, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    goal = robot.tcp_pose(q_goal)
+    t = np.linspace(0.0, 0.97, 40)[:, None]
+    rollout = scene.start_configuration + t * (q_goal - scene.start_configuration)
+    tcp = robot.tcp_pose(rollout)[:, :3, 3]
+    assert np.linalg.norm(tcp[-6:] - goal[:3, 3], axis=1).max() < 0.05  # in the capture
+    tried = []
+
+    def servo(scene_, q_from, base_T_goal, *_args):
+        tried.append(np.array(q_from))
+        if np.array_equal(q_from, rollout[-1]):
+            return TerminalResult(np.zeros((0, robot.dof)), 0.01, 0.0, False,
+                                  "terminal stage refused: fake wall")
+        if len(tried) < 3:  # the first earlier waypoint is refused as well
+            return TerminalResult(np.zeros((0, robot.dof)), 0.01, 0.0, False, "refused")
+        line = q_from + np.linspace(0.0, 1.0, 6)[1:, None] * (q_goal - q_from)
+        return TerminalResult(line, 0.0, 0.0, True)
+
+    monkeypatch.setattr(finish_module, "terminal_stage", servo)
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
+                              0.0)
+
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), shortcut=False)
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Rollout()))
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert_verified(scene, response, request)
+    assert "terminal stage from waypoint" in response.attempts[-1]
+    assert "fake wall" in response.attempts[-1]
+    cut = next(i for i in range(len(rollout)) if np.array_equal(rollout[i], tried[2]))
+    assert cut < len(rollout) - 1
+    np.testing.assert_array_equal(response.path.positions[: cut + 1], rollout[: cut + 1])
+    assert len(tried) == 3

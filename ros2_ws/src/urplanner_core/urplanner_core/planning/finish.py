@@ -37,8 +37,9 @@ from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.request import PlanningResponse
 from urplanner_core.planning.shortcut import shortcut
 from urplanner_core.planning.stages.base import Candidate, StageContext
-from urplanner_core.planning.terminal import terminal_stage
+from urplanner_core.planning.terminal import TerminalConfig, terminal_stage
 from urplanner_core.planning.timing import TimedTrajectory, TimingError, time_parameterize
+from urplanner_core.scene.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -106,9 +107,29 @@ class PathFinisher(Protocol):
         ...
 
 
+#: Earlier rollout waypoints the terminal stage is tried from when it refuses from the last
+#: one: every :data:`BACKTRACK_STRIDE`-th of those within its capture radius, latest first.
+BACKTRACK_TRIES = 4
+BACKTRACK_STRIDE = 2
+
+
+def _backtrack_waypoints(
+    scene: Scene, path: np.ndarray, base_T_goal: np.ndarray, config: TerminalConfig
+) -> np.ndarray:
+    """Indices of the earlier waypoints of ``path`` the terminal stage is tried from after
+    it refused from the last one (:data:`BACKTRACK_TRIES`, latest first)."""
+    if len(path) < 2:
+        return np.zeros(0, dtype=int)
+    tcp = scene.robot.tcp_pose(path[:-1])[:, :3, 3]
+    near = np.linalg.norm(tcp - base_T_goal[:3, 3], axis=1) <= config.capture_radius
+    return np.flatnonzero(near)[::-1][::BACKTRACK_STRIDE][:BACKTRACK_TRIES]
+
+
 class TerminalFinisher:
     """The terminal stage from a learned candidate's last configuration: the TCP servo onto
-    the goal pose, or for a joint goal the joint servo onto the goal configuration."""
+    the goal pose (when it refuses there, from up to :data:`BACKTRACK_TRIES` earlier
+    waypoints within its capture radius, the rollout cut there), or for a joint goal the
+    joint servo onto the goal configuration."""
 
     def __call__(self, draft: Draft, ctx: StageContext) -> str | None:
         """Append the terminal stage's waypoints; its message when it does not reach."""
@@ -128,19 +149,39 @@ class TerminalFinisher:
             draft.paths = [servo.path]
             draft.notes.append(servo.message)
             return None
+        config = draft.candidate.terminal
         terminal = terminal_stage(
             ctx.scene,
             path[-1],
             req.base_T_goal,
             req.position_tolerance,
             req.orientation_tolerance,
-            draft.candidate.terminal,
+            config,
             ctx.segments,
         )
-        if not terminal.reached:
-            return terminal.message
-        draft.paths = [np.vstack([path, terminal.waypoints])]
-        return None
+        if terminal.reached:
+            draft.paths = [np.vstack([path, terminal.waypoints])]
+            return None
+        # Refused from the rollout's end (its last steps crowd an obstacle): from an earlier
+        # waypoint within the capture radius the servo's way in may be clear.
+        for i in _backtrack_waypoints(ctx.scene, path, req.base_T_goal, config):
+            earlier = terminal_stage(
+                ctx.scene,
+                path[i],
+                req.base_T_goal,
+                req.position_tolerance,
+                req.orientation_tolerance,
+                config,
+                ctx.segments,
+            )
+            if earlier.reached:
+                draft.paths = [np.vstack([path[: i + 1], earlier.waypoints])]
+                draft.notes.append(
+                    f"terminal stage from waypoint {i} of {len(path) - 1} (from the last: "
+                    f"{terminal.message})"
+                )
+                return None
+        return terminal.message
 
 
 class ShortcutFinisher:
