@@ -88,6 +88,8 @@ def test_the_rule_takes_the_request_tolerance_off_the_boxes():
     assert check.pose_refusal(base_T_goal, 1e-3, 0.01) is None
     refusal = check.pose_refusal(base_T_goal, 1e-4, 1e-3)
     assert refusal is not None and "'behind_hand'" in refusal.message
+    # A tolerance larger than the boxes leaves nothing to refuse (and nothing breaks).
+    assert check.pose_refusal(base_T_goal, 1.0, 3.0) is None
 
 
 @pytest.mark.parametrize("name", ["default", "scenario1_kuka", "shelf_cell"])

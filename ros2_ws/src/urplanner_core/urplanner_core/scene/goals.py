@@ -96,8 +96,10 @@ class GoalCheck:
         shrink = position_tolerance + orientation_tolerance * self._segment_span
         world = self._fixed_p @ goal[:3, :3].T + goal[:3, 3]
         pad = self._pad - shrink
+        # A tolerance larger than a box leaves nothing to test against (never a refusal).
+        testable = self._boxes.half_extents.min() + pad > 0.0
         if self._rigid.size:
-            k = self._rigid
+            k = self._rigid[testable[self._rigid]]
             overlap = segment_box_overlap(world[2 * k], world[2 * k + 1], self._boxes, pad[k])
             if np.any(overlap > 0.0):
                 seg, box = np.unravel_index(int(np.argmax(overlap)), overlap.shape)
