@@ -246,7 +246,8 @@ def test_cli_import_grasp_object_defaults_to_auto(tmp_path, capsys):
 def test_cli_check_reports_target_region_acceptance(capsys):
     assert main(["scene", "check", "default", "scenario2_panda_simple"]) == 0
     out = capsys.readouterr().out
-    lines = out.splitlines()
+    # (the pose rule's line, tested in test_pose_refusal.py, left out here)
+    lines = [line for line in out.splitlines() if not line.strip().startswith("goal poses:")]
     assert lines[0].startswith("ok default")
     assert lines[1].strip() == (
         "target region: 100.0 % of 2000 sampled goals accepted by the planner service"

@@ -146,3 +146,16 @@ def test_the_pipeline_evaluation_counts_refusals_and_direct_answers():
     assert not ev.direct[0] and not ev.successes[0]
     assert ev.successes[1] and ev.direct[1] and ev.codes[1] == errors.SUCCESS
     assert ev.direct_share == 0.5
+
+
+def test_scene_check_reports_the_share_of_poses_the_rule_refuses(capsys):
+    from urplanner_core.cli import main
+    from urplanner_core.scene.goals import pose_acceptance
+
+    share = pose_acceptance(load_scene("default"), samples=400)
+    assert 0.5 < share < 1.0  # its bins leave some orientations no room for the hand
+    assert pose_acceptance(load_scene("scenario1_kuka"), samples=400) == 1.0
+    assert main(["scene", "check", "default", "scenario1_kuka", "--samples", "400"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("goal poses: ") == 1
+    assert f"goal poses: {100 * (1 - share):.1f} % " in out

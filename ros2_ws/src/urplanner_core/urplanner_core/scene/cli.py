@@ -14,6 +14,7 @@ import yaml
 from urplanner_core.errors import UserError
 from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.families import FAMILIES, generate
+from urplanner_core.scene.goals import pose_acceptance
 from urplanner_core.scene.moveit import (
     CHECK_SAMPLES,
     PREGRASP_MAX,
@@ -164,6 +165,13 @@ def _check(args: argparse.Namespace) -> int:
                 f"{turn:.3f} rad joint line out of it (the trainer starts at its end)"
             )
         print("  " + region_report(scene, samples=args.samples).line())
+        share = pose_acceptance(scene, samples=args.samples)
+        if share < 1.0:
+            print(
+                f"  goal poses: {100 * (1 - share):.1f} % of the accepted positions' sampled "
+                "poses put the hand in an obstacle (refused, GOAL_IN_COLLISION: no "
+                "configuration reaches them)"
+            )
     return 0
 
 

@@ -202,3 +202,30 @@ def region_acceptance(
     kinds = GoalCheck(scene).kinds(p_base)
     refused = {name: float(np.mean(kinds == i)) for i, name in enumerate(REFUSALS)}
     return float(np.mean(kinds < 0)), refused
+
+
+def pose_acceptance(
+    scene: Scene,
+    samples: int = 2000,
+    seed: int = 0,
+    position_tolerance: float = 1e-3,
+    orientation_tolerance: float = 0.01,
+) -> float:
+    """Share of the target region's goal *poses* (positions the position rule accepts,
+    orientations drawn as the trainer draws them) that the pose rule leaves reachable
+    (:meth:`GoalCheck.pose_refusal` at the service's default tolerances); 1.0 when the rule
+    accepts no position at all."""
+    if samples < 1:
+        raise ValueError("samples must be >= 1")
+    pos, rot = scene.target_region.sample(np.random.default_rng(seed), samples)
+    goals = scene.goal_in_base(pos, rot)
+    check = GoalCheck(scene)
+    accepted = goals[check.accepts(goals[:, :3, 3])]
+    if not len(accepted):
+        return 1.0
+    free = [
+        check.pose_refusal(g, position_tolerance, orientation_tolerance) is None
+        for g in accepted
+    ]
+    return float(np.mean(free))
+
