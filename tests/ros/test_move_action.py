@@ -48,6 +48,7 @@ GOALS = region_goals(SCENE, 8, 3)
 WAIT = 60.0
 COMMAND = "joint_trajectory_controller/joint_trajectory"
 SLOW = 0.05
+STATE_TIMEOUT = 3.0
 
 
 class Stack:
@@ -65,6 +66,9 @@ class Stack:
                 # Fallback only (no policies): budgets a loaded machine cannot miss.
                 Parameter("fallback_time_limit", value=10.0),
                 Parameter("timeout", value=30.0),
+                # The fake arm's joint states can come late on a loaded machine (a 0.5 s
+                # gap aborted a goal with NO_JOINT_STATES under load): 3 s, as budgets go.
+                Parameter("state_timeout", value=STATE_TIMEOUT),
             ],
         )
         self.arm = FakeArm(context=ctx, namespace=namespace) if arm else None
@@ -317,7 +321,7 @@ def test_a_goal_no_controller_could_execute_is_aborted_at_once_with_the_reason(r
     response = bare.result(bare.send(GOALS[0]))
     assert response.result.outcome == R.NO_JOINT_STATES, response.result.message
     assert "joint_states is stale" in response.result.message
-    assert "s old (state_timeout 0.5 s)" in response.result.message
+    assert f"s old (state_timeout {STATE_TIMEOUT:g} s)" in response.result.message
     for _ in range(10):
         bare.spin()
     assert not sent
