@@ -10,6 +10,7 @@ import numpy as np
 
 from urplanner_core.geometry.interpolation import densify
 from urplanner_core.geometry.slab import segment_box_overlap, uoar
+from urplanner_core.scene.escape import margin_overlap
 from urplanner_core.scene.scene import Scene
 
 
@@ -36,12 +37,9 @@ def uoar_reward(scene: Scene, q: np.ndarray) -> np.ndarray:
 
 
 def in_collision(scene: Scene, q: np.ndarray) -> np.ndarray:
-    """``(B,)`` True where a segment overlaps an expanded box (or ``q`` is out of limits).
-    Only the boxes a segment can reach are tested (:attr:`Scene.reachable_obstacles`)."""
-    p_start, p_end, _ = scene.robot.segment_points(q)
-    ovl = segment_box_overlap(p_start, p_end, scene.reachable_obstacles, scene.segment_pad)
-    hit = np.any(ovl > 0.0, axis=(-2, -1))
-    return hit | ~scene.robot.within_limits(q)
+    """``(B,)`` True where a segment overlaps an expanded box (or ``q`` is out of limits):
+    :func:`urplanner_core.scene.escape.margin_overlap`, where the scene package needs it."""
+    return margin_overlap(scene, q)
 
 
 def first_collision(scene: Scene, q_path: np.ndarray, max_step: float = 0.01) -> int | None:

@@ -62,8 +62,9 @@ def _line(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
 
 def margin_overlap(scene: Scene, q: np.ndarray) -> np.ndarray:
     """``(B,)`` True where ``q (B, dof)`` is outside the joint limits or a segment overlaps
-    an obstacle expanded by its r_k + a_o (the parameterized space's collision test)."""
-    q = np.atleast_2d(q)
+    an obstacle expanded by its r_k + a_o: the parameterized space's collision test
+    (:func:`urplanner_core.env.space.in_collision` is this one). Only the boxes a segment
+    can reach are tested (:attr:`Scene.reachable_obstacles`)."""
     robot = scene.robot
     outside = ~robot.within_limits(q)
     boxes = scene.reachable_obstacles
