@@ -13,7 +13,7 @@ from urplanner_core.planning import errors
 from urplanner_core.planning.config import PipelineConfig
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.timing import TimedTrajectory
-from urplanner_core.scene.escape import ESCAPE_RADII, ESCAPE_STEP, escape_path
+from urplanner_core.scene.escape import ESCAPE_STEP, escape_path, escape_refusal
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene, start_collision
 
@@ -281,8 +281,7 @@ def _start_state(
             raise Rejected(
                 errors.START_STATE_IN_COLLISION,
                 "start state overlaps an obstacle expanded by the safety margin a_r + a_o "
-                f"(exact clearance {dist:.4f} m), and no straight joint line of up to "
-                f"{ESCAPE_RADII[-1]:g} rad leads out of the margin clear of the obstacles",
+                f"(exact clearance {dist:.4f} m), and {escape_refusal(scene, q)}",
             )
         return escape[-1].copy(), escape, dist
     return q, None, math.nan

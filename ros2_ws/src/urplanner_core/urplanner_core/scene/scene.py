@@ -742,11 +742,9 @@ def check_scene_semantics(scene: Scene, region: bool = True) -> None:
         g, why = outside
         raise SceneError(f"{where}: key 'obstacles': obstacle '{boxes.names[g]}': {why}")
     problem = start_collision(scene, scene.start_configuration)
-    if problem is not None and _axis_inside(scene, scene.start_configuration):
-        raise SceneError(
-            f"{where}: key 'start_configuration': {problem}, and "
-            f"{_axis_inside(scene, scene.start_configuration)}"
-        )
+    inside = None if problem is None else _axis_inside(scene, scene.start_configuration)
+    if inside is not None:
+        raise SceneError(f"{where}: key 'start_configuration': {problem}, and {inside}")
     if not region:
         return
     target = scene.target_region
