@@ -21,6 +21,7 @@ from urplanner_core.planning.pipeline import (
     PlanningPipeline,
     PlanningRequest,
 )
+from urplanner_core.planning.terminal import TerminalConfig
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.scene import load_scene
 from urplanner_core.verify import check_path
@@ -973,3 +974,55 @@ def test_the_terminal_stage_backs_up_the_rollout_when_refused_at_its_end(
     assert cut < len(rollout) - 1
     np.testing.assert_array_equal(response.path.positions[: cut + 1], rollout[: cut + 1])
     assert len(tried) == 3
+
+
+@pytest.mark.parametrize("short", [0.97, 0.5])
+def test_a_refused_terminal_stage_joins_the_nearest_free_goal_configuration(
+    scene, untrained_policy, monkeypatch, short
+):
+    """Where the TCP servo is refused from every tried waypoint, a rollout that ended within
+    the capture radius is joined onto the collision-free IK solution of the goal nearest its
+    end by a checked joint line; one that ended farther away is not (no candidate then)."""
+    from urplanner_core.planning import finish as finish_module
+    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.path import JointPath
+    from urplanner_core.planning.terminal import TerminalResult
+
+    robot = scene.robot
+    q_goal = scene.start_configuration + np.array([0.3, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    goal = robot.tcp_pose(q_goal)
+    rollout = scene.start_configuration + np.linspace(0.0, short, 40)[:, None] * (
+        q_goal - scene.start_configuration
+    )
+    gap = np.linalg.norm(robot.tcp_pose(rollout[-1])[:3, 3] - goal[:3, 3])
+    capture = TerminalConfig().capture_radius
+    assert (gap < capture) == (short > 0.9)
+
+    def refused(*_args):
+        return TerminalResult(np.zeros((0, robot.dof)), 0.01, 0.0, False,
+                              "terminal stage refused: fake wall")
+
+    monkeypatch.setattr(finish_module, "terminal_stage", refused)
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
+                              0.0)
+
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), shortcut=False,
+                            stages=())
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Rollout()))
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    if short < 0.9:
+        assert not response.success
+        assert not any("goal configuration" in a for a in response.attempts)
+        return
+    assert_verified(scene, response, request)
+    assert "goal configuration (IK from the rollout's end)" in response.attempts[-1]
+    assert "fake wall" in response.attempts[-1]
+    np.testing.assert_array_equal(response.path.positions[:40], rollout)
+    assert not in_collision(scene, response.path.positions[40:]).any()  # the joined line

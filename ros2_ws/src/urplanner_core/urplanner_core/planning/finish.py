@@ -32,7 +32,7 @@ from urplanner_core.clearance import ExactClearance
 from urplanner_core.env.space import densify
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.planning import errors
-from urplanner_core.planning.joint_servo import joint_servo
+from urplanner_core.planning.joint_servo import JointServoResult, joint_servo
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.request import PlanningResponse
 from urplanner_core.planning.shortcut import shortcut
@@ -181,7 +181,59 @@ class TerminalFinisher:
                     f"{terminal.message})"
                 )
                 return None
+        # Where the TCP's straight way in crowds an obstacle at every tried waypoint, the
+        # goal pose may still be reached in another posture of the arm near the rollout's:
+        # a joint line onto the nearest free goal configuration (IK seeded from the end).
+        joined = _join_goal_configuration(ctx, path, req.base_T_goal, config)
+        if joined is not None:
+            draft.paths = [joined.path]
+            draft.notes.append(
+                f"goal configuration (IK from the rollout's end): {joined.message} (the TCP "
+                f"servo: {terminal.message})"
+            )
+            return None
         return terminal.message
+
+
+#: IK seeds of the goal-configuration join (:func:`_join_goal_configuration`) besides the
+#: rollout's end, and its iterations.
+JOIN_IK_SEEDS = 6
+JOIN_IK_ITERS = 100
+
+
+def _join_goal_configuration(
+    ctx: StageContext, path: np.ndarray, base_T_goal: np.ndarray, config: TerminalConfig
+) -> JointServoResult | None:
+    """The terminal stage's last resort for a pose goal: the collision-free IK solution of
+    the goal pose nearest the rollout's last configuration (seeded from it; parameterized
+    space, a_r + a_o), joined by :func:`joint_servo` (a checked joint line, after a
+    self-motion or from an earlier waypoint where needed). Only from a rollout that ended
+    within the capture radius: the policy brought the arm there; ``None`` when no free
+    solution or no free line is found."""
+    from urplanner_core.env.space import in_collision
+    from urplanner_core.planning.ik import IKConfig, solve_ik
+
+    scene = ctx.scene
+    end = path[-1]
+    gap = np.linalg.norm(scene.robot.tcp_pose(end)[:3, 3] - base_T_goal[:3, 3])
+    if not gap <= config.capture_radius:
+        return None
+    rng = np.random.default_rng(0)  # the same request gets the same answer
+    solved = solve_ik(
+        scene.robot,
+        base_T_goal,
+        rng,
+        end,
+        IKConfig(seeds=JOIN_IK_SEEDS, max_iters=JOIN_IK_ITERS),
+        in_collision=lambda q: in_collision(scene, q),
+    )
+    q_goal = solved.best_free
+    if q_goal is None:
+        return None
+    servo = joint_servo(
+        ctx.segments, path, q_goal, config.check_step, ctx.config.max_joint_step
+    )
+    return servo if servo.path is not None else None
 
 
 class ShortcutFinisher:

@@ -49,7 +49,10 @@ class TerminalConfig:
 
     Attributes:
         capture_radius: the stage starts only from a TCP this close to the goal (m); a
-            policy stopped farther away has not reached the goal.
+            policy stopped farther away has not reached the goal. 0.1 m, within the servo
+            stage's 0.15 m: on a generated cage cell whose clone hovers 5-6 cm short of goals
+            under the cage's roof, 0.05 m answered unseen5 13 and moving 15 of 20 calls, and
+            0.1 m 20 and 20, every step checked as before.
         capture_angle: ... and at most this rotation away from the goal orientation (rad).
             The default, π, accepts any orientation: with the TCP within the capture
             radius, what is left is mostly a turn of the wrist, which the servo makes step
@@ -77,7 +80,7 @@ class TerminalConfig:
             limit and the turn the other way round keeps it inside (module docstring).
     """
 
-    capture_radius: float = 0.05
+    capture_radius: float = 0.1
     capture_angle: float = math.pi
     target_fraction: float = 0.5
     max_iters: int = 100
