@@ -1026,3 +1026,44 @@ def test_a_refused_terminal_stage_joins_the_nearest_free_goal_configuration(
     assert "fake wall" in response.attempts[-1]
     np.testing.assert_array_equal(response.path.positions[:40], rollout)
     assert not in_collision(scene, response.path.positions[40:]).any()  # the joined line
+
+
+@pytest.mark.parametrize("shield", [True, False])
+def test_the_ape2_rollout_never_steps_into_an_obstacle_while_a_candidate_step_is_free(
+    scene, untrained_policy, monkeypatch, shield
+):
+    """The APE2 rollout's shield: where V_HPE prefers a candidate whose step overlaps an
+    expanded box and another candidate's step is free, the free one is taken (without the
+    shield, the overlapping one is, and the rollout ends there)."""
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.planning.learned import LearnedPlanner
+
+    in_table = bad_requests(scene, scene.goal_in_base(np.zeros(3), np.eye(3)))[
+        "start in collision"
+    ][0].q_start
+    free = scene.start_configuration
+    assert in_collision(scene, in_table[None])[0] and not in_collision(scene, free[None])[0]
+    lo, hi = 0.0, 1.0  # the last free point of the joint line from the start into the table
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        hit = in_collision(scene, (free + mid * (in_table - free))[None])[0]
+        lo, hi = (lo, mid) if hit else (mid, hi)
+    edge = free + lo * (in_table - free)
+    toward = (in_table - free) / np.abs(in_table - free).max()  # one full step into the table
+    planner = LearnedPlanner(load_policy(untrained_policy), select="ape2", max_steps=1,
+                             shield=shield)
+    monkeypatch.setattr(planner.policy.agent, "candidates",
+                        lambda raw, rng: np.stack([toward, -toward]))
+
+    def prefer_the_wall(obs, actions, peek, eta):
+        peek(actions, 1)
+        return 0, np.array([1.0, 0.0])
+
+    monkeypatch.setattr(planner.nets, "select", prefer_the_wall)
+    result = planner.plan(scene, scene.goal_in_base(np.zeros(3), np.eye(3)), edge,
+                          np.random.default_rng(0))
+    if shield:
+        assert "overlapped" not in result.message
+        assert "goal not reached in 1 steps" in result.message
+    else:
+        assert "rollout overlapped an obstacle at step 1" in result.message

@@ -470,6 +470,13 @@ class ReachEnv:
             dirty = dirty | later.collided
         return first_obs, total
 
+    def peeked_collided(self) -> np.ndarray | None:
+        """``(K,)``: which candidates of the last :meth:`peek` from the current ``q`` would
+        overlap an expanded box at their first step (``None`` without such a peek)."""
+        if self._peeked is None or not np.array_equal(self._peeked[0], self.q):
+            return None
+        return self._peeked[2].collided.copy()
+
     def _from_peek(self, action: np.ndarray) -> Evaluation | None:
         """The peeked evaluation of ``action`` from the current ``q``, if there is one."""
         if self._peeked is None:
