@@ -1067,3 +1067,47 @@ def test_the_ape2_rollout_never_steps_into_an_obstacle_while_a_candidate_step_is
         assert "goal not reached in 1 steps" in result.message
     else:
         assert "rollout overlapped an obstacle at step 1" in result.message
+
+
+def test_a_request_tries_at_most_join_tries_goal_configuration_joins(
+    scene, untrained_policy, monkeypatch
+):
+    """Every candidate of a request whose servo is refused and whose joins fail: the join
+    (an IK run and a joint servo) is tried for the first JOIN_TRIES of them only."""
+    from urplanner_core.planning import finish as finish_module
+    from urplanner_core.planning.interface import PlanResult
+    from urplanner_core.planning.joint_servo import JointServoResult
+    from urplanner_core.planning.path import JointPath
+    from urplanner_core.planning.terminal import TerminalResult
+
+    robot = scene.robot
+    q_goal = scene.start_configuration + np.array([0.3, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    rollout = scene.start_configuration + np.linspace(0.0, 0.97, 40)[:, None] * (
+        q_goal - scene.start_configuration
+    )
+    monkeypatch.setattr(finish_module, "terminal_stage", lambda *_a: TerminalResult(
+        np.zeros((0, robot.dof)), 0.01, 0.0, False, "terminal stage refused: fake wall"))
+    servos = []
+
+    def blocked(*_args):
+        servos.append(1)
+        return JointServoResult(None, -1, np.nan, "joint servo refused: fake")
+
+    monkeypatch.setattr(finish_module, "joint_servo", blocked)
+    planned = []
+
+    class Rollout:
+        name = "urplanner:fake"
+
+        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+            planned.append(1)
+            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
+                              0.0)
+
+    config = PipelineConfig(fallback=False, retries=6, shortcut=False, stages=())
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(Rollout()))
+    response = pipeline.plan(PlanningRequest(robot.tcp_pose(q_goal), scene.start_configuration))
+    assert not response.success
+    assert len(planned) > finish_module.JOIN_TRIES
+    assert len(servos) == finish_module.JOIN_TRIES

@@ -199,6 +199,10 @@ class TerminalFinisher:
 #: rollout's end, and its iterations.
 JOIN_IK_SEEDS = 6
 JOIN_IK_ITERS = 100
+#: Joins tried per request at most: each costs an IK run and a joint servo (~30-60 ms where
+#: it fails), and a request whose first joins fail rarely gets one later; unbounded, they
+#: doubled the time of the requests a generated cage cell misses (1.4 s to 2.8 s).
+JOIN_TRIES = 3
 
 
 def _join_goal_configuration(
@@ -216,8 +220,9 @@ def _join_goal_configuration(
     scene = ctx.scene
     end = path[-1]
     gap = np.linalg.norm(scene.robot.tcp_pose(end)[:3, 3] - base_T_goal[:3, 3])
-    if not gap <= config.capture_radius:
+    if not gap <= config.capture_radius or ctx.goal_joins >= JOIN_TRIES:
         return None
+    ctx.goal_joins += 1
     rng = np.random.default_rng(0)  # the same request gets the same answer
     solved = solve_ik(
         scene.robot,

@@ -81,6 +81,8 @@ class StageContext:
         planners: the policy's ``(actor, ape2)`` rollout planners (``None`` with ``policy``).
         attempts: one line per candidate tried; stages add notes.
         last_status: the status of the last classical plan (the answer's error code).
+        goal_joins: the terminal stage's goal-configuration joins tried so far (at most
+            :data:`~urplanner_core.planning.finish.JOIN_TRIES` per request).
     """
 
     scene: Scene
@@ -98,6 +100,7 @@ class StageContext:
     planners: tuple[interface.Planner, interface.Planner] | None = None
     attempts: list[str] = field(default_factory=list)
     last_status: interface.PlanStatus = interface.PlanStatus.PLANNING_FAILED
+    goal_joins: int = 0
 
     @property
     def terminal(self) -> TerminalConfig:
