@@ -199,10 +199,11 @@ class TerminalFinisher:
 #: rollout's end, and its iterations.
 JOIN_IK_SEEDS = 6
 JOIN_IK_ITERS = 100
-#: Joins tried per request at most: each costs an IK run and a joint servo (~30-60 ms where
-#: it fails), and a request whose first joins fail rarely gets one later; unbounded, they
-#: doubled the time of the requests a generated cage cell misses (1.4 s to 2.8 s).
-JOIN_TRIES = 3
+#: Joins tried per request at most: each costs an IK run and a joint servo (~50 ms where it
+#: fails). On two generated cage cells (60 calls each) one join per request answered what
+#: three and unbounded joins answered; the mean time of the requests cage_0202 misses, per
+#: class: unbounded 1.7-2.6 s, three 1.2-1.6 s, one 0.75-1.15 s, none 0.7-1.15 s.
+JOIN_TRIES = 1
 
 
 def _join_goal_configuration(
