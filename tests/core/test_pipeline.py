@@ -37,6 +37,22 @@ def fakes(planner):
     return {"untrained": (planner, planner)}
 
 
+class FixedRollout:
+    """A fake rollout planner whose every plan is ``path`` (its calls counted in ``calls``)."""
+
+    name = "urplanner:fake"
+
+    def __init__(self, robot, path):
+        self.robot, self.path, self.calls = robot, path, 0
+
+    def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
+        from urplanner_core.planning.path import JointPath
+
+        self.calls += 1
+        path = JointPath(self.robot.joint_names, self.path, self.name, 0.0)
+        return interface.PlanResult(path, "", 0.0)
+
+
 @pytest.fixture(scope="module")
 def scene():
     return load_scene("default")
@@ -930,8 +946,6 @@ def test_the_terminal_stage_backs_up_the_rollout_when_refused_at_its_end(
     terminal stage is tried from earlier waypoints within its capture radius, and the
     answer is the rollout cut there plus that servo, verified as any other."""
     from urplanner_core.planning import finish as finish_module
-    from urplanner_core.planning.interface import PlanResult
-    from urplanner_core.planning.path import JointPath
     from urplanner_core.planning.terminal import TerminalResult
 
     robot = scene.robot
@@ -955,16 +969,9 @@ def test_the_terminal_stage_backs_up_the_rollout_when_refused_at_its_end(
 
     monkeypatch.setattr(finish_module, "terminal_stage", servo)
 
-    class Rollout:
-        name = "urplanner:fake"
-
-        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
-            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
-                              0.0)
-
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), shortcut=False)
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
-                                rollout_planners=fakes(Rollout()))
+                                rollout_planners=fakes(FixedRollout(robot, rollout)))
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     assert_verified(scene, response, request)
@@ -984,8 +991,6 @@ def test_a_refused_terminal_stage_joins_the_nearest_free_goal_configuration(
     the capture radius is joined onto the collision-free IK solution of the goal nearest its
     end by a checked joint line; one that ended farther away is not (no candidate then)."""
     from urplanner_core.planning import finish as finish_module
-    from urplanner_core.planning.interface import PlanResult
-    from urplanner_core.planning.path import JointPath
     from urplanner_core.planning.terminal import TerminalResult
 
     robot = scene.robot
@@ -1004,17 +1009,10 @@ def test_a_refused_terminal_stage_joins_the_nearest_free_goal_configuration(
 
     monkeypatch.setattr(finish_module, "terminal_stage", refused)
 
-    class Rollout:
-        name = "urplanner:fake"
-
-        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
-            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
-                              0.0)
-
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",), shortcut=False,
                             stages=())
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
-                                rollout_planners=fakes(Rollout()))
+                                rollout_planners=fakes(FixedRollout(robot, rollout)))
     request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
     if short < 0.9:
@@ -1075,9 +1073,7 @@ def test_a_request_tries_at_most_join_tries_goal_configuration_joins(
     """Every candidate of a request whose servo is refused and whose joins fail: the join
     (an IK run and a joint servo) is tried for the first JOIN_TRIES of them only."""
     from urplanner_core.planning import finish as finish_module
-    from urplanner_core.planning.interface import PlanResult
     from urplanner_core.planning.joint_servo import JointServoResult
-    from urplanner_core.planning.path import JointPath
     from urplanner_core.planning.terminal import TerminalResult
 
     robot = scene.robot
@@ -1094,20 +1090,11 @@ def test_a_request_tries_at_most_join_tries_goal_configuration_joins(
         return JointServoResult(None, -1, np.nan, "joint servo refused: fake")
 
     monkeypatch.setattr(finish_module, "joint_servo", blocked)
-    planned = []
-
-    class Rollout:
-        name = "urplanner:fake"
-
-        def plan(self, scene_, base_T_goal, q_start, rng, timeout=None):
-            planned.append(1)
-            return PlanResult(JointPath(robot.joint_names, rollout, "urplanner:fake", 0.0), "",
-                              0.0)
-
+    fake = FixedRollout(robot, rollout)
     config = PipelineConfig(fallback=False, retries=6, shortcut=False, stages=())
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
-                                rollout_planners=fakes(Rollout()))
+                                rollout_planners=fakes(fake))
     response = pipeline.plan(PlanningRequest(robot.tcp_pose(q_goal), scene.start_configuration))
     assert not response.success
-    assert len(planned) > finish_module.JOIN_TRIES
+    assert fake.calls > finish_module.JOIN_TRIES
     assert len(servos) == finish_module.JOIN_TRIES
