@@ -7,6 +7,7 @@ tables from the robot specs evaluated with plain numpy.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -564,3 +565,59 @@ def test_the_cached_checker_serves_threads_at_once():
     worker.join()
     assert checker._scratch() is checker._scratch()
     assert all(a is not b for a, b in zip(other[0], checker._scratch(), strict=True))
+
+
+def test_bounding_box_holds_its_points():
+    from urplanner_core.clearance import bounding_box
+
+    rng = np.random.default_rng(2)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    points = (rng.normal(size=(200, 3)) * [0.3, 0.1, 0.05]) @ rot.T + [1.0, -2.0, 0.5]
+    axes, centre, half = bounding_box(points)
+    np.testing.assert_allclose(axes.T @ axes, np.eye(3), atol=1e-12)
+    assert np.linalg.det(axes) == pytest.approx(1.0)
+    local = (points - centre) @ axes
+    assert np.all(np.abs(local) <= half + 1e-12)
+    # Elongated points get their principal box, much smaller than the frame-aligned one.
+    aligned = np.prod(points.max(axis=0) - points.min(axis=0))
+    assert np.prod(2 * half) < 0.8 * aligned
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])
+def test_box_refined_bounds_stay_below_the_exact_distances(scene_name):
+    """The separating-axis bounds of the geometries' oriented bounding boxes are lower
+    bounds of coal's distance for every separated pair (and <= 0 for every touching one),
+    never looser than the sphere bounds, and tighter on average; a threshold leaves the
+    pairs at or above it alone."""
+    import pinocchio as pin
+
+    from urplanner_core.scene.scene import load_scene
+    from urplanner_core.verify import new_exact_clearance
+
+    scene = load_scene(scene_name)
+    checker = new_exact_clearance(scene)
+    rng = np.random.default_rng(8)
+    q = rng.uniform(scene.robot.lower, scene.robot.upper, (60, scene.robot.dof))
+    q_model = checker._to_model_q(q)
+    frames = checker._geometry_frames(q_model)
+    spheres = checker._lower_bounds(q_model, frames)
+    refined = spheres.copy()
+    checker._refine(refined, math.inf, frames)
+    partly = spheres.copy()
+    checker._refine(partly, 0.05, frames)
+    assert np.all(refined >= spheres)
+    assert refined.mean() > spheres.mean() + 0.005
+    np.testing.assert_array_equal(partly[spheres >= 0.05], spheres[spheres >= 0.05])
+    assert np.all(partly[spheres < 0.05] >= np.minimum(refined[spheres < 0.05], 0.05))
+    data, gdata = checker._scratch()
+    check = checker._pair_check()
+    flat = refined.reshape(len(q), -1)
+    for k in range(len(q)):
+        pin.updateGeometryPlacements(
+            checker.model, data, checker.geometry_model, gdata, q_model[k]
+        )
+        check.placed(gdata)
+        exact = np.array([check.distance(j) for j in range(flat.shape[1])])
+        separated = exact > 0.0
+        assert np.all(flat[k][separated] <= exact[separated] + 1e-9)
+        assert np.all(flat[k][~separated] <= 0.0)

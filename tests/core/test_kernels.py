@@ -117,3 +117,25 @@ def test_compiled_actor_rollout_is_the_python_rollout(scene_name):
             np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
             agree += 1
     assert agree >= len(goals) - 2
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])
+def test_compiled_segment_check_is_the_batched_one(scene_name):
+    """The compiled straight-segment check (which stops at a segment's first overlap)
+    answers as one batched evaluation of every densified configuration, on free and
+    blocked segments; no boxes: every segment is free."""
+    from urplanner_core.env.segments import SegmentChecker
+
+    scene = load_scene(scene_name)
+    checker = SegmentChecker(scene)
+    rng = np.random.default_rng(5)
+    q_from = scene.start_configuration
+    for spread in (0.1, 0.4, 2.0):
+        q_to = scene.robot.clip(q_from + rng.normal(0.0, spread, (60, scene.robot.dof)))
+        got = checker.segments_free(q_from, q_to, 0.02)
+        np.testing.assert_array_equal(got, checker.segments_free_batched(q_from, q_to, 0.02))
+    assert 0 < got.mean() < 1  # both answers exercised
+    from urplanner_core.geometry.boxes import Boxes
+
+    empty = SegmentChecker(replace(scene, obstacles=Boxes.empty()))
+    assert empty.segments_free(q_from, q_to, 0.02).all()

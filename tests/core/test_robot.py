@@ -200,3 +200,16 @@ def test_robot_from_description_keeps_the_spec_for_the_same_urdf():
     assert bare.tcp_frame != panda.tcp_frame and bare.joint_names == panda.joint_names
     with pytest.raises(RobotModelError, match="cannot parse URDF"):
         robot_from_description(panda, "<robot")
+
+
+@pytest.mark.parametrize("name", ["panda", "iiwa14"])
+def test_compiled_joint_frames_equal_their_numpy_definition(name):
+    from urplanner_core.robot.chain import joint_frames, joint_frames_numpy
+
+    robot = load_robot(name)
+    q = np.random.default_rng(4).uniform(robot.lower, robot.upper, (50, robot.dof))
+    pairs = zip(joint_frames(robot.chain, q), joint_frames_numpy(robot.chain, q), strict=True)
+    for got, want in pairs:
+        np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
+    with pytest.raises(ValueError, match="joints"):
+        joint_frames(robot.chain, q[:, :-1])

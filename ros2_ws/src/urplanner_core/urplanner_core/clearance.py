@@ -145,6 +145,124 @@ def _sphere_box_bounds(
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _obb_box_refine(
+    bounds: np.ndarray, threshold: float, geom_rot: np.ndarray, geom_pos: np.ndarray,
+    obb_rot: np.ndarray, obb_pos: np.ndarray, obb_half: np.ndarray,
+    box_rot: np.ndarray, box_pos: np.ndarray, half: np.ndarray,
+) -> None:  # pragma: no cover - compiled; checked against coal's distances in tests
+    """Raise ``bounds (N, R, G)`` below ``threshold`` to the separating-axis bound of each
+    robot geometry's oriented bounding box and the box, in place.
+
+    geom_rot, geom_pos: (N, R, 3, 3), (N, R, 3) the geometry frames in the root frame;
+    obb_rot, obb_pos, obb_half: (R, 3, 3) axes as columns, (R, 3) centre, (R, 3) half
+    extents of each OBB in its geometry frame; box_rot: (G, 3, 3) root_R_box (axes as
+    columns), box_pos: (G, 3) centres, half: (G, 3). Along any unit axis, the gap between
+    the projections of two convex sets bounds their distance from below; where all 15
+    axes of the box pair overlap, the smallest overlap bounds their penetration depth from
+    above. Both hold for the geometry inside its OBB (module docstring). A pair stops at
+    the first axis whose gap reaches ``threshold``.
+    """
+    n, n_geom, n_box = bounds.shape
+    a = np.empty((3, 3))
+    ca = np.empty(3)
+    axis = np.empty(3)
+    for i in range(n):
+        for r in range(n_geom):
+            # The OBB in the root frame: axes a[:, k] and centre ca.
+            for u in range(3):
+                ca[u] = geom_pos[i, r, u]
+                for k in range(3):
+                    ca[u] += geom_rot[i, r, u, k] * obb_pos[r, k]
+                    acc = 0.0
+                    for m in range(3):
+                        acc += geom_rot[i, r, u, m] * obb_rot[r, m, k]
+                    a[u, k] = acc
+            for g in range(n_box):
+                if bounds[i, r, g] >= threshold:
+                    continue
+                best = -1e300
+                for ax in range(15):
+                    if ax < 3:
+                        for u in range(3):
+                            axis[u] = a[u, ax]
+                    elif ax < 6:
+                        for u in range(3):
+                            axis[u] = box_rot[g, u, ax - 3]
+                    else:
+                        p, q = (ax - 6) // 3, (ax - 6) % 3
+                        axis[0] = a[1, p] * box_rot[g, 2, q] - a[2, p] * box_rot[g, 1, q]
+                        axis[1] = a[2, p] * box_rot[g, 0, q] - a[0, p] * box_rot[g, 2, q]
+                        axis[2] = a[0, p] * box_rot[g, 1, q] - a[1, p] * box_rot[g, 0, q]
+                    norm = math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+                    if norm < 1e-6:
+                        continue  # parallel edges: a face axis already covers it
+                    centre = 0.0
+                    extent = 0.0
+                    for u in range(3):
+                        centre += (box_pos[g, u] - ca[u]) * axis[u]
+                    for k in range(3):
+                        extent += obb_half[r, k] * abs(
+                            a[0, k] * axis[0] + a[1, k] * axis[1] + a[2, k] * axis[2]
+                        )
+                        extent += half[g, k] * abs(
+                            box_rot[g, 0, k] * axis[0] + box_rot[g, 1, k] * axis[1]
+                            + box_rot[g, 2, k] * axis[2]
+                        )  # fmt: skip
+                    gap = (abs(centre) - extent) / norm
+                    if gap > best:
+                        best = gap
+                        if best >= threshold:
+                            break
+                if best > bounds[i, r, g]:
+                    bounds[i, r, g] = best
+
+
+@numba.njit(cache=True, nogil=True)
+def _place_geometries(
+    joint_rot: np.ndarray, joint_pos: np.ndarray, geom_joint: np.ndarray,
+    placement_rot: np.ndarray, placement_pos: np.ndarray, sphere_centre: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tested
+    """Geometry frames and bounding-sphere centres in the root frame from the joint frames.
+
+    joint_rot, joint_pos: (N, dof, 3, 3), (N, dof, 3); geom_joint: (R,) the joint each
+    geometry hangs on (-1: fixed to the root); placement_rot, placement_pos: (R, 3, 3),
+    (R, 3) each geometry in its joint's frame; sphere_centre: (R, 3) in the geometry's
+    frame. Returns rot (N, R, 3, 3), pos (N, R, 3), centres (N, R, 3).
+    """
+    n = joint_rot.shape[0]
+    n_geom = geom_joint.shape[0]
+    rot = np.empty((n, n_geom, 3, 3))
+    pos = np.empty((n, n_geom, 3))
+    centres = np.empty((n, n_geom, 3))
+    for i in range(n):
+        for r in range(n_geom):
+            j = geom_joint[r]
+            for u in range(3):
+                if j < 0:
+                    pos[i, r, u] = placement_pos[r, u]
+                    for k in range(3):
+                        rot[i, r, u, k] = placement_rot[r, u, k]
+                else:
+                    acc = joint_pos[i, j, u]
+                    for m in range(3):
+                        acc += joint_rot[i, j, u, m] * placement_pos[r, m]
+                    pos[i, r, u] = acc
+                    for k in range(3):
+                        rot[i, r, u, k] = (
+                            joint_rot[i, j, u, 0] * placement_rot[r, 0, k]
+                            + joint_rot[i, j, u, 1] * placement_rot[r, 1, k]
+                            + joint_rot[i, j, u, 2] * placement_rot[r, 2, k]
+                        )
+            for u in range(3):
+                centres[i, r, u] = pos[i, r, u] + (
+                    rot[i, r, u, 0] * sphere_centre[r, 0]
+                    + rot[i, r, u, 1] * sphere_centre[r, 1]
+                    + rot[i, r, u, 2] * sphere_centre[r, 2]
+                )
+    return rot, pos, centres
+
+
 #: Up to this many robot-box pairs, every configuration's pairs are sorted at once (one
 #: vectorised argsort beats per-configuration candidate selection on small scenes).
 SORT_ALL_PAIRS = 1024
@@ -206,6 +324,38 @@ def _capsule_geometry(
         return coal.Sphere(radius), pin.SE3(np.eye(3), centre)
     rot = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), axis / length).matrix()
     return coal.Capsule(radius, length), pin.SE3(rot, centre)
+
+
+def shape_points(shape: coal.ShapeBase) -> np.ndarray:
+    """``(P, 3)`` points in ``shape``'s frame whose convex hull contains it: a convex
+    mesh's vertices, else the corners of its local AABB."""
+    if isinstance(shape, coal.ConvexBase):
+        return np.asarray(shape.points(), dtype=float).reshape(-1, 3)
+    shape.computeLocalAABB()
+    lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
+    return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                     for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # fmt: skip
+
+
+def bounding_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An oriented box holding ``points (P, 3)`` (and so their convex hull): of the box
+    along their frame's axes and the box along their principal axes, the smaller. Returns
+    ``(rotation (3, 3), centre (3,), half extents (3,))``: the axes as columns, the
+    centre and half extents of the points' projections on them."""
+    pts = np.asarray(points, dtype=float)
+    mean = pts.mean(axis=0)
+    boxes = []
+    candidates = [np.eye(3)]
+    if len(pts) > 1:
+        candidates.append(np.linalg.svd(pts - mean, full_matrices=True)[2].T)
+    for axes in candidates:
+        if np.linalg.det(axes) < 0:
+            axes = axes * np.array([1.0, 1.0, -1.0])
+        local = pts @ axes
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        boxes.append((float(np.prod(hi - lo)), axes, axes @ (0.5 * (lo + hi)), 0.5 * (hi - lo)))
+    _, axes, centre, half = min(boxes, key=lambda box: box[0])
+    return axes, centre, half
 
 
 class _PairCheck:
@@ -415,18 +565,37 @@ class ExactClearance:
             self._sphere_centre[r] = shape.aabb_center
             self._sphere_radius[r] = shape.aabb_radius
 
+        # Oriented bounding boxes (principal axes of the shape's points, which hold it) for
+        # the separating-axis refinement of the bounds (_obb_box_refine), geometry frame.
+        n_geom = len(self._robot_ids)
+        self._obb_rot = np.zeros((n_geom, 3, 3))
+        self._obb_pos = np.zeros((n_geom, 3))
+        self._obb_half = np.zeros((n_geom, 3))
+        for r, gid in enumerate(self._robot_ids):
+            shape = geom.geometryObjects[gid].geometry
+            self._obb_rot[r], self._obb_pos[r], self._obb_half[r] = bounding_box(
+                shape_points(shape)
+            )
+            self._obb_half[r] += float(shape.getSweptSphereRadius())
+        self._geom_placement_rot = np.array(
+            [geom.geometryObjects[gid].placement.rotation for gid in self._robot_ids]
+        ).reshape(-1, 3, 3)
+        self._geom_placement_pos = np.array(
+            [geom.geometryObjects[gid].placement.translation for gid in self._robot_ids]
+        ).reshape(-1, 3)
+        self._base_R_box = np.ascontiguousarray(base_T_box[:, :3, :3])
+        self._base_p_box = np.ascontiguousarray(base_T_box[:, :3, 3])
+
         # With a batched FK, the sphere centres of all configurations come from it: each
         # centre as a point in its parent joint's frame (index into joint_names; -1 for
         # geometry fixed to the root).
         self._joint_frames = joint_frames
-        self._geom_joint = np.full(len(self._robot_ids), -1, dtype=int)
-        self._geom_local = np.zeros((len(self._robot_ids), 3))
+        self._geom_joint = np.full(len(self._robot_ids), -1, dtype=np.int64)
         index = {name: i for i, name in enumerate(self.joint_names)}
         for r, gid in enumerate(self._robot_ids):
             obj = geom.geometryObjects[gid]
             if obj.parentJoint > 0:
                 self._geom_joint[r] = index[model.names[obj.parentJoint]]
-            self._geom_local[r] = obj.placement.act(self._sphere_centre[r])
 
         # Per-thread scratch (see _scratch); nothing above is written after this point.
         self._local = threading.local()
@@ -541,30 +710,41 @@ class ExactClearance:
         q_model[:, self._q_index] = q
         return q_model
 
-    def _sphere_centres(self, q_model: np.ndarray) -> np.ndarray:
-        """Bounding-sphere centres of the robot geometries in the root frame, (N, R, 3)."""
+    def _geometry_frames(self, q_model: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Every robot geometry's frame in the root frame and its bounding sphere's centre:
+        rotations (N, R, 3, 3), origins (N, R, 3) and centres (N, R, 3), by the batched FK
+        when there is one, else by pinocchio."""
         n, n_geom = len(q_model), len(self._robot_ids)
-        if self._joint_frames is not None:
-            rot, pos = self._joint_frames(q_model[:, self._q_index])
-            centres = np.broadcast_to(self._geom_local, (n, n_geom, 3)).copy()
-            moving = self._geom_joint >= 0
-            j = self._geom_joint[moving]
-            centres[:, moving] = (
-                np.einsum("nrij,rj->nri", rot[:, j], self._geom_local[moving]) + pos[:, j]
-            )
-            return centres
-        centres = np.empty((n, n_geom, 3))
-        (data, gdata), geom = self._scratch(), self.geometry_model
-        for k in range(n):
-            pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
-            for r, gid in enumerate(self._robot_ids):
-                centres[k, r] = gdata.oMg[gid].act(self._sphere_centre[r])
-        return centres
+        if self._joint_frames is None:
+            rot, pos = np.empty((n, n_geom, 3, 3)), np.empty((n, n_geom, 3))
+            (data, gdata), geom = self._scratch(), self.geometry_model
+            for k in range(n):
+                pin.updateGeometryPlacements(self.model, data, geom, gdata, q_model[k])
+                for r, gid in enumerate(self._robot_ids):
+                    rot[k, r] = gdata.oMg[gid].rotation
+                    pos[k, r] = gdata.oMg[gid].translation
+            return rot, pos, np.einsum("nrij,rj->nri", rot, self._sphere_centre) + pos
+        joint_rot, joint_pos = self._joint_frames(q_model[:, self._q_index])
+        return _place_geometries(
+            np.ascontiguousarray(joint_rot, dtype=float),
+            np.ascontiguousarray(joint_pos, dtype=float),
+            self._geom_joint, self._geom_placement_rot, self._geom_placement_pos,
+            self._sphere_centre,
+        )  # fmt: skip
 
-    def _lower_bounds(self, q_model: np.ndarray) -> np.ndarray:
+    def _sphere_centres(
+        self, q_model: np.ndarray, frames: tuple[np.ndarray, ...] | None = None
+    ) -> np.ndarray:
+        """Bounding-sphere centres of the robot geometries in the root frame, (N, R, 3)
+        (``frames``: :meth:`_geometry_frames` of ``q_model``, if already computed)."""
+        return (frames if frames is not None else self._geometry_frames(q_model))[2]
+
+    def _lower_bounds(
+        self, q_model: np.ndarray, frames: tuple[np.ndarray, ...] | None = None
+    ) -> np.ndarray:
         """Sphere lower bounds on the signed distance, (N, R, G); ``+inf`` for the pairs
         :meth:`allowing` skips (so branch and bound never computes them)."""
-        centres = self._sphere_centres(q_model)
+        centres = self._sphere_centres(q_model, frames)
         if len(self._half):
             bounds = _sphere_box_bounds(
                 np.ascontiguousarray(centres),
@@ -578,6 +758,23 @@ class ExactClearance:
         if self._allowed is not None:
             bounds[:, self._allowed] = math.inf
         return bounds
+
+    def _refine(
+        self, bounds: np.ndarray, threshold: float, frames: tuple[np.ndarray, ...]
+    ) -> None:
+        """Raise the pairs of ``bounds (N, R, G)`` (:meth:`_lower_bounds` of the
+        configurations whose :meth:`_geometry_frames` are ``frames``) that lie below
+        ``threshold`` to the separating-axis bound of their geometry's oriented bounding
+        box, in place: tighter for the elongated links a sphere fits loosely. Pairs at or
+        above the threshold stay as they are (branch and bound needs no more of them)."""
+        if not len(self._half) or not len(self._robot_ids):
+            return
+        rot, pos, _ = frames
+        _obb_box_refine(
+            bounds, float(threshold), np.ascontiguousarray(rot), np.ascontiguousarray(pos),
+            self._obb_rot, self._obb_pos, self._obb_half, self._base_R_box, self._base_p_box,
+            np.ascontiguousarray(self._half),
+        )  # fmt: skip
 
     def _lower_bounds_numpy(self, centres: np.ndarray) -> np.ndarray:
         """:meth:`_lower_bounds` from sphere centres ``(N, R, 3)`` as NumPy array operations
@@ -604,7 +801,11 @@ class ExactClearance:
         if self._pairs == 0:
             dist[:] = math.inf
             return dist, pair
-        bounds = self._lower_bounds(q_model).reshape(n, -1)
+        frames = self._geometry_frames(q_model)
+        per_pair = self._lower_bounds(q_model, frames)
+        if stop_below is not None:
+            self._refine(per_pair, stop_below, frames)
+        bounds = per_pair.reshape(n, -1)
         order = _pair_order(bounds)
         (data, gdata), geom = self._scratch(), self.geometry_model
         check = self._pair_check()
@@ -675,24 +876,35 @@ class ExactClearance:
         q_dense, owner, _ = densify_with_waypoints(q_model, max_step)
         if self._pairs == 0:
             return MinimumClearance(math.inf, 0, "", "")
-        bounds = self._lower_bounds(q_dense).reshape(len(q_dense), -1)
-        order = _pair_order(bounds)
-        lowest = bounds.min(axis=1)
-        config_order = np.argsort(lowest, kind="stable")
+        frames = self._geometry_frames(q_dense)
+        per_pair = self._lower_bounds(q_dense, frames)
+        bounds = per_pair.reshape(len(q_dense), -1)
         (data, gdata), geom = self._scratch(), self.geometry_model
         check = self._pair_check()
+        # The configuration of the smallest sphere bound, exactly: its distance is an upper
+        # bound on the minimum, and every pair bound below it is tightened (_refine).
+        first_k = int(np.argmin(bounds.min(axis=1)))
+        pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[first_k])
+        check.placed(gdata)
+        row = bounds[first_k]
+        upper, _ = _closest(row, int(np.argmin(row)), check.distance)
+        self._refine(per_pair, upper, frames)
+        lowest = bounds.min(axis=1)
+        config_order = np.argsort(lowest, kind="stable")
         best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]
-            if lowest[k] >= best:
-                break  # no later configuration can come closer
+            if lowest[k] > best:
+                break  # no later configuration can come closer (or tie, see below)
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
             check.placed(gdata)
-            if order is None:
-                d, j = _closest(row, int(np.argmin(row)), check.distance, None, best)
-            else:
-                d, j = _closest(row, int(order[k, 0]), check.distance, None, best, order[k])
-            if d < best:
+            beat = math.nextafter(best, math.inf)  # an equal distance is a tie to look at
+            # Few configurations get here: their pairs are sorted one row at a time.
+            order = np.argsort(row, kind="stable") if len(row) <= SORT_ALL_PAIRS else None
+            first = int(np.argmin(row)) if order is None else int(order[0])
+            d, j = _closest(row, first, check.distance, None, beat, order)
+            if j >= 0 and (d < best or k < best_k):
+                # Ties go to the earliest configuration, as in check_path.
                 best, best_pair, best_k = d, j, int(k)
         link, obstacle = self._pair_names(best_pair)
         return MinimumClearance(float(best), int(owner[best_k]), link, obstacle)

@@ -139,6 +139,129 @@ def _matmul3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
+def _fk_points(
+    q: np.ndarray,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    rot: np.ndarray,
+    pos: np.ndarray,
+    axis_rot: np.ndarray,
+    local: np.ndarray,
+    pts: np.ndarray,
+) -> None:
+    """FK of one configuration ``q (dof,)`` into ``rot (dof + 1, 3, 3)`` / ``pos`` (the base
+    at index 0, joint j at j + 1: ``chain.joint_frames``) and the segment end points into
+    ``pts`` (``RobotModel.segment_points``); ``axis_rot`` and ``local`` are scratch."""
+    dof = q.shape[0]
+    for i in range(3):
+        for j in range(3):
+            rot[0, i, j] = 1.0 if i == j else 0.0
+        pos[0, i] = 0.0
+    for jn in range(dof):
+        c = math.cos(q[jn])
+        s = math.sin(q[jn])
+        for i in range(3):
+            for j in range(3):
+                eye = 1.0 if i == j else 0.0
+                axis_rot[i, j] = eye + s * axis_k[jn, i, j] + (1.0 - c) * axis_kk[jn, i, j]
+        _matmul3(parent_rot[jn], axis_rot, local)
+        if jn == 0:
+            for i in range(3):
+                pos[1, i] = parent_pos[0, i]
+                for j in range(3):
+                    rot[1, i, j] = local[i, j]
+        else:
+            for i in range(3):
+                pos[jn + 1, i] = pos[jn, i] + (
+                    rot[jn, i, 0] * parent_pos[jn, 0]
+                    + rot[jn, i, 1] * parent_pos[jn, 1]
+                    + rot[jn, i, 2] * parent_pos[jn, 2]
+                )
+            _matmul3(rot[jn], local, rot[jn + 1])
+    for k in range(seg_joint.shape[0]):
+        f = seg_joint[k]
+        for i in range(3):
+            pts[k, i] = (
+                rot[f, i, 0] * seg_local[k, 0]
+                + rot[f, i, 1] * seg_local[k, 1]
+                + rot[f, i, 2] * seg_local[k, 2]
+            ) + pos[f, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _overlap(
+    pts: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    seg_pad: np.ndarray,
+    stop_at_hit: bool,
+) -> tuple[float, float, bool]:
+    """Slab test of the segments ``pts (2S, 3)`` against the boxes: total overlap length,
+    total segment length and whether any segment overlaps a box (``stop_at_hit``: return
+    at the first overlap, the totals then partial)."""
+    n_seg = pts.shape[0] // 2
+    n_box = box_half.shape[1]
+    total_overlap = 0.0
+    total_length = 0.0
+    hit = False
+    for sg in range(n_seg):
+        ps = pts[2 * sg]
+        pe = pts[2 * sg + 1]
+        d0, d1, d2 = pe[0] - ps[0], pe[1] - ps[1], pe[2] - ps[2]
+        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        total_length += length
+        s_lo0, s_hi0 = min(ps[0], pe[0]), max(ps[0], pe[0])
+        s_lo1, s_hi1 = min(ps[1], pe[1]), max(ps[1], pe[1])
+        s_lo2, s_hi2 = min(ps[2], pe[2]), max(ps[2], pe[2])
+        for g in range(n_box):
+            # Broad phase: a segment outside the box's AABB does not overlap it.
+            if (
+                s_hi0 < box_lo[g, 0]
+                or s_lo0 > box_hi[g, 0]
+                or s_hi1 < box_lo[g, 1]
+                or s_lo1 > box_hi[g, 1]
+                or s_hi2 < box_lo[g, 2]
+                or s_lo2 > box_hi[g, 2]
+            ):
+                continue
+            lam_near = -np.inf
+            lam_far = np.inf
+            for ax in range(3):
+                col = ax * n_box + g
+                start = (
+                    ps[0] * box_rot[0, col] + ps[1] * box_rot[1, col] + ps[2] * box_rot[2, col]
+                ) + box_trans[col]
+                direction = d0 * box_rot[0, col] + d1 * box_rot[1, col] + d2 * box_rot[2, col]
+                half = box_half[ax, g] + seg_pad[sg]
+                parallel = abs(direction) < PARALLEL_EPS
+                inv = 1.0 / (PARALLEL_STANDIN if parallel else direction)
+                lo = (-half - start) * inv
+                hi = (half - start) * inv
+                near = min(lo, hi)
+                if parallel and abs(start) >= half:
+                    near = np.inf
+                far = max(lo, hi)
+                lam_near = max(lam_near, near)
+                lam_far = min(lam_far, far)
+            lam_near = max(lam_near, 0.0)
+            lam_far = min(lam_far, 1.0)
+            overlap = max(lam_far - lam_near, 0.0) * length
+            total_overlap += overlap
+            if overlap > 0.0:
+                hit = True
+                if stop_at_hit:
+                    return total_overlap, total_length, hit
+    return total_overlap, total_length, hit
+
+
+@numba.njit(cache=True, nogil=True)
 def _evaluate(
     q: np.ndarray,
     goal: np.ndarray,
@@ -163,8 +286,6 @@ def _evaluate(
 ) -> tuple[np.ndarray, ...]:
     batch, dof = q.shape
     n_pts = seg_joint.shape[0]
-    n_seg = n_pts // 2
-    n_box = box_half.shape[1]
     zeta, pos_scale, ori_scale = rewards[0], rewards[1], rewards[2]
     pos_tol, ori_tol = rewards[3], rewards[4]
     aux_w, aux_ps, aux_os, bonus_goal = rewards[5], rewards[6], rewards[7], rewards[8]
@@ -187,41 +308,11 @@ def _evaluate(
     tcp_p = np.empty(3)
     rel = np.empty((3, 3))
     for b in range(batch):
-        # -- FK: chain.joint_frames -------------------------------------------------------
-        for i in range(3):
-            for j in range(3):
-                rot[0, i, j] = 1.0 if i == j else 0.0
-            pos[0, i] = 0.0
-        for jn in range(dof):
-            c = math.cos(q[b, jn])
-            s = math.sin(q[b, jn])
-            for i in range(3):
-                for j in range(3):
-                    eye = 1.0 if i == j else 0.0
-                    axis_rot[i, j] = eye + s * axis_k[jn, i, j] + (1.0 - c) * axis_kk[jn, i, j]
-            _matmul3(parent_rot[jn], axis_rot, local)
-            if jn == 0:
-                for i in range(3):
-                    pos[1, i] = parent_pos[0, i]
-                    for j in range(3):
-                        rot[1, i, j] = local[i, j]
-            else:
-                for i in range(3):
-                    pos[jn + 1, i] = pos[jn, i] + (
-                        rot[jn, i, 0] * parent_pos[jn, 0]
-                        + rot[jn, i, 1] * parent_pos[jn, 1]
-                        + rot[jn, i, 2] * parent_pos[jn, 2]
-                    )
-                _matmul3(rot[jn], local, rot[jn + 1])
-        # -- segment end points and TCP -------------------------------------------------
-        for k in range(n_pts):
-            f = seg_joint[k]
-            for i in range(3):
-                pts[k, i] = (
-                    rot[f, i, 0] * seg_local[k, 0]
-                    + rot[f, i, 1] * seg_local[k, 1]
-                    + rot[f, i, 2] * seg_local[k, 2]
-                ) + pos[f, i]
+        # -- FK: chain.joint_frames, segment end points and TCP ------------------------
+        _fk_points(
+            q[b], axis_k, axis_kk, parent_rot, parent_pos, seg_joint, seg_local,
+            rot, pos, axis_rot, local, pts,
+        )  # fmt: skip
         _matmul3(rot[tcp_joint], tcp_rot, tcp_r)
         for i in range(3):
             tcp_p[i] = (
@@ -230,54 +321,9 @@ def _evaluate(
                 + rot[tcp_joint, i, 2] * tcp_pos[2]
             ) + pos[tcp_joint, i]
         # -- slab test (slab._overlap) and UOAR (slab.uoar) -----------------------------
-        total_overlap = 0.0
-        total_length = 0.0
-        hit = False
-        for sg in range(n_seg):
-            ps = pts[2 * sg]
-            pe = pts[2 * sg + 1]
-            d0, d1, d2 = pe[0] - ps[0], pe[1] - ps[1], pe[2] - ps[2]
-            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            total_length += length
-            s_lo0, s_hi0 = min(ps[0], pe[0]), max(ps[0], pe[0])
-            s_lo1, s_hi1 = min(ps[1], pe[1]), max(ps[1], pe[1])
-            s_lo2, s_hi2 = min(ps[2], pe[2]), max(ps[2], pe[2])
-            for g in range(n_box):
-                # Broad phase: a segment outside the box's AABB does not overlap it.
-                if (
-                    s_hi0 < box_lo[g, 0]
-                    or s_lo0 > box_hi[g, 0]
-                    or s_hi1 < box_lo[g, 1]
-                    or s_lo1 > box_hi[g, 1]
-                    or s_hi2 < box_lo[g, 2]
-                    or s_lo2 > box_hi[g, 2]
-                ):
-                    continue
-                lam_near = -np.inf
-                lam_far = np.inf
-                for ax in range(3):
-                    col = ax * n_box + g
-                    start = (
-                        ps[0] * box_rot[0, col] + ps[1] * box_rot[1, col] + ps[2] * box_rot[2, col]
-                    ) + box_trans[col]
-                    direction = d0 * box_rot[0, col] + d1 * box_rot[1, col] + d2 * box_rot[2, col]
-                    half = box_half[ax, g] + seg_pad[sg]
-                    parallel = abs(direction) < PARALLEL_EPS
-                    inv = 1.0 / (PARALLEL_STANDIN if parallel else direction)
-                    lo = (-half - start) * inv
-                    hi = (half - start) * inv
-                    near = min(lo, hi)
-                    if parallel and abs(start) >= half:
-                        near = np.inf
-                    far = max(lo, hi)
-                    lam_near = max(lam_near, near)
-                    lam_far = min(lam_far, far)
-                lam_near = max(lam_near, 0.0)
-                lam_far = min(lam_far, 1.0)
-                overlap = max(lam_far - lam_near, 0.0) * length
-                if overlap > 0.0:
-                    hit = True
-                total_overlap += overlap
+        total_overlap, total_length, hit = _overlap(
+            pts, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad, False
+        )
         r_obstacle = -total_overlap / total_length if total_length > 0.0 else 0.0
         # -- pose errors (pose.euler_of, pose.angle_of) --------------------------------
         dp0 = goal[0, 3] - tcp_p[0]
@@ -344,6 +390,68 @@ def _evaluate(
             tcp_out[b, i, 3] = tcp_p[i]
         tcp_out[b, 3, 3] = 1.0
     return obs, reward, e_p_out, e_o_out, angle_out, collided, done_out, tcp_out
+
+
+def segments_free(
+    data: KernelData, q_from: np.ndarray, q_to: np.ndarray, step: float
+) -> np.ndarray:
+    """``(K,)`` True where the straight joint segment ``q_from (dof,)`` → ``q_to[k]`` is
+    clear of the (expanded) boxes, compiled: the configurations ``q_from + i / n (q_to[k] -
+    q_from)``, ``i = 1 … n``, ``n = max(1, ceil(max |Δq| / step))``, each by the slab test
+    of :func:`evaluate_uoar`, stopping at a segment's first overlap."""
+    return _segments_free(
+        np.ascontiguousarray(q_from, dtype=np.float64),
+        np.ascontiguousarray(np.atleast_2d(q_to), dtype=np.float64),
+        float(step),
+        data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
+        data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
+        data.box_hi, data.seg_pad,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _segments_free(
+    q_from: np.ndarray,
+    q_to: np.ndarray,
+    step: float,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    seg_pad: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled; tested against the batched evaluation
+    dof = q_from.shape[0]
+    rot = np.empty((dof + 1, 3, 3))
+    pos = np.empty((dof + 1, 3))
+    axis_rot = np.empty((3, 3))
+    local = np.empty((3, 3))
+    pts = np.empty((seg_joint.shape[0], 3))
+    q = np.empty(dof)
+    free = np.ones(q_to.shape[0], dtype=np.bool_)
+    for k in range(q_to.shape[0]):
+        widest = 0.0
+        for jn in range(dof):
+            widest = max(widest, abs(q_to[k, jn] - q_from[jn]))
+        n = max(1, int(math.ceil(widest / step - 1e-12)))
+        for i in range(1, n + 1):
+            frac = i / n
+            for jn in range(dof):
+                q[jn] = q_from[jn] + frac * (q_to[k, jn] - q_from[jn])
+            _fk_points(
+                q, axis_k, axis_kk, parent_rot, parent_pos, seg_joint, seg_local,
+                rot, pos, axis_rot, local, pts,
+            )  # fmt: skip
+            if _overlap(pts, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad, True)[2]:
+                free[k] = False
+                break
+    return free
 
 
 #: Outcomes of :func:`actor_rollout`.

@@ -35,6 +35,16 @@ class SegmentChecker:
     def segments_free(self, q_from: np.ndarray, q_to: np.ndarray, step: float) -> np.ndarray:
         """``(K,)`` True where the straight joint segment ``q_from (dof,)`` → ``q_to[k]``
         (``q_to (K, dof)``), densified to ``step`` rad, is clear of the expanded boxes."""
+        q_to = np.atleast_2d(np.asarray(q_to, dtype=float))
+        if len(q_to) == 0 or self.scene.expanded_obstacles.count == 0:
+            return np.ones(len(q_to), dtype=bool)
+        return kernels.segments_free(self._data, np.asarray(q_from, dtype=float), q_to, step)
+
+    def segments_free_batched(
+        self, q_from: np.ndarray, q_to: np.ndarray, step: float
+    ) -> np.ndarray:
+        """:meth:`segments_free` by one batched :meth:`collides` of every densified
+        configuration (its reference definition in the tests)."""
         q_to = np.atleast_2d(q_to)
         delta = q_to - q_from
         n = np.maximum(1, np.ceil(np.abs(delta).max(axis=1) / step - 1e-12).astype(int))

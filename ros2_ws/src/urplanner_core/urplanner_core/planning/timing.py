@@ -44,6 +44,19 @@ from urplanner_core.env.space import densify
 from urplanner_core.robot.model import RobotModel
 
 
+def _cache_solver_check() -> None:
+    """Answer toppra's solver check from a cache: every ``TOPPRA`` instance asks importlib
+    whether its optional QP solvers (qpOASES, cvxpy) are installed, a file-system search
+    that costs about 0.3 ms of a ~4 ms solve here. What is installed does not change while
+    a process runs (only the ``seidel`` solver is used here)."""
+    check = toppra.solverwrapper.available_solvers
+    if not hasattr(check, "cache_info"):
+        toppra.solverwrapper.available_solvers = lru_cache(maxsize=2)(check)
+
+
+_cache_solver_check()
+
+
 class TimingError(ValueError):
     """TOPP-RA could not time the path within the limits (the message says why)."""
 

@@ -7,9 +7,11 @@ functions here are pure and batched: ``q: (B, dof)`` in, ``(B, F, 4, 4)`` out.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -106,6 +108,10 @@ def axis_rotations(chain: KinematicChain, angles: np.ndarray) -> np.ndarray:
 def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotations and origins of every joint frame (after its rotation) in the base frame.
 
+    Compiled (:func:`_joint_frames_compiled`, about 10x the NumPy form's speed on the
+    batches a request checks); :func:`joint_frames_numpy` is the definition it is tested
+    against.
+
     Args:
         chain: the kinematic chain.
         q: ``(B, dof)`` joint angles (rad).
@@ -113,6 +119,18 @@ def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.n
     Returns:
         ``base_R_joint (B, dof, 3, 3)`` and ``base_p_joint (B, dof, 3)``.
     """
+    if q.shape[-1] != chain.dof:
+        raise ValueError(f"q has {q.shape[-1]} joints, the chain has {chain.dof}")
+    return _joint_frames_compiled(
+        np.ascontiguousarray(q, dtype=np.float64),
+        np.ascontiguousarray(chain.parent_T_joint, dtype=np.float64),
+        np.ascontiguousarray(chain.axis_k, dtype=np.float64),
+        np.ascontiguousarray(chain.axis_kk, dtype=np.float64),
+    )
+
+
+def joint_frames_numpy(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`joint_frames` as NumPy array operations (its reference definition)."""
     if q.shape[-1] != chain.dof:
         raise ValueError(f"q has {q.shape[-1]} joints, the chain has {chain.dof}")
     batch = q.shape[0]
@@ -125,6 +143,53 @@ def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.n
     for j in range(1, chain.dof):
         pos[:, j] = pos[:, j - 1] + rot[:, j - 1] @ chain.parent_T_joint[j, :3, 3]
         rot[:, j] = rot[:, j - 1] @ local[:, j]
+    return rot, pos
+
+
+@numba.njit(cache=True, nogil=True)
+def _joint_frames_compiled(
+    q: np.ndarray, parent_t: np.ndarray, axis_k: np.ndarray, axis_kk: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tested against NumPy
+    """:func:`joint_frames_numpy`, one configuration and joint at a time."""
+    batch, dof = q.shape
+    rot = np.empty((batch, dof, 3, 3))
+    pos = np.empty((batch, dof, 3))
+    axis_rot = np.empty((3, 3))
+    local = np.empty((3, 3))
+    for b in range(batch):
+        for jn in range(dof):
+            c = math.cos(q[b, jn])
+            s = math.sin(q[b, jn])
+            for i in range(3):
+                for j in range(3):
+                    eye = 1.0 if i == j else 0.0
+                    axis_rot[i, j] = eye + s * axis_k[jn, i, j] + (1.0 - c) * axis_kk[jn, i, j]
+            for i in range(3):
+                for j in range(3):
+                    local[i, j] = (
+                        parent_t[jn, i, 0] * axis_rot[0, j]
+                        + parent_t[jn, i, 1] * axis_rot[1, j]
+                        + parent_t[jn, i, 2] * axis_rot[2, j]
+                    )
+            if jn == 0:
+                for i in range(3):
+                    pos[b, 0, i] = parent_t[0, i, 3]
+                    for j in range(3):
+                        rot[b, 0, i, j] = local[i, j]
+                continue
+            for i in range(3):
+                pos[b, jn, i] = (
+                    pos[b, jn - 1, i]
+                    + rot[b, jn - 1, i, 0] * parent_t[jn, 0, 3]
+                    + rot[b, jn - 1, i, 1] * parent_t[jn, 1, 3]
+                    + rot[b, jn - 1, i, 2] * parent_t[jn, 2, 3]
+                )
+                for j in range(3):
+                    rot[b, jn, i, j] = (
+                        rot[b, jn - 1, i, 0] * local[0, j]
+                        + rot[b, jn - 1, i, 1] * local[1, j]
+                        + rot[b, jn - 1, i, 2] * local[2, j]
+                    )
     return rot, pos
 
 
@@ -166,13 +231,41 @@ def frame_poses(
     single = q.ndim == 1
     qb = q[None] if single else q
     idx = np.arange(len(chain.frame_names)) if frames is None else np.asarray(frames, int)
-    joints = joint_poses(chain, qb)
-    batch = qb.shape[0]
-    base = np.broadcast_to(np.eye(4), (batch, 1, 4, 4))
-    with_base = np.concatenate([base, joints], axis=1)
-    parents = with_base[:, chain.frame_joint[idx] + 1]
-    out = parents @ chain.joint_T_frame[idx]
+    rot, pos = joint_frames(chain, qb)
+    out = _frame_poses_compiled(
+        rot, pos, np.ascontiguousarray(chain.frame_joint[idx], dtype=np.int64),
+        np.ascontiguousarray(chain.joint_T_frame[idx], dtype=np.float64),
+    )  # fmt: skip
     return out[0] if single else out
+
+
+@numba.njit(cache=True, nogil=True)
+def _frame_poses_compiled(
+    rot: np.ndarray, pos: np.ndarray, frame_joint: np.ndarray, joint_t_frame: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled; tested against the joint poses
+    """``base_T_frame (B, F, 4, 4)`` from the joint frames of :func:`joint_frames`: frame
+    ``f`` is ``base_T_joint[frame_joint[f]] @ joint_T_frame[f]`` (the base for ``-1``)."""
+    batch = rot.shape[0]
+    n_frames = frame_joint.shape[0]
+    out = np.zeros((batch, n_frames, 4, 4))
+    for b in range(batch):
+        for f in range(n_frames):
+            j = frame_joint[f]
+            for i in range(3):
+                for k in range(4):
+                    if j < 0:
+                        value = joint_t_frame[f, i, k]
+                    else:
+                        value = (
+                            rot[b, j, i, 0] * joint_t_frame[f, 0, k]
+                            + rot[b, j, i, 1] * joint_t_frame[f, 1, k]
+                            + rot[b, j, i, 2] * joint_t_frame[f, 2, k]
+                        )
+                        if k == 3:
+                            value += pos[b, j, i]
+                    out[b, f, i, k] = value
+            out[b, f, 3, 3] = 1.0
+    return out
 
 
 def chain_from_pinocchio(
