@@ -119,6 +119,37 @@ def test_compiled_actor_rollout_is_the_python_rollout(scene_name):
     assert agree >= len(goals) - 2
 
 
+@pytest.mark.parametrize("scene_name", ["default", "scenario3_panda_complex", "shelf_cell"])
+@pytest.mark.parametrize("shield", [True, False])
+def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield):
+    """kernels.ape2_rollout takes the same steps as LearnedPlanner's Python APE2 loop (the
+    candidates' perturbations drawn up front are the numbers the loop draws step by step;
+    float32 network arithmetic may differ in the last bits between BLAS calls)."""
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.evaluation.harness import generalization_goals
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    scene = load_scene(scene_name)
+    policy = load_policy(resolve_policy_path(scene_name))
+    fast = LearnedPlanner(policy, select="ape2", capture_radius=0.1, shield=shield)
+    slow = LearnedPlanner(policy, select="ape2", capture_radius=0.1, shield=shield,
+                          compiled=False)
+    goals = generalization_goals(scene, 10, 5, ["seen"])["seen"]
+    agree = 0
+    for g, goal in enumerate(goals):
+        base_T_goal = goal.in_base(scene)
+        a = fast.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        b = slow.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        assert a.status == b.status
+        if a.path is None:
+            agree += a.message == b.message
+            continue
+        if a.path.positions.shape == b.path.positions.shape:
+            np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
+            agree += 1
+    assert agree >= len(goals) - 2
+
+
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])
 def test_compiled_segment_check_is_the_batched_one(scene_name):
     """The compiled straight-segment check (which stops at a segment's first overlap)

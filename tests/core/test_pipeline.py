@@ -1098,3 +1098,53 @@ def test_a_request_tries_at_most_join_tries_goal_configuration_joins(
     assert not response.success
     assert fake.calls > finish_module.JOIN_TRIES
     assert len(servos) == finish_module.JOIN_TRIES
+
+
+def _first_tight_goal(scene):
+    """A goal of the scene's region whose pose itself puts the hand in the safety margin,
+    though a pose within the default tolerance keeps it out (``tight_goal``)."""
+    from urplanner_core.planning.request import tight_goal
+    from urplanner_core.scene.goals import GoalCheck
+
+    check = GoalCheck(scene)
+    positions, rotations = scene.target_region.sample(np.random.default_rng(0), 200)
+    for goal in scene.goal_in_base(positions, rotations):
+        if check.pose_refusal(goal, 0.001, 0.01) is None and tight_goal(check, goal):
+            return goal
+    raise AssertionError("no tight goal among 200 region samples")
+
+
+def test_a_tight_goal_gets_the_first_rollout_only(scene, goal, untrained_policy):
+    """A goal whose pose leaves no collision-free IK solution (the hand in the margin by
+    less than the tolerance takes off it) is tried by the first rollout alone, even with
+    the fallback on, and answered GOAL_IN_COLLISION with the rule's reason; an ordinary
+    goal is not tight."""
+    from urplanner_core.planning.ik import IKConfig, solve_ik
+    from urplanner_core.planning.request import resolve
+
+    tight = _first_tight_goal(scene)
+    q0 = scene.start_configuration
+    ik = solve_ik(scene.robot, tight, np.random.default_rng(1), q0, IKConfig(seeds=24),
+                  lambda q: in_collision(scene, q))
+    assert len(ik.solutions) > 0 and not ik.collision_free.any()
+
+    class Counting(_Never):
+        calls = 0
+
+        def plan(self, *args, **kwargs):
+            Counting.calls += 1
+            return super().plan(*args, **kwargs)
+
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, PipelineConfig(retries=2),
+                                rollout_planners=fakes(Counting()))
+    resolved = resolve(PlanningRequest(tight, q0), pipeline.config, scene,
+                       pipeline.goal_check, pipeline.exact)
+    assert resolved.tight_goal is not None and "rigid in the TCP frame" in resolved.tight_goal
+    normal = resolve(PlanningRequest(goal, q0), pipeline.config, scene,
+                     pipeline.goal_check, pipeline.exact)
+    assert normal.tight_goal is None
+    response = pipeline.plan(PlanningRequest(tight, q0))
+    assert response.error_code == errors.GOAL_IN_COLLISION
+    assert "direct rollouts reached none" in response.message
+    assert Counting.calls == 1
+    assert not any(a.startswith("fallback") for a in response.attempts)

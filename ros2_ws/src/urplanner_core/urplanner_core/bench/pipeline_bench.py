@@ -14,9 +14,11 @@ Times are in-process wall times of ``PlanningPipeline.plan`` (no ROS round trip)
 
 Goals the service refuses before planning (the goal rules of
 :mod:`~urplanner_core.scene.goals`: beyond reach, inside an obstacle or its margin, or a
-pose that puts the hand in an obstacle) are counted with their latency; each is then given
-to IK + OMPL RRTConnect directly, without the service's rules, and one it answers is a false
-refusal.
+pose that puts the hand in an obstacle) are counted with their latency, and so are tight
+goals (:func:`~urplanner_core.planning.request.tight_goal`: the pose itself has no
+collision-free IK solution), which the service answers GOAL_IN_COLLISION after its first
+rollout misses; each is then given to IK + OMPL RRTConnect directly, without the service's
+rules, and one it answers is a false refusal.
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ from urplanner_core.robot.model import models_dir
 from urplanner_core.scene.scene import load_scene
 
 DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_complex"
-#: The codes of a goal refused before planning (with the fallback off, no stage gives them).
+#: The codes of a goal refused before planning or, tight, after its first rollout (with the
+#: fallback off, no other stage gives them).
 REFUSAL_CODES = (errors.GOAL_IN_COLLISION, errors.NO_IK_SOLUTION)
 
 
@@ -149,9 +152,10 @@ def table(
         "learned or RRTConnect answered. Direct: answered by the policy's own rollout (μ(s) "
         "or APE2 selection + terminal stage), no later stage (of all goals, and in brackets "
         "of the reachable ones). p50 / p90 are of the learned "
-        "answers. Refused: goals the service refused before planning (goal rules), their p95 "
-        "latency, and how many of them IK + RRTConnect answers without those rules (false "
-        "refusals, of the goals RRTConnect reaches).",
+        "answers. Refused: goals the service refused before planning (goal rules) or after its "
+        "first rollout (a tight goal: the pose itself has no collision-free IK solution), "
+        "their p95 latency, and how many of them IK + RRTConnect answers without those rules "
+        "(false refusals, of the goals RRTConnect reaches).",
         "",
         "| Scene | Policy | Goals | Learned success | Of reachable | Direct | Rollout "
         "| Rejected | Max error (mm / mrad) | p50 / p90 (ms) | Refused: goals, p95 (ms), false "

@@ -590,3 +590,208 @@ def _actor_rollout(
         if out[6][0] and not before[0]:
             return path[: k + 2], errors[: k + 2], 0
     return path, errors, 2
+
+
+def ape2_rollout(
+    data: KernelData,
+    q0: np.ndarray,
+    obs0: np.ndarray,
+    goal: np.ndarray,
+    collided0: bool,
+    max_joint_step: float,
+    q_low: np.ndarray,
+    q_high: np.ndarray,
+    actor: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]],
+    critics: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]],
+    normalization: tuple[np.ndarray, np.ndarray],
+    noise: np.ndarray,
+    eta: float,
+    horizon: int,
+    shield: bool,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The APE2 rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`,
+    compiled: at every step the M×N+1 candidates of Eq. 4.2 (μ(s) first, then μ(s) plus
+    ``noise[step]``, clipped to [−1, 1]), each peeked ``horizon`` steps ahead (R_IR, Eq.
+    4.4), scored by V_HPE = (1 − η) R_IR + η Q_LTR (Eq. 4.6, the mean of the K critics), the
+    best stepped; with ``shield``, the best whose first step is free when the best overlaps
+    and another candidate's is free. The same steps as the planner's Python loop with
+    ``ReachEnv.peek`` / ``step`` and ``FrozenNets`` (float32 networks), until the TCP is
+    within tolerance with no overlap so far, a step overlaps, or the steps of ``noise``.
+
+    Args:
+        data: the scene's constants.
+        q0, obs0, goal, collided0, max_joint_step, q_low, q_high: as :func:`actor_rollout`.
+        actor: the actor's folded layers (``FrozenNets.actor_folded``).
+        critics: the critic layers, float32 ``(K, in, out)`` / ``(K, 1, out)``.
+        normalization: the observation's offset and scale (float32), for the critics.
+        noise: ``(max_steps, M·N, act_dim)`` the perturbations (σ_m already applied).
+        eta, horizon, shield: η of Eq. 4.6, H of Eq. 4.4, the shield.
+
+    Returns:
+        As :func:`actor_rollout`.
+    """
+    weights, biases = actor
+    c_weights, c_biases = critics
+    offset, scale = normalization
+    return _ape2_rollout(
+        np.ascontiguousarray(q0, dtype=np.float64),
+        np.ascontiguousarray(obs0, dtype=np.float64),
+        np.ascontiguousarray(goal, dtype=np.float64),
+        bool(collided0),
+        float(max_joint_step),
+        np.ascontiguousarray(q_low, dtype=np.float64),
+        np.ascontiguousarray(q_high, dtype=np.float64),
+        tuple(np.ascontiguousarray(w, dtype=np.float32) for w in weights),
+        tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
+        # Per critic its layers: (in, out) weights, (1, out) biases.
+        tuple(
+            tuple(np.ascontiguousarray(w[k], dtype=np.float32) for w in c_weights)
+            for k in range(len(c_weights[0]))
+        ),
+        tuple(
+            tuple(np.ascontiguousarray(b[k], dtype=np.float32) for b in c_biases)
+            for k in range(len(c_biases[0]))
+        ),
+        np.ascontiguousarray(offset, dtype=np.float32),
+        np.ascontiguousarray(scale, dtype=np.float32),
+        np.ascontiguousarray(noise, dtype=np.float64),
+        float(eta),
+        int(horizon),
+        bool(shield),
+        *data.constants,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _mlp(x: np.ndarray, weights: tuple, biases: tuple, last_tanh: bool) -> np.ndarray:
+    """Layers ``x @ W + b`` (float32) with ReLU between them, tanh at the end with
+    ``last_tanh``."""
+    n_layers = len(weights)
+    for li in range(n_layers):
+        x = np.dot(x, weights[li]) + biases[li]
+        if li == n_layers - 1:
+            if last_tanh:
+                x = np.tanh(x)
+        else:
+            x = np.maximum(x, np.float32(0.0))
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _ape2_rollout(
+    q0: np.ndarray,
+    obs0: np.ndarray,
+    goal: np.ndarray,
+    collided0: bool,
+    max_joint_step: float,
+    q_low: np.ndarray,
+    q_high: np.ndarray,
+    weights: tuple,
+    biases: tuple,
+    c_weights: tuple,
+    c_biases: tuple,
+    offset: np.ndarray,
+    scale: np.ndarray,
+    noise: np.ndarray,
+    eta: float,
+    horizon: int,
+    shield: bool,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    tcp_joint: int,
+    tcp_rot: np.ndarray,
+    tcp_pos: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    seg_pad: np.ndarray,
+    rewards: np.ndarray,
+    voids_goal: bool,
+) -> tuple[np.ndarray, np.ndarray, int]:  # pragma: no cover - compiled; tested vs Python
+    dof = q0.shape[0]
+    max_steps, n_noise, act_dim = noise.shape
+    n_cand = n_noise + 1
+    n_critics = len(c_weights)
+    obs_dim = obs0.shape[0]
+    path = np.empty((max_steps + 1, dof))
+    errors = np.empty(max_steps + 1)
+    path[0] = q0
+    q = q0.copy()
+    obs = obs0.copy()
+    before = np.full(n_cand, collided0)
+    d = obs[dof + 18 : dof + 21]
+    errors[0] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    actions = np.empty((n_cand, act_dim))
+    q_cand = np.empty((n_cand, dof))
+    q_later = np.empty((n_cand, dof))
+    x = np.empty((n_cand, obs_dim + act_dim), dtype=np.float32)
+    value = np.empty(n_cand)
+    for k in range(max_steps):
+        raw = _mlp(obs.astype(np.float32), weights, biases, True)
+        for c in range(n_cand):
+            for j in range(act_dim):
+                a = np.float64(raw[j]) if c == 0 else np.float64(raw[j]) + noise[k, c - 1, j]
+                actions[c, j] = min(1.0, max(-1.0, a))
+                q_cand[c, j] = min(q_high[j], max(q_low[j], q[j] + actions[c, j] * max_joint_step))
+        out = _evaluate(
+            q_cand, goal, before, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+            seg_local, tcp_joint, tcp_rot, tcp_pos, box_rot, box_trans, box_half, box_lo,
+            box_hi, seg_pad, rewards, voids_goal,
+        )  # fmt: skip
+        immediate = out[1].copy()
+        if horizon > 1:
+            dirty = out[5] | before
+            q_later[:] = q_cand
+            for _ in range(horizon - 1):
+                for c in range(n_cand):
+                    for j in range(dof):
+                        step = q_later[c, j] + actions[c, j] * max_joint_step
+                        q_later[c, j] = min(q_high[j], max(q_low[j], step))
+                later = _evaluate(
+                    q_later, goal, dirty, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+                    seg_local, tcp_joint, tcp_rot, tcp_pos, box_rot, box_trans, box_half,
+                    box_lo, box_hi, seg_pad, rewards, voids_goal,
+                )  # fmt: skip
+                immediate += later[1]
+                dirty = dirty | later[5]
+        for c in range(n_cand):
+            value[c] = (1.0 - eta) * immediate[c]
+        if eta > 0.0:
+            state = ((obs.astype(np.float32) - offset) / scale).astype(np.float32)
+            for c in range(n_cand):
+                for i in range(obs_dim):
+                    x[c, i] = state[i]
+                for j in range(act_dim):
+                    x[c, obs_dim + j] = np.float32(actions[c, j])
+            q_sum = np.zeros(n_cand)
+            for kc in range(n_critics):
+                h = _mlp(x, c_weights[kc], c_biases[kc], False)
+                for c in range(n_cand):
+                    q_sum[c] += np.float64(h[c, 0])
+            for c in range(n_cand):
+                value[c] = value[c] + eta * (q_sum[c] / n_critics)
+        best = int(np.argmax(value))
+        hit = out[5]
+        if shield and hit[best] and not hit.all():
+            # np.argmax(np.where(hit, -inf, value)): the first of the free maxima.
+            top, pick = -np.inf, -1
+            for c in range(n_cand):
+                v = -np.inf if hit[c] else value[c]
+                if pick < 0 or v > top:
+                    top, pick = v, c
+            best = pick
+        if hit[best]:
+            return path[: k + 1], errors[: k + 1], 1
+        q = q_cand[best].copy()
+        obs = out[0][best].copy()
+        path[k + 1] = q
+        errors[k + 1] = out[2][best]
+        if out[6][best] and not collided0:
+            return path[: k + 2], errors[: k + 2], 0
+    return path, errors, 2

@@ -214,10 +214,13 @@ def _join_goal_configuration(
     space, a_r + a_o), joined by :func:`joint_servo` (a checked joint line, after a
     self-motion or from an earlier waypoint where needed). Only from a rollout that ended
     within the capture radius: the policy brought the arm there; ``None`` when no free
-    solution or no free line is found."""
+    solution or no free line is found, and for a tight goal (its pose has no collision-free
+    IK solution, :func:`~urplanner_core.planning.request.tight_goal`)."""
     from urplanner_core.env.space import in_collision
     from urplanner_core.planning.ik import IKConfig, solve_ik
 
+    if ctx.request.tight_goal is not None:
+        return None
     scene = ctx.scene
     end = path[-1]
     gap = np.linalg.norm(scene.robot.tcp_pose(end)[:3, 3] - base_T_goal[:3, 3])

@@ -64,8 +64,9 @@ class LearnedPlanner:
             that does not get there still returns its path up to the collision-free state
             nearest the goal when that state is within the radius, for the planner
             service's terminal stage to finish (:mod:`urplanner_core.planning.terminal`).
-        compiled: run μ(s) rollouts (``select="actor"``, no BC hybrid, UOAR) as one
-            compiled loop (:func:`urplanner_core.env.kernels.actor_rollout`).
+        compiled: run μ(s) and APE2 rollouts (no BC hybrid, UOAR) as one compiled loop
+            each (:func:`urplanner_core.env.kernels.actor_rollout`,
+            :func:`~urplanner_core.env.kernels.ape2_rollout`).
         shield: with ``select="ape2"``, never take a candidate whose step overlaps an
             expanded box while another candidate's step is free: the best free one by
             V_HPE is taken instead (Eq. 4.6 blends the overlap penalty with the other
@@ -124,6 +125,13 @@ class LearnedPlanner:
             and (env.config.obstacle_reward == "uoar")
         ):
             return self._compiled_rollout(scene, env, obs, start_time)
+        if (
+            self.compiled
+            and self.select == "ape2"
+            and self.policy.hybrid is None
+            and (env.config.obstacle_reward == "uoar")
+        ):
+            return self._compiled_ape2(scene, env, obs, rng, start_time)
         return self._stepped_rollout(scene, env, obs, rng, timeout, start_time)
 
     def _failed(self, status: PlanStatus, message: str, start_time: float) -> PlanResult:
@@ -157,6 +165,25 @@ class LearnedPlanner:
             path, f"{why}; captured {errors[best]:.3f} m from the goal", path.planning_time
         )
 
+    def _outcome(
+        self,
+        scene: Scene,
+        q_path: np.ndarray,
+        errs: np.ndarray,
+        outcome: int,
+        max_steps: int,
+        start_time: float,
+    ) -> PlanResult:
+        """The answer of a compiled rollout's ``outcome`` (``kernels.ROLLOUT_*``)."""
+        if outcome == kernels.ROLLOUT_REACHED:
+            return self._path(scene, q_path, start_time)
+        errors = errs.tolist()
+        if outcome == kernels.ROLLOUT_COLLIDED:
+            why = f"rollout overlapped an obstacle at step {len(q_path)}"
+        else:
+            why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
+        return self._captured(scene, list(q_path), errors, why, start_time)
+
     def _compiled_rollout(
         self, scene: Scene, env: ReachEnv, obs: np.ndarray, start_time: float
     ) -> PlanResult:
@@ -177,14 +204,44 @@ class LearnedPlanner:
             weights,
             biases,
         )
-        waypoints, errors = list(q_path), errs.tolist()
-        if outcome == kernels.ROLLOUT_REACHED:
-            return self._path(scene, q_path, start_time)
-        if outcome == kernels.ROLLOUT_COLLIDED:
-            why = f"rollout overlapped an obstacle at step {len(q_path)}"
-        else:
-            why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
-        return self._captured(scene, waypoints, errors, why, start_time)
+        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
+
+    def _compiled_ape2(
+        self,
+        scene: Scene,
+        env: ReachEnv,
+        obs: np.ndarray,
+        rng: np.random.Generator,
+        start_time: float,
+    ) -> PlanResult:
+        """APE2's selection, the whole loop compiled (kernels.ape2_rollout): the same steps
+        as the Python loop, the perturbations of every step drawn up front from ``rng``
+        (the same numbers the loop draws step by step)."""
+        max_steps = self.max_steps or env.max_steps
+        agent, nets = self.policy.agent, self.nets
+        cfg = agent.config
+        sigmas = np.repeat(np.asarray(cfg.noise_scales, dtype=float), cfg.noise_repeats)
+        noise = rng.standard_normal((max_steps, len(sigmas), agent.act_dim))
+        noise *= sigmas[None, :, None]
+        q_low, q_high = env.joint_bounds
+        q_path, errs, outcome = kernels.ape2_rollout(
+            env.kernel_data,
+            env.q,
+            obs,
+            env.base_T_goal,
+            env.collided,
+            env.max_joint_step,
+            q_low,
+            q_high,
+            nets.actor_folded,
+            (tuple(w for w, _ in nets.critics), tuple(b for _, b in nets.critics)),
+            (nets.offset, nets.scale),
+            noise,
+            float(self.policy.metadata.get("eta", 1.0)),
+            cfg.horizon,
+            self.shield,
+        )
+        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
 
     def _stepped_rollout(
         self,

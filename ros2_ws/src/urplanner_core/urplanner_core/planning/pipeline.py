@@ -175,8 +175,9 @@ class PlanningPipeline:
         robot = self.scene.robot
         q = self.scene.start_configuration
         self.segments.segments_free(q, q[None], self.config.shortcut_config.check_step)
-        for actor, _ in self.planners.values():
-            actor.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)
+        for pair in self.planners.values():
+            for planner in pair:  # μ(s) and APE2: both compiled loops
+                planner.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)
             break
         step = np.where(q + 0.01 <= robot.upper, 0.01, -0.01)
         with contextlib.suppress(TimingError):
@@ -241,11 +242,20 @@ class PlanningPipeline:
                 "joint line out of it"
             )
         for stage in self.chain.stages:
+            if req.tight_goal is not None and stage.name != "rollouts":
+                break  # a tight goal: the direct rollouts only (request.tight_goal)
             for candidate in stage.candidates(ctx):
                 done = self.chain.finishers.finish(candidate, ctx)
                 if done is not None:
                     return done
         summary = "; ".join(ctx.attempts)
+        if req.tight_goal is not None:
+            message = (
+                f"{req.tight_goal} (to within IK's tolerances); a pose within the request's "
+                f"tolerance may be free, but the policy's direct rollouts reached none: "
+                f"{summary}"
+            )
+            return self._answer(t0, errors.GOAL_IN_COLLISION, message, tuple(ctx.attempts))
         if self.clock() >= deadline:
             message = f"no verified trajectory within {req.timeout:g} s: {summary}"
             return self._answer(t0, errors.TIMED_OUT, message, tuple(ctx.attempts))

@@ -11,6 +11,7 @@ from urplanner_core.clearance import ExactClearance
 from urplanner_core.env.space import in_collision
 from urplanner_core.planning import errors
 from urplanner_core.planning.config import PipelineConfig
+from urplanner_core.planning.ik import IKConfig
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.timing import TimedTrajectory
 from urplanner_core.scene.escape import ESCAPE_STEP, escape_path, escape_refusal
@@ -132,6 +133,31 @@ class Resolved:
     escape: np.ndarray | None = None
     #: The request's start's exact clearance (m) when it needed an escape.
     escape_clearance: float = math.nan
+    #: A pose goal whose pose itself puts a segment rigid in the TCP frame in the safety
+    #: margin (to within IK's convergence tolerances), though a pose within the request's
+    #: tolerance may be free: why (the goal rule's message), else ``None``. Only the direct
+    #: rollouts try such a goal (:func:`tight_goal`).
+    tight_goal: str | None = None
+
+
+#: IK's convergence tolerances (m, rad): a pose refused at these has no collision-free IK
+#: solution, so IK + RRTConnect (the fallback and the baseline) cannot answer it.
+TIGHT_GOAL_TOLERANCES = (IKConfig().position_tolerance, IKConfig().orientation_tolerance)
+
+
+def tight_goal(goal_check: GoalCheck, base_T_goal: np.ndarray) -> str | None:
+    """Why the pose ``base_T_goal`` itself leaves no collision-free configuration (the goal
+    pose rule at IK's tolerances, :data:`TIGHT_GOAL_TOLERANCES`), or ``None``.
+
+    The request's tolerance takes such a goal past the rule (a pose off it by up to the
+    tolerance may keep the hand out of the margin), but it is a sliver: on the 1,500 bench
+    goals of the default, Scenario 3 and shelf_cell scenes, 17 goals were such, the policy's
+    direct rollout answered 2 and no later stage answered one, at ~0.5 s each. The pipeline
+    therefore tries only the direct rollouts (no retries, later stages or fallback) and
+    answers GOAL_IN_COLLISION with this reason when they miss.
+    """
+    refusal = goal_check.pose_refusal(base_T_goal, *TIGHT_GOAL_TOLERANCES)
+    return None if refusal is None else refusal.message
 
 
 def resolve(
@@ -170,7 +196,10 @@ def resolve(
         refusal = goal_check.pose_refusal(goal, pos_tol, rot_tol)
         if refusal is not None:
             raise Rejected(errors.GOAL_IN_COLLISION, refusal.message)
-    return Resolved(goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal, escape, clearance)
+    tight = None if q_goal is not None else tight_goal(goal_check, goal)
+    return Resolved(
+        goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal, escape, clearance, tight
+    )
 
 
 def _goal_pose(base_T_goal: np.ndarray) -> np.ndarray:

@@ -4,6 +4,11 @@ In ``PipelineConfig.rollout_order``: μ(s) alone (``"actor"``, what the paper's 
 executes, ~0.3 ms a step), then APE2's hybrid action selection (``"ape2"``, the best of the
 M×N+1 candidates by V_HPE, more goals at ~2× the cost), then ``retries`` APE2 rollouts
 seeded ``seed + i``, so a failing goal is retried the same way every time.
+
+A tight goal (:func:`~urplanner_core.planning.request.tight_goal`) gets the first rollout
+only: of the 17 such bench goals (default, Scenario 3, shelf_cell; 500 each) the first
+(μ(s)) rollout answered 2 and nothing after it answered one; APE2's stepped rollout costs up
+to ~70 ms there.
 """
 
 from __future__ import annotations
@@ -26,11 +31,14 @@ class Rollouts:
             ctx.attempts.append("learned: no policy trained for this scene")
             return
         ape2 = ctx.planners[1]
+        req = ctx.request
         retries = [
             (ape2, np.random.default_rng(ctx.config.seed + i)) for i in range(ctx.config.retries)
         ]
-        req = ctx.request
-        for planner, rng in [*ctx.firsts, *retries]:
+        rollouts = [*ctx.firsts, *retries]
+        if req.tight_goal is not None:
+            rollouts = rollouts[:1]  # a tight goal: the first rollout only (module docstring)
+        for planner, rng in rollouts:
             left = ctx.learned_time_left()
             if left <= 0:
                 return
