@@ -6,6 +6,7 @@ error code the service answers for a malformed message.
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Mapping, Sequence
 
@@ -201,6 +202,15 @@ def trajectory_to_msg(
     return msg
 
 
+def _doubles(row: np.ndarray) -> array.array:
+    """``row`` as the ``array('d')`` a ``sequence<double>`` field holds: assigned as is by
+    the message's setter (a list is checked value by value and copied into one) and copied
+    as one block by the serializer."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(row, dtype=np.float64).tobytes())
+    return out
+
+
 def trajectory_points(
     times: np.ndarray,
     positions: np.ndarray,
@@ -208,15 +218,16 @@ def trajectory_points(
     accelerations: np.ndarray | None = None,
 ) -> list[JointTrajectoryPoint]:
     """JointTrajectoryPoints of ``times (N,)`` and ``(N, dof)`` arrays."""
+    nanos = np.round(np.asarray(times, dtype=float) * 1e9).astype(np.int64)
     points = []
-    for i, t in enumerate(times):
+    for i, total in enumerate(nanos.tolist()):
         point = JointTrajectoryPoint(
-            positions=np.asarray(positions[i], dtype=float).tolist(),
-            velocities=np.asarray(velocities[i], dtype=float).tolist(),
-            time_from_start=to_duration(float(t)),
+            positions=_doubles(positions[i]),
+            velocities=_doubles(velocities[i]),
+            time_from_start=Duration(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000),
         )
         if accelerations is not None:
-            point.accelerations = np.asarray(accelerations[i], dtype=float).tolist()
+            point.accelerations = _doubles(accelerations[i])
         points.append(point)
     return points
 

@@ -4,6 +4,13 @@ Run by the benchmark as ``python -m urplanner_ros.bench.client GOALS.json OUT.js
 the workspace sourced. Each client is its own node and executor in its own thread and sends its
 share of the requests back to back; the round trip is timed from ``call_async`` to the
 response. A request without a response within ``--timeout`` counts as dropped.
+
+Each client's executor spins in a thread of its own and the request waits on an event the
+future's done callback sets. ``Executor.spin_until_future_complete`` is not used: in rclpy
+7.1.6 every wait iteration adds one more done callback to the future, each becomes an
+executor task when it completes, and the executor's task list grew by 3 per request (never
+emptied); a client's CPU time per request rose from 4 ms to 37 ms over 400 requests here,
+and its round trips with it, so the load generator measured itself.
 """
 
 from __future__ import annotations
@@ -49,13 +56,17 @@ def _client(
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     client = node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
+    spinner = threading.Thread(target=executor.spin, name=f"{name}_spin", daemon=True)
+    spinner.start()
     try:
         if not client.wait_for_service(timeout_sec=30.0):
             raise RuntimeError("/urplanner/plan did not appear within 30 s")
         for k, req in enumerate(requests):
+            answered = threading.Event()
             t0 = time.perf_counter()
             future = client.call_async(req)
-            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            future.add_done_callback(lambda _future, event=answered: event.set())
+            answered.wait(timeout)
             latency = time.perf_counter() - t0
             if not future.done():
                 client.remove_pending_request(future)
@@ -76,6 +87,7 @@ def _client(
             )
     finally:
         executor.shutdown()
+        spinner.join(timeout=10.0)
         node.destroy_node()
 
 
