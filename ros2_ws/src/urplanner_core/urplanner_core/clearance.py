@@ -19,7 +19,14 @@ Semantics:
   distance is then exact for separated pairs, and <= 0 when the surfaces intersect.
 * A bounding sphere per robot geometry gives the lower bound
   ``sd(geometry, box) >= sd(centre, box) - radius``, computed for all configurations at
-  once with numpy; coal runs only on pairs whose bound can still beat the best pair.
+  once (compiled); coal runs only on pairs whose bound can still beat the best pair. Where
+  a sphere fits a link loosely, the bound is raised to the separating-axis bound of the
+  geometry's oriented bounding box (``_obb_box_refine``): along any unit axis the gap of
+  two convex sets' projections is at most their distance, and where all 15 axes of two
+  boxes overlap, the smallest overlap is at least their penetration depth; the geometry
+  lies in its box, so both bound its own signed distance from below. (For penetrating
+  pairs coal's EPA depth can exceed a containing shape's by a little; that changes only
+  the depth reported, never whether a contact is found.)
 """
 
 from __future__ import annotations
