@@ -1148,3 +1148,47 @@ def test_a_tight_goal_gets_the_first_rollout_only(scene, goal, untrained_policy)
     assert "direct rollouts reached none" in response.message
     assert Counting.calls == 1
     assert not any(a.startswith("fallback") for a in response.attempts)
+
+
+_NO_COMPILE_AFTER_WARM_UP = """
+import sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
+from urplanner_core.robot.model import models_dir
+from urplanner_core.scene.scene import load_scene
+
+def signatures():
+    return {
+        (name, key): len(value.signatures)
+        for name, module in list(sys.modules.items()) if name.startswith("urplanner_core")
+        for key, value in vars(module).items() if isinstance(value, CPUDispatcher)
+    }
+
+scene = load_scene("bookshelf_small_0001")
+pipeline = PlanningPipeline(scene, models_dir() / "policies", PipelineConfig(fallback=False))
+pipeline.warm_up()
+before = signatures()
+q0 = scene.start_configuration
+rng = np.random.default_rng(0)
+for _ in range(2):
+    q_goal = scene.robot.clip(q0 + rng.normal(0.0, 0.3, q0.shape))
+    pipeline.plan(PlanningRequest(None, q0, q_goal=q_goal))
+positions, rotations = scene.target_region.sample(rng, 3)
+for goal in scene.goal_in_base(positions, rotations):
+    pipeline.plan(PlanningRequest(goal, q0))
+after = signatures()
+print({k: (before.get(k, 0), v) for k, v in after.items() if v != before.get(k, 0)})
+"""
+
+
+def test_requests_after_warm_up_compile_nothing():
+    """After ``warm_up``, pose and joint goals find every compiled kernel's specialization
+    loaded (a read-only input used to add one, compiled at the first request on a fresh
+    machine: ~0.6-1.6 s). In a fresh process, so earlier tests' loads do not hide it."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _NO_COMPILE_AFTER_WARM_UP], capture_output=True,
+                         text=True, timeout=600, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "{}", out.stdout

@@ -539,7 +539,7 @@ class ExactClearance:
 
         # Obstacles, expressed in the base (universe) frame.
         world_T_box = np.asarray(obstacles.world_T_box, dtype=float).reshape(-1, 4, 4)
-        half = np.asarray(obstacles.half_extents, dtype=float).reshape(-1, 3)
+        half = np.array(obstacles.half_extents, dtype=float).reshape(-1, 3)  # writeable
         names = tuple(str(n) for n in obstacles.names)
         if len(names) != len(world_T_box) or len(names) != len(half):
             raise ValueError("obstacles: names, world_T_box and half_extents disagree in length")

@@ -36,6 +36,13 @@ from urplanner_core.geometry.slab import PARALLEL_EPS, PARALLEL_STANDIN
 from urplanner_core.robot.model import RobotModel
 
 
+def _arg(x: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    """A per-call input as a C-contiguous, writeable array of ``dtype``: numba compiles a
+    specialization of its own for read-only arrays (a trajectory's positions are read-only),
+    which would then compile at a request rather than in ``warm_up``."""
+    return np.require(x, dtype, ("C", "W"))
+
+
 @dataclass(frozen=True)
 class KernelData:
     """The robot, box and reward constants :func:`evaluate_uoar` needs, as flat arrays."""
@@ -124,9 +131,9 @@ def evaluate_uoar(
         ``collided``, ``reached`` (``(B,)`` bool) and ``base_T_tcp (B, 4, 4)``.
     """
     return _evaluate(
-        np.ascontiguousarray(q, dtype=np.float64),
-        np.ascontiguousarray(goal, dtype=np.float64),
-        np.ascontiguousarray(collided_before, dtype=np.bool_),
+        _arg(q),
+        _arg(goal),
+        _arg(collided_before, np.bool_),
         *data.constants,
     )
 
@@ -400,8 +407,8 @@ def segments_free(
     q_from)``, ``i = 1 … n``, ``n = max(1, ceil(max |Δq| / step))``, each by the slab test
     of :func:`evaluate_uoar`, stopping at a segment's first overlap."""
     return _segments_free(
-        np.ascontiguousarray(q_from, dtype=np.float64),
-        np.ascontiguousarray(np.atleast_2d(q_to), dtype=np.float64),
+        _arg(q_from),
+        _arg(np.atleast_2d(q_to)),
         float(step),
         data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
         data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
@@ -491,14 +498,14 @@ def actor_rollout(
         ``position_errors (n + 1,)`` and the outcome (``ROLLOUT_*``).
     """
     return _actor_rollout(
-        np.ascontiguousarray(q0, dtype=np.float64),
-        np.ascontiguousarray(obs0, dtype=np.float64),
-        np.ascontiguousarray(goal, dtype=np.float64),
+        _arg(q0),
+        _arg(obs0),
+        _arg(goal),
         bool(collided0),
         int(max_steps),
         float(max_joint_step),
-        np.ascontiguousarray(q_low, dtype=np.float64),
-        np.ascontiguousarray(q_high, dtype=np.float64),
+        _arg(q_low),
+        _arg(q_high),
         tuple(np.ascontiguousarray(w, dtype=np.float32) for w in weights),
         tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
         *data.constants,
@@ -634,13 +641,13 @@ def ape2_rollout(
     c_weights, c_biases = critics
     offset, scale = normalization
     return _ape2_rollout(
-        np.ascontiguousarray(q0, dtype=np.float64),
-        np.ascontiguousarray(obs0, dtype=np.float64),
-        np.ascontiguousarray(goal, dtype=np.float64),
+        _arg(q0),
+        _arg(obs0),
+        _arg(goal),
         bool(collided0),
         float(max_joint_step),
-        np.ascontiguousarray(q_low, dtype=np.float64),
-        np.ascontiguousarray(q_high, dtype=np.float64),
+        _arg(q_low),
+        _arg(q_high),
         tuple(np.ascontiguousarray(w, dtype=np.float32) for w in weights),
         tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
         # Per critic its layers: (in, out) weights, (1, out) biases.
@@ -654,7 +661,7 @@ def ape2_rollout(
         ),
         np.ascontiguousarray(offset, dtype=np.float32),
         np.ascontiguousarray(scale, dtype=np.float32),
-        np.ascontiguousarray(noise, dtype=np.float64),
+        _arg(noise),
         float(eta),
         int(horizon),
         bool(shield),

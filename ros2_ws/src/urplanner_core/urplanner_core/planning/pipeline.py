@@ -175,6 +175,7 @@ class PlanningPipeline:
         robot = self.scene.robot
         q = self.scene.start_configuration
         self.segments.segments_free(q, q[None], self.config.shortcut_config.check_step)
+        self.segments.collides(q[None])  # the evaluation kernel's own entry (joint goals)
         for pair in self.planners.values():
             for planner in pair:  # μ(s) and APE2: both compiled loops
                 planner.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)

@@ -122,7 +122,8 @@ def joint_frames(chain: KinematicChain, q: np.ndarray) -> tuple[np.ndarray, np.n
     if q.shape[-1] != chain.dof:
         raise ValueError(f"q has {q.shape[-1]} joints, the chain has {chain.dof}")
     return _joint_frames_compiled(
-        np.ascontiguousarray(q, dtype=np.float64),
+        # Writeable: numba compiles read-only arrays (a trajectory's) separately.
+        np.require(q, np.float64, ("C", "W")),
         np.ascontiguousarray(chain.parent_T_joint, dtype=np.float64),
         np.ascontiguousarray(chain.axis_k, dtype=np.float64),
         np.ascontiguousarray(chain.axis_kk, dtype=np.float64),
