@@ -135,8 +135,8 @@ class Resolved:
     escape_clearance: float = math.nan
     #: A pose goal whose pose itself puts a segment rigid in the TCP frame in the safety
     #: margin (to within IK's convergence tolerances), though a pose within the request's
-    #: tolerance may be free: why (the goal rule's message), else ``None``. Only the direct
-    #: rollouts try such a goal (:func:`tight_goal`).
+    #: tolerance may be free: why (the goal rule's message), else ``None``. Only the first
+    #: rollout tries such a goal (:func:`tight_goal`).
     tight_goal: str | None = None
 
 
@@ -152,9 +152,9 @@ def tight_goal(goal_check: GoalCheck, base_T_goal: np.ndarray) -> str | None:
     The request's tolerance takes such a goal past the rule (a pose off it by up to the
     tolerance may keep the hand out of the margin), but it is a sliver: on the 1,500 bench
     goals of the default, Scenario 3 and shelf_cell scenes, 17 goals were such, the policy's
-    direct rollout answered 2 and no later stage answered one, at ~0.5 s each. The pipeline
-    therefore tries only the direct rollouts (no retries, later stages or fallback) and
-    answers GOAL_IN_COLLISION with this reason when they miss.
+    first rollout answered 2 and no later stage answered one, at ~0.5 s each. The pipeline
+    therefore tries only its first rollout (no retries, later stages or fallback) and
+    answers GOAL_IN_COLLISION with this reason when it misses.
     """
     refusal = goal_check.pose_refusal(base_T_goal, *TIGHT_GOAL_TOLERANCES)
     return None if refusal is None else refusal.message

@@ -7,8 +7,8 @@ seeded ``seed + i``, so a failing goal is retried the same way every time.
 
 A tight goal (:func:`~urplanner_core.planning.request.tight_goal`) gets the first rollout
 only: of the 17 such bench goals (default, Scenario 3, shelf_cell; 500 each) the first
-(μ(s)) rollout answered 2 and nothing after it answered one; APE2's stepped rollout costs up
-to ~70 ms there.
+(μ(s)) rollout answered 2 and nothing after it answered one (APE2's rollout took up to
+~70 ms there before it was compiled).
 """
 
 from __future__ import annotations
