@@ -90,10 +90,28 @@ def test_kernel_follows_replaced_boxes():
     assert not env.evaluate(q, goal).collided.any()
 
 
+def _assert_same_rollouts(scene, fast, slow, goals):
+    """``fast`` (compiled) and ``slow`` (Python loop) planners take the same steps toward
+    ``goals`` with the same generators, for all but at most two goals (float32 arithmetic
+    may differ in the last bits between BLAS calls)."""
+    agree = 0
+    for g, goal in enumerate(goals):
+        base_T_goal = goal.in_base(scene)
+        a = fast.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        b = slow.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+        assert a.status == b.status
+        if a.path is None:
+            agree += a.message == b.message
+            continue
+        if a.path.positions.shape == b.path.positions.shape:
+            np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
+            agree += 1
+    assert agree >= len(goals) - 2
+
+
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "scenario3_panda_complex"])
 def test_compiled_actor_rollout_is_the_python_rollout(scene_name):
-    """kernels.actor_rollout takes the same steps as LearnedPlanner's Python loop (float32
-    actor arithmetic may differ in the last bits between BLAS calls)."""
+    """kernels.actor_rollout takes the same steps as LearnedPlanner's Python loop."""
     from urplanner_core.agents.policy import load_policy
     from urplanner_core.evaluation.harness import generalization_goals
     from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
@@ -103,28 +121,19 @@ def test_compiled_actor_rollout_is_the_python_rollout(scene_name):
     fast = LearnedPlanner(policy, capture_radius=0.05)
     slow = LearnedPlanner(policy, capture_radius=0.05, compiled=False)
     goals = generalization_goals(scene, 12, 5)
-    goals = goals["seen"] + goals["unseen 5-10 cm"]
-    agree = 0
-    for g, goal in enumerate(goals):
-        base_T_goal = goal.in_base(scene)
-        a = fast.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
-        b = slow.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
-        assert a.status == b.status
-        if a.path is None:
-            agree += a.message == b.message
-            continue
-        if a.path.positions.shape == b.path.positions.shape:
-            np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
-            agree += 1
-    assert agree >= len(goals) - 2
+    _assert_same_rollouts(scene, fast, slow, goals["seen"] + goals["unseen 5-10 cm"])
 
 
-@pytest.mark.parametrize("scene_name", ["default", "scenario3_panda_complex", "shelf_cell"])
-@pytest.mark.parametrize("shield", [True, False])
-def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield):
+@pytest.mark.parametrize(
+    ("scene_name", "shield", "horizon"),
+    [("default", True, 1), ("default", False, 1), ("default", True, 2),
+     ("scenario3_panda_complex", True, 1), ("scenario3_panda_complex", False, 1),
+     ("shelf_cell", True, 1), ("shelf_cell", False, 1)],
+)
+def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield, horizon):
     """kernels.ape2_rollout takes the same steps as LearnedPlanner's Python APE2 loop (the
-    candidates' perturbations drawn up front are the numbers the loop draws step by step;
-    float32 network arithmetic may differ in the last bits between BLAS calls)."""
+    candidates' perturbations drawn up front are the numbers the loop draws step by step),
+    with and without the shield, and with a 2-step horizon H of the immediate return."""
     from urplanner_core.agents.policy import load_policy
     from urplanner_core.evaluation.harness import generalization_goals
     from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
@@ -134,20 +143,10 @@ def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield):
     fast = LearnedPlanner(policy, select="ape2", capture_radius=0.1, shield=shield)
     slow = LearnedPlanner(policy, select="ape2", capture_radius=0.1, shield=shield,
                           compiled=False)
+    for planner in (fast, slow):
+        planner.nets.config = replace(planner.nets.config, horizon=horizon)
     goals = generalization_goals(scene, 10, 5, ["seen"])["seen"]
-    agree = 0
-    for g, goal in enumerate(goals):
-        base_T_goal = goal.in_base(scene)
-        a = fast.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
-        b = slow.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
-        assert a.status == b.status
-        if a.path is None:
-            agree += a.message == b.message
-            continue
-        if a.path.positions.shape == b.path.positions.shape:
-            np.testing.assert_allclose(a.path.positions, b.path.positions, atol=1e-4)
-            agree += 1
-    assert agree >= len(goals) - 2
+    _assert_same_rollouts(scene, fast, slow, goals)
 
 
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])

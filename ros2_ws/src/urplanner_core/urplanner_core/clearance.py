@@ -894,15 +894,17 @@ class ExactClearance:
         pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[first_k])
         check.placed(gdata)
         row = bounds[first_k]
-        upper, _ = _closest(row, int(np.argmin(row)), check.distance)
-        self._refine(per_pair, upper, frames)
+        best, best_pair = _closest(row, int(np.argmin(row)), check.distance)
+        best_k = first_k
+        self._refine(per_pair, best, frames)
         lowest = bounds.min(axis=1)
         config_order = np.argsort(lowest, kind="stable")
-        best, best_pair, best_k = math.inf, -1, int(config_order[0])
         for k in config_order:
             row = bounds[k]
             if lowest[k] > best:
                 break  # no later configuration can come closer (or tie, see below)
+            if k == first_k:
+                continue  # checked exactly above
             pin.updateGeometryPlacements(self.model, data, geom, gdata, q_dense[k])
             check.placed(gdata)
             beat = math.nextafter(best, math.inf)  # an equal distance is a tie to look at

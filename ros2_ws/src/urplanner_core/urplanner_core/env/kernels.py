@@ -461,6 +461,21 @@ def _segments_free(
     return free
 
 
+@numba.njit(cache=True, nogil=True)
+def _mlp(x: np.ndarray, weights: tuple, biases: tuple, last_tanh: bool) -> np.ndarray:
+    """Layers ``x @ W + b`` (float32) with ReLU between them, tanh at the end with
+    ``last_tanh``."""
+    n_layers = len(weights)
+    for li in range(n_layers):
+        x = np.dot(x, weights[li]) + biases[li]
+        if li == n_layers - 1:
+            if last_tanh:
+                x = np.tanh(x)
+        else:
+            x = np.maximum(x, np.float32(0.0))
+    return x
+
+
 #: Outcomes of :func:`actor_rollout`.
 ROLLOUT_REACHED, ROLLOUT_COLLIDED, ROLLOUT_STEP_CAP = 0, 1, 2
 
@@ -553,16 +568,9 @@ def _actor_rollout(
     # The start's position error, from its observation (Δp after q, p_T, p_G).
     d = obs[dof + 18 : dof + 21]
     errors[0] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    n_layers = len(weights)
     q_next = np.empty((1, dof))
     for k in range(max_steps):
-        x = obs.astype(np.float32)
-        for li in range(n_layers):
-            x = np.dot(x, weights[li]) + biases[li]
-            if li == n_layers - 1:
-                x = np.tanh(x)
-            else:
-                x = np.maximum(x, np.float32(0.0))
+        x = _mlp(obs.astype(np.float32), weights, biases, True)
         for j in range(dof):
             a = min(1.0, max(-1.0, np.float64(x[j])))
             q_next[0, j] = min(q_high[j], max(q_low[j], q[j] + a * max_joint_step))
@@ -667,21 +675,6 @@ def ape2_rollout(
         bool(shield),
         *data.constants,
     )
-
-
-@numba.njit(cache=True, nogil=True)
-def _mlp(x: np.ndarray, weights: tuple, biases: tuple, last_tanh: bool) -> np.ndarray:
-    """Layers ``x @ W + b`` (float32) with ReLU between them, tanh at the end with
-    ``last_tanh``."""
-    n_layers = len(weights)
-    for li in range(n_layers):
-        x = np.dot(x, weights[li]) + biases[li]
-        if li == n_layers - 1:
-            if last_tanh:
-                x = np.tanh(x)
-        else:
-            x = np.maximum(x, np.float32(0.0))
-    return x
 
 
 @numba.njit(cache=True, nogil=True)

@@ -238,7 +238,7 @@ class LearnedPlanner:
             (nets.offset, nets.scale),
             noise,
             float(self.policy.metadata.get("eta", 1.0)),
-            cfg.horizon,
+            nets.config.horizon,  # as FrozenNets.select reads it in the Python loop
             self.shield,
         )
         return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
