@@ -32,7 +32,8 @@ def cell(tmp_path_factory) -> Path:
 
 
 def _quick(**kw) -> fitting.FitConfig:
-    base = dict(budget_s=600.0, episodes=2, eval_every=1, eval_goals=1, rungs=("recipe",))
+    base = dict(budget_s=600.0, episodes=2, eval_every=1, eval_goals=1, rungs=("recipe",),
+                evidence_calls=0)
     return fitting.FitConfig(**{**base, **kw})
 
 
@@ -92,9 +93,12 @@ def test_trainer_stops_once_a_validation_reaches_stop_validation(tmp_path):
 def test_fit_trains_installs_and_resumes(cell, tmp_path):
     out, policies = tmp_path / "fit", tmp_path / "policies"
     lines: list[str] = []
-    result = fitting.fit(cell, out, policies, _quick(target=0.01), report=lines.append,
-                         progress=False)
+    result = fitting.fit(cell, out, policies, _quick(target=0.01, evidence_calls=1),
+                         report=lines.append, progress=False)
     scene = load_scene(cell)
+    # The installed policy's stage evidence, bound to that policy file.
+    evidence = json.loads((policies / scene.name / "stages.json").read_text())
+    assert evidence["calls"] >= 1 and any("stage evidence" in line for line in lines)
     assert result.policy == policies / f"{scene.name}.pt"
     # The installed policy is the chosen rung's validated one, for this cell.
     policy = load_policy(result.policy, scene)

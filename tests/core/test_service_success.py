@@ -137,6 +137,31 @@ def test_terminal_stage_works_around_a_joint_at_its_limit(scene_name, joint):
     assert out.waypoints[:, joint].max() <= robot.upper[joint]
 
 
+def test_terminal_stage_stops_when_it_stalls():
+    """The flange joint at its limit and a goal turned further about the tool axis (the
+    unwind off): the other joints creep toward it without converging. With ``stall_steps``
+    the servo stops once that many steps in a row have not cut the error by a tenth,
+    instead of spending every one of its ``max_iters`` steps; without it, it does not."""
+    scene = scene_with_obstacles(load_scene("default"), Boxes.empty())
+    robot = scene.robot
+    q0 = scene.start_configuration.copy()
+    q0[6] = robot.upper[6]
+    beyond = q0.copy()
+    beyond[6] += 0.6
+    goal = robot.tcp_pose(beyond)
+    creep = terminal_stage(
+        scene, q0, goal, 1e-3, 0.01, TerminalConfig(unwind=False, stall_steps=0)
+    )
+    assert not creep.reached and "did not converge in 100 steps" in creep.message
+    assert len(creep.waypoints) == 100
+    out = terminal_stage(
+        scene, q0, goal, 1e-3, 0.01, TerminalConfig(unwind=False, stall_steps=10)
+    )
+    assert not out.reached and "stalled: 10 steps without progress" in out.message
+    assert 10 <= len(out.waypoints) < 100
+    assert robot.within_limits(out.waypoints).all()
+
+
 def test_terminal_stage_refuses_to_pass_through_an_expanded_obstacle(default_scene):
     scene = default_scene
     robot = scene.robot

@@ -73,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
         pipeline_bench,
         planner_bench,
         profile_bench,
+        stage_order_bench,
         train_bench,
         transfer_bench,
         update_bench,
@@ -80,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from urplanner_core.diffusion import cli as ed2_cli
     from urplanner_core.evaluation import policy_eval
+    from urplanner_core.evaluation import stage_evidence as stages_cli
     from urplanner_core.library import cli as library_cli
     from urplanner_core.robot import radii as robot_cli
     from urplanner_core.scene import cli as scene_cli
@@ -97,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     train_cli.add_parser(sub)
     fit_cli.add_parser(sub)
     policy_eval.add_parser(sub)
+    stages_cli.add_parser(sub)
     ed2_cli.add_parser(sub)
     bag_analyze.add_parser(sub)
     library_cli.add_parser(sub)
@@ -116,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     library_bench.add_parser(bench_sub)
     update_bench.add_parser(bench_sub)
     cells_bench.add_parser(bench_sub)
+    stage_order_bench.add_parser(bench_sub)
     joint_goal_bench.add_parser(bench_sub)
     return parser
 

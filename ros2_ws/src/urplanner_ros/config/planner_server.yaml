@@ -23,6 +23,7 @@ urplanner:
     min_orientation_tolerance: 0.001      # rad
     shortcut: true                  # straighten learned paths before timing
     stages: [servo, proxy, nominal, via, home, retreat, escape, unwind]  # optional stages on
+    stage_order: true               # later stages in the policy's evidence order (stages.json)
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame
     tf_timeout: 0.2                 # s per tf2 lookup of another goal frame (full installs)

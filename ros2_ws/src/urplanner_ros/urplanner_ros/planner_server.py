@@ -155,6 +155,7 @@ PARAMETERS: dict[str, Param] = {
         "stages",
         note="['none'] turns every optional stage off (a ROS string array is never empty).",
     ),
+    "stage_order": from_field(PipelineConfig, "stage_order"),
     "joint_name_map": Param(
         [""], "Entries 'external:internal' mapping joint names of messages to the robot's joints."
     ),

@@ -24,7 +24,7 @@ from urplanner_core.bench.env_bench import write_section
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.harness import generalization_goals
 from urplanner_core.execution.heap import frozen_heap
-from urplanner_core.planning.chain import Chain, default_chain
+from urplanner_core.planning.chain import Chain, default_chain, stage_key
 from urplanner_core.planning.finish import Draft, ExactCheck, Finishers
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningRequest
 from urplanner_core.planning.service_planner import learned_pipeline
@@ -60,6 +60,7 @@ class TimedStage:
 
     def __init__(self, stage: Stage, watch: Stopwatch) -> None:
         self.stage, self.watch, self.name = stage, watch, stage.name
+        self.key = stage_key(stage)
 
     def candidates(self, ctx: StageContext) -> Iterator[Candidate]:
         """The stage's candidates, each timed under ``stage <name>``."""

@@ -44,6 +44,24 @@ class Chain:
         """The stages' names in order (``retreat`` once per distance)."""
         return tuple(stage.name for stage in self.stages)
 
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The stages' keys in order (:func:`stage_key`), unique within a chain."""
+        return tuple(stage_key(stage) for stage in self.stages)
+
+    def ordered(self, keys: list[str]) -> tuple[Stage, ...]:
+        """The stages whose keys are ``keys``, in that order (a stage whose key is not in
+        ``keys`` is left out)."""
+        by_key = {stage_key(stage): stage for stage in self.stages}
+        return tuple(by_key[k] for k in keys if k in by_key)
+
+
+def stage_key(stage: Stage) -> str:
+    """A stage's key: its ``key`` attribute where it has one (the learned stages: their
+    label suffix, e.g. ``via+nominal``, ``retreat 0.05``), else its ``name``. Stage
+    evidence (:mod:`~urplanner_core.planning.evidence`) is recorded by key."""
+    return str(getattr(stage, "key", stage.name))
+
 
 def default_chain(config: PipelineConfig) -> Chain:
     """The service's chain for ``config`` (its optional ``stages`` only): the direct

@@ -89,6 +89,11 @@ class PipelineConfig:
             its tool axis), and the terminal stage's ``escape`` (null-space escapes and
             limit recoveries) and ``unwind`` (the flange joint's unwind). Each stage is a
             module of :mod:`urplanner_core.planning.stages`, described there.
+        stage_order: run the stages between the direct rollouts and the fallback in the
+            order of the policy's stage evidence where it has one (``POLICIES/<policy>/
+            stages.json``, :mod:`~urplanner_core.planning.evidence`: least expected time
+            to an answer first; with the fallback on, stages that never answered are
+            skipped); off, or without evidence, or for a joint goal: the chain's order.
         servo_radius: the ``servo`` stage tries goals within this distance (m) of the
             start's TCP.
         retreat_distances: the back-off distances tried (m).
@@ -122,6 +127,7 @@ class PipelineConfig:
     shortcut: bool = True
     shortcut_config: ShortcutConfig = field(default_factory=ShortcutConfig)
     stages: tuple[str, ...] = STAGES
+    stage_order: bool = True
     servo_radius: float = 0.15
     retreat_distances: tuple[float, ...] = (0.05, 0.1)
     proxy_max_offset: float = 0.15

@@ -63,6 +63,7 @@ from urplanner_core.planning.config import (
     PipelineConfig,
     with_request_defaults,
 )
+from urplanner_core.planning.evidence import StageEvidence, load_evidence
 from urplanner_core.planning.finish import exact_check
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.request import (
@@ -72,7 +73,7 @@ from urplanner_core.planning.request import (
     resolve,
 )
 from urplanner_core.planning.stages.aims import nominal_goal, proxy_goal
-from urplanner_core.planning.stages.base import FALLBACK_NAME, StageContext
+from urplanner_core.planning.stages.base import FALLBACK_NAME, Stage, StageContext
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
@@ -150,6 +151,17 @@ class PlanningPipeline:
                 raise ValueError(f"rollout_planners: '{name}' is not a usable policy")
             self.planners[name] = pair
         self.default_policy = self._pick_default()
+        #: Stage evidence by policy (:mod:`~urplanner_core.planning.evidence`), and why a
+        #: usable policy has none (the chain's order then).
+        self.evidence: dict[str, StageEvidence] = {}
+        self.evidence_notes: dict[str, str] = {}
+        for name in self.planners:
+            evidence, note = load_evidence(self.policies[name].path, scene.content_hash)
+            if evidence is None:
+                self.evidence_notes[name] = note
+            else:
+                self.evidence[name] = evidence
+        self._orders: dict[tuple[str, bool], tuple[Chain, tuple[Stage, ...], float | None]] = {}
         # Shared by the request threads: its work data is per thread.
         self.exact: ExactClearance = new_exact_clearance(scene)
         #: The goal acceptance rule the trainer samples its goals through as well.
@@ -220,6 +232,9 @@ class PlanningPipeline:
         # The learned stages stop starting rollouts after ``learned_budget`` when the
         # fallback is on, so it keeps the rest of the timeout.
         learned = min(deadline, t0 + config.learned_budget) if config.fallback else deadline
+        stages, stop = self._ordered(policy, req.q_goal is not None)
+        if stop is not None and config.fallback:
+            learned = min(learned, t0 + stop)  # the evidence's stop (planning.evidence)
         ctx = StageContext(
             scene=self.scene,
             config=config,
@@ -242,7 +257,7 @@ class PlanningPipeline:
                 f"{req.escape_clearance:.4f} m); the answer begins with a {turn:.3f} rad "
                 "joint line out of it"
             )
-        for stage in self.chain.stages:
+        for stage in stages:
             if req.tight_goal is not None and stage.name != "rollouts":
                 break  # a tight goal: the direct rollouts only (request.tight_goal)
             for candidate in stage.candidates(ctx):
@@ -267,6 +282,32 @@ class PlanningPipeline:
         )
         message = f"no verified trajectory: {summary}"
         return self._answer(t0, code, message, tuple(ctx.attempts))
+
+    def stages_for(self, policy: str | None, joint_goal: bool = False) -> tuple[Stage, ...]:
+        """The chain's stages in the order a request of ``policy`` runs them: its stage
+        evidence's order (:meth:`StageEvidence.order`) where it has evidence and
+        ``config.stage_order`` is on, else the chain's. A joint goal keeps the chain's
+        order (its servo stage, the direct joint line, is measured on no evidence and
+        costs about a millisecond)."""
+        return self._ordered(policy, joint_goal)[0]
+
+    def _ordered(
+        self, policy: str | None, joint_goal: bool
+    ) -> tuple[tuple[Stage, ...], float | None]:
+        """:meth:`stages_for` and, with the fallback on, when the learned stages stop
+        (:meth:`StageEvidence.stop_after`; ``None``: at ``learned_budget``)."""
+        chain, config = self.chain, self.config
+        evidence = None if policy is None else self.evidence.get(policy)
+        if evidence is None or not config.stage_order or joint_goal:
+            return chain.stages, None
+        key = (policy, config.fallback)
+        cached = self._orders.get(key)
+        if cached is None or cached[0] is not chain:
+            keys, _ = evidence.order(chain.keys, config.fallback)
+            stop = evidence.stop_after(keys) if config.fallback else None
+            cached = (chain, chain.ordered(keys), stop)
+            self._orders[key] = cached
+        return cached[1], cached[2]
 
     def _answer(
         self, t0: float, code: int, message: str, attempts: tuple[str, ...] = ()

@@ -78,6 +78,16 @@ class TerminalConfig:
             of their ranges with the TCP held, and the servo goes on from there.
         unwind: unwind the last joint first when the goal's turn would carry it past a
             limit and the turn the other way round keeps it inside (module docstring).
+        stall_steps: the servo stops when this many steps in a row have not lowered the
+            weighted error below 0.9 × the best so far (escapes around a box and limit
+            recoveries that circle without converging), reached if it is within the
+            request's tolerances then (as after the last of ``max_iters``); 0 never. A
+            converging servo lowers it by more than that in nearly every step. On a
+            generated cage cell the misses' terminal stages had run all 100 steps (~140 ms
+            each, up to 15 per request): with 10, the same 59 of 80 calls were answered at
+            a mean 96 ms per call instead of 351 ms; on the shipped default, Scenario 1
+            and 3 and shelf scenes and generated cage, tote and under-table cells (100-150
+            calls each) every call answered before was answered.
     """
 
     capture_radius: float = 0.1
@@ -92,10 +102,13 @@ class TerminalConfig:
     escape_samples: int = 16
     limit_recoveries: int = 10
     unwind: bool = True
+    stall_steps: int = 10
 
     def __post_init__(self) -> None:
-        if self.escape_samples < 0 or self.limit_recoveries < 0:
-            raise ValueError("TerminalConfig: escape_samples and limit_recoveries must be >= 0")
+        if self.escape_samples < 0 or self.limit_recoveries < 0 or self.stall_steps < 0:
+            raise ValueError(
+                "TerminalConfig: escape_samples, limit_recoveries and stall_steps must be >= 0"
+            )
         if min(self.capture_radius, self.capture_angle, self.step_limit, self.check_step) <= 0:
             raise ValueError("TerminalConfig: capture radius/angle and steps must be > 0")
         if not 0.0 < self.target_fraction <= 1.0:
@@ -180,9 +193,21 @@ def terminal_stage(
             q = unwound
             err, pos_err, rot_err, poses = errors_at(q)
             path.append(q.copy())
+    best, since_best = math.inf, 0
     for _ in range(cfg.max_iters):
         if pos_err <= aim_pos and rot_err <= aim_rot:
             return result(True)
+        cost = float((err * weight) @ (err * weight))
+        if cost < 0.9 * best:
+            best, since_best = cost, 0
+        else:
+            since_best += 1
+            if cfg.stall_steps and since_best >= cfg.stall_steps:
+                # Within the request's tolerances (not the aimed fraction): reached, as
+                # at the last of max_iters steps.
+                if pos_err <= position_tolerance and rot_err <= orientation_tolerance:
+                    return result(True)
+                return result(False, _stalled(cfg.stall_steps, pos_err, rot_err))
         jac = geometric_jacobian(robot, poses)[0] * weight[:, None]
         # A joint already inside the margin band (a start on its limit) is not pushed in.
         low, high = np.minimum(lo, q), np.maximum(hi, q)
@@ -248,6 +273,13 @@ def _no_progress(pos_err: float, rot_err: float) -> str:
     return (
         f"terminal stage made no progress at {pos_err:.2e} m / {rot_err:.2e} rad from "
         "the goal (a joint limit or a singularity blocks it)"
+    )
+
+
+def _stalled(steps: int, pos_err: float, rot_err: float) -> str:
+    return (
+        f"terminal stage stalled: {steps} steps without progress ({pos_err:.2e} m / "
+        f"{rot_err:.2e} rad left)"
     )
 
 

@@ -155,6 +155,9 @@ class FitConfig:
         episodes: every rung's episodes (``None``: the ladder's, 300 / 300 / 400).
         eval_every: episodes between validations.
         eval_goals: goals of each validation class.
+        evidence_calls: calls per class of the stage evidence measured once the policy is
+            installed (:mod:`~urplanner_core.evaluation.stage_evidence`: the order the
+            pipeline runs its later stages in); 0 measures none.
     """
 
     budget_s: float = 900.0
@@ -165,14 +168,15 @@ class FitConfig:
     episodes: int | None = None
     eval_every: int = EVAL_EVERY
     eval_goals: int = EVAL_GOALS
+    evidence_calls: int = 15
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.budget_s) and self.budget_s > 0):
             raise ValueError(f"FitConfig.budget_s must be > 0, got {self.budget_s}")
         if not 0 < self.target <= 1:
             raise ValueError(f"FitConfig.target must be in (0, 1], got {self.target}")
-        if self.seed < 0 or self.threads < 0:
-            raise ValueError("FitConfig: seed and threads must be >= 0")
+        if self.seed < 0 or self.threads < 0 or self.evidence_calls < 0:
+            raise ValueError("FitConfig: seed, threads and evidence_calls must be >= 0")
         if (self.episodes is not None and self.episodes < 1) or min(
             self.eval_every, self.eval_goals
         ) < 1:
@@ -505,6 +509,8 @@ def fit(
         "ladder": "every rung ran below the target",
         "failed": "no rung produced a validated policy",
     }[status]
+    if policy is not None and config.evidence_calls:
+        _measure_evidence(scene_path, Path(policies), config.evidence_calls, report, progress)
     if policy is not None:
         report(
             f"fit {name}: stopped: {why}; installed {chosen.name}'s policy "
@@ -513,6 +519,25 @@ def fit(
     else:
         report(f"fit {name}: stopped: {why}; nothing installed after {spent:.0f} s")
     return result
+
+
+def _measure_evidence(
+    scene_path: Path, policies: Path, calls: int, report: Report, progress: bool
+) -> None:
+    """The installed policy's stage evidence (``POLICIES/<name>/stages.json``)."""
+    from tqdm import tqdm
+
+    from urplanner_core.evaluation.stage_evidence import MEASURE_CLASSES, measure_and_store
+    from urplanner_core.scene.scene import load_scene
+
+    scene = load_scene(scene_path)
+    total = calls * len(MEASURE_CLASSES)
+    with tqdm(total=total, desc="stage evidence", unit="call", disable=not progress) as bar:
+        evidence, target, _ = measure_and_store(scene, policies, calls, progress=bar.update)
+    report(
+        f"fit {scene.name}: stage evidence: the direct rollouts answered {evidence.direct} "
+        f"of {evidence.calls} calls; the later stages' tries are in {target}"
+    )
 
 
 def _state(
@@ -603,6 +628,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--eval-goals", type=int, default=EVAL_GOALS, help="goals of each validation class"
     )
+    parser.add_argument(
+        "--evidence-calls",
+        type=int,
+        default=FitConfig.evidence_calls,
+        help="calls per class of the installed policy's stage evidence (0: none)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
 
@@ -621,6 +652,7 @@ def run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             eval_every=args.eval_every,
             eval_goals=args.eval_goals,
+            evidence_calls=args.evidence_calls,
         )
     except ValueError as exc:
         raise UserError(f"fit: {exc}") from None

@@ -221,6 +221,12 @@ class LearnedStage(ABC):
         """The label's suffix after the planner's name."""
         return self.name + ("+nominal" if self.aim_form == "nominal" else "")
 
+    @property
+    def key(self) -> str:
+        """The stage's key in the chain (:func:`~urplanner_core.planning.chain.stage_key`):
+        its suffix."""
+        return self.suffix
+
     @abstractmethod
     def attempt(
         self,

@@ -26,6 +26,11 @@ class Retreat(LearnedStage):
             raise ValueError("Retreat: distance must be > 0")
         self.distance = distance
 
+    @property
+    def key(self) -> str:
+        """``retreat <distance>`` (``+nominal`` toward the upright pose): one per distance."""
+        return f"retreat {self.distance:g}" + ("+nominal" if self.aim_form == "nominal" else "")
+
     def attempt(
         self,
         ctx: StageContext,
