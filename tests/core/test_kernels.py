@@ -169,3 +169,36 @@ def test_compiled_segment_check_is_the_batched_one(scene_name):
 
     empty = SegmentChecker(replace(scene, obstacles=Boxes.empty()))
     assert empty.segments_free(q_from, q_to, 0.02).all()
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])
+def test_compiled_shortcut_pass_is_the_python_one(scene_name):
+    """The compiled greedy shortcut pass keeps the waypoints the Python pass (one segment
+    check per call) keeps, on random-walk paths that the shortcut shortens by different
+    amounts."""
+    from urplanner_core.env.segments import SegmentChecker
+    from urplanner_core.planning.shortcut import (
+        ShortcutConfig,
+        _greedy_pass,
+        _greedy_pass_python,
+    )
+
+    scene = load_scene(scene_name)
+    checker = SegmentChecker(scene)
+    cfg = ShortcutConfig()
+    rng = np.random.default_rng(11)
+    kept = set()
+    checks = []
+    one = checker.segments_free
+    checker.segments_free = lambda *args: checks.append(1) or one(*args)  # counted
+    for spread in (0.05, 0.15, 0.3):
+        for _ in range(6):
+            steps = rng.normal(0.0, spread, (30, scene.robot.dof))
+            q = scene.robot.clip(scene.start_configuration + np.cumsum(steps, axis=0))
+            got = _greedy_pass(checker, q, cfg)
+            assert not checks  # the compiled pass: no segment check from Python
+            np.testing.assert_array_equal(got, _greedy_pass_python(checker, q, cfg))
+            assert checks
+            checks.clear()
+            kept.add(len(got))
+    assert len(kept) >= 3, kept  # paths shortened to different lengths

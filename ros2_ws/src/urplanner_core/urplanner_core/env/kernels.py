@@ -443,22 +443,137 @@ def _segments_free(
     q = np.empty(dof)
     free = np.ones(q_to.shape[0], dtype=np.bool_)
     for k in range(q_to.shape[0]):
-        widest = 0.0
-        for jn in range(dof):
-            widest = max(widest, abs(q_to[k, jn] - q_from[jn]))
-        n = max(1, int(math.ceil(widest / step - 1e-12)))
-        for i in range(1, n + 1):
-            frac = i / n
-            for jn in range(dof):
-                q[jn] = q_from[jn] + frac * (q_to[k, jn] - q_from[jn])
-            _fk_points(
-                q, axis_k, axis_kk, parent_rot, parent_pos, seg_joint, seg_local,
-                rot, pos, axis_rot, local, pts,
-            )  # fmt: skip
-            if _overlap(pts, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad, True)[2]:
-                free[k] = False
-                break
+        free[k] = _segment_free(
+            q_from, q_to[k], step, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
+            rot, pos, axis_rot, local, pts, q,
+        )  # fmt: skip
     return free
+
+
+@numba.njit(cache=True, nogil=True)
+def _segment_free(
+    q_from: np.ndarray,
+    q_to: np.ndarray,
+    step: float,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    seg_pad: np.ndarray,
+    rot: np.ndarray,
+    pos: np.ndarray,
+    axis_rot: np.ndarray,
+    local: np.ndarray,
+    pts: np.ndarray,
+    q: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """One straight segment ``q_from → q_to`` (both ``(dof,)``), densified as in
+    :func:`segments_free`; the rest are scratch arrays."""
+    dof = q_from.shape[0]
+    widest = 0.0
+    for jn in range(dof):
+        widest = max(widest, abs(q_to[jn] - q_from[jn]))
+    n = max(1, int(math.ceil(widest / step - 1e-12)))
+    for i in range(1, n + 1):
+        frac = i / n
+        for jn in range(dof):
+            q[jn] = q_from[jn] + frac * (q_to[jn] - q_from[jn])
+        _fk_points(
+            q, axis_k, axis_kk, parent_rot, parent_pos, seg_joint, seg_local,
+            rot, pos, axis_rot, local, pts,
+        )  # fmt: skip
+        if _overlap(pts, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad, True)[2]:
+            return False
+    return True
+
+
+def greedy_shortcut_pass(
+    data: KernelData, q_path: np.ndarray, coarse: float, fine: float
+) -> np.ndarray:
+    """The waypoint indices one greedy shortcut pass keeps
+    (:func:`urplanner_core.planning.shortcut._greedy_pass_python`, its reference: the same
+    segments checked in the same order, each by :func:`segments_free`'s test at ``coarse``
+    or ``fine`` rad), compiled: one call instead of one per segment check."""
+    return _greedy_pass(
+        _arg(q_path), float(coarse), float(fine),
+        data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
+        data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
+        data.box_hi, data.seg_pad,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _greedy_pass(
+    qp: np.ndarray,
+    coarse: float,
+    fine: float,
+    axis_k: np.ndarray,
+    axis_kk: np.ndarray,
+    parent_rot: np.ndarray,
+    parent_pos: np.ndarray,
+    seg_joint: np.ndarray,
+    seg_local: np.ndarray,
+    box_rot: np.ndarray,
+    box_trans: np.ndarray,
+    box_half: np.ndarray,
+    box_lo: np.ndarray,
+    box_hi: np.ndarray,
+    seg_pad: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled; tested against the Python pass
+    dof = qp.shape[1]
+    rot = np.empty((dof + 1, 3, 3))
+    pos = np.empty((dof + 1, 3))
+    axis_rot = np.empty((3, 3))
+    local = np.empty((3, 3))
+    pts = np.empty((seg_joint.shape[0], 3))
+    q = np.empty(dof)
+    keep = np.empty(qp.shape[0], dtype=np.int64)
+    keep[0] = 0
+    count = 1
+    i = 0
+    last = qp.shape[0] - 1
+    while i < last:
+        lo, hi = i + 1, last
+        if _segment_free(
+            qp[i], qp[last], coarse, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
+            rot, pos, axis_rot, local, pts, q,
+        ) and _segment_free(
+            qp[i], qp[last], fine, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
+            rot, pos, axis_rot, local, pts, q,
+        ):  # fmt: skip
+            lo = last
+        while hi - lo > 1:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if _segment_free(
+                    qp[i], qp[mid], coarse, axis_k, axis_kk, parent_rot, parent_pos,
+                    seg_joint, seg_local, box_rot, box_trans, box_half, box_lo, box_hi,
+                    seg_pad, rot, pos, axis_rot, local, pts, q,
+                ):  # fmt: skip
+                    lo = mid
+                else:
+                    hi = mid
+            if lo == i + 1 or _segment_free(
+                qp[i], qp[lo], fine, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
+                seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
+                rot, pos, axis_rot, local, pts, q,
+            ):  # fmt: skip
+                break
+            hi, lo = lo, i + 1
+        keep[count] = lo
+        count += 1
+        i = lo
+    return keep[:count].copy()
 
 
 @numba.njit(cache=True, nogil=True)

@@ -20,7 +20,7 @@ from urplanner_core.agents.inference import FrozenNets
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy
 from urplanner_core.env import kernels
 from urplanner_core.env.reach_env import ReachEnv
-from urplanner_core.env.space import in_collision
+from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.planning.interface import PlanResult, PlanStatus
 from urplanner_core.planning.path import JointPath
 from urplanner_core.robot.model import models_dir
@@ -92,6 +92,16 @@ class LearnedPlanner:
         self.max_steps = max_steps
         self.name = f"urplanner:{policy.name}" + ("" if select == "actor" else f"+{select}")
         self.training_cost_s = policy.metadata.get("training_time_s")
+        self._checker: tuple[Scene, SegmentChecker] | None = None
+
+    def _segments(self, scene: Scene) -> SegmentChecker:
+        """The compiled segment check of ``scene`` (built once per scene object; the
+        start test, the same as :func:`~urplanner_core.env.space.in_collision`)."""
+        cached = self._checker
+        if cached is None or cached[0] is not scene:
+            cached = (scene, SegmentChecker(scene))
+            self._checker = cached
+        return cached[1]
 
     @classmethod
     def from_file(cls, path: str, select: str = "actor") -> LearnedPlanner:
@@ -113,7 +123,7 @@ class LearnedPlanner:
         if q_start.shape != (scene.robot.dof,) or not scene.robot.within_limits(q_start):
             message = "start configuration is outside the joint limits"
             return self._failed(PlanStatus.START_INVALID, message, start_time)
-        if in_collision(scene, q_start[None])[0]:
+        if self._segments(scene).collides(q_start[None])[0]:
             message = "start configuration overlaps an expanded obstacle"
             return self._failed(PlanStatus.START_INVALID, message, start_time)
         env = ReachEnv(scene, self.policy.env_config, rng)

@@ -186,7 +186,9 @@ class PlanningPipeline:
         t0 = time.perf_counter()
         robot = self.scene.robot
         q = self.scene.start_configuration
-        self.segments.segments_free(q, q[None], self.config.shortcut_config.check_step)
+        check = self.config.shortcut_config.check_step
+        self.segments.segments_free(q, q[None], check)
+        self.segments.greedy_pass(np.stack([q, q]), check, check)  # the compiled shortcut
         self.segments.collides(q[None])  # the evaluation kernel's own entry (joint goals)
         for pair in self.planners.values():
             for planner in pair:  # μ(s) and APE2: both compiled loops
@@ -221,7 +223,9 @@ class PlanningPipeline:
         config = self.config
         rng = rng if rng is not None else np.random.default_rng(config.seed)
         try:
-            req = resolve(request, config, self.scene, self.goal_check, self.exact)
+            req = resolve(
+                request, config, self.scene, self.goal_check, self.exact, self.segments
+            )
         except Rejected as exc:
             return self._answer(t0, exc.code, str(exc))
         refusal = self._policy_refusal(request.policy)

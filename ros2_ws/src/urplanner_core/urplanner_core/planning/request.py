@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from urplanner_core.clearance import ExactClearance
+from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.env.space import in_collision
 from urplanner_core.planning import errors
 from urplanner_core.planning.config import PipelineConfig
@@ -166,6 +167,7 @@ def resolve(
     scene: Scene,
     goal_check: GoalCheck,
     exact: ExactClearance,
+    segments: SegmentChecker | None = None,
 ) -> Resolved:
     """``request`` validated against ``config``'s bounds and the scene, its zero fields
     replaced by ``config``'s defaults; :class:`Rejected` (with the MoveIt code) if it
@@ -174,6 +176,9 @@ def resolve(
     A joint goal (``request.q_goal``) is checked as a configuration instead of by the goal
     pose rule (:class:`GoalCheck`): its TCP is reachable by construction, and the
     configuration check of every link segment covers the TCP's own segment.
+
+    ``segments``: the scene's compiled segment check, for the start's margin test (the
+    same test as :func:`~urplanner_core.env.space.in_collision`, ~10× cheaper).
     """
     if request.q_goal is not None:
         q_goal: np.ndarray | None = _joint_goal(request.q_goal, scene)
@@ -185,7 +190,8 @@ def resolve(
     else:
         q_goal, goal = None, _goal_pose(request.base_T_goal)
     vel, acc, pos_tol, rot_tol, timeout = _limits(request, config)
-    q, escape, clearance = _start_state(request.q_start, scene, exact)
+    q, escape, clearance = _start_state(request.q_start, scene, exact, segments)
+    tight = None
     if q_goal is not None:
         _joint_goal_free(q_goal, scene, exact)
     else:
@@ -193,10 +199,14 @@ def resolve(
         if refusal is not None:
             code = errors.NO_IK_SOLUTION if refusal.kind == "reach" else errors.GOAL_IN_COLLISION
             raise Rejected(code, refusal.message)
-        refusal = goal_check.pose_refusal(goal, pos_tol, rot_tol)
-        if refusal is not None:
-            raise Rejected(errors.GOAL_IN_COLLISION, refusal.message)
-    tight = None if q_goal is not None else tight_goal(goal_check, goal)
+        tight = tight_goal(goal_check, goal)
+        # The rule at the request's tolerances shrinks the boxes at least as much as at
+        # IK's (TIGHT_GOAL_TOLERANCES): a pose that the tight test clears, it clears too.
+        tight_pos, tight_rot = TIGHT_GOAL_TOLERANCES
+        if tight is not None or pos_tol < tight_pos or rot_tol < tight_rot:
+            refusal = goal_check.pose_refusal(goal, pos_tol, rot_tol)
+            if refusal is not None:
+                raise Rejected(errors.GOAL_IN_COLLISION, refusal.message)
     return Resolved(
         goal, q, vel, acc, pos_tol, rot_tol, timeout, q_goal, escape, clearance, tight
     )
@@ -276,7 +286,10 @@ def _limits(
 
 
 def _start_state(
-    q_start: np.ndarray, scene: Scene, exact: ExactClearance
+    q_start: np.ndarray,
+    scene: Scene,
+    exact: ExactClearance,
+    segments: SegmentChecker | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, float]:
     """The start planning begins from, checked: finite, within the limits, out of contact;
     for a start within the safety margin, its escape (:mod:`urplanner_core.scene.escape`):
@@ -298,7 +311,8 @@ def _start_state(
             errors.START_STATE_IN_COLLISION,
             f"start state is in contact with an obstacle (exact distance {dist:.4f} m)",
         )
-    if in_collision(scene, q[None])[0]:
+    check = in_collision if segments is None else lambda _, qq: segments.collides(qq)
+    if check(scene, q[None])[0]:
         # The capsule rule first (the scene's own start escapes the same way for training),
         # then lines that the exact mesh check clears.
         escape = escape_path(scene, q)

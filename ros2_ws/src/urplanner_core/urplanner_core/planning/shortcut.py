@@ -45,6 +45,19 @@ class ShortcutConfig:
 
 
 def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) -> np.ndarray:
+    """One greedy pass: compiled for the scene's :class:`SegmentChecker` (one call), else
+    :func:`_greedy_pass_python` (a test's stand-in checker)."""
+    if isinstance(checker, SegmentChecker):
+        coarse = cfg.coarse_factor * cfg.check_step
+        return q[checker.greedy_pass(q, coarse, cfg.check_step)]
+    return _greedy_pass_python(checker, q, cfg)
+
+
+def _greedy_pass_python(
+    checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig
+) -> np.ndarray:
+    """The greedy pass in Python, one :meth:`SegmentChecker.segments_free` call per
+    check: the definition the compiled pass is tested against."""
     coarse = cfg.coarse_factor * cfg.check_step
 
     def free(i: int, j: int, step: float) -> bool:
