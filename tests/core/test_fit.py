@@ -132,6 +132,20 @@ def test_fit_trains_installs_and_resumes(cell, tmp_path):
     fitting.fit(cell, out, foreign, _quick(target=0.01), overwrite=True, report=lines.append,
                 progress=False)
     load_policy(foreign / f"{scene.name}.pt", scene)
+    # A rung the budget stopped, and a rerun with the same budget: nothing is trained, the
+    # rung keeps its validated policy, and the fit installs it again.
+    folder = out / result.rungs[0].folder
+    job = json.loads((folder / "job.json").read_text())
+    (folder / "job.json").write_text(json.dumps({**job, "status": "stopped"}))
+    state = json.loads((out / "fit.json").read_text())
+    state["rungs"][0]["wall_s"] = 600.0
+    (out / "fit.json").write_text(json.dumps(state))
+    (policies / f"{scene.name}.pt").unlink()
+    spent = fitting.fit(cell, out, policies, _quick(target=0.01), report=lines.append,
+                        progress=False)
+    assert spent.status == "budget" and spent.chosen == "recipe"
+    assert spent.rungs[0].success == result.rungs[0].success
+    assert spent.policy.read_bytes() == before
 
 
 def test_fit_without_budget_starts_nothing(cell, tmp_path):

@@ -842,7 +842,7 @@ def test_default_chain_alone_orders_the_stages_and_stages_switch_them():
 
     full = default_chain(PipelineConfig()).names
     assert full == (
-        "rollouts", "servo", "proxy", "nominal", "via", "home", "retreat", "retreat",
+        "rollouts", "servo", "demos", "proxy", "nominal", "via", "home", "retreat", "retreat",
         "via", "home", "retreat", "retreat", "fallback",
     )
     assert default_chain(PipelineConfig(stages=())).names == ("rollouts", "fallback")

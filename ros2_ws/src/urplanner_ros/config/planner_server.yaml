@@ -22,7 +22,7 @@ urplanner:
     min_position_tolerance: 0.0001        # m, tighter requests are INVALID_GOAL_CONSTRAINTS
     min_orientation_tolerance: 0.001      # rad
     shortcut: true                  # straighten learned paths before timing
-    stages: [servo, proxy, nominal, via, home, retreat, escape, unwind]  # optional stages on
+    stages: [servo, demos, proxy, nominal, via, home, retreat, escape, unwind]  # optional stages
     stage_order: true               # later stages in the policy's evidence order (stages.json)
     joint_name_map: [""]            # "external:internal" entries, e.g. "joint1:panda_joint1"
     static_transforms: [""]         # "FRAME x y z qx qy qz qw": FRAME's pose in the base frame

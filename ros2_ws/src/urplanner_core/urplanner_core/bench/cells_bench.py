@@ -45,8 +45,9 @@ DEFAULT_SEEDS = (101, 102, 103)
 DEFAULT_CLASSES = ("seen", "sequence", "jittered", "unseen5", "rotated", "moving")
 #: Seed of the bench's queries (the fit validates on its own, other seed).
 BENCH_SEED = 2000
-#: Bumped when a change makes earlier cell results incomparable (part of the identity).
-RESULT_FORMAT = 1
+#: Bumped when a change makes earlier cell results incomparable (part of the identity; 2: the
+#: demos stage and the stage evidence).
+RESULT_FORMAT = 2
 #: The classes the acceptance asks >= 95 % on.
 CORE_CLASSES = ("seen", "sequence", "jittered")
 

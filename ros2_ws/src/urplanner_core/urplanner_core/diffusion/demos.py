@@ -5,40 +5,25 @@ shortcutting: valid but non-optimal, like a human demonstration) or rollouts of 
 policy (the paper's DC-RL condition). The target region is tiled into ``per_axis²``
 sub-areas (25 as in Fig. 8.7); each demonstration aims at a uniform goal inside its
 sub-area, is resampled to N_D waypoints and kept only if both the slab test and the exact
-clearance check pass on the resampled path.
-
-File format (``.npz``, ``np.savez``, loads with ``allow_pickle=False``):
-
-``trajectories`` float64 ``(n, N_D, dof)`` joint angles (rad), start first;
-``goals`` float64 ``(n, 3)`` goal positions (world frame, m); ``goal_rotations`` float64
-``(n, 3, 3)`` goal orientations (world frame); ``sub_area`` int64 ``(n,)`` index
-``ix * per_axis + iy`` of the sub-area (as :meth:`TargetRegion.sub_area_centres` orders
-them); and 0-d metadata arrays ``format`` ("urplanner-demos"), ``version`` (1),
-``scene`` (name), ``scene_hash`` (``Scene.content_hash``), ``source`` ("rrtconnect" or
-the policy file), ``k`` (demonstrations per sub-area), ``per_axis``, ``seed``, and
-``joint_names`` (``(dof,)`` strings).
+clearance check pass on the resampled path. The file format and its loader are
+:mod:`urplanner_core.demonstrations`.
 """
 
 from __future__ import annotations
 
-import os
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from urplanner_core.demonstrations import Demonstrations
 from urplanner_core.env.space import path_is_free
-from urplanner_core.safe_io import ARRAY_LIMIT, InputFileError, open_bounded
 from urplanner_core.scene.escape import planning_start
 from urplanner_core.scene.scene import Scene, TargetRegion
 
 if TYPE_CHECKING:
     from urplanner_core.planning.ompl_planner import OmplPlanner
 
-DEMOS_FORMAT = "urplanner-demos"
-DEMOS_VERSION = 1
 #: How the classical expert picks a demonstration's goal configuration (``make_demonstrations``
 #: ``consistent=True``); part of the expert cache's key, so caches of the former rule rebuild.
 GOAL_RULE = "reference-posture-and-route"
@@ -52,92 +37,6 @@ ROUTE_CHECK_STEP = 0.002
 #: Joint-space distance (rad, 2-norm) from the reference posture that ends the IK runs.
 NEAR_POSTURE = 1.0
 RRTCONNECT = "rrtconnect"
-
-
-@dataclass(frozen=True)
-class Demonstrations:
-    """``n`` demonstrations of one scene (see the module docstring for the file keys)."""
-
-    trajectories: np.ndarray
-    goals: np.ndarray
-    goal_rotations: np.ndarray
-    sub_area: np.ndarray
-    source: str
-    k: int
-    per_axis: int
-    seed: int
-    scene_name: str
-    scene_hash: str
-    joint_names: tuple[str, ...]
-
-    def __len__(self) -> int:
-        return len(self.trajectories)
-
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the ``.npz`` file (atomically); returns its path."""
-        target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(target.name + ".tmp.npz")
-        np.savez(
-            tmp,
-            format=np.array(DEMOS_FORMAT),
-            version=np.array(DEMOS_VERSION),
-            trajectories=np.asarray(self.trajectories, dtype=np.float64),
-            goals=np.asarray(self.goals, dtype=np.float64),
-            goal_rotations=np.asarray(self.goal_rotations, dtype=np.float64),
-            sub_area=np.asarray(self.sub_area, dtype=np.int64),
-            source=np.array(self.source),
-            k=np.array(self.k),
-            per_axis=np.array(self.per_axis),
-            seed=np.array(self.seed),
-            scene=np.array(self.scene_name),
-            scene_hash=np.array(self.scene_hash),
-            joint_names=np.array(self.joint_names),
-        )
-        os.replace(tmp, target)
-        return target
-
-    @classmethod
-    def load(cls, path: str | os.PathLike[str], scene: Scene | None = None) -> Demonstrations:
-        """Read a demonstrations file; with ``scene``, check it was made for that scene."""
-        source = Path(path)
-        try:
-            with (
-                open_bounded(source, "demonstrations file", ARRAY_LIMIT) as handle,
-                np.load(handle, allow_pickle=False) as data,
-            ):
-                if str(data["format"]) != DEMOS_FORMAT:
-                    raise ValueError(f"{source}: not a URPlanner demonstrations file")
-                if int(data["version"]) != DEMOS_VERSION:
-                    raise ValueError(f"{source}: demonstrations version {data['version']}")
-                demos = cls(
-                    trajectories=data["trajectories"],
-                    goals=data["goals"],
-                    goal_rotations=data["goal_rotations"],
-                    sub_area=data["sub_area"],
-                    source=str(data["source"]),
-                    k=int(data["k"]),
-                    per_axis=int(data["per_axis"]),
-                    seed=int(data["seed"]),
-                    scene_name=str(data["scene"]),
-                    scene_hash=str(data["scene_hash"]),
-                    joint_names=tuple(str(n) for n in data["joint_names"]),
-                )
-        except FileNotFoundError:
-            raise ValueError(f"{source}: demonstrations file not found") from None
-        except InputFileError as exc:
-            raise ValueError(str(exc)) from None
-        except KeyError as exc:
-            raise ValueError(f"{source}: demonstrations file lacks {exc}") from None
-        except ValueError:
-            raise
-        except Exception as exc:  # a truncated or foreign archive: zipfile, OSError, EOFError
-            raise ValueError(f"{source}: not a readable demonstrations file ({exc})") from None
-        if scene is not None and scene.content_hash != demos.scene_hash:
-            raise ValueError(
-                f"{source}: demonstrations are for scene '{demos.scene_name}', not '{scene.name}'"
-            )
-        return demos
 
 
 def sub_area_of(

@@ -22,6 +22,7 @@ from urplanner_core.planning.finish import (
     Timing,
 )
 from urplanner_core.planning.stages.base import Stage
+from urplanner_core.planning.stages.demos import Demos
 from urplanner_core.planning.stages.fallback import Fallback
 from urplanner_core.planning.stages.home import Home
 from urplanner_core.planning.stages.nominal import Nominal
@@ -65,12 +66,14 @@ def stage_key(stage: Stage) -> str:
 
 def default_chain(config: PipelineConfig) -> Chain:
     """The service's chain for ``config`` (its optional ``stages`` only): the direct
-    rollouts, the servo from the start, the proxy goal, the upright pose, then the legs
-    (via the region's centre, from home, after backing off) toward the goal (or its proxy)
-    and then toward the upright pose, and the classical fallback last."""
+    rollouts, the servo from the start, the fit's demonstrations, the proxy goal, the
+    upright pose, then the legs (via the region's centre, from home, after backing off)
+    toward the goal (or its proxy) and then toward the upright pose, and the classical
+    fallback last."""
     on = config.on
     stages: list[Stage] = [Rollouts()]
     stages += [Servo()] if on("servo") else []
+    stages += [Demos()] if on("demos") else []
     stages += [Proxy()] if on("proxy") else []
     stages += [Nominal()] if on("nominal") else []
     for aim in ("goal", "nominal") if on("nominal") else ("goal",):

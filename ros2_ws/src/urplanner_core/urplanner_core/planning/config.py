@@ -14,6 +14,7 @@ from urplanner_core.planning.timing import TimingConfig
 #: after the direct rollouts, then the terminal stage's options.
 STAGES: tuple[str, ...] = (
     "servo",
+    "demos",
     "proxy",
     "nominal",
     "via",
@@ -82,6 +83,8 @@ class PipelineConfig:
         stages: the optional stages that are on (:data:`STAGES`, any order; the chain's
             order is :func:`~urplanner_core.planning.chain.default_chain`'s): ``servo``
             (the terminal stage's servo from the start, for a goal within ``servo_radius``),
+            ``demos`` (a checked joint line onto one of the fit's verified demonstrations
+            toward a goal near the request's, then the demonstration),
             ``proxy`` (rollouts toward the nearest pose of the space the policy was trained
             for), ``nominal`` (toward the goal's position with the region's nominal
             orientation), ``via`` (two legs through the region's centre), ``home`` (from

@@ -1,10 +1,10 @@
 """Stage order from evidence: which later stage answers a policy's misses, and at what cost.
 
-After the direct rollouts, the chain holds a dozen learned stages (servo, proxy, nominal,
-via, home, retreat, each toward the goal and toward the upright pose). Which of them answers
-the calls a policy's own rollouts miss, and how fast, depends on the cell: on one a via leg
-answers most misses in 30 ms, on another only the retreat does. The evidence is measured
-once per policy, at fit time (:func:`~urplanner_core.evaluation.stage_evidence.
+After the direct rollouts, the chain holds a dozen learned stages (servo, demos, proxy,
+nominal, via, home, retreat, each toward the goal and toward the upright pose). Which of
+them answers the calls a policy's own rollouts miss, and how fast, depends on the cell: on
+one a via leg answers most misses in 30 ms, on another only the retreat does. The evidence
+is measured once per policy, at fit time (:func:`~urplanner_core.evaluation.stage_evidence.
 measure_stages`, ``urplanner stages measure``): the workcell call classes go through the
 service pipeline; every call the direct rollouts miss is then tried by each later stage
 alone, and each stage's tries, answers and wall time are stored beside the policy, in

@@ -53,6 +53,7 @@ import numpy as np
 
 from urplanner_core.agents.policy import Policy, PolicyError, load_policy_library
 from urplanner_core.clearance import ExactClearance
+from urplanner_core.demonstrations import DEMOS_FILE, Demonstrations
 from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.planning import errors, interface
 from urplanner_core.planning.cartesian import CartesianRequest, CartesianResponse, plan_cartesian
@@ -161,6 +162,18 @@ class PlanningPipeline:
                 self.evidence_notes[name] = note
             else:
                 self.evidence[name] = evidence
+        #: The fit's demonstrations by policy (``POLICIES/<policy>/demos.npz``, the
+        #: ``demos`` stage), and why a usable policy's file did not load.
+        self.demos: dict[str, Demonstrations] = {}
+        for name in self.planners:
+            path = self.policies[name].path
+            source = None if path is None else path.parent / path.stem / DEMOS_FILE
+            if source is None or not source.exists():
+                continue
+            try:
+                self.demos[name] = Demonstrations.load(source, scene)
+            except ValueError as exc:
+                self.evidence_notes[f"{name} demos"] = str(exc)
         self._orders: dict[tuple[str, bool], tuple[Chain, tuple[Stage, ...], float | None]] = {}
         # Shared by the request threads: its work data is per thread.
         self.exact: ExactClearance = new_exact_clearance(scene)
@@ -253,6 +266,7 @@ class PlanningPipeline:
             policy=policy,
             policy_object=None if policy is None else self.policies[policy],
             planners=None if policy is None else self.planners[policy],
+            demos=None if policy is None else self.demos.get(policy),
         )
         if req.escape is not None:
             turn = float(np.abs(req.escape[-1] - req.escape[0]).max())

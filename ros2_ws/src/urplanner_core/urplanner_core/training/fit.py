@@ -31,7 +31,9 @@ budget's end.
 
 The chosen policy is installed where the service finds it: ``POLICIES/<scene name>.pt``
 with a folder ``POLICIES/<scene name>/`` holding ``fit.json`` (what was tried, why it
-stopped, each rung's validation) and the chosen run's metrics and plots. A policy file
+stopped, each rung's validation), the chosen run's metrics and plots, the expert rung's
+verified RRTConnect demonstrations (``demos.npz``, the planner's ``demos`` stage) and the
+policy's stage evidence (``stages.json``, measured after the install). A policy file
 there that no fit of this cell installed is never replaced without ``overwrite``.
 
 Resumable: ``OUT/fit.json`` records every rung; a rerun skips finished rungs (their job
@@ -54,6 +56,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from urplanner_core.demonstrations import DEMOS_FILE
 from urplanner_core.errors import UserError
 from urplanner_core.training.jobs import JobError, JobStopped, TrainJob, _read_json, run_jobs
 
@@ -394,6 +397,11 @@ def _install(
             shutil.copyfile(out / chosen.folder / extra, folder / extra)
     if (out / chosen.folder / "policy_best.json").exists():
         shutil.copyfile(out / chosen.folder / "policy_best.json", folder / "validation.json")
+    # The expert rung's verified demonstrations, for the planner's demos stage.
+    demos = sorted(out.glob(f"*/expert/{DEMOS_FILE}"))
+    if demos:
+        shutil.copyfile(demos[0], folder / f".{DEMOS_FILE}.tmp")
+        os.replace(folder / f".{DEMOS_FILE}.tmp", folder / DEMOS_FILE)
     tmp = policies / f".{name}.pt.tmp"
     shutil.copyfile(source, tmp)
     os.replace(tmp, target)
@@ -448,10 +456,16 @@ def fit(
         last = k == len(config.climb()) - 1
         allowed = remaining if last else min(remaining, rung.share * config.budget_s)
         if not job.done and remaining < MIN_RUNG_S:
-            result.status = "not started"
-            result.note = f"{max(remaining, 0):.0f} s of the budget left"
+            # Too little budget to go on: a rung that ran before keeps its record and its
+            # validated policy (a rerun with the same budget installs the fit's best).
+            result.status = str(old.get("status", "not started"))
+            left = f"{max(remaining, 0):.0f} s of the budget left"
+            result.note = str(old.get("note", "")) or left
+            result.success, result.episode, result.tcp_length_m, result.classes = _validation(
+                out / folder
+            )
             status = "budget"
-            break
+            continue
         report(f"fit {name}: {rung.name}: {rung.why}")
         t0 = time.monotonic()
         with (

@@ -25,6 +25,7 @@ import numpy as np
 
 from urplanner_core.agents.policy import Policy
 from urplanner_core.clearance import ExactClearance
+from urplanner_core.demonstrations import Demonstrations
 from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.planning import interface
 from urplanner_core.planning.config import PipelineConfig
@@ -83,6 +84,8 @@ class StageContext:
         last_status: the status of the last classical plan (the answer's error code).
         goal_joins: the terminal stage's goal-configuration joins tried so far (at most
             :data:`~urplanner_core.planning.finish.JOIN_TRIES` per request).
+        demos: the policy's demonstrations (``POLICIES/<policy>/demos.npz``; ``None``:
+            none), for the ``demos`` stage.
     """
 
     scene: Scene
@@ -101,6 +104,7 @@ class StageContext:
     attempts: list[str] = field(default_factory=list)
     last_status: interface.PlanStatus = interface.PlanStatus.PLANNING_FAILED
     goal_joins: int = 0
+    demos: Demonstrations | None = None
 
     @property
     def terminal(self) -> TerminalConfig:
