@@ -143,3 +143,32 @@ def test_fit_installs_the_expert_rungs_demonstrations(scene, goal, demo_path, li
     assert target == policies / f"{scene.name}.pt"
     installed = Demonstrations.load(policies / scene.name / DEMOS_FILE, scene)
     np.testing.assert_array_equal(installed.trajectories[0], demo_path)
+
+
+def test_training_validation_measures_the_service_with_the_expert_demonstrations(
+    scene, tmp_path
+):
+    """The trainer validates through the service with the expert cache's demonstrations
+    (what the fit installs beside the policy): a seen validation call the untrained policy
+    misses is answered through a demonstration toward its goal."""
+    from urplanner_core.env.reach_env import EnvConfig
+    from urplanner_core.evaluation.workcell import run_class
+    from urplanner_core.training.trainer import VALIDATION_SEED, TrainConfig, Trainer
+
+    config = TrainConfig(
+        algo="ape2", critics=1, episodes=1, out=tmp_path / "run", env=EnvConfig(max_steps=10),
+        agent_overrides={"warmup_steps": 32, "hidden": (32, 32), "batch_size": 16},
+        eval_every=1, eval_goals=1,
+    )
+    trainer = Trainer(scene, config)
+    trainer.validation_classes = lambda: ["seen"]
+    assert trainer.evaluate_and_keep_best() == 0.0  # no demonstrations: missed
+    # The seen validation call's goal, drawn as validation draws it, and a demonstration.
+    probe = PlanningPipeline(scene, None, PipelineConfig(fallback=True))
+    call = run_class(scene, "seen", 1, probe, None, VALIDATION_SEED)[0]
+    assert call.learned.success, call.learned.message  # RRTConnect reaches it
+    demo = resample(call.learned.trajectory.positions, 80)
+    _demos(scene, call.base_T_goal, [demo]).save(tmp_path / "run" / "expert" / DEMOS_FILE)
+    fresh = Trainer(scene, config)
+    fresh.validation_classes = lambda: ["seen"]
+    assert fresh.evaluate_and_keep_best() == 1.0

@@ -108,6 +108,9 @@ class PlanningPipeline:
         rollout_planners: ``(actor, ape2)`` planners by policy name, replacing those built
             from the policies (a test's fake rollouts; the names must be usable policies).
         clock: the clock of deadlines and budgets (s; default ``time.perf_counter``).
+        demos: demonstrations by policy name for the ``demos`` stage, in place of the
+            files beside the policies (``POLICIES/<policy>/demos.npz``); training's
+            validation passes its expert cache's.
     """
 
     def __init__(
@@ -119,6 +122,7 @@ class PlanningPipeline:
         chain: Chain | None = None,
         rollout_planners: Mapping[str, RolloutPlanners] | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        demos: Mapping[str, Demonstrations] | None = None,
     ) -> None:
         self.scene = scene
         self.config = config or PipelineConfig()
@@ -164,8 +168,12 @@ class PlanningPipeline:
                 self.evidence[name] = evidence
         #: The fit's demonstrations by policy (``POLICIES/<policy>/demos.npz``, the
         #: ``demos`` stage), and why a usable policy's file did not load.
-        self.demos: dict[str, Demonstrations] = {}
+        self.demos: dict[str, Demonstrations] = {
+            name: d for name, d in (demos or {}).items() if name in self.planners
+        }
         for name in self.planners:
+            if name in self.demos:
+                continue
             path = self.policies[name].path
             source = None if path is None else path.parent / path.stem / DEMOS_FILE
             if source is None or not source.exists():

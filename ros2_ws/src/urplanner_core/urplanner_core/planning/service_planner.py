@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.agents.policy import Policy
+from urplanner_core.demonstrations import Demonstrations
 from urplanner_core.planning.interface import PlanResult, PlanStatus
 from urplanner_core.planning.path import JointPath
 from urplanner_core.planning.pipeline import PipelineConfig, PlanningPipeline, PlanningRequest
@@ -33,10 +34,11 @@ def learned_pipeline(
     scene: Scene,
     policies: Mapping[str, Policy] | str | Path | None,
     config: PipelineConfig | None = None,
+    demos: Mapping[str, Demonstrations] | None = None,
 ) -> PlanningPipeline:
     """The service's pipeline in ``scene`` with the fallback off (``config``'s other
-    settings): learned answers only."""
-    return PlanningPipeline(scene, policies, service_config(config))
+    settings): learned answers only; ``demos`` as :class:`PlanningPipeline` takes them."""
+    return PlanningPipeline(scene, policies, service_config(config), demos=demos)
 
 
 class ServicePlanner:

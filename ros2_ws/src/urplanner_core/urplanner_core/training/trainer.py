@@ -39,6 +39,7 @@ from urplanner_core.agents.buffer import ReplayBuffer, expert_count, sample_mixe
 from urplanner_core.agents.config import AgentConfig, algorithm_config
 from urplanner_core.agents.policy import save_policy
 from urplanner_core.config_fields import check_ranges, in_range
+from urplanner_core.demonstrations import DEMOS_FILE, Demonstrations
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
 from urplanner_core.errors import UserError
@@ -811,7 +812,9 @@ class Trainer:
         tmp = self.out / "policy_eval.pt.tmp"
         self._save_policy(tmp)
         policy = load_policy(tmp, self.scene)
-        pipeline = learned_pipeline(self.scene, {policy.name: policy})
+        demos = self._validation_demos()
+        by_name = None if demos is None else {policy.name: demos}
+        pipeline = learned_pipeline(self.scene, {policy.name: policy}, demos=by_name)
         classes: dict[str, dict[str, float | str]] = {}
         lengths: list[float] = []
         for label in self.validation_classes():
@@ -841,6 +844,21 @@ class Trainer:
         if self.metrics:
             self.metrics[-1]["eval_success"] = success
         return success
+
+    def _validation_demos(self) -> Demonstrations | None:
+        """The expert cache's demonstrations (``OUT/expert/demos.npz``, written with
+        ``--expert demos`` or ``ed2``): ``urplanner fit`` installs them beside the policy,
+        so the service's ``demos`` stage has them, and validation measures that service.
+        ``None`` without them (or when they do not load: noted once)."""
+        if not hasattr(self, "_demos"):
+            source = self.out / "expert" / DEMOS_FILE
+            self._demos: Demonstrations | None = None
+            if source.exists():
+                try:
+                    self._demos = Demonstrations.load(source, self.scene)
+                except ValueError as exc:
+                    print(f"urplanner: train: validation without demonstrations: {exc}")
+        return self._demos
 
     def _save_policy(self, path: Path) -> None:
         save_policy(
