@@ -122,10 +122,10 @@ def test_demonstrations_of_another_scene_are_not_used(scene, goal, demo_path, li
     try:
         pipeline = PlanningPipeline(scene, library, ONLY_DEMOS)
         assert pipeline.demos == {}
-        assert "not 'default'" in pipeline.evidence_notes["untrained demos"]
+        assert "not 'default'" in pipeline.demos_notes["untrained"]
         target.write_bytes(b"not an archive")
         pipeline = PlanningPipeline(scene, library, ONLY_DEMOS)
-        assert "not a readable demonstrations file" in pipeline.evidence_notes["untrained demos"]
+        assert "not a readable demonstrations file" in pipeline.demos_notes["untrained"]
     finally:
         target.unlink(missing_ok=True)
 

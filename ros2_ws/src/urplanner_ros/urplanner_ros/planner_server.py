@@ -287,6 +287,8 @@ class PlannerServer(Node):
         self.get_logger().debug(
             f"{self.planner.size} planner workers, warmed up in {info.warm_up * 1e3:.0f} ms"
         )
+        for line in info.notes:
+            self.get_logger().info(line)
         for name, why in info.skipped.items():
             if name in info.for_other_scenes:
                 self.get_logger().info(f"policy {name} is for another workcell: {why}")

@@ -96,6 +96,8 @@ class WorkerInfo:
         content_hash: the worker scene's :attr:`~urplanner_core.scene.scene.Scene.content_hash`.
         robot: the worker robot's name.
         warm_up: seconds the warm-up took.
+        notes: why a usable policy's stage evidence or demonstrations are not used (one
+            line each; the chain's order, no demos stage).
     """
 
     default_policy: str | None
@@ -104,6 +106,7 @@ class WorkerInfo:
     content_hash: str
     robot: str
     warm_up: float
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,12 @@ def _serve(conn: Connection, spec: PipelineSpec) -> None:
                 scene.content_hash,
                 scene.robot.name,
                 warm,
+                tuple(
+                    [f"policy {n}: stage evidence not used: {w}"
+                     for n, w in pipeline.evidence_notes.items()]
+                    + [f"policy {n}: demonstrations not used: {w}"
+                       for n, w in pipeline.demos_notes.items()]
+                ),
             ),
         )
     )

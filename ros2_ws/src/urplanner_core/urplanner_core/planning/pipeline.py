@@ -168,6 +168,7 @@ class PlanningPipeline:
                 self.evidence[name] = evidence
         #: The fit's demonstrations by policy (``POLICIES/<policy>/demos.npz``, the
         #: ``demos`` stage), and why a usable policy's file did not load.
+        self.demos_notes: dict[str, str] = {}
         self.demos: dict[str, Demonstrations] = {
             name: d for name, d in (demos or {}).items() if name in self.planners
         }
@@ -181,7 +182,7 @@ class PlanningPipeline:
             try:
                 self.demos[name] = Demonstrations.load(source, scene)
             except ValueError as exc:
-                self.evidence_notes[f"{name} demos"] = str(exc)
+                self.demos_notes[name] = str(exc)
         self._orders: dict[tuple[str, bool], tuple[Chain, tuple[Stage, ...], float | None]] = {}
         # Shared by the request threads: its work data is per thread.
         self.exact: ExactClearance = new_exact_clearance(scene)
