@@ -126,6 +126,13 @@ def test_demonstrations_of_another_scene_are_not_used(scene, goal, demo_path, li
         target.write_bytes(b"not an archive")
         pipeline = PlanningPipeline(scene, library, ONLY_DEMOS)
         assert "not a readable demonstrations file" in pipeline.demos_notes["untrained"]
+        # Arrays that do not fit the robot are refused by name, not used.
+        wrong = _demos(scene, goal, [demo_path[:, :5]])
+        wrong.save(target)
+        pipeline = PlanningPipeline(scene, library, ONLY_DEMOS)
+        assert "trajectories must be (n, N, 7)" in pipeline.demos_notes["untrained"]
+        request = PlanningRequest(goal, scene.start_configuration)
+        assert not pipeline.plan(request, np.random.default_rng(0)).success
     finally:
         target.unlink(missing_ok=True)
 

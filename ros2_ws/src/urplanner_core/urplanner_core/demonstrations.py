@@ -17,6 +17,7 @@ the policy file), ``k`` (demonstrations per sub-area), ``per_axis``, ``seed``, a
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -116,7 +117,29 @@ class Demonstrations:
             raise ValueError(
                 f"{source}: demonstrations are for scene '{demos.scene_name}', not '{scene.name}'"
             )
+        if scene is not None:
+            demos.check(scene.robot.joint_names, source)
         return demos
+
+    def check(self, joint_names: Sequence[str], source: object = "demonstrations") -> None:
+        """``ValueError`` naming ``source`` unless the arrays are consistent: ``(n, N, dof)``
+        finite trajectories of ``joint_names``' robot, ``(n, 3)`` goals and ``(n, 3, 3)``
+        goal rotations."""
+        traj = np.asarray(self.trajectories)
+        n, dof = len(traj), len(joint_names)
+        problems = []
+        if traj.ndim != 3 or traj.shape[2] != dof or traj.shape[1] < 1:
+            problems.append(f"trajectories must be (n, N, {dof}), not {traj.shape}")
+        elif not np.all(np.isfinite(traj)):
+            problems.append("trajectories have NaN or inf entries")
+        if np.shape(self.goals) != (n, 3) or not np.all(np.isfinite(self.goals)):
+            problems.append(f"goals must be ({n}, 3) finite positions")
+        if np.shape(self.goal_rotations) != (n, 3, 3):
+            problems.append(f"goal_rotations must be ({n}, 3, 3)")
+        if tuple(self.joint_names) != tuple(joint_names):
+            problems.append(f"joint names {list(self.joint_names)} are not the robot's")
+        if problems:
+            raise ValueError(f"{source}: " + "; ".join(problems))
 
 
 def _npz(handle: BinaryIO, source: Path) -> np.lib.npyio.NpzFile:
