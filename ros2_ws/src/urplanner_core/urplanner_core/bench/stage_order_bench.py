@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from urplanner_core.bench.env_bench import write_section
+from urplanner_core.bench.workcell_bench import parse_classes
 from urplanner_core.errors import UserError
 from urplanner_core.evaluation.stage_evidence import MEASURE_CLASSES
 from urplanner_core.evaluation.workcell import CLASSES, rollout_answered, run_class
@@ -102,10 +103,7 @@ def run(args: argparse.Namespace) -> int:
     """Run every scene, print the table, write it into ``--out``."""
     if args.n < 1:
         raise UserError("--n must be >= 1")
-    classes = [c.strip() for c in args.classes.split(",") if c.strip()]
-    unknown = [c for c in classes if c not in CLASSES]
-    if unknown or not classes:
-        raise UserError(f"--classes: unknown {unknown} (choose from {', '.join(CLASSES)})")
+    classes = parse_classes(args.classes)
     policies = args.policies or models_dir() / "policies"
     rows, notes = [], []
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:

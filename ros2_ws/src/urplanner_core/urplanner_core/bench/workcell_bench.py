@@ -169,14 +169,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def parse_classes(text: str) -> list[str]:
+    """The ``--classes`` list: comma-separated of :data:`CLASSES` (``UserError`` else)."""
+    classes = [c.strip() for c in text.split(",") if c.strip()]
+    unknown = [c for c in classes if c not in CLASSES]
+    if unknown or not classes:
+        raise UserError(f"--classes: unknown {unknown} (choose from {', '.join(CLASSES)})")
+    return classes
+
+
 def run(args: argparse.Namespace) -> int:
     """Run every scene, print the table, write it into ``--out``."""
     if args.n < 1:
         raise UserError("--n must be >= 1")
-    classes = [c.strip() for c in args.classes.split(",") if c.strip()]
-    unknown = [c for c in classes if c not in CLASSES]
-    if unknown or not classes:
-        raise UserError(f"--classes: unknown {unknown} (choose from {', '.join(CLASSES)})")
+    classes = parse_classes(args.classes)
     if args.rotated_yaw is not None and not 0 < args.rotated_yaw <= 180:
         raise UserError("--rotated-yaw must be in (0, 180] degrees")
     stages = frozenset(x.strip() for x in args.stages.split(",") if x.strip()) - {"none"}

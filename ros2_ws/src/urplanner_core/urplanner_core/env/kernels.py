@@ -399,6 +399,15 @@ def _evaluate(
     return obs, reward, e_p_out, e_o_out, angle_out, collided, done_out, tcp_out
 
 
+def _geometry(data: KernelData) -> tuple:
+    """The robot and box arrays the segment kernels read, as one tuple."""
+    return (
+        data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
+        data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
+        data.box_hi, data.seg_pad,
+    )  # fmt: skip
+
+
 def segments_free(
     data: KernelData, q_from: np.ndarray, q_to: np.ndarray, step: float
 ) -> np.ndarray:
@@ -407,76 +416,39 @@ def segments_free(
     q_from)``, ``i = 1 … n``, ``n = max(1, ceil(max |Δq| / step))``, each by the slab test
     of :func:`evaluate_uoar`, stopping at a segment's first overlap."""
     return _segments_free(
-        _arg(q_from),
-        _arg(np.atleast_2d(q_to)),
-        float(step),
-        data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
-        data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
-        data.box_hi, data.seg_pad,
+        _arg(q_from), _arg(np.atleast_2d(q_to)), float(step), _geometry(data)
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _scratch(dof: int, n_points: int) -> tuple:  # pragma: no cover - compiled
+    """Work arrays of :func:`_segment_free`: frames, rotations, points, a configuration."""
+    return (
+        np.empty((dof + 1, 3, 3)), np.empty((dof + 1, 3)), np.empty((3, 3)),
+        np.empty((3, 3)), np.empty((n_points, 3)), np.empty(dof),
     )  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True)
 def _segments_free(
-    q_from: np.ndarray,
-    q_to: np.ndarray,
-    step: float,
-    axis_k: np.ndarray,
-    axis_kk: np.ndarray,
-    parent_rot: np.ndarray,
-    parent_pos: np.ndarray,
-    seg_joint: np.ndarray,
-    seg_local: np.ndarray,
-    box_rot: np.ndarray,
-    box_trans: np.ndarray,
-    box_half: np.ndarray,
-    box_lo: np.ndarray,
-    box_hi: np.ndarray,
-    seg_pad: np.ndarray,
+    q_from: np.ndarray, q_to: np.ndarray, step: float, geo: tuple
 ) -> np.ndarray:  # pragma: no cover - compiled; tested against the batched evaluation
-    dof = q_from.shape[0]
-    rot = np.empty((dof + 1, 3, 3))
-    pos = np.empty((dof + 1, 3))
-    axis_rot = np.empty((3, 3))
-    local = np.empty((3, 3))
-    pts = np.empty((seg_joint.shape[0], 3))
-    q = np.empty(dof)
+    work = _scratch(q_from.shape[0], geo[4].shape[0])
     free = np.ones(q_to.shape[0], dtype=np.bool_)
     for k in range(q_to.shape[0]):
-        free[k] = _segment_free(
-            q_from, q_to[k], step, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
-            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
-            rot, pos, axis_rot, local, pts, q,
-        )  # fmt: skip
+        free[k] = _segment_free(q_from, q_to[k], step, geo, work)
     return free
 
 
 @numba.njit(cache=True, nogil=True)
 def _segment_free(
-    q_from: np.ndarray,
-    q_to: np.ndarray,
-    step: float,
-    axis_k: np.ndarray,
-    axis_kk: np.ndarray,
-    parent_rot: np.ndarray,
-    parent_pos: np.ndarray,
-    seg_joint: np.ndarray,
-    seg_local: np.ndarray,
-    box_rot: np.ndarray,
-    box_trans: np.ndarray,
-    box_half: np.ndarray,
-    box_lo: np.ndarray,
-    box_hi: np.ndarray,
-    seg_pad: np.ndarray,
-    rot: np.ndarray,
-    pos: np.ndarray,
-    axis_rot: np.ndarray,
-    local: np.ndarray,
-    pts: np.ndarray,
-    q: np.ndarray,
+    q_from: np.ndarray, q_to: np.ndarray, step: float, geo: tuple, work: tuple
 ) -> bool:  # pragma: no cover - compiled
     """One straight segment ``q_from → q_to`` (both ``(dof,)``), densified as in
-    :func:`segments_free`; the rest are scratch arrays."""
+    :func:`segments_free`; ``geo`` is :func:`_geometry`'s, ``work`` :func:`_scratch`'s."""
+    axis_k, axis_kk, parent_rot, parent_pos, seg_joint, seg_local = geo[:6]
+    box_rot, box_trans, box_half, box_lo, box_hi, seg_pad = geo[6:]
+    rot, pos, axis_rot, local, pts, q = work
     dof = q_from.shape[0]
     widest = 0.0
     for jn in range(dof):
@@ -502,39 +474,14 @@ def greedy_shortcut_pass(
     (:func:`urplanner_core.planning.shortcut._greedy_pass_python`, its reference: the same
     segments checked in the same order, each by :func:`segments_free`'s test at ``coarse``
     or ``fine`` rad), compiled: one call instead of one per segment check."""
-    return _greedy_pass(
-        _arg(q_path), float(coarse), float(fine),
-        data.axis_k, data.axis_kk, data.parent_rot, data.parent_pos, data.seg_joint,
-        data.seg_local, data.box_rot, data.box_trans, data.box_half, data.box_lo,
-        data.box_hi, data.seg_pad,
-    )  # fmt: skip
+    return _greedy_pass(_arg(q_path), float(coarse), float(fine), _geometry(data))
 
 
 @numba.njit(cache=True, nogil=True)
 def _greedy_pass(
-    qp: np.ndarray,
-    coarse: float,
-    fine: float,
-    axis_k: np.ndarray,
-    axis_kk: np.ndarray,
-    parent_rot: np.ndarray,
-    parent_pos: np.ndarray,
-    seg_joint: np.ndarray,
-    seg_local: np.ndarray,
-    box_rot: np.ndarray,
-    box_trans: np.ndarray,
-    box_half: np.ndarray,
-    box_lo: np.ndarray,
-    box_hi: np.ndarray,
-    seg_pad: np.ndarray,
+    qp: np.ndarray, coarse: float, fine: float, geo: tuple
 ) -> np.ndarray:  # pragma: no cover - compiled; tested against the Python pass
-    dof = qp.shape[1]
-    rot = np.empty((dof + 1, 3, 3))
-    pos = np.empty((dof + 1, 3))
-    axis_rot = np.empty((3, 3))
-    local = np.empty((3, 3))
-    pts = np.empty((seg_joint.shape[0], 3))
-    q = np.empty(dof)
+    work = _scratch(qp.shape[1], geo[4].shape[0])
     keep = np.empty(qp.shape[0], dtype=np.int64)
     keep[0] = 0
     count = 1
@@ -542,32 +489,18 @@ def _greedy_pass(
     last = qp.shape[0] - 1
     while i < last:
         lo, hi = i + 1, last
-        if _segment_free(
-            qp[i], qp[last], coarse, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
-            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
-            rot, pos, axis_rot, local, pts, q,
-        ) and _segment_free(
-            qp[i], qp[last], fine, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
-            seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
-            rot, pos, axis_rot, local, pts, q,
-        ):  # fmt: skip
+        if _segment_free(qp[i], qp[last], coarse, geo, work) and _segment_free(
+            qp[i], qp[last], fine, geo, work
+        ):
             lo = last
         while hi - lo > 1:
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                if _segment_free(
-                    qp[i], qp[mid], coarse, axis_k, axis_kk, parent_rot, parent_pos,
-                    seg_joint, seg_local, box_rot, box_trans, box_half, box_lo, box_hi,
-                    seg_pad, rot, pos, axis_rot, local, pts, q,
-                ):  # fmt: skip
+                if _segment_free(qp[i], qp[mid], coarse, geo, work):
                     lo = mid
                 else:
                     hi = mid
-            if lo == i + 1 or _segment_free(
-                qp[i], qp[lo], fine, axis_k, axis_kk, parent_rot, parent_pos, seg_joint,
-                seg_local, box_rot, box_trans, box_half, box_lo, box_hi, seg_pad,
-                rot, pos, axis_rot, local, pts, q,
-            ):  # fmt: skip
+            if lo == i + 1 or _segment_free(qp[i], qp[lo], fine, geo, work):
                 break
             hi, lo = lo, i + 1
         keep[count] = lo
