@@ -142,6 +142,48 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     assert isinstance(path, toppra.SplineInterpolator)
 
 
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka"])
+def test_direct_solver_loop_is_toppras_solve_to_the_bit(scene_name):
+    """``rest_to_rest_velocities`` calls toppra's seidel solver stage by stage; its path
+    velocities equal ``compute_parameterization``'s exactly, on fine and service grids,
+    random paths and scalings."""
+    from toppra import algorithm, constraint
+
+    from urplanner_core.planning.timing import (
+        _gridpoints,
+        _spline_paths,
+        rest_to_rest_velocities,
+    )
+
+    robot = load_scene(scene_name).robot
+    rng = np.random.default_rng(7)
+    for trial in range(8):
+        lo, hi = robot.lower * 0.8, robot.upper * 0.8
+        q = rng.uniform(lo, hi, size=(int(rng.integers(2, 6)), robot.dof))
+        span = None if trial % 2 else 0.15
+        path = _spline_paths(q, 0.05, robot.lower, robot.upper, 1e-9, span)[0]()
+        scale = float(rng.uniform(0.1, 1.0))
+        grid = _gridpoints(path, 1 + trial % 4, None if span is None else 0.075)
+
+        def instance(path=path, scale=scale, grid=grid):
+            return algorithm.TOPPRA(
+                [
+                    constraint.JointVelocityConstraint(robot.velocity_limits * scale),
+                    constraint.JointAccelerationConstraint(robot.acceleration_limits * scale),
+                ],
+                path,
+                gridpoints=grid,
+                solver_wrapper="seidel",
+            )
+
+        ours = rest_to_rest_velocities(instance())
+        reference = instance()
+        reference.compute_parameterization(0.0, 0.0)
+        assert ours is not None
+        np.testing.assert_array_equal(ours, reference.problem_data.sd_vec)
+        assert ours[0] == ours[-1] == 0.0 and np.all(ours[1:-1] > 0)
+
+
 def test_time_scaling_keeps_the_path_and_stays_near_optimal(scene, rrt_path):
     """Uniform time scaling t -> k t: same path, within limits, close to TOPP-RA's time."""
     import toppra

@@ -38,6 +38,8 @@ from scipy.interpolate import PchipInterpolator
 from toppra import algorithm as toppra_algorithm
 from toppra import constraint as toppra_constraint
 from toppra.algorithm import ParameterizationReturnCode
+from toppra.constants import SMALL as TOPPRA_SMALL
+from toppra.constants import TINY as TOPPRA_TINY
 from toppra.interpolator import AbstractGeometricPath
 
 from urplanner_core.env.space import densify
@@ -316,6 +318,61 @@ class _Parameterization:
         )
 
 
+def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | None:
+    """TOPP-RA's rest-to-rest path velocities ``ṡ_i (N+1,)`` on ``instance``'s grid, or
+    ``None`` where its solve needs its own numerical-recovery path.
+
+    This is ``instance.compute_parameterization(0, 0)`` step for step: the backward pass of
+    controllable sets and the greedy forward pass, each stage an LP solved by toppra's
+    compiled seidel solver wrapper with the same objective vectors, bounds and clamps
+    (``TINY``, the 0.9999 shrink), so the result is the same to the last bit (tested).
+    toppra wraps every solver call in per-stage Python (new arrays, NaN and logging checks)
+    that costs ~10x the compiled solve; this loop calls the solver directly. Where toppra
+    would take a recovery branch (a NaN controllable set, an uncontrollable start, a forward
+    step that needs its retries), this returns ``None`` and the caller runs toppra's own
+    ``compute_parameterization``.
+    """
+    solver = instance.solver_wrapper
+    n = solver.get_no_stages()
+    deltas = solver.get_deltas()
+    n_vars = solver.get_no_vars()
+    upper = np.zeros(n_vars)
+    upper[0], upper[1] = 1e-9, -1.0
+    lower = -upper
+    k_lo = np.zeros(n + 1)
+    k_hi = np.zeros(n + 1)  # K[N] = [0, 0]: at rest at the end
+    solve = solver.solve_stagewise_optim
+    nan = math.nan
+    solver.setup_solver()
+    try:
+        for i in range(n - 1, -1, -1):
+            hi = solve(i, None, upper, nan, nan, k_lo[i + 1], k_hi[i + 1])[1]
+            lo = solve(i, None, lower, nan, nan, k_lo[i + 1], k_hi[i + 1])[1]
+            if math.isnan(lo) or math.isnan(hi):
+                return None
+            k_lo[i], k_hi[i] = max(lo, 0.0), hi
+    finally:
+        solver.close_solver()
+    if TOPPRA_SMALL < k_lo[0] or k_hi[0] + TOPPRA_SMALL < 0.0:
+        return None  # the start at rest is not controllable
+    xs = np.zeros(n + 1)
+    step = np.zeros(n_vars)
+    step[1] = -1.0
+    solver.setup_solver()
+    try:
+        for i in range(n):
+            step[0] = -2.0 * deltas[i]
+            u = solve(i, None, step, xs[i], xs[i], k_lo[i + 1], k_hi[i + 1])[0]
+            if math.isnan(u):
+                return None
+            x_next = xs[i] + 2 * deltas[i] * u
+            x_next = max(x_next - TOPPRA_TINY, 0.9999 * x_next)
+            xs[i + 1] = min(k_hi[i + 1], max(k_lo[i + 1], x_next))
+    finally:
+        solver.close_solver()
+    return np.sqrt(xs)
+
+
 def _ratio(values: np.ndarray, limits: np.ndarray) -> float:
     return float(np.max(np.abs(values) / limits))
 
@@ -405,14 +462,17 @@ def _time_along(
         ),
         solver_wrapper="seidel",
     )
-    instance.compute_parameterization(0.0, 0.0)
-    data = instance.problem_data
-    if data.return_code != ParameterizationReturnCode.Ok:
-        raise TimingError(
-            "TOPP-RA found no feasible time parameterization of the path "
-            f"({n_waypoints} waypoints) within the scaled limits"
-        )
-    param = _Parameterization(data.gridpoints, data.sd_vec, path)
+    sd = rest_to_rest_velocities(instance)
+    if sd is None:
+        instance.compute_parameterization(0.0, 0.0)
+        data = instance.problem_data
+        if data.return_code != ParameterizationReturnCode.Ok:
+            raise TimingError(
+                "TOPP-RA found no feasible time parameterization of the path "
+                f"({n_waypoints} waypoints) within the scaled limits"
+            )
+        sd = data.sd_vec
+    param = _Parameterization(instance.problem_data.gridpoints, sd, path)
     if not (math.isfinite(param.duration) and param.duration > 0.0):
         raise TimingError(f"TOPP-RA returned an invalid duration {param.duration}")
     # Check on a grid 4x finer than the output (which is every 4th point of it); uniform
