@@ -103,12 +103,25 @@ def _near_pair(scene, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
             return q0, q_goal
 
 
+def _servo_both_ways(scene, q0, goal, cfg=None, pos_tol=1e-3, rot_tol=0.01):
+    """:func:`terminal_stage` with the compiled plain steps (the service's) and all in
+    Python (their definition): the same waypoints (to rounding), outcome and message."""
+    checker = SegmentChecker(scene)
+    fast = terminal_stage(scene, q0, goal, pos_tol, rot_tol, cfg, checker)
+    slow = terminal_stage(scene, q0, goal, pos_tol, rot_tol, cfg, checker, compiled=False)
+    assert (fast.reached, fast.message) == (slow.reached, slow.message)
+    assert fast.waypoints.shape == slow.waypoints.shape
+    np.testing.assert_allclose(fast.waypoints, slow.waypoints, rtol=0, atol=1e-9)
+    assert fast.position_error == pytest.approx(slow.position_error, abs=1e-12)
+    return fast
+
+
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka"])
 def test_terminal_stage_reaches_a_tenth_of_a_millimetre(scene_name):
     scene = load_scene(scene_name)
     q0, q_goal = _near_pair(scene)
     goal = scene.robot.tcp_pose(q_goal)
-    out = terminal_stage(scene, q0, goal, 1e-4, 1e-3)
+    out = _servo_both_ways(scene, q0, goal, None, 1e-4, 1e-3)
     assert out.reached, out.message
     final = scene.robot.tcp_pose(out.waypoints[-1])
     assert np.linalg.norm(final[:3, 3] - goal[:3, 3]) <= 1e-4
@@ -118,6 +131,47 @@ def test_terminal_stage_reaches_a_tenth_of_a_millimetre(scene_name):
     assert steps.max() <= TerminalConfig().step_limit + 1e-12
     assert path_is_free(scene, np.vstack([q0, out.waypoints]))
     assert scene.robot.within_limits(out.waypoints).all()
+
+
+@pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "scenario3_panda_complex"])
+def test_compiled_servo_steps_are_the_python_servo(scene_name, monkeypatch):
+    """From starts 1-9 cm and up to ~1 rad of wrist turn from the goal (halved steps,
+    clamps at the limits), the compiled plain steps take the Python servo's steps, and
+    they take most of them (the kernel hands back only the other branches; the branch
+    tests below compare both ways too)."""
+    from urplanner_core.env import kernels
+
+    taken = []
+    servo = kernels.servo_steps
+
+    def counted(*args):
+        out = servo(*args)
+        taken.append(out[0])
+        return out
+
+    monkeypatch.setattr(kernels, "servo_steps", counted)
+    scene = load_scene(scene_name)
+    robot = scene.robot
+    rng = np.random.default_rng(11)
+    reached = steps = 0
+    for case in range(20):
+        while True:
+            q_goal = np.clip(
+                scene.start_configuration + rng.uniform(-0.8, 0.8, robot.dof),
+                robot.lower + 0.002, robot.upper - 0.002,
+            )
+            noise = rng.normal(0.0, 0.02 + 0.02 * (case % 3), robot.dof)
+            noise[-3:] += rng.uniform(-1.0, 1.0, 3) * (case % 2)
+            q0 = robot.clip(q_goal + noise)
+            goal = robot.tcp_pose(q_goal)
+            gap = np.linalg.norm(robot.tcp_pose(q0)[:3, 3] - goal[:3, 3])
+            if gap < 0.095 and not in_collision(scene, np.stack([q0, q_goal])).any():
+                break
+        out = _servo_both_ways(scene, q0, goal)
+        reached += out.reached
+        steps += len(out.waypoints)
+    assert reached >= 10
+    assert sum(taken) >= 0.8 * steps
 
 
 @pytest.mark.parametrize("scene_name,joint", [("default", 3), ("scenario1_kuka", 2)])
@@ -131,7 +185,7 @@ def test_terminal_stage_works_around_a_joint_at_its_limit(scene_name, joint):
     q0[joint] = robot.upper[joint]
     beyond = q0.copy()
     beyond[joint] += 0.02
-    out = terminal_stage(scene, q0, robot.tcp_pose(beyond), 1e-3, 0.01)
+    out = _servo_both_ways(scene, q0, robot.tcp_pose(beyond))
     assert out.reached, out.message
     assert robot.within_limits(out.waypoints).all()
     assert out.waypoints[:, joint].max() <= robot.upper[joint]
@@ -149,14 +203,10 @@ def test_terminal_stage_stops_when_it_stalls():
     beyond = q0.copy()
     beyond[6] += 0.6
     goal = robot.tcp_pose(beyond)
-    creep = terminal_stage(
-        scene, q0, goal, 1e-3, 0.01, TerminalConfig(unwind=False, stall_steps=0)
-    )
+    creep = _servo_both_ways(scene, q0, goal, TerminalConfig(unwind=False, stall_steps=0))
     assert not creep.reached and "did not converge in 100 steps" in creep.message
     assert len(creep.waypoints) == 100
-    out = terminal_stage(
-        scene, q0, goal, 1e-3, 0.01, TerminalConfig(unwind=False, stall_steps=10)
-    )
+    out = _servo_both_ways(scene, q0, goal, TerminalConfig(unwind=False, stall_steps=10))
     assert not out.reached and "stalled: 10 steps without progress" in out.message
     assert 10 <= len(out.waypoints) < 100
     assert robot.within_limits(out.waypoints).all()
@@ -183,7 +233,7 @@ def test_terminal_stage_refuses_to_pass_through_an_expanded_obstacle(default_sce
     assert not in_collision(blocked, q0[None])[0]
     free = terminal_stage(scene_with_obstacles(scene, Boxes.empty()), q0, goal, 1e-3, 0.01)
     assert free.reached, free.message  # without the box the same goal is reached
-    out = terminal_stage(blocked, q0, goal, 1e-3, 0.01)
+    out = _servo_both_ways(blocked, q0, goal)
     assert not out.reached
     assert "terminal stage refused" in out.message and "'wall'" in out.message
     if len(out.waypoints):
@@ -264,7 +314,7 @@ def test_terminal_stage_unwinds_the_flange_joint_past_its_limit():
     turned = q0.copy()
     turned[6] += 0.5  # 3.36 rad: past the 3.05 rad limit; 3.36 − 2π = −2.92 is inside
     goal = robot.tcp_pose(turned)
-    out = terminal_stage(scene, q0, goal, 1e-3, 0.01)
+    out = _servo_both_ways(scene, q0, goal)
     assert out.reached, out.message
     path = np.vstack([q0, out.waypoints])
     assert robot.within_limits(out.waypoints).all()

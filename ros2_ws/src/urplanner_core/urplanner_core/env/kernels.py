@@ -843,3 +843,227 @@ def _ape2_rollout(
         if out[6][best] and not collided0:
             return path[: k + 2], errors[: k + 2], 0
     return path, errors, 2
+
+
+#: Why :func:`servo_steps` stopped: before a step that is not a plain descent step (the
+#: Python servo takes that one), or after the last allowed step.
+SERVO_HANDS_BACK, SERVO_ITERS_SPENT = 0, 1
+
+
+def servo_steps(
+    data: KernelData,
+    axes: np.ndarray,
+    q: np.ndarray,
+    goal: np.ndarray,
+    limits: np.ndarray,
+    settings: np.ndarray,
+    progress: np.ndarray,
+    out: np.ndarray,
+) -> tuple[int, int]:
+    """The terminal stage's plain servo steps
+    (:func:`urplanner_core.planning.terminal.terminal_stage`, its definition), compiled.
+
+    From ``q (dof,)``, steps that the Python loop would take without a branch of its own:
+    the pose error (position, rotation vector) toward ``goal (4, 4)``, the damped,
+    clamped least-squares step on the weighted error halved until it lowers the error, the
+    step's joint line free of the boxes at the check step. It stops *before* a step that
+    would take another branch (the aimed tolerance reached, the stall stop, no descent, a
+    blocked step, a rotation within 1e-3 rad of π) and hands that step back to the Python
+    loop, with its state as before the step.
+
+    Args:
+        data: the scene's constants (``SegmentChecker``'s).
+        axes: ``(dof, 3)`` the chain's joint axes.
+        limits: ``(2, dof)`` the servo's joint bounds (``lo``, ``hi``).
+        settings: ``[damping², step_limit, aim_pos, aim_rot, check_step, stall_steps,
+            orientation_weight, max_steps]``.
+        progress: ``[best, since_best]``, updated in place as the Python loop keeps them.
+        out: ``(max_steps, dof)``; the steps taken are its first rows.
+
+    Returns:
+        ``(steps taken, SERVO_HANDS_BACK or SERVO_ITERS_SPENT)``.
+    """
+    return _servo(
+        _arg(q), _arg(goal), _arg(axes), _arg(limits), _arg(settings), progress, out,
+        data.tcp_joint, data.tcp_rot, data.tcp_pos, _geometry(data),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _servo_errors(
+    q: np.ndarray,
+    goal: np.ndarray,
+    tcp_joint: int,
+    tcp_rot: np.ndarray,
+    tcp_pos: np.ndarray,
+    geo: tuple,
+    work: tuple,
+    err: np.ndarray,
+    tcp_p: np.ndarray,
+) -> bool:  # pragma: no cover - compiled; tested against the Python servo
+    """FK of ``q`` into ``work``'s frames, the pose error into ``err (6,)`` (``goal −
+    tcp``, rotation vector of ``R_goal R_tcpᵀ``) and the TCP position into ``tcp_p``;
+    False where the rotation is within 1e-3 rad of π (the Python path's other branch)."""
+    rot, pos, axis_rot, local, pts = work[0], work[1], work[2], work[3], work[4]
+    _fk_points(q, geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], rot, pos, axis_rot, local, pts)
+    tcp_r = np.empty((3, 3))
+    _matmul3(rot[tcp_joint], tcp_rot, tcp_r)
+    for i in range(3):
+        tcp_p[i] = (
+            rot[tcp_joint, i, 0] * tcp_pos[0]
+            + rot[tcp_joint, i, 1] * tcp_pos[1]
+            + rot[tcp_joint, i, 2] * tcp_pos[2]
+        ) + pos[tcp_joint, i]
+        err[i] = goal[i, 3] - tcp_p[i]
+    r = np.empty((3, 3))  # R_goal @ R_tcpᵀ
+    for i in range(3):
+        for j in range(3):
+            r[i, j] = (
+                goal[i, 0] * tcp_r[j, 0] + goal[i, 1] * tcp_r[j, 1] + goal[i, 2] * tcp_r[j, 2]
+            )
+    wx, wy, wz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    sin = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    angle = math.atan2(sin, min(1.0, max(-1.0, 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0))))
+    if angle >= math.pi - 1e-3:
+        return False
+    factor = 0.5 + angle * angle / 12.0 if angle < 1e-4 else angle / (2.0 * math.sin(angle))
+    err[3], err[4], err[5] = factor * wx, factor * wy, factor * wz
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _servo(
+    q0: np.ndarray,
+    goal: np.ndarray,
+    axes: np.ndarray,
+    limits: np.ndarray,
+    settings: np.ndarray,
+    progress: np.ndarray,
+    out: np.ndarray,
+    tcp_joint: int,
+    tcp_rot: np.ndarray,
+    tcp_pos: np.ndarray,
+    geo: tuple,
+) -> tuple[int, int]:  # pragma: no cover - compiled; tested against the Python servo
+    damping2, step_limit, aim_pos, aim_rot = settings[0], settings[1], settings[2], settings[3]
+    check_step, stall_steps, w_rot = settings[4], int(settings[5]), settings[6]
+    max_steps = int(settings[7])
+    dof = q0.shape[0]
+    work = _scratch(dof, geo[4].shape[0])
+    seg_work = _scratch(dof, geo[4].shape[0])
+    weight = np.array([1.0, 1.0, 1.0, w_rot, w_rot, w_rot])
+    q = q0.copy()
+    err = np.empty(6)
+    tcp_p = np.empty(3)
+    err_new = np.empty(6)
+    tcp_new = np.empty(3)
+    if not _servo_errors(q, goal, tcp_joint, tcp_rot, tcp_pos, geo, work, err, tcp_p):
+        return 0, SERVO_HANDS_BACK
+    jac = np.empty((6, dof))
+    eye = np.eye(6) * damping2
+    low = np.empty(dof)
+    high = np.empty(dof)
+    q_new = np.empty(dof)
+    best, since_best = progress[0], int(progress[1])
+    for n in range(max_steps):
+        pos_err = math.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+        rot_err = math.sqrt(err[3] ** 2 + err[4] ** 2 + err[5] ** 2)
+        if pos_err <= aim_pos and rot_err <= aim_rot:
+            return n, SERVO_HANDS_BACK
+        e_w = err * weight
+        cost = float(e_w @ e_w)
+        new_best, new_since = best, since_best
+        if cost < 0.9 * best:
+            new_best, new_since = cost, 0
+        else:
+            new_since += 1
+            if stall_steps > 0 and new_since >= stall_steps:
+                return n, SERVO_HANDS_BACK
+        # The weighted geometric Jacobian at q (ik.geometric_jacobian): joint j's axis in
+        # the base frame, and its cross product with the arm from the joint to the TCP.
+        rot, pos = work[0], work[1]
+        for j in range(dof):
+            r = rot[j + 1]
+            a0 = r[0, 0] * axes[j, 0] + r[0, 1] * axes[j, 1] + r[0, 2] * axes[j, 2]
+            a1 = r[1, 0] * axes[j, 0] + r[1, 1] * axes[j, 1] + r[1, 2] * axes[j, 2]
+            a2 = r[2, 0] * axes[j, 0] + r[2, 1] * axes[j, 1] + r[2, 2] * axes[j, 2]
+            d0 = tcp_p[0] - pos[j + 1, 0]
+            d1 = tcp_p[1] - pos[j + 1, 1]
+            d2 = tcp_p[2] - pos[j + 1, 2]
+            jac[0, j] = a1 * d2 - a2 * d1
+            jac[1, j] = a2 * d0 - a0 * d2
+            jac[2, j] = a0 * d1 - a1 * d0
+            jac[3, j], jac[4, j], jac[5, j] = a0 * w_rot, a1 * w_rot, a2 * w_rot
+        for j in range(dof):
+            low[j] = min(limits[0, j], q[j])
+            high[j] = max(limits[1, j], q[j])
+        dq = _servo_clamped_step(jac, e_w, q, low, high, eye, step_limit)
+        accepted = False
+        for _ in range(10):
+            for j in range(dof):
+                q_new[j] = min(max(q[j] + dq[j], low[j]), high[j])
+            if not _servo_errors(
+                q_new, goal, tcp_joint, tcp_rot, tcp_pos, geo, seg_work, err_new, tcp_new
+            ):
+                return n, SERVO_HANDS_BACK
+            e_new = err_new * weight
+            if float(e_new @ e_new) < cost:
+                accepted = True
+                break
+            dq = 0.5 * dq
+        if not accepted or not _segment_free(q, q_new, check_step, geo, seg_work):
+            return n, SERVO_HANDS_BACK
+        # A plain step: taken, with the bookkeeping of the step it was.
+        best, since_best = new_best, new_since
+        progress[0], progress[1] = best, since_best
+        q[:] = q_new
+        err[:] = err_new
+        if not _servo_errors(q, goal, tcp_joint, tcp_rot, tcp_pos, geo, work, err, tcp_p):
+            out[n] = q
+            return n + 1, SERVO_HANDS_BACK
+        out[n] = q
+    return max_steps, SERVO_ITERS_SPENT
+
+
+@numba.njit(cache=True, nogil=True)
+def _servo_clamped_step(
+    jac: np.ndarray,
+    e_w: np.ndarray,
+    q: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    eye: np.ndarray,
+    step_limit: float,
+) -> np.ndarray:  # pragma: no cover - compiled; terminal._clamped_step is its definition
+    dof = q.shape[0]
+    free = np.ones(dof, dtype=np.bool_)
+    j_free = np.empty_like(jac)
+    dq = np.zeros(dof)
+    for _ in range(dof):
+        for j in range(dof):
+            f = 1.0 if free[j] else 0.0
+            for i in range(6):
+                j_free[i, j] = jac[i, j] * f
+        x = np.linalg.solve(j_free @ j_free.T + eye, e_w)
+        dq = j_free.T @ x
+        any_blocked = False
+        for j in range(dof):
+            blocked = (q[j] <= low[j] + 1e-9 and dq[j] < 0) or (
+                q[j] >= high[j] - 1e-9 and dq[j] > 0
+            )
+            if blocked and free[j]:
+                any_blocked = True
+                free[j] = False
+        if not any_blocked:
+            break
+    peak = 0.0
+    for j in range(dof):
+        peak = max(peak, abs(dq[j]))
+    dq = dq / max(1.0, peak / step_limit)
+    fraction = np.inf
+    for j in range(dof):
+        if dq[j] > 0:
+            fraction = min(fraction, (high[j] - q[j]) / dq[j])
+        elif dq[j] < 0:
+            fraction = min(fraction, (low[j] - q[j]) / dq[j])
+    return dq * min(1.0, fraction)

@@ -24,6 +24,11 @@ class SegmentChecker:
         )
         self._goal = np.eye(4)
 
+    @property
+    def kernel_data(self) -> kernels.KernelData:
+        """The robot and expanded-box constants of the compiled tests (read-only)."""
+        return self._data
+
     def collides(self, q: np.ndarray) -> np.ndarray:
         """``(B,)`` True where a link segment of ``q (B, dof)`` overlaps an expanded box."""
         q = np.atleast_2d(np.asarray(q, dtype=float))

@@ -75,6 +75,7 @@ from urplanner_core.planning.request import (
 )
 from urplanner_core.planning.stages.aims import nominal_goal, proxy_goal
 from urplanner_core.planning.stages.base import FALLBACK_NAME, Stage, StageContext
+from urplanner_core.planning.terminal import terminal_stage
 from urplanner_core.planning.timing import TimingError, time_parameterize
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
@@ -212,6 +213,9 @@ class PlanningPipeline:
         self.segments.segments_free(q, q[None], check)
         self.segments.greedy_pass(np.stack([q, q]), check, check)  # the compiled shortcut
         self.segments.collides(q[None])  # the evaluation kernel's own entry (joint goals)
+        # The terminal stage's compiled servo steps, from 0.01 rad off a goal.
+        near = robot.clip(q + np.where(q + 0.01 <= robot.upper, 0.01, -0.01))
+        terminal_stage(self.scene, near, robot.tcp_pose(q), 1e-3, 1e-2, None, self.segments)
         for pair in self.planners.values():
             for planner in pair:  # μ(s) and APE2: both compiled loops
                 planner.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from urplanner_core.env import kernels
 from urplanner_core.env.segments import SegmentChecker
 from urplanner_core.env.space import densify, overlaps
 from urplanner_core.planning.ik import geometric_jacobian, pose_residual
@@ -144,6 +145,7 @@ def terminal_stage(
     orientation_tolerance: float,
     config: TerminalConfig | None = None,
     checker: SegmentChecker | None = None,
+    compiled: bool = True,
 ) -> TerminalResult:
     """Servo the TCP from ``q_start (dof,)`` onto ``base_T_goal (4, 4)`` (module docstring).
 
@@ -154,6 +156,10 @@ def terminal_stage(
         position_tolerance, orientation_tolerance: the request's tolerances (m, rad).
         config: settings.
         checker: the scene's compiled segment test (built here when not given).
+        compiled: take the plain descent steps in one compiled call
+            (:func:`~urplanner_core.env.kernels.servo_steps`); every other branch (the
+            unwind, escapes, recoveries, stops) stays in Python. False: every step in
+            Python, the definition the compiled steps are tested against.
     """
     cfg = config or TerminalConfig()
     checker = checker or SegmentChecker(scene)
@@ -194,7 +200,21 @@ def terminal_stage(
             err, pos_err, rot_err, poses = errors_at(q)
             path.append(q.copy())
     best, since_best = math.inf, 0
-    for _ in range(cfg.max_iters):
+    plain = None
+    if compiled and isinstance(checker, SegmentChecker):  # (a test's stand-in: Python)
+        plain = _PlainSteps(robot, checker, goal, lo, hi, aim_pos, aim_rot, cfg)
+    it = 0
+    while it < cfg.max_iters:
+        if plain is not None:
+            steps, best, since_best = plain(q, best, since_best, cfg.max_iters - it)
+            if len(steps):
+                path.extend(steps)
+                q = steps[-1].copy()
+                err, pos_err, rot_err, poses = errors_at(q)
+                it += len(steps)
+                if it >= cfg.max_iters:
+                    break
+        it += 1
         if pos_err <= aim_pos and rot_err <= aim_rot:
             return result(True)
         cost = float((err * weight) @ (err * weight))
@@ -241,6 +261,47 @@ def terminal_stage(
 
 
 _Errors = tuple[np.ndarray, float, float, np.ndarray]
+
+
+class _PlainSteps:
+    """The servo's plain descent steps from a configuration, compiled
+    (:func:`~urplanner_core.env.kernels.servo_steps`): ``(steps (n, dof), best,
+    since_best)`` with the stall bookkeeping as the Python loop keeps it. It stops before
+    any step the Python loop takes another branch for, which then takes it."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        checker: SegmentChecker,
+        goal: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        aim_pos: float,
+        aim_rot: float,
+        cfg: TerminalConfig,
+    ) -> None:
+        self._data = checker.kernel_data
+        self._axes = np.ascontiguousarray(robot.chain.axes, dtype=float)
+        self._goal = goal
+        self._limits = np.stack([lo, hi])
+        self._settings = np.array(
+            [
+                cfg.damping**2, cfg.step_limit, aim_pos, aim_rot, cfg.check_step,
+                float(cfg.stall_steps), cfg.orientation_weight, 0.0,
+            ]
+        )  # fmt: skip
+        self._out = np.empty((cfg.max_iters, robot.dof))
+
+    def __call__(
+        self, q: np.ndarray, best: float, since_best: int, max_steps: int
+    ) -> tuple[np.ndarray, float, int]:
+        self._settings[7] = max_steps
+        progress = np.array([best, float(since_best)])
+        n, _ = kernels.servo_steps(
+            self._data, self._axes, q, self._goal, self._limits, self._settings, progress,
+            self._out,
+        )  # fmt: skip
+        return self._out[:n].copy(), float(progress[0]), int(progress[1])
 
 
 def _descent(
