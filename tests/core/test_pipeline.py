@@ -142,6 +142,29 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     assert isinstance(path, toppra.SplineInterpolator)
 
 
+def test_compiled_cubic_evaluation_is_scipys(scene, rrt_path):
+    """The parameterization samples the spline (toppra's cubic, or PCHIP) and its two
+    derivatives in one compiled pass; it equals scipy's evaluation, at breakpoints, between
+    them and past the ends."""
+    from urplanner_core.planning.timing import (
+        PchipPath,
+        _cubic_pieces,
+        _eval_cubic,
+        _spline_paths,
+    )
+
+    robot = scene.robot
+    cubic = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9, 0.15)[0]()
+    pchip = PchipPath(*cubic.waypoints)
+    rng = np.random.default_rng(3)
+    for path in (cubic, pchip):
+        knots = path.waypoints[0]
+        s = np.concatenate([knots, rng.uniform(-0.1, knots[-1] + 0.1, 200)])
+        for order, ours in enumerate(_eval_cubic(*_cubic_pieces(path), s)):
+            np.testing.assert_allclose(ours, path(s, order), rtol=0, atol=1e-12)
+    assert _cubic_pieces(object()) is None
+
+
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka"])
 def test_direct_solver_loop_is_toppras_solve_to_the_bit(scene_name):
     """``rest_to_rest_velocities`` calls toppra's seidel solver stage by stage; its path

@@ -32,6 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 import toppra
 from scipy.interpolate import PchipInterpolator
@@ -300,6 +301,7 @@ class _Parameterization:
         self.t = np.concatenate([[0.0], np.cumsum(2 * ds / (self.sd[:-1] + self.sd[1:]))])
         self.duration = float(self.t[-1] - self.t[0])
         self.scale = 1.0
+        self._pieces = _cubic_pieces(path)
 
     def __call__(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions, velocities and accelerations ``(N, dof)`` at ``times`` (scaled)."""
@@ -310,12 +312,11 @@ class _Parameterization:
         s = np.clip(self.s[i] + dt * self.sd[i] + 0.5 * dt**2 * self.u[i], 0.0, self.s[-1])
         sd = (self.sd[i] + dt * self.u[i]) / k
         sdd = self.u[i] / k**2
-        dq = self.path(s, 1)
-        return (
-            self.path(s),
-            dq * sd[:, None],
-            self.path(s, 2) * (sd**2)[:, None] + dq * sdd[:, None],
-        )
+        if self._pieces is None:
+            q, dq, ddq = self.path(s), self.path(s, 1), self.path(s, 2)
+        else:  # the same piecewise cubic, its three evaluations in one compiled pass
+            q, dq, ddq = _eval_cubic(*self._pieces, np.ascontiguousarray(s))
+        return q, dq * sd[:, None], ddq * (sd**2)[:, None] + dq * sdd[:, None]
 
 
 def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | None:
@@ -371,6 +372,40 @@ def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | N
     finally:
         solver.close_solver()
     return np.sqrt(xs)
+
+
+def _cubic_pieces(path: AbstractGeometricPath) -> tuple[np.ndarray, np.ndarray] | None:
+    """The breakpoints ``(m + 1,)`` and coefficients ``(4, m, dof)`` of ``path``'s scipy
+    piecewise cubic (toppra's ``SplineInterpolator``, :class:`PchipPath`), else ``None``."""
+    poly = getattr(path, "cspl", None) or getattr(path, "_pchip", None)
+    c = getattr(poly, "c", None)
+    if c is None or c.ndim != 3 or c.shape[0] != 4:
+        return None
+    return np.ascontiguousarray(poly.x, dtype=float), np.ascontiguousarray(c, dtype=float)
+
+
+@numba.njit(cache=True, nogil=True)
+def _eval_cubic(
+    x: np.ndarray, c: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tested
+    """scipy's ``PPoly`` evaluation of a piecewise cubic and its first two derivatives at
+    ``s (n,)``: the piece of ``s`` by ``searchsorted(x, s, 'right') - 1`` clipped to the
+    pieces (scipy's interval rule, extrapolating at the ends), Horner in ``t = s - x_i``."""
+    m, dof = c.shape[1], c.shape[2]
+    n = s.shape[0]
+    q = np.empty((n, dof))
+    dq = np.empty((n, dof))
+    ddq = np.empty((n, dof))
+    idx = np.searchsorted(x, s, side="right") - 1
+    for k in range(n):
+        i = min(max(idx[k], 0), m - 1)
+        t = s[k] - x[i]
+        for j in range(dof):
+            c0, c1, c2, c3 = c[0, i, j], c[1, i, j], c[2, i, j], c[3, i, j]
+            q[k, j] = ((c0 * t + c1) * t + c2) * t + c3
+            dq[k, j] = (3.0 * c0 * t + 2.0 * c1) * t + c2
+            ddq[k, j] = 6.0 * c0 * t + 2.0 * c1
+    return q, dq, ddq
 
 
 def _ratio(values: np.ndarray, limits: np.ndarray) -> float:
