@@ -11,9 +11,10 @@ requests are in flight at once and a slow one blocks neither the others nor the
 joint_states subscription. A worker that dies mid-request gives that request a FAILURE
 answer; a replacement starts and the node keeps serving. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
-topic; the scene's markers are built once and each plan adds its TCP path and goal.
-Both are published by a guard-condition callback after the response has been sent, so
-the caller does not wait for them.
+topic (published only while a subscriber is matched); the scene's markers are built once
+and each plan adds its TCP path and goal (under a burst of answers, the last one's). Both
+are published by a guard-condition callback after the response has been sent, so the
+caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 ``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests
@@ -722,12 +723,20 @@ class PlannerServer(Node):
             response.orientation_error = float(result.orientation_error)
 
     def _publish_pending(self) -> None:
-        """Each answered plan on ``~/planned_trajectory``, and the scene with its TCP path."""
+        """Each answered plan on ``~/planned_trajectory`` (when a subscriber is matched:
+        the topic is volatile, so an unmatched message reaches no one), and the scene with
+        the latest plan's TCP path on ``~/markers`` (latched; a burst of answers publishes
+        only its last, which replaces the others' markers anyway)."""
+        latest = None
+        # One callback of the mutually exclusive io group at a time: no lock needed.
+        send = self.trajectory_pub.get_subscription_count() > 0
         while self._to_publish:
             tcp_path, trajectory, base_T_goal = self._to_publish.popleft()
-            plan = conversions.plan_markers(self.base_frame, tcp_path, base_T_goal)
-            # One callback of the mutually exclusive io group at a time: no lock needed.
-            self.trajectory_pub.publish(trajectory)
+            if send:
+                self.trajectory_pub.publish(trajectory)
+            latest = tcp_path, base_T_goal
+        if latest is not None:
+            plan = conversions.plan_markers(self.base_frame, *latest)
             self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
 
 
