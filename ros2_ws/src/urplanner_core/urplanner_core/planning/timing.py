@@ -22,7 +22,10 @@ path and the rest-to-rest ends stay the same, velocities scale by 1/k and accele
 1/k², so the result complies exactly (no hand-written timing law, no second solve).
 TOPP-RA's own ``ParametrizeConstAccel`` law (constant path acceleration between grid
 points) is evaluated vectorized, from TOPP-RA's public output (the path velocity at each
-grid point), rather than with its per-sample Python loop.
+grid point), rather than with its per-sample Python loop, the spline and both its
+derivatives sampled in one compiled pass over scipy's piecewise-cubic coefficients. The
+solve itself is TOPP-RA's, stage by stage through toppra's compiled seidel solver
+(:func:`rest_to_rest_velocities`: the same path velocities, without its per-stage Python).
 """
 
 from __future__ import annotations
@@ -377,7 +380,9 @@ def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | N
 def _cubic_pieces(path: AbstractGeometricPath) -> tuple[np.ndarray, np.ndarray] | None:
     """The breakpoints ``(m + 1,)`` and coefficients ``(4, m, dof)`` of ``path``'s scipy
     piecewise cubic (toppra's ``SplineInterpolator``, :class:`PchipPath`), else ``None``."""
-    poly = getattr(path, "cspl", None) or getattr(path, "_pchip", None)
+    poly = getattr(path, "cspl", None)
+    if poly is None:
+        poly = getattr(path, "_pchip", None)
     c = getattr(poly, "c", None)
     if c is None or c.ndim != 3 or c.shape[0] != 4:
         return None
