@@ -28,10 +28,12 @@ STAMP_REQ := $(VENV)/.stamp-requirements
 STAMP_CORE := $(VENV)/.stamp-core
 STAMP_FIX := $(VENV)/.stamp-wheel-fix
 STAMP_COLCON := $(WS)/install/.stamp-colcon
+STAMP_KERNELS := $(VENV)/.stamp-kernels
 
 WS_SRC := $(shell find $(WS)/src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' \
 	-not -path '*.egg-info/*')
 CORE_META := $(addprefix $(WS)/src/urplanner_core/,setup.py setup.cfg package.xml)
+CORE_SRC := $(filter $(WS)/src/urplanner_core/urplanner_core/%.py,$(WS_SRC))
 
 # Environment for building and running against the pip ROS 2 wheels (no /opt/ros). The
 # generated setup.bash reads unset variables, so it is sourced without `set -u`.
@@ -41,7 +43,7 @@ ROS_ENV := $(ROS_BASE_ENV); set +u; source "$(WS)/install/setup.bash"; set -u
 
 .PHONY: setup build test test-fast demo lint clean distclean freeze
 
-setup: $(STAMP_REQ) $(STAMP_CORE) $(STAMP_FIX) $(STAMP_COLCON)
+setup: $(STAMP_REQ) $(STAMP_CORE) $(STAMP_FIX) $(STAMP_COLCON) $(STAMP_KERNELS)
 
 build: $(STAMP_COLCON)
 
@@ -66,6 +68,12 @@ $(STAMP_FIX): tools/fix_ros_wheels.py $(STAMP_REQ)
 $(STAMP_COLCON): $(WS_SRC) $(STAMP_FIX) $(STAMP_REQ)
 	$(ROS_BASE_ENV); cd "$(WS)" && colcon build --symlink-install \
 		--cmake-args -DPython3_EXECUTABLE="$(PY)" -DBUILD_TESTING=OFF
+	touch $@
+
+# The numba kernels compiled into their cache once, in one process, before tests or nodes
+# start many processes that would each compile them (urplanner_core/compile_kernels.py).
+$(STAMP_KERNELS): $(CORE_SRC) $(STAMP_CORE)
+	$(PY) -m urplanner_core.compile_kernels
 	touch $@
 
 lint: $(STAMP_REQ)

@@ -1257,3 +1257,14 @@ def test_requests_after_warm_up_compile_nothing():
     out = subprocess.run([sys.executable, "-c", _NO_COMPILE_AFTER_WARM_UP], capture_output=True,
                          text=True, timeout=600, check=True)
     assert out.stdout.strip().splitlines()[-1] == "{}", out.stdout
+
+
+def test_compile_kernels_warms_the_default_pipeline_and_refuses_arguments(capsys):
+    """``make setup``'s kernel step: it warms the default scene's pipeline (every kernel a
+    request calls) and exits 0; arguments get its usage and 2."""
+    from urplanner_core import compile_kernels
+
+    assert compile_kernels.main([]) == 0
+    assert "kernels are compiled" in capsys.readouterr().out
+    assert compile_kernels.main(["--now"]) == 2
+    assert "usage" in capsys.readouterr().err
