@@ -365,8 +365,15 @@ def test_plan_and_markers_are_published(ros):
         deadline = time.monotonic() + 5.0
         while "traj" not in got and time.monotonic() < deadline:
             ros["exec"].spin_once(timeout_sec=0.05)
-        assert len(got["traj"].points) == len(response.trajectory.points)
+        assert got["traj"] == response.trajectory
+        # The plan's markers follow (at most one period of the plan publisher later).
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and "tcp_path" not in {
+            m.ns for m in got["markers"].markers
+        }:
+            ros["exec"].spin_once(timeout_sec=0.05)
         namespaces = {m.ns for m in got["markers"].markers}
+        assert {"tcp_path", "goal"} <= namespaces
         assert {"obstacles", "target_region"} <= namespaces
         assert sum(m.ns == "obstacles" for m in got["markers"].markers) == SCENE.obstacles.count
     finally:

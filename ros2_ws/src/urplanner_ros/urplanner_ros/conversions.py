@@ -211,24 +211,92 @@ def _doubles(row: np.ndarray) -> array.array:
     return out
 
 
+def _rows(values: np.ndarray) -> list[array.array]:
+    """The rows of ``values (N, dof)`` as ``array('d')``: one copy into one block, then one
+    slice per row (a slice of an array is a new array)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    flat = _doubles(values.reshape(-1))
+    dof = values.shape[1]
+    return [flat[i * dof : (i + 1) * dof] for i in range(len(values))]
+
+
+def _fills_slots(cls: type, fields: Sequence[str]) -> bool:
+    """Whether ``cls`` is a rosidl-generated message class holding exactly ``fields`` in
+    the slots ``_<field>`` plus ``_check_fields`` (the layout of Jazzy's generated Python)."""
+    slots = set(getattr(cls, "__slots__", ()))
+    return slots == {f"_{f}" for f in fields} | {"_check_fields"} and set(
+        cls.get_fields_and_field_types()
+    ) == set(fields)
+
+
+_POINT_FIELDS = ("positions", "velocities", "accelerations", "effort", "time_from_start")
+#: Whether :func:`trajectory_points` fills the messages' slots itself. A generated
+#: constructor checks its keyword names, copies every array it is given, makes a default
+#: ``Duration`` even when one is passed, and per point costs ~10x the slot assignments;
+#: a message class of another layout is built by its constructor.
+DIRECT_POINTS = _fills_slots(JointTrajectoryPoint, _POINT_FIELDS) and _fills_slots(
+    Duration, ("sec", "nanosec")
+)
+#: The ``check_fields`` setting the generated constructors give a message
+#: (``ROS_PYTHON_CHECK_FIELDS``), kept by the points built directly.
+_CHECK_FIELDS = bool(getattr(JointTrajectoryPoint(), "_check_fields", False))
+
+
+def _direct_point(
+    positions: array.array,
+    velocities: array.array,
+    accelerations: array.array,
+    sec: int,
+    nanosec: int,
+) -> JointTrajectoryPoint:
+    """The JointTrajectoryPoint its constructor makes of these values, by slot assignment
+    (:data:`DIRECT_POINTS`); the arrays are used as they are, not copied."""
+    stamp = Duration.__new__(Duration)
+    stamp._check_fields = _CHECK_FIELDS
+    stamp._sec, stamp._nanosec = sec, nanosec
+    point = JointTrajectoryPoint.__new__(JointTrajectoryPoint)
+    point._check_fields = _CHECK_FIELDS
+    point._positions, point._velocities, point._accelerations = (
+        positions, velocities, accelerations
+    )  # fmt: skip
+    point._effort = array.array("d")
+    point._time_from_start = stamp
+    return point
+
+
 def trajectory_points(
     times: np.ndarray,
     positions: np.ndarray,
     velocities: np.ndarray,
     accelerations: np.ndarray | None = None,
 ) -> list[JointTrajectoryPoint]:
-    """JointTrajectoryPoints of ``times (N,)`` and ``(N, dof)`` arrays."""
-    nanos = np.round(np.asarray(times, dtype=float) * 1e9).astype(np.int64)
-    points = []
-    for i, total in enumerate(nanos.tolist()):
-        point = JointTrajectoryPoint(
-            positions=_doubles(positions[i]),
-            velocities=_doubles(velocities[i]),
-            time_from_start=Duration(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000),
+    """JointTrajectoryPoints of ``times (N,)`` and ``(N, dof)`` arrays (the same messages
+    as their constructor makes, built directly where :data:`DIRECT_POINTS`)."""
+    nanos = np.round(np.asarray(times, dtype=float) * 1e9).astype(np.int64).tolist()
+    q_rows, v_rows = _rows(positions), _rows(velocities)
+    if len(q_rows) != len(nanos) or len(v_rows) != len(nanos):
+        raise ValueError(
+            f"trajectory_points: {len(nanos)} times, {len(q_rows)} positions, "
+            f"{len(v_rows)} velocities"
         )
-        if accelerations is not None:
-            point.accelerations = _doubles(accelerations[i])
-        points.append(point)
+    a_rows = None if accelerations is None else _rows(accelerations)
+    if a_rows is not None and len(a_rows) != len(nanos):
+        raise ValueError(f"trajectory_points: {len(nanos)} times, {len(a_rows)} accelerations")
+    points = []
+    for i, total in enumerate(nanos):
+        sec, nanosec = divmod(total, 1_000_000_000)
+        accel = array.array("d") if a_rows is None else a_rows[i]
+        if DIRECT_POINTS:
+            points.append(_direct_point(q_rows[i], v_rows[i], accel, sec, nanosec))
+            continue
+        points.append(
+            JointTrajectoryPoint(
+                positions=q_rows[i],
+                velocities=v_rows[i],
+                accelerations=accel,
+                time_from_start=Duration(sec=sec, nanosec=nanosec),
+            )
+        )
     return points
 
 

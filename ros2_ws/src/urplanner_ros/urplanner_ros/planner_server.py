@@ -12,9 +12,9 @@ joint_states subscription. A worker that dies mid-request gives that request a F
 answer; a replacement starts and the node keeps serving. The
 trajectory message is built once for the response and the ``~/planned_trajectory``
 topic (published only while a subscriber is matched); the scene's markers are built once
-and each plan adds its TCP path and goal (under a burst of answers, the last one's). Both
-are published by a guard-condition callback after the response has been sent, so the
-caller does not wait for them.
+and each plan adds its TCP path and goal (at most every 0.1 s, the latest plan's). Both
+are published by a thread of their own (:mod:`urplanner_ros.plan_publisher`) after the
+response has been sent, so the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 ``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests
@@ -45,7 +45,6 @@ other parameter is refused with the reason (they are read at start-up).
 
 from __future__ import annotations
 
-import collections
 import os
 import threading
 import traceback
@@ -96,6 +95,7 @@ from urplanner_ros.executors import PooledExecutor
 from urplanner_ros.frames import TF_TIMEOUT_PARAM, FrameResolver, tf_buffer
 from urplanner_ros.move_action import ExecutionSettings, MoveToPoseServer
 from urplanner_ros.params import Param, from_field
+from urplanner_ros.plan_publisher import PlanPublisher
 from urplanner_ros.qos import SERVICE_QOS  # noqa: F401  (re-exported for clients)
 
 #: Seconds the callbacks still running at shutdown get to finish before the clean-up.
@@ -319,8 +319,6 @@ class PlannerServer(Node):
         self._restarts = diagnostics.CounterWindow(self.stats.window)
         self._state_lock = threading.Lock()
         self._latest_state: JointState | None = None
-        # Plans to publish once their response has gone out (see _on_plan).
-        self._to_publish: collections.deque = collections.deque()
         self._plan_group = ReentrantCallbackGroup()
         self._io_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
@@ -362,9 +360,6 @@ class PlannerServer(Node):
             qos_profile=SERVICE_QOS,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
-        self._publish_trigger = self.create_guard_condition(
-            self._publish_pending, callback_group=self._io_group
-        )
         # The scene's markers after an update, built once the answer has gone out (10,000
         # boxes take ~2 s of message construction), in a group of their own so that the
         # joint_states subscription does not wait for them.
@@ -396,6 +391,15 @@ class PlannerServer(Node):
         )
         self._scene_markers = conversions.scene_markers(scene, self.base_frame).markers
         self.marker_pub.publish(MarkerArray(markers=self._scene_markers))
+        # Answered plans go out from a thread of their own, not from an executor callback
+        # (urplanner_ros.plan_publisher): the response does not wait for them.
+        self._plan_publisher: PlanPublisher[JointTrajectory, tuple] = PlanPublisher(
+            self.trajectory_pub.publish,
+            lambda: self.trajectory_pub.get_subscription_count() > 0,
+            self._publish_plan_markers,
+            on_error=lambda exc: self.get_logger().warning(f"publishing a plan failed: {exc!r}"),
+            name="urplanner_plans",
+        )
         self.get_logger().info(
             f"serving scene '{scene.name}' (policy: {info.default_policy or 'none'}, "
             f"base frame {self.base_frame}, {self.planner.size} planner workers) on "
@@ -403,7 +407,9 @@ class PlannerServer(Node):
         )
 
     def close(self) -> None:
-        """Stop the planner workers (also done by :meth:`destroy_node`)."""
+        """Stop the plan publisher and the planner workers (also done by
+        :meth:`destroy_node`)."""
+        self._plan_publisher.close()
         self.live.close()
         self.planner.close()
 
@@ -532,9 +538,7 @@ class PlannerServer(Node):
         base_T_goal, result = self.plan(request)
         self._fill(result, response)
         if result.success:
-            # Published by another callback, so the response does not wait for it.
-            self._to_publish.append((result.tcp_path, response.trajectory, base_T_goal))
-            self._publish_trigger.trigger()
+            self._plan_publisher.add(response.trajectory, (result.tcp_path, base_T_goal))
         else:
             self.get_logger().info(
                 f"request answered {errors.name(result.error_code)}: {result.message}"
@@ -663,8 +667,7 @@ class PlannerServer(Node):
         )
         if answer.trajectory is not None:
             path = cartesian_service.tcp_path(self.live.scene.robot, answer)
-            self._to_publish.append((path, response.trajectory, base_T_goal))
-            self._publish_trigger.trigger()
+            self._plan_publisher.add(response.trajectory, (path, base_T_goal))
         return response
 
     def _on_update_scene(
@@ -722,22 +725,13 @@ class PlannerServer(Node):
             response.position_error = float(result.position_error)
             response.orientation_error = float(result.orientation_error)
 
-    def _publish_pending(self) -> None:
-        """Each answered plan on ``~/planned_trajectory`` (when a subscriber is matched:
-        the topic is volatile, so an unmatched message reaches no one), and the scene with
-        the latest plan's TCP path on ``~/markers`` (latched; a burst of answers publishes
-        only its last, which replaces the others' markers anyway)."""
-        latest = None
-        # One callback of the mutually exclusive io group at a time: no lock needed.
-        send = self.trajectory_pub.get_subscription_count() > 0
-        while self._to_publish:
-            tcp_path, trajectory, base_T_goal = self._to_publish.popleft()
-            if send:
-                self.trajectory_pub.publish(trajectory)
-            latest = tcp_path, base_T_goal
-        if latest is not None:
-            plan = conversions.plan_markers(self.base_frame, *latest)
-            self.marker_pub.publish(MarkerArray(markers=self._scene_markers + plan))
+    def _publish_plan_markers(self, plan: tuple) -> None:
+        """The scene with a plan's TCP path and goal on ``~/markers`` (latched), from the
+        plan publisher's thread (at most every ``plan_publisher.MARKER_PERIOD`` s, the
+        latest plan's)."""
+        tcp_path, base_T_goal = plan
+        markers = conversions.plan_markers(self.base_frame, tcp_path, base_T_goal)
+        self.marker_pub.publish(MarkerArray(markers=self._scene_markers + markers))
 
 
 def serve(node: PlannerServer) -> None:
