@@ -4,6 +4,10 @@ tests)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -59,9 +63,34 @@ def test_service_report_compares_each_row_with_the_one_client_p50():
     rrt = {"times": [0.1], "success": 1, "tcp": [1.0], "clearance": [0.1]}
     report = service.format_report(1, 10, rows, pipe, rrt, 2)
     assert "plans in 2 worker processes" in report
-    assert "| 1 | 10.0 | 10.0 | 10.0 | 0 | 0 | 100.0 | 5.0 |" in report
-    assert "| 8 | 30.0 | 30.0 | 30.0 | 1 | 0 | 90.0 | 10.0 |" in report
+    assert "| 1 | 10.0 | 10.0 | 10.0 | 0 | 0 | 100.0 | 5.0 | - |" in report
+    assert "| 8 | 30.0 | 30.0 | 30.0 | 1 | 0 | 90.0 | 10.0 | - |" in report
     assert "8 clients: p50 3.0x and p99 3.0x the 1-client p50." in report
+    # With the CPU accounting: the client's per timed request, the server's and workers'
+    # per request of the run (2 warm-up requests included).
+    rows[1].update(cpu=0.05, server_cpu=0.024, workers_cpu=0.06)
+    report = service.format_report(1, 10, rows, pipe, rrt, 2)
+    assert "| 1 | 10.0 | 10.0 | 10.0 | 0 | 0 | 100.0 | 5.0 | 5.0 / 2.0 / 5.0 |" in report
+
+
+def test_process_cpu_counts_a_process_and_its_children_apart():
+    burn = (
+        "import time, sys\n"
+        "while time.process_time() < 0.3: pass\n"
+        "print('done', flush=True); sys.stdin.read()\n"
+    )
+    child = subprocess.Popen(
+        [sys.executable, "-c", burn], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout.readline().strip() == "done"
+        own, children = service.process_cpu(os.getpid())
+        assert own > 0.0 and children >= 0.25
+        child_own, grandchildren = service.process_cpu(child.pid)
+        assert child_own >= 0.25 and grandchildren == 0.0
+    finally:
+        child.communicate("")
+    assert all(v != v for v in service.process_cpu(child.pid))  # exited: nan
 
 
 def test_service_bench_refuses_bad_client_and_worker_counts():

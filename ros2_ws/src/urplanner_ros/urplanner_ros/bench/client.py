@@ -3,7 +3,10 @@
 Run by the benchmark as ``python -m urplanner_ros.bench.client GOALS.json OUT.json`` with
 the workspace sourced. Each client is its own node and executor in its own thread and sends its
 share of the requests back to back; the round trip is timed from ``call_async`` to the
-response. A request without a response within ``--timeout`` counts as dropped.
+response. A request without a response within ``--timeout`` counts as dropped. The clock
+(wall and CPU time of the process, all clients) starts once every client's node has found
+the service: discovering a new node takes ~0.5–3 s here, which would otherwise count as
+time the service took. ``--requests 0`` only waits until the service is up.
 
 Each client's executor spins in a thread of its own and the request waits on an event the
 future's done callback sets. ``Executor.spin_until_future_complete`` is not used: in rclpy
@@ -30,6 +33,9 @@ from urplanner_msgs_py.srv import PlanToPose
 from urplanner_ros.conversions import matrix_to_pose
 from urplanner_ros.planner_server import SERVICE_QOS
 
+#: Longest wait (s) of the clients for each other before the timed requests.
+READY_WAIT_S = 90.0
+
 
 def _requests(data: dict) -> list[PlanToPose.Request]:
     out = []
@@ -50,16 +56,27 @@ def _client(
     requests: list[PlanToPose.Request],
     timeout: float,
     rows: list[dict],
+    ready: threading.Barrier | None = None,
 ) -> None:
     name = f"bench_client_{index}" if index >= 0 else "bench_client_warmup"
-    node = rclpy.create_node(name, context=context)
+    # Only the client: no parameter services or /rosout, whose entities every wait of the
+    # client's executor would go through (the load generator shares the server's cores).
+    node = rclpy.create_node(
+        name, context=context, start_parameter_services=False, enable_rosout=False
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     client = node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
     spinner = threading.Thread(target=executor.spin, name=f"{name}_spin", daemon=True)
     spinner.start()
     try:
-        if not client.wait_for_service(timeout_sec=30.0):
+        found = client.wait_for_service(timeout_sec=30.0)
+        if ready is not None:  # the clock starts once every client has found the service
+            if not found:
+                ready.abort()
+            else:
+                ready.wait(READY_WAIT_S)
+        if not found:
             raise RuntimeError("/urplanner/plan did not appear within 30 s")
         for k, req in enumerate(requests):
             answered = threading.Event()
@@ -109,19 +126,25 @@ def main(argv: list[str] | None = None) -> None:
         # Warm-up (discovery, first-call costs) outside the timed requests.
         _client(context, -1, plan[:2], args.timeout, [])
         shares = [plan[c :: args.clients] for c in range(args.clients)]
+        ready = threading.Barrier(args.clients + 1)
         threads = [
-            threading.Thread(target=_client, args=(context, c, share, args.timeout, rows))
+            threading.Thread(target=_client, args=(context, c, share, args.timeout, rows, ready))
             for c, share in enumerate(shares)
         ]
-        t0 = time.perf_counter()
         for t in threads:
             t.start()
+        try:
+            ready.wait(READY_WAIT_S)
+        except threading.BrokenBarrierError:  # a client did not find the service: it raises
+            pass
+        t0, cpu0 = time.perf_counter(), time.process_time()
         for t in threads:
             t.join()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     finally:
         context.try_shutdown()
-    args.out.write_text(json.dumps({"rows": rows, "wall": wall, "clients": args.clients}))
+    out = {"rows": rows, "wall": wall, "cpu": cpu, "clients": args.clients}
+    args.out.write_text(json.dumps(out))
 
 
 if __name__ == "__main__":

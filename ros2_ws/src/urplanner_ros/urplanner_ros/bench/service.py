@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import os
 import signal
 import subprocess
@@ -67,6 +68,37 @@ def stop_process(proc: subprocess.Popen) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def process_cpu(pid: int) -> tuple[float, float]:
+    """CPU seconds (user + system) of process ``pid`` itself and of its live descendants
+    together, from ``/proc`` (Linux; ``nan`` elsewhere or once ``pid`` has exited)."""
+    proc = Path("/proc")
+    try:
+        ticks = os.sysconf("SC_CLK_TCK")
+        stats = {}
+        for entry in proc.iterdir():
+            if entry.name.isdigit():
+                try:
+                    # The fields after the command name, which may hold spaces.
+                    fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+                except OSError:  # exited meanwhile
+                    continue
+                stats[int(entry.name)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
+    except (OSError, ValueError):
+        return math.nan, math.nan
+    if pid not in stats:
+        return math.nan, math.nan
+    family, total, grew = {pid}, 0, True
+    while grew:
+        grew = False
+        for child, (parent, _) in stats.items():
+            if parent in family and child not in family:
+                family.add(child)
+                grew = True
+    for member in family - {pid}:
+        total += stats[member][1]
+    return stats[pid][1] / ticks, total / ticks
 
 
 def sample_goals(scene: Scene, n: int, seed: int) -> np.ndarray:
@@ -153,12 +185,22 @@ def run_service(
     server = subprocess.Popen(server_cmd, env=env)
     out: dict[int, dict[str, object]] = {}
     try:
+        # Until the service is up (the server's start-up is not counted as a client run's).
+        probe = [sys.executable, "-m", "urplanner_ros.bench.client", str(tmp / "goals.json")]
+        probe += [str(tmp / "probe.json"), "--clients", "1", "--requests", "0"]
+        subprocess.run(probe, env=env, check=True, timeout=600)
         for c in clients:
             result_path = tmp / f"clients_{c}.json"
             cmd = [sys.executable, "-m", "urplanner_ros.bench.client", str(tmp / "goals.json")]
             cmd += [str(result_path), "--clients", str(c), "--requests", str(requests)]
+            before = process_cpu(server.pid)
             subprocess.run(cmd, env=env, check=True, timeout=1800)
             out[c] = json.loads(result_path.read_text())
+            # The server's and its workers' CPU over the client run (the client process's
+            # start-up and warm-up requests included: a little more than the timed part).
+            after = process_cpu(server.pid)
+            out[c]["server_cpu"] = after[0] - before[0]
+            out[c]["workers_cpu"] = after[1] - before[1]
             if server.poll() is not None:
                 raise RuntimeError(f"planner_server exited with {server.returncode}")
     finally:
@@ -173,6 +215,17 @@ def _stat(values: list[float], scale: float = 1.0, digits: int = 3) -> str:
     return f"{v.mean():.{digits}f} [{v.min():.{digits}f}, {v.max():.{digits}f}]"
 
 
+def _cpu_split(data: dict[str, object]) -> str:
+    """CPU ms per request of a client run: the client process over its timed requests, the
+    server process and its workers over the whole run (its 2 warm-up requests included)."""
+    n = len(data["rows"])
+    if not n or "cpu" not in data:
+        return "-"
+    parts = [1e3 * float(data["cpu"]) / n]
+    parts += [1e3 * float(data.get(k, math.nan)) / (n + 2) for k in ("server_cpu", "workers_cpu")]
+    return " / ".join("-" if math.isnan(v) else f"{v:.1f}" for v in parts)
+
+
 def format_report(
     n_goals: int,
     requests: int,
@@ -185,14 +238,15 @@ def format_report(
     lines = [
         f"{requests} requests per row over {n_goals} goals sampled from the default scene's "
         "target region, from its start configuration; round trip = `call_async` to response "
-        "in a separate client process (each client its own node and thread). planner_server "
+        "in a separate client process (each client its own node and thread; CPU from the OS's "
+        "per-process accounting). planner_server "
         f"plans in {workers} worker processes on a machine with {os.cpu_count()} cores "
         f"({default_workers()} usable by this process), which the server, the client "
         "process and the machine's other work share.",
         "",
         "| Clients | p50 (ms) | p95 (ms) | p99 (ms) | dropped | errors | throughput (req/s) "
-        "| server planning p50 (ms) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| server planning p50 (ms) | CPU per request: clients / server / workers (ms) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     one = service.get(1)
     base = percentiles([r["latency"] for r in one["rows"] if not r["dropped"]])[0] if one else 0
@@ -210,7 +264,7 @@ def format_report(
             )
         lines.append(
             f"| {c} | {p50:.1f} | {p95:.1f} | {p99:.1f} | {dropped} | {errors} "
-            f"| {len(answered) / data['wall']:.1f} | {plan50:.1f} |"
+            f"| {len(answered) / data['wall']:.1f} | {plan50:.1f} | {_cpu_split(data)} |"
         )
     if ratios:
         lines += ["", "; ".join(ratios) + "."]
