@@ -1,5 +1,5 @@
-"""conversions.trajectory_points: the messages the generated constructors make, built by
-slot assignment on Jazzy's message classes, through serialization unchanged."""
+"""conversions.trajectory_points and points_msgs: the messages the generated constructors
+make, built by slot assignment on Jazzy's message classes, through serialization unchanged."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ pytest.importorskip("rclpy", reason="rclpy not importable: ROS 2 wheels missing"
 pytest.importorskip("urplanner_ros.conversions", reason="urplanner_ros not built")
 
 from builtin_interfaces.msg import Duration  # noqa: E402
+from geometry_msgs.msg import Point  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
@@ -63,3 +64,14 @@ def test_mismatched_lengths_are_refused():
         conversions.trajectory_points(
             np.zeros(3), np.zeros((3, 7)), np.zeros((3, 7)), np.zeros((4, 7))
         )
+
+
+def test_points_msgs_equal_the_constructors():
+    assert conversions.DIRECT_XYZ
+    xyz = np.random.default_rng(3).normal(size=(40, 3))
+    points = conversions.points_msgs(xyz)
+    assert points == [Point(x=x, y=y, z=z) for x, y, z in xyz.tolist()]
+    assert all(type(p.x) is float for p in points)
+    assert conversions.points_msgs(np.zeros((0, 3))) == []
+    line = conversions.plan_markers("base", xyz)[0]
+    assert line.points == points

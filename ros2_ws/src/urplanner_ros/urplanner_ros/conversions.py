@@ -264,6 +264,26 @@ def _direct_point(
     return point
 
 
+#: Whether :func:`points_msgs` fills the Points' slots itself (as :data:`DIRECT_POINTS`).
+DIRECT_XYZ = _fills_slots(Point, ("x", "y", "z"))
+
+
+def points_msgs(xyz: np.ndarray) -> list[Point]:
+    """geometry_msgs/Points of ``xyz (N, 3)``: the messages ``Point(x=, y=, z=)`` makes,
+    built directly where :data:`DIRECT_XYZ` (a marker's line strip holds hundreds)."""
+    rows = np.asarray(xyz, dtype=float).reshape(-1, 3).tolist()
+    if not DIRECT_XYZ:
+        return [Point(x=x, y=y, z=z) for x, y, z in rows]
+    out = []
+    new = Point.__new__
+    for x, y, z in rows:
+        point = new(Point)
+        point._check_fields = _CHECK_FIELDS
+        point._x, point._y, point._z = x, y, z
+        out.append(point)
+    return out
+
+
 def trajectory_points(
     times: np.ndarray,
     positions: np.ndarray,
@@ -381,7 +401,7 @@ def plan_markers(
         line.pose.orientation.w = 1.0
         line.scale.x = 0.005
         line.color = _color(0.1, 0.4, 1.0, 1.0)
-        line.points = [Point(x=p[0], y=p[1], z=p[2]) for p in np.asarray(tcp_path).tolist()]
+        line.points = points_msgs(tcp_path)
         markers.append(line)
     if base_T_goal is not None:
         goal = Marker(ns="goal", id=0, type=Marker.ARROW, action=Marker.ADD)
