@@ -1,15 +1,16 @@
 """Load generator for ``urplanner bench service``: PlanToPose round trips from C clients.
 
 Run by the benchmark as ``python -m urplanner_ros.bench.client GOALS.json OUT.json`` with
-the workspace sourced. Each client is its own node and executor in its own thread and sends its
-share of the requests back to back; the round trip is timed from ``call_async`` to the
-response. A request without a response within ``--timeout`` counts as dropped. The clock
-(wall and CPU time of the process, all clients) starts once every client's node has found
-the service: discovering a new node takes ~0.5–3 s here, which would otherwise count as
-time the service took. ``--requests 0`` only waits until the service is up.
+the workspace sourced. Each client is its own node in its own thread and sends its share of
+the requests back to back (one executor, in a thread of its own, spins every client's
+node); the round trip is timed from ``call_async`` to the response. A request without a
+response within ``--timeout`` counts as dropped. The clock (wall and CPU time of the
+process, all clients) starts once every client's node has found the service: discovering a
+new node takes ~0.5–3 s here, which would otherwise count as time the service took.
+``--requests 0`` only waits until the service is up.
 
-Each client's executor spins in a thread of its own and the request waits on an event the
-future's done callback sets. ``Executor.spin_until_future_complete`` is not used: in rclpy
+Each request waits on an event the future's done callback sets.
+``Executor.spin_until_future_complete`` is not used: in rclpy
 7.1.6 every wait iteration adds one more done callback to the future, each becomes an
 executor task when it completes, and the executor's task list grew by 3 per request (never
 emptied); a client's CPU time per request rose from 4 ms to 37 ms over 400 requests here,
@@ -52,6 +53,7 @@ def _requests(data: dict) -> list[PlanToPose.Request]:
 
 def _client(
     context: rclpy.Context,
+    executor: SingleThreadedExecutor,
     index: int,
     requests: list[PlanToPose.Request],
     timeout: float,
@@ -60,15 +62,12 @@ def _client(
 ) -> None:
     name = f"bench_client_{index}" if index >= 0 else "bench_client_warmup"
     # Only the client: no parameter services or /rosout, whose entities every wait of the
-    # client's executor would go through (the load generator shares the server's cores).
+    # executor would go through (the load generator shares the server's cores).
     node = rclpy.create_node(
         name, context=context, start_parameter_services=False, enable_rosout=False
     )
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
     client = node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
-    spinner = threading.Thread(target=executor.spin, name=f"{name}_spin", daemon=True)
-    spinner.start()
+    executor.add_node(node)
     try:
         found = client.wait_for_service(timeout_sec=30.0)
         if ready is not None:  # the clock starts once every client has found the service
@@ -103,8 +102,7 @@ def _client(
                 }
             )
     finally:
-        executor.shutdown()
-        spinner.join(timeout=10.0)
+        executor.remove_node(node)
         node.destroy_node()
 
 
@@ -122,13 +120,19 @@ def main(argv: list[str] | None = None) -> None:
     context = rclpy.Context()
     rclpy.init(context=context)
     rows: list[dict] = []
+    # One executor spins every client's node, in a thread of its own.
+    executor = SingleThreadedExecutor(context=context)
+    spinner = threading.Thread(target=executor.spin, name="bench_clients_spin", daemon=True)
+    spinner.start()
     try:
         # Warm-up (discovery, first-call costs) outside the timed requests.
-        _client(context, -1, plan[:2], args.timeout, [])
+        _client(context, executor, -1, plan[:2], args.timeout, [])
         shares = [plan[c :: args.clients] for c in range(args.clients)]
         ready = threading.Barrier(args.clients + 1)
         threads = [
-            threading.Thread(target=_client, args=(context, c, share, args.timeout, rows, ready))
+            threading.Thread(
+                target=_client, args=(context, executor, c, share, args.timeout, rows, ready)
+            )
             for c, share in enumerate(shares)
         ]
         for t in threads:
@@ -142,6 +146,8 @@ def main(argv: list[str] | None = None) -> None:
             t.join()
         wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     finally:
+        executor.shutdown()
+        spinner.join(timeout=10.0)
         context.try_shutdown()
     out = {"rows": rows, "wall": wall, "cpu": cpu, "clients": args.clients}
     args.out.write_text(json.dumps(out))
