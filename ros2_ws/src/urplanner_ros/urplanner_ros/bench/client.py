@@ -1,12 +1,12 @@
 """Load generator for ``urplanner bench service``: PlanToPose round trips from C clients.
 
 Run by the benchmark as ``python -m urplanner_ros.bench.client GOALS.json OUT.json`` with
-the workspace sourced. Each client is its own node in its own thread and sends its share of
-the requests back to back (one executor, in a thread of its own, spins every client's
-node); the round trip is timed from ``call_async`` to the response. A request without a
+the workspace sourced. Each client is an rclpy client in its own thread and sends its share
+of the requests back to back (the clients share one node, spun by one executor in a thread
+of its own); the round trip is timed from ``call_async`` to the response. A request without a
 response within ``--timeout`` counts as dropped. The clock (wall and CPU time of the
-process, all clients) starts once every client's node has found the service: discovering a
-new node takes ~0.5–3 s here, which would otherwise count as time the service took.
+process, all clients) starts once every client has found the service: discovering a new
+node takes ~0.5–3 s here, which would otherwise count as time the service took.
 ``--requests 0`` only waits until the service is up.
 
 Each request waits on an event the future's done callback sets.
@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
+from rclpy.client import Client
 from rclpy.executors import SingleThreadedExecutor
 
 from urplanner_msgs_py.srv import PlanToPose
@@ -52,22 +53,13 @@ def _requests(data: dict) -> list[PlanToPose.Request]:
 
 
 def _client(
-    context: rclpy.Context,
-    executor: SingleThreadedExecutor,
+    client: Client,
     index: int,
     requests: list[PlanToPose.Request],
     timeout: float,
     rows: list[dict],
     ready: threading.Barrier | None = None,
 ) -> None:
-    name = f"bench_client_{index}" if index >= 0 else "bench_client_warmup"
-    # Only the client: no parameter services or /rosout, whose entities every wait of the
-    # executor would go through (the load generator shares the server's cores).
-    node = rclpy.create_node(
-        name, context=context, start_parameter_services=False, enable_rosout=False
-    )
-    client = node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
-    executor.add_node(node)
     try:
         found = client.wait_for_service(timeout_sec=30.0)
         if ready is not None:  # the clock starts once every client has found the service
@@ -102,8 +94,7 @@ def _client(
                 }
             )
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        client.destroy()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -120,18 +111,31 @@ def main(argv: list[str] | None = None) -> None:
     context = rclpy.Context()
     rclpy.init(context=context)
     rows: list[dict] = []
-    # One executor spins every client's node, in a thread of its own.
+    # The clients share one node (no parameter services or /rosout, whose entities every
+    # wait of its executor would go through: the load generator shares the server's cores),
+    # spun by one executor in a thread of its own.
+    node = rclpy.create_node(
+        "urplanner_bench_clients",
+        context=context,
+        start_parameter_services=False,
+        enable_rosout=False,
+    )
     executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, name="bench_clients_spin", daemon=True)
     spinner.start()
+
+    def new_client() -> Client:
+        return node.create_client(PlanToPose, "/urplanner/plan", qos_profile=SERVICE_QOS)
+
     try:
         # Warm-up (discovery, first-call costs) outside the timed requests.
-        _client(context, executor, -1, plan[:2], args.timeout, [])
+        _client(new_client(), -1, plan[:2], args.timeout, [])
         shares = [plan[c :: args.clients] for c in range(args.clients)]
         ready = threading.Barrier(args.clients + 1)
         threads = [
             threading.Thread(
-                target=_client, args=(context, executor, c, share, args.timeout, rows, ready)
+                target=_client, args=(new_client(), c, share, args.timeout, rows, ready)
             )
             for c, share in enumerate(shares)
         ]
@@ -148,6 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         executor.shutdown()
         spinner.join(timeout=10.0)
+        node.destroy_node()
         context.try_shutdown()
     out = {"rows": rows, "wall": wall, "cpu": cpu, "clients": args.clients}
     args.out.write_text(json.dumps(out))

@@ -238,7 +238,8 @@ def format_report(
     lines = [
         f"{requests} requests per row over {n_goals} goals sampled from the default scene's "
         "target region, from its start configuration; round trip = `call_async` to response "
-        "in a separate client process (each client its own node and thread; CPU from the OS's "
+        "in a separate client process (each client an rclpy client in its own thread, on one "
+        "node; CPU from the OS's "
         "per-process accounting). planner_server "
         f"plans in {workers} worker processes on a machine with {os.cpu_count()} cores "
         f"({default_workers()} usable by this process), which the server, the client "
