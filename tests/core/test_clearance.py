@@ -621,3 +621,100 @@ def test_box_refined_bounds_stay_below_the_exact_distances(scene_name):
         separated = exact > 0.0
         assert np.all(flat[k][separated] <= exact[separated] + 1e-9)
         assert np.all(flat[k][~separated] <= 0.0)
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        coal.Sphere(0.07),
+        coal.Cylinder(0.06, 0.3),
+        coal.Capsule(0.05, 0.2),
+        coal.Box(0.1, 0.2, 0.3),
+    ],
+    ids=["sphere", "cylinder", "capsule", "box"],
+)
+def test_support_points_bound_and_attain_the_shape(shape):
+    """The support of each shape kind along a direction is the largest projection of its
+    surface (sampled by coal's own distance to far points) and is attained by the point
+    returned, which lies on the shape."""
+    from urplanner_core.clearance import _support_data, _support_point
+
+    kind, params, points, counts = _support_data([shape])
+    rng = np.random.default_rng(4)
+    request, result = coal.DistanceRequest(), coal.DistanceResult()
+    for d in rng.normal(size=(20, 3)):
+        d /= np.linalg.norm(d)
+        h, *x = _support_point(int(kind[0]), params[0], points[0], int(counts[0]), *d)
+        x = np.array(x)
+        # A far plane normal to d: the shape's distance to it is 10 - h.
+        far = coal.Box(100.0, 100.0, 1e-3)
+        rot = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), d).matrix()
+        result.clear()
+        coal.distance(
+            shape, coal.Transform3s(), far, coal.Transform3s(rot, 10.0 * d), request, result
+        )
+        assert result.min_distance == pytest.approx(10.0 - 5e-4 - h, abs=1e-6)
+        assert float(np.dot(x, d)) == pytest.approx(h, abs=1e-9)
+        result.clear()
+        coal.distance(
+            shape, coal.Transform3s(), coal.Sphere(1e-9), coal.Transform3s(np.eye(3), np.array(x)),
+            request, result,
+        )  # fmt: skip
+        assert abs(result.min_distance) < 1e-6  # on the surface
+
+
+@pytest.mark.parametrize("mode", ["panda meshes + held box", "iiwa primitives", "capsules"])
+def test_support_refined_bounds_are_lower_bounds_and_tight(mode):
+    """The projection-gap bounds (the shapes' own support functions) stay below coal's
+    signed distance of every pair, separated or touching, and are within a micrometre of it
+    for most pairs near a box; min_clearance, pruned by them, still finds check_path's
+    minimum."""
+    rng = np.random.default_rng(12)
+    centers = rng.uniform([-0.8, -0.8, 0.1], [0.8, 0.8, 1.2], (8, 3))
+    rotations = np.array([rot_z(a) for a in rng.uniform(-np.pi, np.pi, 8)])
+    obstacles = boxes(centers, rng.uniform(0.03, 0.25, (8, 3)), rotations)
+    if mode == "panda meshes + held box":
+        hold = np.eye(4)
+        hold[2, 3] = 0.1
+        checker = ExactClearance(
+            PANDA_URDF, [ROBOTS], PANDA_JOINTS, PANDA_FINGERS, np.eye(4), obstacles,
+            attached=[("part", "panda_hand", hold, np.array([0.03, 0.04, 0.05]))],
+        )  # fmt: skip
+    elif mode == "iiwa primitives":
+        checker = ExactClearance(IIWA_URDF, [ROBOTS], IIWA_JOINTS, {}, np.eye(4), obstacles)
+    else:
+        capsules = [
+            ("iiwa_link_2", np.zeros(3), np.array([0.0, 0.0, 0.2]), 0.07),
+            ("iiwa_link_4", np.zeros(3), np.array([0.0, 0.2, 0.0]), 0.07),
+            ("iiwa_link_7", np.zeros(3), np.zeros(3), 0.06),  # a sphere
+        ]
+        checker = ExactClearance(
+            IIWA_URDF, [ROBOTS], IIWA_JOINTS, {}, np.eye(4), obstacles, capsules=capsules,
+            ignore_links=(),
+        )  # fmt: skip
+    lower, upper = checker.model.lowerPositionLimit, checker.model.upperPositionLimit
+    q = rng.uniform(lower[checker._q_index], upper[checker._q_index], (80, checker.dof))
+    q_model = checker._to_model_q(q)
+    frames = checker._geometry_frames(q_model)
+    bounds = checker._lower_bounds(q_model, frames)
+    checker._refine(bounds, math.inf, frames)
+    data, gdata = checker._scratch()
+    check = checker._pair_check()
+    flat = bounds.reshape(len(q), -1)
+    slack = []
+    for k in range(len(q)):
+        pin.updateGeometryPlacements(
+            checker.model, data, checker.geometry_model, gdata, q_model[k]
+        )
+        check.placed(gdata)
+        exact = np.array([check.distance(j) for j in range(flat.shape[1])])
+        assert np.all(flat[k] <= exact + 1e-9)
+        near = (exact > 0.0) & (exact < 0.3)
+        slack.extend(exact[near] - flat[k][near])
+    assert len(slack) > 50
+    assert np.median(slack) < 1e-6
+    for a, b in zip(q[:-1:8], q[1::8], strict=True):
+        path = np.stack([a, b])
+        full, fast = checker.check_path(path, 0.05), checker.min_clearance(path, 0.05)
+        assert fast.min_distance == pytest.approx(full.min_distance, abs=1e-12)
+        assert (fast.link, fast.obstacle) == (full.link, full.obstacle)
