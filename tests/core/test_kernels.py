@@ -149,6 +149,50 @@ def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield, horizon
     _assert_same_rollouts(scene, fast, slow, goals)
 
 
+@pytest.mark.parametrize("select", ["actor", "ape2"])
+def test_a_stalled_rollout_stops_on_the_same_path(select):
+    """Scenario 2's policy comes within a few cm of its goals and circles there until the
+    step cap: with the stall stop the rollout ends ``stall_steps`` after its closest state,
+    on the same steps as the capped rollout (a prefix of them), still within the capture
+    radius; the Python loop stops at the same step; without a capture radius it never
+    stalls."""
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.evaluation.harness import generalization_goals
+    from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
+
+    scene = load_scene("scenario2_panda_simple")
+    policy = load_policy(resolve_policy_path(scene.name))
+    capped = LearnedPlanner(policy, select=select, capture_radius=0.1, stall_steps=0)
+    stalling = LearnedPlanner(policy, select=select, capture_radius=0.1, stall_steps=30)
+    python = LearnedPlanner(policy, select=select, capture_radius=0.1, compiled=False)
+    assert LearnedPlanner(policy, stall_steps=30).stall_steps == 0  # no capture radius
+    with pytest.raises(ValueError, match="stall_steps"):
+        LearnedPlanner(policy, capture_radius=0.1, stall_steps=-1)
+    stalled = agree = 0
+    goals = generalization_goals(scene, 6, 5, ["seen"])["seen"]
+    for g, goal in enumerate(goals):
+        base_T_goal = goal.in_base(scene)
+        a, b, c = (
+            planner.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
+            for planner in (capped, stalling, python)
+        )
+        if "no step came closer" not in b.message:
+            continue
+        stalled += 1
+        assert "no step came closer" not in a.message  # the cap or an overlap ended it
+        short, long = sorted((a.path.positions, b.path.positions), key=len)
+        np.testing.assert_allclose(long[: len(short)], short, atol=1e-12)
+        tcp = scene.robot.tcp_pose(b.path.positions[-1])[:3, 3]
+        assert np.linalg.norm(tcp - base_T_goal[:3, 3]) <= 0.1
+        # The Python loop stops at the same step (float32 arithmetic may differ in the last
+        # bits between BLAS calls, which APE2's argmax can turn into another step).
+        agree += c.message == b.message and np.allclose(
+            c.path.positions, b.path.positions, atol=1e-4
+        )
+    assert stalled >= 3
+    assert agree >= stalled - 1
+
+
 @pytest.mark.parametrize("scene_name", ["default", "scenario1_kuka", "shelf_cell"])
 def test_compiled_segment_check_is_the_batched_one(scene_name):
     """The compiled straight-segment check (which stops at a segment's first overlap)

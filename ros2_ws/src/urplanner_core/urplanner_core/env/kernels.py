@@ -524,8 +524,21 @@ def _mlp(x: np.ndarray, weights: tuple, biases: tuple, last_tanh: bool) -> np.nd
     return x
 
 
-#: Outcomes of :func:`actor_rollout`.
-ROLLOUT_REACHED, ROLLOUT_COLLIDED, ROLLOUT_STEP_CAP = 0, 1, 2
+#: Outcomes of :func:`actor_rollout`: ``ROLLOUT_STALLED``: its best position error was within
+#: the stall radius and no step improved on it for the stall steps.
+ROLLOUT_REACHED, ROLLOUT_COLLIDED, ROLLOUT_STEP_CAP, ROLLOUT_STALLED = 0, 1, 2, 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _stalled(
+    errors: np.ndarray, k: int, best: np.ndarray, stall_steps: int, stall_radius: float
+) -> bool:  # pragma: no cover - compiled; tested vs Python
+    """After step ``k`` (its error ``errors[k]``): track ``best = [error, step]`` and say
+    whether the rollout stalled (:data:`ROLLOUT_STALLED`; ``stall_steps`` 0: never)."""
+    if errors[k] < best[0]:
+        best[0], best[1] = errors[k], k
+        return False
+    return stall_steps > 0 and best[0] <= stall_radius and k - best[1] >= stall_steps
 
 
 def actor_rollout(
@@ -540,6 +553,8 @@ def actor_rollout(
     q_high: np.ndarray,
     weights: tuple[np.ndarray, ...],
     biases: tuple[np.ndarray, ...],
+    stall_steps: int = 0,
+    stall_radius: float = -1.0,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The μ(s) rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`, compiled.
 
@@ -555,6 +570,9 @@ def actor_rollout(
         max_steps, max_joint_step, q_low, q_high: the environment's step cap, action scale
             and joint bounds (limits less the margin).
         weights, biases: the actor's layers, float32 ``(in, out)`` / ``(out,)``.
+        stall_steps, stall_radius: stop (:data:`ROLLOUT_STALLED`) once the best position
+            error so far is within ``stall_radius`` (m) and ``stall_steps`` steps have not
+            lowered it (0: run to the goal, an overlap or the cap).
 
     Returns:
         ``waypoints (n + 1, dof)`` (start first; the overlapping step excluded),
@@ -571,6 +589,8 @@ def actor_rollout(
         _arg(q_high),
         tuple(np.ascontiguousarray(w, dtype=np.float32) for w in weights),
         tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
+        int(stall_steps),
+        float(stall_radius),
         *data.constants,
     )
 
@@ -587,6 +607,8 @@ def _actor_rollout(
     q_high: np.ndarray,
     weights: tuple,
     biases: tuple,
+    stall_steps: int,
+    stall_radius: float,
     axis_k: np.ndarray,
     axis_kk: np.ndarray,
     parent_rot: np.ndarray,
@@ -616,6 +638,7 @@ def _actor_rollout(
     # The start's position error, from its observation (Δp after q, p_T, p_G).
     d = obs[dof + 18 : dof + 21]
     errors[0] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    best = np.array([errors[0], 0.0])
     q_next = np.empty((1, dof))
     for k in range(max_steps):
         x = _mlp(obs.astype(np.float32), weights, biases, True)
@@ -652,6 +675,8 @@ def _actor_rollout(
         errors[k + 1] = out[2][0]
         if out[6][0] and not before[0]:
             return path[: k + 2], errors[: k + 2], 0
+        if _stalled(errors, k + 1, best, stall_steps, stall_radius):
+            return path[: k + 2], errors[: k + 2], 3
     return path, errors, 2
 
 
@@ -671,6 +696,8 @@ def ape2_rollout(
     eta: float,
     horizon: int,
     shield: bool,
+    stall_steps: int = 0,
+    stall_radius: float = -1.0,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The APE2 rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`,
     compiled: at every step the M×N+1 candidates of Eq. 4.2 (μ(s) first, then μ(s) plus
@@ -689,6 +716,7 @@ def ape2_rollout(
         normalization: the observation's offset and scale (float32), for the critics.
         noise: ``(max_steps, M·N, act_dim)`` the perturbations (σ_m already applied).
         eta, horizon, shield: η of Eq. 4.6, H of Eq. 4.4, the shield.
+        stall_steps, stall_radius: as :func:`actor_rollout`.
 
     Returns:
         As :func:`actor_rollout`.
@@ -721,6 +749,8 @@ def ape2_rollout(
         float(eta),
         int(horizon),
         bool(shield),
+        int(stall_steps),
+        float(stall_radius),
         *data.constants,
     )
 
@@ -744,6 +774,8 @@ def _ape2_rollout(
     eta: float,
     horizon: int,
     shield: bool,
+    stall_steps: int,
+    stall_radius: float,
     axis_k: np.ndarray,
     axis_kk: np.ndarray,
     parent_rot: np.ndarray,
@@ -775,6 +807,7 @@ def _ape2_rollout(
     before = np.full(n_cand, collided0)
     d = obs[dof + 18 : dof + 21]
     errors[0] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    best_error = np.array([errors[0], 0.0])
     actions = np.empty((n_cand, act_dim))
     q_cand = np.empty((n_cand, dof))
     q_later = np.empty((n_cand, dof))
@@ -842,6 +875,8 @@ def _ape2_rollout(
         errors[k + 1] = out[2][best]
         if out[6][best] and not collided0:
             return path[: k + 2], errors[: k + 2], 0
+        if _stalled(errors, k + 1, best_error, stall_steps, stall_radius):
+            return path[: k + 2], errors[: k + 2], 3
     return path, errors, 2
 
 

@@ -40,6 +40,23 @@ def resolve_policy_path(ref: str) -> Path:
     raise PolicyError(f"policy '{ref}' not found (neither a file nor {shipped})")
 
 
+#: :class:`LearnedPlanner`'s default stall stop: steps without a new closest state, once
+#: that state is within the capture radius. A policy that does not reach the tolerance
+#: itself typically comes within 1-3 cm in 30-80 steps and then circles there until the
+#: step cap (200): on Scenario 1, Scenario 2 and table_pick 62-84 of 100 seen and rotated
+#: rollouts ran to the cap. Stopping 30 steps after the closest state cut them to 72-133
+#: steps on average and changed the closest state of 3-8 of them, by at most 3.7 mm
+#: (the terminal stage finishes from up to 10 cm); 10 steps changed 14-20, by up to 1.4 cm.
+STALL_STEPS = 30
+
+
+def _stalled_message(errors: list[float], stall_steps: int) -> str:
+    return (
+        f"no step came closer to the goal than {min(errors):.3f} m in {stall_steps} steps "
+        f"(step {len(errors) - 1})"
+    )
+
+
 class LearnedPlanner:
     """A :class:`~urplanner_core.planning.interface.Planner` over a trained policy."""
 
@@ -54,6 +71,7 @@ class LearnedPlanner:
         capture_radius: float | None = None,
         compiled: bool = True,
         shield: bool = True,
+        stall_steps: int = STALL_STEPS,
     ) -> None:
         """Args:
         policy: the trained policy.
@@ -73,9 +91,16 @@ class LearnedPlanner:
             rewards, so a candidate that crowds a wall can still win). On a generated
             cage cell (fresh seed, 20 calls per class) the APE2 rollout then answered
             jittered 16 and unseen5 15 calls where it had answered 12 and 11.
+        stall_steps: with a ``capture_radius``, a rollout whose best state so far is within
+            it stops once this many steps have not come closer to the goal (0: it runs to
+            the goal, an overlap or the step cap); its answer is the same path, to the
+            state nearest the goal (:data:`STALL_STEPS`).
         """
         if capture_radius is not None and not capture_radius > 0:
             raise ValueError("capture_radius must be > 0 or None")
+        if stall_steps < 0:
+            raise ValueError("stall_steps must be >= 0")
+        self.stall_steps = stall_steps if capture_radius is not None else 0
         self.capture_radius = capture_radius
         #: Run μ(s) rollouts as one compiled loop (``False``: step by step in Python, the
         #: definition the compiled loop is tested against).
@@ -144,6 +169,11 @@ class LearnedPlanner:
             return self._compiled_ape2(scene, env, obs, rng, start_time)
         return self._stepped_rollout(scene, env, obs, rng, timeout, start_time)
 
+    @property
+    def _stall_radius(self) -> float:
+        """The radius of the stall stop (m; -1: none)."""
+        return -1.0 if self.capture_radius is None else float(self.capture_radius)
+
     def _failed(self, status: PlanStatus, message: str, start_time: float) -> PlanResult:
         return PlanResult(None, message, time.perf_counter() - start_time, status)
 
@@ -190,6 +220,8 @@ class LearnedPlanner:
         errors = errs.tolist()
         if outcome == kernels.ROLLOUT_COLLIDED:
             why = f"rollout overlapped an obstacle at step {len(q_path)}"
+        elif outcome == kernels.ROLLOUT_STALLED:
+            why = _stalled_message(errors, self.stall_steps)
         else:
             why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         return self._captured(scene, list(q_path), errors, why, start_time)
@@ -213,6 +245,8 @@ class LearnedPlanner:
             q_high,
             weights,
             biases,
+            self.stall_steps,
+            self._stall_radius,
         )
         return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
 
@@ -250,6 +284,8 @@ class LearnedPlanner:
             float(self.policy.metadata.get("eta", 1.0)),
             nets.config.horizon,  # as FrozenNets.select reads it in the Python loop
             self.shield,
+            self.stall_steps,
+            self._stall_radius,
         )
         return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
 
@@ -268,6 +304,7 @@ class LearnedPlanner:
         eta = float(self.policy.metadata.get("eta", 1.0))
         waypoints = [env.q.copy()]
         errors = [float(env.evaluate(env.q[None]).position_error[0])]
+        closest = (errors[0], 0)  # the best error so far and its step, for the stall stop
         for _ in range(max_steps):
             if timeout is not None and time.perf_counter() - start_time > timeout:
                 message = f"rollout exceeded the {timeout:.3f} s timeout"
@@ -294,5 +331,14 @@ class LearnedPlanner:
             errors.append(result.position_error)
             if result.success:
                 return self._path(scene, np.array(waypoints), start_time)
+            if result.position_error < closest[0]:
+                closest = (result.position_error, len(errors) - 1)
+            elif (
+                self.stall_steps > 0
+                and closest[0] <= self._stall_radius
+                and len(errors) - 1 - closest[1] >= self.stall_steps
+            ):
+                why = _stalled_message(errors, self.stall_steps)
+                return self._captured(scene, waypoints, errors, why, start_time)
         why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         return self._captured(scene, waypoints, errors, why, start_time)
