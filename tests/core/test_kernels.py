@@ -219,7 +219,8 @@ def test_compiled_segment_check_is_the_batched_one(scene_name):
 def test_compiled_shortcut_pass_is_the_python_one(scene_name):
     """The compiled greedy shortcut pass keeps the waypoints the Python pass (one segment
     check per call) keeps, on random-walk paths that the shortcut shortens by different
-    amounts."""
+    amounts; a second pass that skips the start-to-end segment (known blocked) keeps what
+    it keeps checking it."""
     from urplanner_core.env.segments import SegmentChecker
     from urplanner_core.planning.shortcut import (
         ShortcutConfig,
@@ -245,4 +246,13 @@ def test_compiled_shortcut_pass_is_the_python_one(scene_name):
             assert checks
             checks.clear()
             kept.add(len(got))
+            # The next pass skips the start-to-end segment this pass found blocked, and
+            # keeps what it keeps checking it again.
+            skipped = _greedy_pass(checker, got, cfg, ends_blocked=True)
+            np.testing.assert_array_equal(
+                skipped, _greedy_pass_python(checker, got, cfg, ends_blocked=True)
+            )
+            if len(got) > 2:
+                np.testing.assert_array_equal(skipped, _greedy_pass(checker, got, cfg))
+            checks.clear()
     assert len(kept) >= 3, kept  # paths shortened to different lengths

@@ -468,18 +468,22 @@ def _segment_free(
 
 
 def greedy_shortcut_pass(
-    data: KernelData, q_path: np.ndarray, coarse: float, fine: float
+    data: KernelData, q_path: np.ndarray, coarse: float, fine: float, ends_blocked: bool = False
 ) -> np.ndarray:
     """The waypoint indices one greedy shortcut pass keeps
     (:func:`urplanner_core.planning.shortcut._greedy_pass_python`, its reference: the same
     segments checked in the same order, each by :func:`segments_free`'s test at ``coarse``
-    or ``fine`` rad), compiled: one call instead of one per segment check."""
-    return _greedy_pass(_arg(q_path), float(coarse), float(fine), _geometry(data))
+    or ``fine`` rad), compiled: one call instead of one per segment check. With
+    ``ends_blocked`` the segment from the first to the last waypoint is known to be blocked
+    (an earlier pass found it so) and is not checked again."""
+    return _greedy_pass(
+        _arg(q_path), float(coarse), float(fine), bool(ends_blocked), _geometry(data)
+    )
 
 
 @numba.njit(cache=True, nogil=True)
 def _greedy_pass(
-    qp: np.ndarray, coarse: float, fine: float, geo: tuple
+    qp: np.ndarray, coarse: float, fine: float, ends_blocked: bool, geo: tuple
 ) -> np.ndarray:  # pragma: no cover - compiled; tested against the Python pass
     work = _scratch(qp.shape[1], geo[4].shape[0])
     keep = np.empty(qp.shape[0], dtype=np.int64)
@@ -489,7 +493,8 @@ def _greedy_pass(
     last = qp.shape[0] - 1
     while i < last:
         lo, hi = i + 1, last
-        if _segment_free(qp[i], qp[last], coarse, geo, work) and _segment_free(
+        known = ends_blocked and i == 0
+        if not known and _segment_free(qp[i], qp[last], coarse, geo, work) and _segment_free(
             qp[i], qp[last], fine, geo, work
         ):
             lo = last

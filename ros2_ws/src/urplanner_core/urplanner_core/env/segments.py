@@ -45,16 +45,19 @@ class SegmentChecker:
             return np.ones(len(q_to), dtype=bool)
         return kernels.segments_free(self._data, np.asarray(q_from, dtype=float), q_to, step)
 
-    def greedy_pass(self, q_path: np.ndarray, coarse: float, fine: float) -> np.ndarray:
+    def greedy_pass(
+        self, q_path: np.ndarray, coarse: float, fine: float, ends_blocked: bool = False
+    ) -> np.ndarray:
         """The waypoint indices one greedy shortcut pass over ``q_path (T, dof)`` keeps
         (:func:`~urplanner_core.env.kernels.greedy_shortcut_pass`), its segments checked
-        at ``coarse`` then ``fine`` rad."""
+        at ``coarse`` then ``fine`` rad (``ends_blocked``: the first-to-last segment is
+        known to be blocked)."""
         q_path = np.asarray(q_path, dtype=float)
         if len(q_path) <= 1:
             return np.zeros(min(len(q_path), 1), dtype=np.int64)
         if self.scene.expanded_obstacles.count == 0:
             return np.array([0, len(q_path) - 1])
-        return kernels.greedy_shortcut_pass(self._data, q_path, coarse, fine)
+        return kernels.greedy_shortcut_pass(self._data, q_path, coarse, fine, ends_blocked)
 
     def segments_free_batched(
         self, q_from: np.ndarray, q_to: np.ndarray, step: float

@@ -44,17 +44,21 @@ class ShortcutConfig:
             )
 
 
-def _greedy_pass(checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig) -> np.ndarray:
+def _greedy_pass(
+    checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig, ends_blocked: bool = False
+) -> np.ndarray:
     """One greedy pass: compiled for the scene's :class:`SegmentChecker` (one call), else
-    :func:`_greedy_pass_python` (a test's stand-in checker)."""
+    :func:`_greedy_pass_python` (a test's stand-in checker). ``ends_blocked``: the segment
+    from the first to the last waypoint is known to be blocked (a pass before found it so;
+    the ends never move) and is not checked again."""
     if isinstance(checker, SegmentChecker):
         coarse = cfg.coarse_factor * cfg.check_step
-        return q[checker.greedy_pass(q, coarse, cfg.check_step)]
-    return _greedy_pass_python(checker, q, cfg)
+        return q[checker.greedy_pass(q, coarse, cfg.check_step, ends_blocked)]
+    return _greedy_pass_python(checker, q, cfg, ends_blocked)
 
 
 def _greedy_pass_python(
-    checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig
+    checker: SegmentChecker, q: np.ndarray, cfg: ShortcutConfig, ends_blocked: bool = False
 ) -> np.ndarray:
     """The greedy pass in Python, one :meth:`SegmentChecker.segments_free` call per
     check: the definition the compiled pass is tested against."""
@@ -71,7 +75,8 @@ def _greedy_pass_python(
         # Most blocked segments show at the coarse resolution; the full one confirms the
         # candidate, and a candidate it refutes becomes the new blocked end.
         lo, hi = i + 1, last
-        if free(i, last, coarse) and free(i, last, cfg.check_step):
+        known = ends_blocked and i == 0
+        if not known and free(i, last, coarse) and free(i, last, cfg.check_step):
             lo = last
         while hi - lo > 1:
             while hi - lo > 1:
@@ -100,10 +105,12 @@ def shortcut(
     q = np.asarray(q_path, dtype=float)
     if q.ndim != 2 or len(q) == 0:
         raise ValueError("q_path must be (T, dof) with T >= 1")
-    for _ in range(cfg.passes):
+    for k in range(cfg.passes):
         if len(q) <= 2:
             break
-        shorter = _greedy_pass(checker, q, cfg)
+        # After the first pass the start-to-end segment is known to be blocked: a pass that
+        # found it free returned just the two ends.
+        shorter = _greedy_pass(checker, q, cfg, ends_blocked=k > 0)
         if len(shorter) == len(q):
             break
         q = shorter
