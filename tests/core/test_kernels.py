@@ -162,20 +162,25 @@ def test_a_stalled_rollout_stops_on_the_same_path(select):
 
     scene = load_scene("scenario2_panda_simple")
     policy = load_policy(resolve_policy_path(scene.name))
-    capped = LearnedPlanner(policy, select=select, capture_radius=0.1, stall_steps=0)
+    capped = LearnedPlanner(policy, select=select, capture_radius=0.1)
     stalling = LearnedPlanner(policy, select=select, capture_radius=0.1, stall_steps=30)
     python = LearnedPlanner(policy, select=select, capture_radius=0.1, compiled=False)
-    assert LearnedPlanner(policy, stall_steps=30).stall_steps == 0  # no capture radius
+    unbounded = LearnedPlanner(policy, select=select, stall_steps=30)  # no capture radius
     with pytest.raises(ValueError, match="stall_steps"):
         LearnedPlanner(policy, capture_radius=0.1, stall_steps=-1)
     stalled = agree = 0
     goals = generalization_goals(scene, 6, 5, ["seen"])["seen"]
     for g, goal in enumerate(goals):
         base_T_goal = goal.in_base(scene)
-        a, b, c = (
-            planner.plan(scene, base_T_goal, scene.start_configuration, np.random.default_rng(g))
-            for planner in (capped, stalling, python)
+        q0 = scene.start_configuration
+        a, b = (
+            planner.plan(scene, base_T_goal, q0, np.random.default_rng(g))
+            for planner in (capped, stalling)
         )
+        # The per-call setting overrides the planner's.
+        c = python.plan(scene, base_T_goal, q0, np.random.default_rng(g), stall_steps=30)
+        d = unbounded.plan(scene, base_T_goal, q0, np.random.default_rng(g))
+        assert "no step came closer" not in d.message
         if "no step came closer" not in b.message:
             continue
         stalled += 1

@@ -1268,3 +1268,29 @@ def test_compile_kernels_warms_the_default_pipeline_and_refuses_arguments(capsys
     assert "kernels are compiled" in capsys.readouterr().out
     assert compile_kernels.main(["--now"]) == 2
     assert "usage" in capsys.readouterr().err
+
+
+def test_first_rollouts_stall_and_retries_explore(scene, monkeypatch):
+    """The ``rollout_order`` rollouts run with ``rollout_stall_steps``, the seeded retries
+    without a stall stop (their exploration to the step cap), and 0 turns it off."""
+    from urplanner_core.planning.learned import LearnedPlanner
+    from urplanner_core.robot.model import models_dir
+
+    seen = []
+
+    def record(self, scene_, base_T_goal, q_start, rng, timeout=None, stall_steps=None):
+        seen.append((self.select, stall_steps))
+        return interface.PlanResult(None, "recorded", 0.0, interface.PlanStatus.PLANNING_FAILED)
+
+    monkeypatch.setattr(LearnedPlanner, "plan", record)
+    goal = scene.goal_in_base(*scene.target_region.sample(np.random.default_rng(3), 1))[0]
+    request = PlanningRequest(goal, scene.start_configuration)
+    for stall in (30, 0):
+        config = PipelineConfig(fallback=False, stages=(), rollout_stall_steps=stall)
+        pipeline = PlanningPipeline(scene, models_dir() / "policies", config)
+        seen.clear()
+        assert not pipeline.plan(request).success
+        assert seen[:2] == [("actor", stall), ("ape2", stall)]
+        assert seen[2:] == [("ape2", 0)] * config.retries
+    with pytest.raises(ValueError, match="rollout_stall_steps"):
+        PipelineConfig(rollout_stall_steps=-1)

@@ -40,16 +40,6 @@ def resolve_policy_path(ref: str) -> Path:
     raise PolicyError(f"policy '{ref}' not found (neither a file nor {shipped})")
 
 
-#: :class:`LearnedPlanner`'s default stall stop: steps without a new closest state, once
-#: that state is within the capture radius. A policy that does not reach the tolerance
-#: itself typically comes within 1-3 cm in 30-80 steps and then circles there until the
-#: step cap (200): on Scenario 1, Scenario 2 and table_pick 62-84 of 100 seen and rotated
-#: rollouts ran to the cap. Stopping 30 steps after the closest state cut them to 72-133
-#: steps on average and changed the closest state of 3-8 of them, by at most 3.7 mm
-#: (the terminal stage finishes from up to 10 cm); 10 steps changed 14-20, by up to 1.4 cm.
-STALL_STEPS = 30
-
-
 def _stalled_message(errors: list[float], stall_steps: int) -> str:
     return (
         f"no step came closer to the goal than {min(errors):.3f} m in {stall_steps} steps "
@@ -71,7 +61,7 @@ class LearnedPlanner:
         capture_radius: float | None = None,
         compiled: bool = True,
         shield: bool = True,
-        stall_steps: int = STALL_STEPS,
+        stall_steps: int = 0,
     ) -> None:
         """Args:
         policy: the trained policy.
@@ -94,13 +84,14 @@ class LearnedPlanner:
         stall_steps: with a ``capture_radius``, a rollout whose best state so far is within
             it stops once this many steps have not come closer to the goal (0: it runs to
             the goal, an overlap or the step cap); its answer is the same path, to the
-            state nearest the goal (:data:`STALL_STEPS`).
+            state nearest the goal. :meth:`plan` may set it per call
+            (``PipelineConfig.rollout_stall_steps``).
         """
         if capture_radius is not None and not capture_radius > 0:
             raise ValueError("capture_radius must be > 0 or None")
         if stall_steps < 0:
             raise ValueError("stall_steps must be >= 0")
-        self.stall_steps = stall_steps if capture_radius is not None else 0
+        self.stall_steps = stall_steps
         self.capture_radius = capture_radius
         #: Run μ(s) rollouts as one compiled loop (``False``: step by step in Python, the
         #: definition the compiled loop is tested against).
@@ -140,9 +131,14 @@ class LearnedPlanner:
         q_start: np.ndarray,
         rng: np.random.Generator,
         timeout: float | None = None,
+        stall_steps: int | None = None,
     ) -> PlanResult:
-        """Roll the policy out from ``q_start (dof,)`` towards ``base_T_goal (4, 4)``."""
+        """Roll the policy out from ``q_start (dof,)`` towards ``base_T_goal (4, 4)``
+        (``stall_steps``: this rollout's stall stop, ``None``: the planner's)."""
         start_time = time.perf_counter()
+        stall = self.stall_steps if stall_steps is None else int(stall_steps)
+        if self.capture_radius is None:
+            stall = 0  # the stall stop ends a rollout within the capture radius only
         self.policy.check_scene(scene)
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (scene.robot.dof,) or not scene.robot.within_limits(q_start):
@@ -159,15 +155,15 @@ class LearnedPlanner:
             and self.policy.hybrid is None
             and (env.config.obstacle_reward == "uoar")
         ):
-            return self._compiled_rollout(scene, env, obs, start_time)
+            return self._compiled_rollout(scene, env, obs, start_time, stall)
         if (
             self.compiled
             and self.select == "ape2"
             and self.policy.hybrid is None
             and (env.config.obstacle_reward == "uoar")
         ):
-            return self._compiled_ape2(scene, env, obs, rng, start_time)
-        return self._stepped_rollout(scene, env, obs, rng, timeout, start_time)
+            return self._compiled_ape2(scene, env, obs, rng, start_time, stall)
+        return self._stepped_rollout(scene, env, obs, rng, timeout, start_time, stall)
 
     @property
     def _stall_radius(self) -> float:
@@ -213,6 +209,7 @@ class LearnedPlanner:
         outcome: int,
         max_steps: int,
         start_time: float,
+        stall: int = 0,
     ) -> PlanResult:
         """The answer of a compiled rollout's ``outcome`` (``kernels.ROLLOUT_*``)."""
         if outcome == kernels.ROLLOUT_REACHED:
@@ -221,13 +218,13 @@ class LearnedPlanner:
         if outcome == kernels.ROLLOUT_COLLIDED:
             why = f"rollout overlapped an obstacle at step {len(q_path)}"
         elif outcome == kernels.ROLLOUT_STALLED:
-            why = _stalled_message(errors, self.stall_steps)
+            why = _stalled_message(errors, stall)
         else:
             why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         return self._captured(scene, list(q_path), errors, why, start_time)
 
     def _compiled_rollout(
-        self, scene: Scene, env: ReachEnv, obs: np.ndarray, start_time: float
+        self, scene: Scene, env: ReachEnv, obs: np.ndarray, start_time: float, stall: int
     ) -> PlanResult:
         """μ(s) alone: the whole loop compiled (the same steps, see kernels.actor_rollout)."""
         max_steps = self.max_steps or env.max_steps
@@ -245,10 +242,10 @@ class LearnedPlanner:
             q_high,
             weights,
             biases,
-            self.stall_steps,
+            stall,
             self._stall_radius,
         )
-        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
+        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time, stall)
 
     def _compiled_ape2(
         self,
@@ -257,6 +254,7 @@ class LearnedPlanner:
         obs: np.ndarray,
         rng: np.random.Generator,
         start_time: float,
+        stall: int,
     ) -> PlanResult:
         """APE2's selection, the whole loop compiled (kernels.ape2_rollout): the same steps
         as the Python loop, the perturbations of every step drawn up front from ``rng``
@@ -284,10 +282,10 @@ class LearnedPlanner:
             float(self.policy.metadata.get("eta", 1.0)),
             nets.config.horizon,  # as FrozenNets.select reads it in the Python loop
             self.shield,
-            self.stall_steps,
+            stall,
             self._stall_radius,
         )
-        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time)
+        return self._outcome(scene, q_path, errs, outcome, max_steps, start_time, stall)
 
     def _stepped_rollout(
         self,
@@ -297,6 +295,7 @@ class LearnedPlanner:
         rng: np.random.Generator,
         timeout: float | None,
         start_time: float,
+        stall: int,
     ) -> PlanResult:
         """The rollout step by step (APE2's selection, the BC hybrid, a timeout)."""
         max_steps = self.max_steps or env.max_steps
@@ -334,11 +333,11 @@ class LearnedPlanner:
             if result.position_error < closest[0]:
                 closest = (result.position_error, len(errors) - 1)
             elif (
-                self.stall_steps > 0
+                stall > 0
                 and closest[0] <= self._stall_radius
-                and len(errors) - 1 - closest[1] >= self.stall_steps
+                and len(errors) - 1 - closest[1] >= stall
             ):
-                why = _stalled_message(errors, self.stall_steps)
+                why = _stalled_message(errors, stall)
                 return self._captured(scene, waypoints, errors, why, start_time)
         why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         return self._captured(scene, waypoints, errors, why, start_time)

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.stages.base import Candidate, StageContext
 
 
@@ -35,12 +36,20 @@ class Rollouts:
         retries = [
             (ape2, np.random.default_rng(ctx.config.seed + i)) for i in range(ctx.config.retries)
         ]
-        rollouts = [*ctx.firsts, *retries]
+        # The first rollouts stop when they stall near the goal; the retries explore to
+        # the step cap (PipelineConfig.rollout_stall_steps).
+        stall = ctx.config.rollout_stall_steps
+        rollouts = [(p, rng, stall) for p, rng in ctx.firsts] + [(p, rng, 0) for p, rng in retries]
         if req.tight_goal is not None:
             rollouts = rollouts[:1]  # a tight goal: the first rollout only (module docstring)
-        for planner, rng in rollouts:
+        for planner, rng, steps in rollouts:
             left = ctx.learned_time_left()
             if left <= 0:
                 return
-            result = planner.plan(ctx.scene, req.base_T_goal, req.q_start, rng, left)
+            if isinstance(planner, LearnedPlanner):
+                result = planner.plan(
+                    ctx.scene, req.base_T_goal, req.q_start, rng, left, stall_steps=steps
+                )
+            else:  # another planner in the policy's place (a test's stand-in)
+                result = planner.plan(ctx.scene, req.base_T_goal, req.q_start, rng, left)
             yield Candidate(planner.name, result, ctx.terminal, ctx.policy)
