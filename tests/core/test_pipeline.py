@@ -119,7 +119,12 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     import toppra
     from toppra import algorithm, constraint
 
-    from urplanner_core.planning.timing import _gridpoints, _Parameterization, _spline_paths
+    from urplanner_core.planning.timing import (
+        CubicPath,
+        _gridpoints,
+        _Parameterization,
+        _spline_paths,
+    )
 
     robot = scene.robot
     path = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9)[0]()
@@ -139,7 +144,42 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     times = np.linspace(0.0, trajectory.duration, 301)
     for order, ours in enumerate(param(times)):
         np.testing.assert_allclose(ours, trajectory(times, order), atol=1e-9)
-    assert isinstance(path, toppra.SplineInterpolator)
+    assert isinstance(path, CubicPath)
+
+
+def test_cubic_path_is_scipys_not_a_knot_spline(scene, rrt_path, monkeypatch):
+    """CubicPath (the knot system solved by LAPACK's dgtsv directly) is scipy's
+    CubicSpline: the same coefficients and values on random knots, 4 to 60 of them; fewer
+    knots take toppra's own spline; a whole time parameterization equals the one along
+    toppra's SplineInterpolator."""
+    import toppra
+    from scipy.interpolate import CubicSpline
+
+    from urplanner_core.planning import timing
+    from urplanner_core.planning.timing import CubicPath, _spline_paths
+
+    rng = np.random.default_rng(9)
+    for n in (4, 5, 7, 20, 60):
+        x = np.concatenate([[0.0], np.cumsum(rng.uniform(0.001, 0.3, n - 1))])
+        y = rng.normal(size=(n, 7))
+        ours, ref = CubicPath(x, y), CubicSpline(x, y)
+        np.testing.assert_allclose(ours.coefficients, ref.c, rtol=1e-10, atol=1e-10)
+        s = rng.uniform(-0.05, x[-1] + 0.05, 50)
+        for order in range(3):
+            np.testing.assert_allclose(ours(s, order), ref(s, order), rtol=1e-9, atol=1e-9)
+        assert ours(float(s[0])).shape == (7,)
+    with pytest.raises(ValueError, match="4 knots"):
+        CubicPath(np.arange(3.0), np.zeros((3, 7)))
+    robot = scene.robot
+    short = np.stack([scene.start_configuration, scene.start_configuration + 0.06])
+    assert isinstance(_spline_paths(short, 0.05, robot.lower, robot.upper, 1e-9)[0](),
+                      toppra.SplineInterpolator)  # fmt: skip
+    ours = time_parameterize(robot, rrt_path, 0.5, 0.5)
+    monkeypatch.setattr(timing, "CubicPath", lambda ss, q: toppra.SplineInterpolator(ss, q))
+    ref = time_parameterize(robot, rrt_path, 0.5, 0.5)
+    np.testing.assert_allclose(ours.times, ref.times, rtol=1e-9)
+    np.testing.assert_allclose(ours.positions, ref.positions, atol=1e-9)
+    np.testing.assert_allclose(ours.accelerations, ref.accelerations, atol=1e-6)
 
 
 def test_compiled_cubic_evaluation_is_scipys(scene, rrt_path):
@@ -153,10 +193,17 @@ def test_compiled_cubic_evaluation_is_scipys(scene, rrt_path):
         _spline_paths,
     )
 
+    from scipy.interpolate import CubicSpline
+
     robot = scene.robot
     cubic = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9, 0.15)[0]()
     pchip = PchipPath(*cubic.waypoints)
+    reference = CubicSpline(*cubic.waypoints)
     rng = np.random.default_rng(3)
+    knots = cubic.waypoints[0]
+    s = np.concatenate([knots, rng.uniform(-0.1, knots[-1] + 0.1, 200)])
+    for order, ours in enumerate(_eval_cubic(*_cubic_pieces(cubic), s)):
+        np.testing.assert_allclose(ours, reference(s, order), rtol=1e-9, atol=1e-9)
     for path in (cubic, pchip):
         knots = path.waypoints[0]
         s = np.concatenate([knots, rng.uniform(-0.1, knots[-1] + 0.1, 200)])

@@ -26,6 +26,9 @@ grid point), rather than with its per-sample Python loop, the spline and both it
 derivatives sampled in one compiled pass over scipy's piecewise-cubic coefficients. The
 solve itself is TOPP-RA's, stage by stage through toppra's compiled seidel solver
 (:func:`rest_to_rest_velocities`: the same path velocities, without its per-stage Python).
+The cubic spline is scipy's not-a-knot ``CubicSpline`` (toppra's ``SplineInterpolator``),
+its knot system solved by LAPACK directly and its values taken in the compiled pass
+(:class:`CubicPath`; scipy's input checks cost ~5x the solve on a path's ~30 knots).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import numba
 import numpy as np
 import toppra
 from scipy.interpolate import PchipInterpolator
+from scipy.linalg import lapack
 from toppra import algorithm as toppra_algorithm
 from toppra import constraint as toppra_constraint
 from toppra.algorithm import ParameterizationReturnCode
@@ -190,6 +194,89 @@ class PchipPath(AbstractGeometricPath):
         return self.ss_waypoints, self._q
 
 
+def _not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The coefficients ``(4, m, dof)`` of scipy's ``CubicSpline(x, y)`` (not-a-knot ends)
+    through ``m + 1 >= 4`` knots: the same tridiagonal system of the knots' slopes, solved
+    by LAPACK's ``dgtsv`` (scipy's ``solve_banded`` calls its banded sibling), and the same
+    Hermite coefficients, without scipy's input checks, which cost ~5x the solve here.
+    Tested equal to scipy's."""
+    dx = np.diff(x)
+    slope = np.diff(y, axis=0) / dx[:, None]
+    n = len(x)
+    diag, lower, upper = np.empty(n), np.empty(n - 1), np.empty(n - 1)
+    rhs = np.empty((n, y.shape[1]))
+    diag[1:-1] = 2.0 * (dx[:-1] + dx[1:])
+    upper[1:] = dx[:-1]
+    lower[:-1] = dx[1:]
+    rhs[1:-1] = 3.0 * (dx[1:, None] * slope[:-1] + dx[:-1, None] * slope[1:])
+    # Not-a-knot: the third derivative is continuous at the second and the last-but-one knot.
+    span = x[2] - x[0]
+    diag[0], upper[0] = dx[1], span
+    rhs[0] = ((dx[0] + 2.0 * span) * dx[1] * slope[0] + dx[0] ** 2 * slope[1]) / span
+    span = x[-1] - x[-3]
+    diag[-1], lower[-1] = dx[-2], span
+    rhs[-1] = (dx[-1] ** 2 * slope[-2] + (2.0 * span + dx[-1]) * dx[-2] * slope[-1]) / span
+    *_, slopes, info = lapack.dgtsv(lower, diag, upper, rhs)
+    if info != 0:
+        raise TimingError(f"the spline's knot system is singular (LAPACK dgtsv info {info})")
+    t = (slopes[:-1] + slopes[1:] - 2.0 * slope) / dx[:, None]
+    c = np.empty((4, n - 1, y.shape[1]))
+    c[0] = t / dx[:, None]
+    c[1] = (slope - slopes[:-1]) / dx[:, None] - t
+    c[2] = slopes[:-1]
+    c[3] = y[:-1]
+    return c
+
+
+class CubicPath(AbstractGeometricPath):
+    """The not-a-knot cubic spline through the waypoints for TOPP-RA: toppra's
+    ``SplineInterpolator`` path (scipy's ``CubicSpline``), its coefficients from
+    :func:`_not_a_knot` and its positions and derivatives evaluated in one compiled pass
+    (:func:`_eval_cubic`, scipy's ``PPoly`` rule, extrapolating at the ends).
+
+    Args:
+        ss_waypoints: ``(T,)`` strictly increasing path parameters, ``T >= 4``.
+        waypoints: ``(T, dof)`` configurations.
+    """
+
+    def __init__(self, ss_waypoints: np.ndarray, waypoints: np.ndarray) -> None:
+        self.ss_waypoints = np.ascontiguousarray(ss_waypoints, dtype=float)
+        self._q = np.asarray(waypoints, dtype=float)
+        if len(self.ss_waypoints) < 4 or self._q.shape[0] != len(self.ss_waypoints):
+            raise ValueError("CubicPath: at least 4 knots, one configuration per knot")
+        self.breakpoints = self.ss_waypoints
+        self.coefficients = _not_a_knot(self.ss_waypoints, self._q)
+
+    def __call__(self, path_positions: float | np.ndarray, order: int = 0) -> np.ndarray:
+        """Positions (``order`` 0) or their first/second derivatives along the path."""
+        if order not in (0, 1, 2):
+            raise ValueError(f"Invalid order {order}")
+        s = np.asarray(path_positions, dtype=float)
+        values = _eval_cubic(self.breakpoints, self.coefficients, np.ascontiguousarray(
+            s.reshape(-1)))[order]
+        return values.reshape(*s.shape, self.dof)
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return self._q.shape[1]
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        """``(2,)`` first and last path parameter."""
+        return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
+
+    @property
+    def duration(self) -> float:
+        """Length of the path parameter interval."""
+        return float(self.ss_waypoints[-1] - self.ss_waypoints[0])
+
+    @property
+    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The path parameters and configurations it interpolates."""
+        return self.ss_waypoints, self._q
+
+
 def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
     """``q_path (T, dof)`` with knots every ``step`` rad within ``span`` of each waypoint
     and every ``4 step`` in between (the largest joint change measures distance)."""
@@ -232,7 +319,8 @@ def _spline_paths(
     def pchip() -> AbstractGeometricPath:
         return PchipPath(ss, dense)
 
-    spline = toppra.SplineInterpolator(ss, dense)
+    # scipy takes 2 and 3 knots as a line and a parabola: toppra's own spline there.
+    spline = CubicPath(ss, dense) if len(ss) >= 4 else toppra.SplineInterpolator(ss, dense)
     near = (dense.min(axis=0) - lower < 0.01) | (upper - dense.max(axis=0) < 0.01)
     if near.any():
         # Only joints that come near a limit can overshoot it.
@@ -379,7 +467,10 @@ def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | N
 
 def _cubic_pieces(path: AbstractGeometricPath) -> tuple[np.ndarray, np.ndarray] | None:
     """The breakpoints ``(m + 1,)`` and coefficients ``(4, m, dof)`` of ``path``'s scipy
-    piecewise cubic (toppra's ``SplineInterpolator``, :class:`PchipPath`), else ``None``."""
+    piecewise cubic (toppra's ``SplineInterpolator``, :class:`PchipPath`,
+    :class:`CubicPath`), else ``None``."""
+    if getattr(path, "coefficients", None) is not None:  # a CubicPath
+        return path.breakpoints, path.coefficients
     poly = getattr(path, "cspl", None)
     if poly is None:
         poly = getattr(path, "_pchip", None)
