@@ -116,7 +116,6 @@ def test_timing_respects_limits_and_boundary_conditions(scene, rrt_path, vel, ac
 def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     """The vectorized evaluation of TOPP-RA's public output (the path velocity on the grid)
     reproduces toppra's own ParametrizeConstAccel trajectory."""
-    import toppra
     from toppra import algorithm, constraint
 
     from urplanner_core.planning.timing import (
@@ -186,14 +185,14 @@ def test_compiled_cubic_evaluation_is_scipys(scene, rrt_path):
     """The parameterization samples the spline (toppra's cubic, or PCHIP) and its two
     derivatives in one compiled pass; it equals scipy's evaluation, at breakpoints, between
     them and past the ends."""
+    from scipy.interpolate import CubicSpline
+
     from urplanner_core.planning.timing import (
         PchipPath,
         _cubic_pieces,
         _eval_cubic,
         _spline_paths,
     )
-
-    from scipy.interpolate import CubicSpline
 
     robot = scene.robot
     cubic = _spline_paths(rrt_path, 0.05, robot.lower, robot.upper, 1e-9, 0.15)[0]()
