@@ -231,6 +231,7 @@ def test_compiled_shortcut_pass_is_the_python_one(scene_name):
         ShortcutConfig,
         _greedy_pass,
         _greedy_pass_python,
+        shortcut,
     )
 
     scene = load_scene(scene_name)
@@ -259,5 +260,7 @@ def test_compiled_shortcut_pass_is_the_python_one(scene_name):
             )
             if len(got) > 2:
                 np.testing.assert_array_equal(skipped, _greedy_pass(checker, got, cfg))
+                two = shortcut(checker, q, replace(cfg, passes=2))
+                np.testing.assert_array_equal(two, _greedy_pass(checker, got, cfg))
             checks.clear()
     assert len(kept) >= 3, kept  # paths shortened to different lengths

@@ -29,12 +29,14 @@ class ShortcutConfig:
 
     Attributes:
         check_step: joint resolution (rad) of the segment checks.
-        passes: greedy passes (a second pass rarely removes more than a waypoint or two).
+        passes: greedy passes. A second pass changed 1 of 708 learned paths of the seven
+            shipped scenes (seen and unseen goals; 3 mm less TCP path) for ~25-50 % more
+            shortcut time, so one is the default.
         coarse_factor: candidates are first checked at ``coarse_factor × check_step``.
     """
 
     check_step: float = 0.01
-    passes: int = 2
+    passes: int = 1
     coarse_factor: float = 5.0
 
     def __post_init__(self) -> None:
