@@ -418,7 +418,9 @@ def _unwind_if_past_limit(
     (``None``: no unwind needed or none found)."""
     # The goal's turn about the flange joint's axis, to first order: only a turn that
     # ends near or past that joint's limit is worth the sampled search (~0.5 ms).
-    turn = float(err[3:] @ geometric_jacobian(robot, poses)[0][3:, -1])
+    # (The flange joint's column of the geometric Jacobian's rotation rows: its axis in the
+    # base frame.)
+    turn = float(err[3:] @ (poses[0, -2, :3, :3] @ robot.chain.axes[-1]))
     if lo[-1] + UNWIND_BAND <= q[-1] + turn <= hi[-1] - UNWIND_BAND:
         return None
     return _unwind_last_joint(robot, q, goal, tcp_idx, lo, hi, cfg, checker)
