@@ -231,13 +231,17 @@ def test_bench_cells_runs_and_resumes_a_family(tmp_path, capsys):
 
     argv = ["bench", "cells", "--families", "tote", "--cells", "1", "--n", "2", "--episodes",
             "2", "--eval-every", "1", "--eval-goals", "1", "--classes", "seen", "--rungs",
-            "recipe", "--work", str(tmp_path / "work"), "--out", str(tmp_path / "b.md")]
+            "recipe", "--evidence-calls", "2", "--work", str(tmp_path / "work"), "--out",
+            str(tmp_path / "b.md")]
     # Two cells on two worker processes first; then the family alone resumes from them.
     assert main([*argv[:3], "tote,shelf_bay", *argv[4:], "--parallel", "2"]) == 0
     assert (tmp_path / "work" / "shelf_bay" / "101" / "result.json").exists()
     assert main(argv) == 0
     result = json.loads((tmp_path / "work" / "tote" / "101" / "result.json").read_text())
     assert result["classes"]["seen"]["queries"] == 2.0
+    # The fit measured its stage evidence on 2 calls per class (5 classes).
+    stages = list((tmp_path / "work" / "tote" / "101" / "policies").rglob("stages.json"))
+    assert len(stages) == 1 and json.loads(stages[0].read_text())["calls"] == 10
     assert "Command: `urplanner bench cells" in (tmp_path / "b.md").read_text()
     # The rerun reads the cell's result instead of fitting again.
     stamp = (tmp_path / "work" / "tote" / "101" / "result.json").stat().st_mtime_ns

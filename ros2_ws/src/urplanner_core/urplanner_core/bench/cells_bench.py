@@ -291,6 +291,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--eval-every", type=int, default=EVAL_EVERY)
     parser.add_argument("--eval-goals", type=int, default=EVAL_GOALS)
     parser.add_argument(
+        "--evidence-calls",
+        type=int,
+        default=FitConfig.evidence_calls,
+        help="urplanner fit --evidence-calls (calls per class of the stage evidence)",
+    )
+    parser.add_argument(
         "--work", type=Path, default=Path("runs/bench_cells"), help="work folder (resumable)"
     )
     parser.add_argument("--parallel", type=int, default=1, help="cells at once (local)")
@@ -336,6 +342,7 @@ def run(args: argparse.Namespace) -> int:
             eval_every=args.eval_every,
             eval_goals=args.eval_goals,
             rungs=tuple(r.strip() for r in args.rungs.split(",") if r.strip()),
+            evidence_calls=args.evidence_calls,
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
