@@ -150,7 +150,36 @@ class TimedTrajectory:
         return len(self.times)
 
 
-class PchipPath(AbstractGeometricPath):
+class _WaypointPath(AbstractGeometricPath):
+    """A TOPP-RA path through waypoints ``_q (T, dof)`` at path parameters ``ss_waypoints
+    (T,)``: what toppra reads of it besides the values (:class:`PchipPath`,
+    :class:`CubicPath`)."""
+
+    ss_waypoints: np.ndarray
+    _q: np.ndarray
+
+    @property
+    def dof(self) -> int:
+        """Number of joints."""
+        return self._q.shape[1]
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        """``(2,)`` first and last path parameter."""
+        return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
+
+    @property
+    def duration(self) -> float:
+        """Length of the path parameter interval."""
+        return float(self.ss_waypoints[-1] - self.ss_waypoints[0])
+
+    @property
+    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The path parameters and configurations it interpolates."""
+        return self.ss_waypoints, self._q
+
+
+class PchipPath(_WaypointPath):
     """Shape-preserving cubic Hermite path (scipy's PCHIP) for TOPP-RA.
 
     On each segment every joint moves monotonically between its two waypoints, so the path
@@ -172,26 +201,6 @@ class PchipPath(AbstractGeometricPath):
         """Positions (``order`` 0) or their first/second derivatives along the path."""
         fn = (self._pchip, self._d1, self._d2)[order]
         return fn(path_positions)
-
-    @property
-    def dof(self) -> int:
-        """Number of joints."""
-        return self._q.shape[1]
-
-    @property
-    def path_interval(self) -> np.ndarray:
-        """``(2,)`` first and last path parameter."""
-        return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
-
-    @property
-    def duration(self) -> float:
-        """Length of the path parameter interval."""
-        return float(self.ss_waypoints[-1] - self.ss_waypoints[0])
-
-    @property
-    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
-        """The path parameters and configurations it interpolates."""
-        return self.ss_waypoints, self._q
 
 
 def _not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -228,7 +237,7 @@ def _not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return c
 
 
-class CubicPath(AbstractGeometricPath):
+class CubicPath(_WaypointPath):
     """The not-a-knot cubic spline through the waypoints for TOPP-RA: toppra's
     ``SplineInterpolator`` path (scipy's ``CubicSpline``), its coefficients from
     :func:`_not_a_knot` and its positions and derivatives evaluated in one compiled pass
@@ -255,26 +264,6 @@ class CubicPath(AbstractGeometricPath):
         values = _eval_cubic(self.breakpoints, self.coefficients, np.ascontiguousarray(
             s.reshape(-1)))[order]
         return values.reshape(*s.shape, self.dof)
-
-    @property
-    def dof(self) -> int:
-        """Number of joints."""
-        return self._q.shape[1]
-
-    @property
-    def path_interval(self) -> np.ndarray:
-        """``(2,)`` first and last path parameter."""
-        return np.array([self.ss_waypoints[0], self.ss_waypoints[-1]])
-
-    @property
-    def duration(self) -> float:
-        """Length of the path parameter interval."""
-        return float(self.ss_waypoints[-1] - self.ss_waypoints[0])
-
-    @property
-    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
-        """The path parameters and configurations it interpolates."""
-        return self.ss_waypoints, self._q
 
 
 def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
