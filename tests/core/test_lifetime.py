@@ -56,3 +56,86 @@ def test_child_env_names_this_process_and_nothing_is_watched_without_it(monkeypa
     assert exit_with_parent() is None
     monkeypatch.setenv(PARENT_ENV, "not a pid")
     assert exit_with_parent() is None
+
+
+GRANDCHILD = (
+    "import sys, time; from urplanner_core.lifetime import exit_with_parent; "
+    "exit_with_parent(int(sys.argv[1]), poll=0.05); print('watching', flush=True); "
+    "time.sleep(600)"
+)
+MIDDLE = (
+    "import subprocess, sys, time; "
+    f"p = subprocess.Popen([sys.executable, '-c', {GRANDCHILD!r}, sys.argv[1]]); "
+    "print(p.pid, flush=True); time.sleep(600)"
+)
+OWNER = (
+    "import os, subprocess, sys, time; "
+    f"p = subprocess.Popen([sys.executable, '-c', {MIDDLE!r}, str(os.getpid())], "
+    "stdout=subprocess.PIPE, text=True); "
+    "print(p.pid, p.stdout.readline().strip(), flush=True); time.sleep(600)"
+)
+
+
+def test_a_process_watching_an_ancestor_ends_when_that_ancestor_is_killed():
+    """A planner worker is forked by the fork server and watches the server's owner: it
+    ends when the owner is killed although its own parent still runs."""
+    owner = subprocess.Popen(
+        [sys.executable, "-c", OWNER], stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        middle, child = (int(v) for v in owner.stdout.readline().split())
+        assert not _gone(child)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(30)
+        end = time.monotonic() + 60.0
+        while not _gone(child):
+            assert time.monotonic() < end, "the process outlived the ancestor it watches"
+            time.sleep(0.05)
+        assert not _gone(middle)  # it watched the owner, not its parent
+    finally:
+        try:
+            os.killpg(owner.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def test_the_fork_server_ends_with_its_owner_in_the_middle_of_its_imports(tmp_path):
+    """The owner is killed while the fork server imports what it preloads (here a module
+    that blocks for 10 minutes): the server ends at once instead of after the import."""
+    marker = tmp_path / "importing"
+    (tmp_path / "blocking_import.py").write_text(
+        f"import os, time\nopen({str(marker)!r}, 'w').write(str(os.getpid()))\ntime.sleep(600)\n"
+    )
+    script = (
+        "import time\n"
+        "from urplanner_core.execution import forkserver\n"
+        "forkserver.PRELOAD = (forkserver.PRELOAD[0], 'blocking_import')\n"
+        "assert forkserver.prestart()\n"
+        "time.sleep(600)\n"
+    )
+    # The server imports from PYTHONPATH (Python 3.11's fork server ignores the owner's
+    # sys.path).
+    path = os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")]))
+    owner = subprocess.Popen(
+        [sys.executable, "-c", script],
+        env={**os.environ, "PYTHONPATH": path},
+        start_new_session=True,
+    )
+    try:
+        end = time.monotonic() + 120.0
+        while not (marker.exists() and marker.read_text()):
+            assert time.monotonic() < end and owner.poll() is None, "the server never started"
+            time.sleep(0.05)
+        server = int(marker.read_text())
+        assert server != owner.pid and not _gone(server)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(30)
+        end = time.monotonic() + 60.0
+        while not _gone(server):
+            assert time.monotonic() < end, "the fork server outlived its owner"
+            time.sleep(0.05)
+    finally:
+        try:
+            os.killpg(owner.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

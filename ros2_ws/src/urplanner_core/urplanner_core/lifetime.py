@@ -30,15 +30,21 @@ def exit_with_parent(
     parent: int | None = None, poll: float = 0.5, grace: float = 10.0
 ) -> threading.Thread | None:
     """Watch ``parent`` (default: :data:`PARENT_ENV`, else nothing is watched) from a
-    daemon thread and stop this process once it is gone; returns the thread."""
+    daemon thread and stop this process once it is gone; returns the thread.
+
+    ``parent`` is this process's parent or an ancestor (a fork server's owner: the fork
+    server is the parent). This process also stops once it is re-parented, i.e. once its
+    parent at the call has exited, so a pid reused after the exit is not mistaken for it.
+    """
     if parent is None:
         value = os.environ.get(PARENT_ENV, "")
         if not value.isdigit():
             return None
         parent = int(value)
+    direct = os.getppid()
 
     def watch() -> None:
-        while _alive(parent) and os.getppid() == parent:
+        while _alive(parent) and os.getppid() == direct:
             time.sleep(poll)
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(grace)

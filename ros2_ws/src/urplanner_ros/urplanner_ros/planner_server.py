@@ -45,6 +45,11 @@ other parameter is refused with the reason (they are read at start-up).
 
 from __future__ import annotations
 
+from urplanner_core.execution import forkserver
+
+# The planner workers' fork server imports the planning core beside this module's imports.
+forkserver.prestart()
+
 import os
 import threading
 import traceback

@@ -32,6 +32,11 @@ with the reason.
 
 from __future__ import annotations
 
+from urplanner_core.execution import forkserver
+
+# The planner worker' fork server imports the planning core beside this module's imports.
+forkserver.prestart()
+
 import dataclasses
 import os
 import threading

@@ -2,7 +2,8 @@
 
 Planning is GIL-bound (rollouts are many small numpy and torch calls): in one process,
 concurrent requests take turns on one core (measured: 8 clients, p50 200 ms against
-17.8 ms for one). :class:`PlannerPool` keeps ``workers`` spawned processes, each with its
+17.8 ms for one). :class:`PlannerPool` keeps ``workers`` processes (forks of a warm fork server,
+:mod:`~urplanner_core.execution.forkserver`), each with its
 own warmed-up :class:`~urplanner_core.planning.pipeline.PlanningPipeline` rebuilt from a
 :class:`~urplanner_core.execution.planner_process.PipelineSpec` (plain data: scene, robot,
 URDF text, policies, config), so concurrent requests use every core and a slow request
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import collections
 import math
-import multiprocessing
 import os
 import pickle
 import signal
@@ -42,8 +42,10 @@ import traceback
 from concurrent.futures import Future
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
-from multiprocessing.context import SpawnProcess
+from multiprocessing.context import BaseContext
+from multiprocessing.process import BaseProcess
 
+from urplanner_core.execution import forkserver
 from urplanner_core.execution.heap import frozen_heap
 from urplanner_core.execution.planner_process import PipelineSpec
 from urplanner_core.lifetime import exit_with_parent
@@ -138,10 +140,11 @@ def _request_defaults(config: PipelineConfig) -> tuple[tuple[str, float], ...]:
     return tuple((name, getattr(config, name)) for name in REQUEST_DEFAULTS)
 
 
-def _serve(conn: Connection, spec: PipelineSpec) -> None:
-    """The worker: build the pipeline, report ready, answer requests until told to stop."""
+def _serve(conn: Connection, spec: PipelineSpec, owner: int) -> None:
+    """The worker: build the pipeline, report ready, answer requests until told to stop;
+    it exits when ``owner``, the pool's process, is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    exit_with_parent(os.getppid(), PARENT_POLL)
+    exit_with_parent(owner, PARENT_POLL)
     try:
         t0 = time.perf_counter()
         pipeline = spec.build()
@@ -192,10 +195,13 @@ def _serve(conn: Connection, spec: PipelineSpec) -> None:
 class _Worker:
     """One worker process and the parent's end of its pipe."""
 
-    def __init__(self, ctx: multiprocessing.context.SpawnContext, spec: PipelineSpec) -> None:
+    def __init__(self, ctx: BaseContext, spec: PipelineSpec) -> None:
         self.conn, child = ctx.Pipe()
-        self.process: SpawnProcess = ctx.Process(
-            target=_serve, args=(child, spec), name="urplanner_planner", daemon=True
+        self.process: BaseProcess = ctx.Process(
+            target=_serve,
+            args=(child, spec, os.getpid()),
+            name="urplanner_planner",
+            daemon=True,
         )
         self.process.start()
         child.close()
@@ -279,7 +285,7 @@ class PlannerPool:
         self.spec = spec
         self.size = workers
         self.answer_margin = float(answer_margin)
-        self._ctx = multiprocessing.get_context("spawn")
+        self._ctx = forkserver.context()  # warm forks (urplanner_core.execution.forkserver)
         self._config = spec.config
         self._lock = threading.Lock()
         self._free: collections.deque[_Worker] = collections.deque()  # idle, oldest first
