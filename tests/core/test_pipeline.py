@@ -329,6 +329,12 @@ def _with(goal, position=None, rotation=None):
     return out
 
 
+def _last_row(goal):
+    out = goal.copy()
+    out[3, 0] = 1e-9
+    return out
+
+
 def bad_requests(scene, goal):
     q0 = scene.start_configuration
     robot = scene.robot
@@ -339,6 +345,7 @@ def bad_requests(scene, goal):
     in_table[3] = -0.3
     nan_goal = goal.copy()
     nan_goal[0, 3] = np.nan
+    sheared = goal[:3, :3] + 1e-5 * np.triu(np.ones(3), 1)  # RᵀR off the identity by 1e-5
     return {
         "nan pose": (PlanningRequest(nan_goal, q0), errors.INVALID_GOAL_CONSTRAINTS),
         "scaled rotation": (
@@ -348,6 +355,13 @@ def bad_requests(scene, goal):
         "reflection": (
             PlanningRequest(_with(goal, rotation=-goal[:3, :3]), q0),
             errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "sheared rotation": (
+            PlanningRequest(_with(goal, rotation=sheared), q0),
+            errors.INVALID_GOAL_CONSTRAINTS,
+        ),
+        "projective last row": (
+            PlanningRequest(_last_row(goal), q0), errors.INVALID_GOAL_CONSTRAINTS
         ),
         "out of reach": (PlanningRequest(_with(goal, [3.0, 0.0, 0.5]), q0), errors.NO_IK_SOLUTION),
         "inside the table": (
@@ -393,6 +407,8 @@ BAD = [
     "nan pose",
     "scaled rotation",
     "reflection",
+    "sheared rotation",
+    "projective last row",
     "out of reach",
     "inside the table",
     "inside a bin wall",

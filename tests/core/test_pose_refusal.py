@@ -42,8 +42,9 @@ def _box_behind_hand(scene: Scene, base_T_goal: np.ndarray, depth: float) -> Sce
     world_T_goal = scene.world_T_base @ base_T_goal
     centre = world_T_goal[:3, :3] @ centre_tcp + world_T_goal[:3, 3]
     quat = matrix_to_quat_xyzw(world_T_goal[:3, :3])
-    box = Boxes.from_center_size(["behind_hand"], centre[None], np.full((1, 3), 2 * half),
-                                 quat[None])
+    box = Boxes.from_center_size(
+        ["behind_hand"], centre[None], np.full((1, 3), 2 * half), quat[None]
+    )
     return scene_with_obstacles(scene, box, name="behind_hand")
 
 
@@ -74,8 +75,13 @@ def test_a_goal_with_the_hand_in_an_obstacle_is_refused_before_planning():
     assert "rigid in the TCP frame" in response.message
     assert response.attempts == ()  # no stage ran
     # Sound: IK converges to this pose, and every solution it finds is in collision.
-    ik = solve_ik(blocked.robot, base_T_goal, np.random.default_rng(0),
-                  blocked.start_configuration, in_collision=lambda q: in_collision(blocked, q))
+    ik = solve_ik(
+        blocked.robot,
+        base_T_goal,
+        np.random.default_rng(0),
+        blocked.start_configuration,
+        in_collision=lambda q: in_collision(blocked, q),
+    )
     assert ik.found and ik.best_free is None
 
 
@@ -119,8 +125,13 @@ def test_the_profile_times_the_pipelines_own_parts_without_changing_its_answers(
         assert (a.success, a.attempts) == (b.success, b.attempts)
         if a.success:
             np.testing.assert_array_equal(a.trajectory.positions, b.trajectory.positions)
-    answered = sum(plain.plan(PlanningRequest(goal.in_base(scene), scene.start_configuration),
-                              np.random.default_rng(g)).success for g, goal in enumerate(goals))
+    answered = sum(
+        plain.plan(
+            PlanningRequest(goal.in_base(scene), scene.start_configuration),
+            np.random.default_rng(g),
+        ).success
+        for g, goal in enumerate(goals)
+    )
     assert watch.calls["exact check"] >= answered >= 1
     assert watch.calls["stage rollouts"] >= len(goals)
     assert {"TOPP-RA timing", "terminal stage", "response (TCP path, lengths)"} <= set(watch.calls)
@@ -159,3 +170,58 @@ def test_scene_check_reports_the_share_of_poses_the_rule_refuses(capsys):
     out = capsys.readouterr().out
     assert out.count("goal poses: ") == 1
     assert f"goal poses: {100 * (1 - share):.1f} % " in out
+
+
+def _rule_scenes() -> list[tuple[str, Scene]]:
+    default = load_scene("default")
+    return [
+        ("default", default),
+        ("fitted radii (segment pads)", default.with_robot("panda_fitted")),
+        ("scenario1_kuka", load_scene("scenario1_kuka")),
+        ("shelf_cell", load_scene("shelf_cell")),
+        ("table_pick_0004", load_scene("table_pick_0004")),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("label", "scene"), _rule_scenes(), ids=lambda v: v if isinstance(v, str) else ""
+)
+def test_the_compiled_goal_rules_answer_as_their_numpy_arithmetic(label: str, scene: Scene):
+    """A request's goal tests (the compiled position rule and pose rule) give the batched
+    numpy rule's verdict and the numpy pose rule's refusal, message included, on poses
+    all over the arm's workspace (many with the hand in or near an obstacle), at zero,
+    the service's and large tolerances."""
+    check = GoalCheck(scene)
+    robot = scene.robot
+    rng = np.random.default_rng(41)
+    q = rng.uniform(robot.lower, robot.upper, (300, robot.dof))
+    poses = robot.tcp_pose(q)
+    refused = {"pose": 0, "position": 0}
+    for k, pose in enumerate(poses):
+        pos_tol, rot_tol = [(0.0, 0.0), (1e-3, 1e-2), (0.03, 0.3)][k % 3]
+        expected = check.pose_refusal_numpy(pose, pos_tol, rot_tol)
+        got = check.pose_refusal(pose, pos_tol, rot_tol)
+        assert (got is None) == (expected is None), (label, k)
+        if got is not None:
+            refused["pose"] += 1
+            assert got == expected, (label, k)
+        kind = int(check.kinds(pose[None, :3, 3], pos_tol)[0])
+        position = check.refusal(pose[:3, 3], pos_tol)
+        assert (position is None) == (kind < 0), (label, k)
+        if position is not None:
+            refused["position"] += 1
+            assert position.kind == ("reach", "obstacle", "margin")[kind]
+    # Both rules refused some of these poses and accepted others.
+    assert 0 < refused["pose"] < len(poses) and 0 < refused["position"] < len(poses), refused
+    # The rigid ends of the half-rigid segments: a goal whose hand is in a box refuses by
+    # its rigid segments first, so test the ends alone (both rules without the segments).
+    check._rigid = np.zeros(0, dtype=np.int64)
+    pad, segment_span, point_span, _, ends = check._kernel_spans
+    check._kernel_spans = (pad, segment_span, point_span, check._rigid, ends)
+    by_ends = 0
+    for k, pose in enumerate(poses):
+        pos_tol, rot_tol = [(0.0, 0.0), (1e-3, 1e-2), (0.03, 0.3)][k % 3]
+        expected = check.pose_refusal_numpy(pose, pos_tol, rot_tol)
+        assert check.pose_refusal(pose, pos_tol, rot_tol) == expected, (label, k)
+        by_ends += expected is not None
+    assert 0 < by_ends < len(poses)

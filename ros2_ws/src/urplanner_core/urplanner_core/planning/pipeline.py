@@ -213,6 +213,12 @@ class PlanningPipeline:
         self.segments.segments_free(q, q[None], check)
         self.segments.greedy_pass(np.stack([q, q]), check, check)  # the compiled shortcut
         self.segments.collides(q[None])  # the evaluation kernel's own entry (joint goals)
+        # The request's validation (its compiled pose and goal-rule tests).
+        with contextlib.suppress(Rejected):
+            resolve(
+                PlanningRequest(robot.tcp_pose(q), q),
+                self.config, self.scene, self.goal_check, self.exact, self.segments,
+            )  # fmt: skip
         # The terminal stage's compiled servo steps, from 0.01 rad off a goal.
         near = robot.clip(q + np.where(q + 0.01 <= robot.upper, 0.01, -0.01))
         terminal_stage(self.scene, near, robot.tcp_pose(q), 1e-3, 1e-2, None, self.segments)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from urplanner_core.clearance import ExactClearance
@@ -219,16 +220,34 @@ def _goal_pose(base_T_goal: np.ndarray) -> np.ndarray:
         raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, f"goal pose must be 4x4, not {goal.shape}")
     if not np.all(np.isfinite(goal)):
         raise Rejected(errors.INVALID_GOAL_CONSTRAINTS, "goal pose has NaN or inf entries")
-    rot = goal[:3, :3]
-    if (
-        np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6
-        or np.linalg.det(rot) < 0
-        or np.abs(goal[3] - [0, 0, 0, 1]).max() > 1e-12
-    ):
+    if not _proper_pose(np.array(goal)):
         raise Rejected(
             errors.INVALID_GOAL_CONSTRAINTS, "goal orientation is not a proper rotation"
         )
     return goal
+
+
+@numba.njit(cache=True, nogil=True)
+def _proper_pose(goal: np.ndarray) -> bool:  # pragma: no cover - compiled; tested
+    """Whether the finite ``(4, 4)`` ``goal`` is a rigid transform: ``RᵀR`` within 1e-6 of
+    the identity, ``det R >= 0`` and the last row ``[0, 0, 0, 1]`` within 1e-12."""
+    for i in range(3):
+        for j in range(3):
+            dot = goal[0, i] * goal[0, j] + goal[1, i] * goal[1, j] + goal[2, i] * goal[2, j]
+            if abs(dot - (1.0 if i == j else 0.0)) > 1e-6:
+                return False
+    det = (
+        goal[0, 0] * (goal[1, 1] * goal[2, 2] - goal[1, 2] * goal[2, 1])
+        - goal[0, 1] * (goal[1, 0] * goal[2, 2] - goal[1, 2] * goal[2, 0])
+        + goal[0, 2] * (goal[1, 0] * goal[2, 1] - goal[1, 1] * goal[2, 0])
+    )
+    if det < 0.0:
+        return False
+    last = (0.0, 0.0, 0.0, 1.0)
+    for j in range(4):
+        if abs(goal[3, j] - last[j]) > 1e-12:
+            return False
+    return True
 
 
 def _limits(
