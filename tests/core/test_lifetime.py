@@ -139,3 +139,31 @@ def test_the_fork_server_ends_with_its_owner_in_the_middle_of_its_imports(tmp_pa
             os.killpg(owner.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def test_a_module_run_with_dash_m_that_prestarts_the_server_starts_its_workers(tmp_path):
+    """``python -m urplanner_ros.planner_server`` runs the node's module as ``__main__``,
+    which a worker imports again before multiprocessing sets its parent: the module's
+    ``prestart()`` must start nothing there, and the worker must run."""
+    (tmp_path / "prestarting_node.py").write_text(
+        "from urplanner_core.execution import forkserver\n"
+        "forkserver.prestart()\n"
+        "if __name__ == '__main__':\n"
+        "    import os\n"
+        "    ctx = forkserver.context()\n"
+        "    worker = ctx.Process(target=os.getpid)\n"
+        "    worker.start()\n"
+        "    worker.join(120)\n"
+        "    print('worker exit', worker.exitcode, flush=True)\n"
+    )
+    path = os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")]))
+    done = subprocess.run(
+        [sys.executable, "-m", "prestarting_node"],
+        env={**os.environ, "PYTHONPATH": path},
+        capture_output=True,
+        text=True,
+        timeout=300,
+        start_new_session=True,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "worker exit 0" in done.stdout, done.stderr

@@ -47,11 +47,18 @@ def prestart() -> bool:
     then come after the caller's instead of beside them. The server never imports the
     caller's ``__main__`` (it is not preloaded), so a script that calls this at import
     does not run again there."""
-    if multiprocessing.parent_process() is not None:
+    if multiprocessing.parent_process() is not None or _preparing_child():
         return False
     context()
     try:
         multiprocessing.forkserver.ensure_running()
-    except OSError:
+    except (OSError, RuntimeError):  # e.g. no socket directory: the first worker says why
         return False
     return True
+
+
+def _preparing_child() -> bool:
+    """Whether this process is a worker still importing its parent's ``__main__``
+    (``python -m`` runs a node's module as ``__main__``, and a child imports it again
+    before multiprocessing sets its parent; it may start no process then)."""
+    return bool(getattr(multiprocessing.current_process(), "_inheriting", False))
