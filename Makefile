@@ -43,7 +43,10 @@ ROS_ENV := $(ROS_BASE_ENV); set +u; source "$(WS)/install/setup.bash"; set -u
 
 .PHONY: setup build test test-fast demo lint clean distclean freeze
 
-setup: $(STAMP_REQ) $(STAMP_CORE) $(STAMP_FIX) $(STAMP_COLCON) $(STAMP_KERNELS)
+# The colcon build and the kernels' compilation need each other's nothing: they run side
+# by side (a minute each on a fresh clone).
+setup: $(STAMP_REQ) $(STAMP_CORE) $(STAMP_FIX)
+	@$(MAKE) --no-print-directory -j2 $(STAMP_COLCON) $(STAMP_KERNELS)
 
 build: $(STAMP_COLCON)
 
