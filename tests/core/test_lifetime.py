@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from urplanner_core.lifetime import PARENT_ENV, child_env, exit_with_parent
 
@@ -30,6 +31,30 @@ def _gone(pid: int) -> bool:
         return True
 
 
+def _kill_then_wait_gone(owner: subprocess.Popen, pid: int, what: str) -> None:
+    """SIGKILL ``owner``, reap it, then wait (a minute at most) until ``pid`` is gone."""
+    owner.send_signal(signal.SIGKILL)
+    owner.wait(30)
+    end = time.monotonic() + 60.0
+    while not _gone(pid):
+        assert time.monotonic() < end, what
+        time.sleep(0.05)
+
+
+def _kill_session(proc: subprocess.Popen) -> None:
+    """SIGKILL whatever is left of ``proc``'s session."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _env_with_path(folder: Path) -> dict[str, str]:
+    """This environment with ``folder`` first on PYTHONPATH."""
+    path = os.pathsep.join(filter(None, [str(folder), os.environ.get("PYTHONPATH")]))
+    return {**os.environ, "PYTHONPATH": path}
+
+
 def test_a_child_ends_when_its_parent_is_killed():
     parent = subprocess.Popen(
         [sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True, start_new_session=True
@@ -37,17 +62,9 @@ def test_a_child_ends_when_its_parent_is_killed():
     try:
         child = int(parent.stdout.readline())
         assert not _gone(child)
-        parent.send_signal(signal.SIGKILL)
-        parent.wait(30)
-        end = time.monotonic() + 60.0
-        while not _gone(child):
-            assert time.monotonic() < end, "the child outlived its parent"
-            time.sleep(0.05)
+        _kill_then_wait_gone(parent, child, "the child outlived its parent")
     finally:
-        try:
-            os.killpg(parent.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_session(parent)
 
 
 def test_child_env_names_this_process_and_nothing_is_watched_without_it(monkeypatch):
@@ -85,18 +102,10 @@ def test_a_process_watching_an_ancestor_ends_when_that_ancestor_is_killed():
     try:
         middle, child = (int(v) for v in owner.stdout.readline().split())
         assert not _gone(child)
-        owner.send_signal(signal.SIGKILL)
-        owner.wait(30)
-        end = time.monotonic() + 60.0
-        while not _gone(child):
-            assert time.monotonic() < end, "the process outlived the ancestor it watches"
-            time.sleep(0.05)
+        _kill_then_wait_gone(owner, child, "the process outlived the ancestor it watches")
         assert not _gone(middle)  # it watched the owner, not its parent
     finally:
-        try:
-            os.killpg(owner.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_session(owner)
 
 
 def test_the_fork_server_ends_with_its_owner_in_the_middle_of_its_imports(tmp_path):
@@ -115,11 +124,8 @@ def test_the_fork_server_ends_with_its_owner_in_the_middle_of_its_imports(tmp_pa
     )
     # The server imports from PYTHONPATH (Python 3.11's fork server ignores the owner's
     # sys.path).
-    path = os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")]))
     owner = subprocess.Popen(
-        [sys.executable, "-c", script],
-        env={**os.environ, "PYTHONPATH": path},
-        start_new_session=True,
+        [sys.executable, "-c", script], env=_env_with_path(tmp_path), start_new_session=True
     )
     try:
         end = time.monotonic() + 120.0
@@ -128,17 +134,9 @@ def test_the_fork_server_ends_with_its_owner_in_the_middle_of_its_imports(tmp_pa
             time.sleep(0.05)
         server = int(marker.read_text())
         assert server != owner.pid and not _gone(server)
-        owner.send_signal(signal.SIGKILL)
-        owner.wait(30)
-        end = time.monotonic() + 60.0
-        while not _gone(server):
-            assert time.monotonic() < end, "the fork server outlived its owner"
-            time.sleep(0.05)
+        _kill_then_wait_gone(owner, server, "the fork server outlived its owner")
     finally:
-        try:
-            os.killpg(owner.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_session(owner)
 
 
 def test_a_module_run_with_dash_m_that_prestarts_the_server_starts_its_workers(tmp_path):
@@ -156,10 +154,9 @@ def test_a_module_run_with_dash_m_that_prestarts_the_server_starts_its_workers(t
         "    worker.join(120)\n"
         "    print('worker exit', worker.exitcode, flush=True)\n"
     )
-    path = os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")]))
     done = subprocess.run(
         [sys.executable, "-m", "prestarting_node"],
-        env={**os.environ, "PYTHONPATH": path},
+        env=_env_with_path(tmp_path),
         capture_output=True,
         text=True,
         timeout=300,
