@@ -63,7 +63,7 @@ CALL_TIMEOUT = 20.0
 
 
 @pytest.fixture(scope="module")
-def ros():
+def ros(tmp_path_factory):
     """Context, the server on a background executor, and a client node."""
     os.environ["ROS_DOMAIN_ID"] = str(module_domain(__name__))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -72,9 +72,7 @@ def ros():
     agent = ActorCriticAgent(
         env.obs_dim, env.action_dim, algorithm_config("ape2", 1, hidden=(16,)), 0, offset, scale
     )
-    import tempfile
-
-    folder = tempfile.mkdtemp(prefix="urplanner_test_policies_")
+    folder = str(tmp_path_factory.mktemp("policies"))
     save_policy(f"{folder}/untrained.pt", agent, SCENE, EnvConfig(), env.max_joint_step)
 
     ctx = rclpy.Context()

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import threading
 import time
 
@@ -68,14 +67,14 @@ CAP = 12_000
 
 
 @pytest.fixture(scope="module")
-def ros():
+def ros(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(module_domain(__name__))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env = ReachEnv(SCENE, EnvConfig(), np.random.default_rng(0))
     offset, scale = env.observation_normalization()
     config = algorithm_config("ape2", 1, hidden=(16,))
     agent = ActorCriticAgent(env.obs_dim, env.action_dim, config, 0, offset, scale)
-    folder = tempfile.mkdtemp(prefix="urplanner_test_live_")
+    folder = str(tmp_path_factory.mktemp("live"))
     save_policy(f"{folder}/untrained.pt", agent, SCENE, EnvConfig(), env.max_joint_step)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

@@ -24,6 +24,7 @@ import importlib.util
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -205,6 +206,7 @@ def run_service(
                 raise RuntimeError(f"planner_server exited with {server.returncode}")
     finally:
         stop_process(server)
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
