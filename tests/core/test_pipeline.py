@@ -13,6 +13,7 @@ from urplanner_core.agents.config import algorithm_config
 from urplanner_core.agents.policy import save_policy
 from urplanner_core.env.reach_env import EnvConfig, ReachEnv
 from urplanner_core.env.space import in_collision
+from urplanner_core.evaluation.workcell import rollout_answered
 from urplanner_core.planning import errors, interface
 from urplanner_core.planning.ompl_planner import OmplPlanner
 from urplanner_core.planning.pipeline import (
@@ -698,36 +699,76 @@ class _ReachesOnly:
         return PlanResult(None, "not reached", 0.0, PlanStatus.PLANNING_FAILED)
 
 
-def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, untrained_policy):
-    """The rollout aims at the proxy (in its training distribution); the terminal stage,
-    its capture radius widened by the proxy's offset, turns and moves the TCP onto the
-    real goal; the answer is verified against the real goal."""
+def _turned_goal(scene):
+    """A goal of the region turned 0.4 rad beyond the yaw range: it has a proxy."""
     from urplanner_core.scene.scene import rpy_matrix
 
     region = scene.target_region
     turned = region.rotation @ rpy_matrix(
         np.array([0.0, 0.0, float(region.orientation_range[2]) + 0.4]))
-    goal = scene.goal_in_base(region.center + np.array([0.0, 0.0, 0.03]), turned)
+    return scene.goal_in_base(region.center + np.array([0.0, 0.0, 0.03]), turned)
+
+
+def test_a_goal_outside_the_trained_space_is_reached_through_its_proxy(scene, untrained_policy):
+    """The direct rollout aims at the proxy (in its training distribution); the terminal
+    stage, its capture radius widened by the proxy's offset, turns and moves the TCP onto
+    the real goal; the answer is verified against the real goal and is the policy's own
+    rollout (no later stage). With ``proxy_first`` off the direct rollout aims at the goal
+    and the ``proxy`` stage at the proxy."""
+    goal = _turned_goal(scene)
     config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
                             stages=without("via"))
     proxy = PlanningPipeline(scene, untrained_policy.parent, config).proxy_goal("untrained", goal)
     assert proxy is not None
     to_proxy = OmplPlanner().plan(
         scene, proxy, scene.start_configuration, np.random.default_rng(3)).path
+    request = PlanningRequest(goal, scene.start_configuration)
     aimed = []
     fake = _ReachesOnly(proxy, to_proxy, aimed)
     pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
                                 rollout_planners=fakes(fake))
-    request = PlanningRequest(goal, scene.start_configuration)
     response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[-1].startswith("urplanner:fake: verified")
+    assert len(aimed) == 1 and np.allclose(aimed[0], proxy)
+    assert rollout_answered(response)
+    assert_verified(scene, response, request)
+
+    aimed.clear()
+    later = PlanningPipeline(scene, untrained_policy.parent, replace(config, proxy_first=False),
+                             rollout_planners=fakes(fake))
+    response = later.plan(request)
     assert response.success, response.message
     assert response.attempts[-1].startswith("urplanner:fake+proxy: verified")
     assert np.allclose(aimed[0], goal) and np.allclose(aimed[1], proxy)
+    assert not rollout_answered(response)
     assert_verified(scene, response, request)
-    off = PlanningPipeline(scene, untrained_policy.parent,
-                           replace(config, stages=without("via", "proxy")),
-                           rollout_planners=fakes(fake))
-    assert not off.plan(request).success
+    for flag in (True, False):
+        off = PlanningPipeline(scene, untrained_policy.parent,
+                               replace(config, stages=without("via", "proxy"), proxy_first=flag),
+                               rollout_planners=fakes(fake))
+        assert not off.plan(request).success  # no proxy stage: nothing aims at the proxy
+
+
+def test_with_proxy_first_the_proxy_stage_tries_the_goal_itself(scene, untrained_policy):
+    """A policy that reaches the turned goal itself but not its proxy: the direct rollout
+    (toward the proxy) misses, and the ``proxy`` stage's rollout toward the goal answers."""
+    goal = _turned_goal(scene)
+    config = PipelineConfig(fallback=False, retries=0, rollout_order=("actor",),
+                            stages=without("via"))
+    proxy = PlanningPipeline(scene, untrained_policy.parent, config).proxy_goal("untrained", goal)
+    to_goal = OmplPlanner().plan(
+        scene, goal, scene.start_configuration, np.random.default_rng(3)).path
+    aimed = []
+    pipeline = PlanningPipeline(scene, untrained_policy.parent, config,
+                                rollout_planners=fakes(_ReachesOnly(goal, to_goal, aimed)))
+    request = PlanningRequest(goal, scene.start_configuration)
+    response = pipeline.plan(request)
+    assert response.success, response.message
+    assert response.attempts[0].startswith("urplanner:fake: not reached")
+    assert response.attempts[-1].startswith("urplanner:fake+proxy: verified")
+    assert np.allclose(aimed[0], proxy) and np.allclose(aimed[1], goal)
+    assert_verified(scene, response, request)
 
 
 def test_home_stage_goes_back_to_the_trained_start(scene, goal, untrained_policy):

@@ -110,6 +110,11 @@ class PipelineConfig:
             start's TCP.
         retreat_distances: the back-off distances tried (m).
         proxy_max_offset: a proxy farther than this from the goal (m) is not tried.
+        proxy_first: with the ``proxy`` stage on, the direct rollouts aim at the goal's
+            proxy where it has one (a goal outside the space the policy was trained for)
+            and the ``proxy`` stage tries the goal itself
+            (:mod:`~urplanner_core.planning.stages.rollouts`); off: the direct rollouts
+            aim at the goal and the stage at the proxy.
         learned_budget: with the fallback on, the learned stages start no rollout after
             this many seconds of the request (s), so the fallback keeps the rest of the
             timeout (a goal no learned stage reaches still gets RRTConnect's answer); with
@@ -144,6 +149,7 @@ class PipelineConfig:
     servo_radius: float = 0.15
     retreat_distances: tuple[float, ...] = (0.05, 0.1)
     proxy_max_offset: float = 0.15
+    proxy_first: bool = True
     learned_budget: float = 2.0
 
     def __post_init__(self) -> None:

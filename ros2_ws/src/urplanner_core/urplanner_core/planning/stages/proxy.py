@@ -4,14 +4,20 @@ approached through its *proxy*, the nearest pose of that space (position clamped
 grown region, roll/pitch/yaw relative to the region's orientation clamped into the range).
 The rollout stays in its training distribution, and the terminal stage covers the rest (a
 wrist turn, a few centimetres), its capture radius widened by the proxy's offset. The later
-legs (``via``, ``home``, ``retreat``) aim at the proxy too."""
+legs (``via``, ``home``, ``retreat``) aim at the proxy too.
+
+With ``PipelineConfig.proxy_first`` (the default) the direct rollouts already aimed at the
+proxy (:mod:`.rollouts`); this stage then tries the goal itself, as the direct rollouts
+would without a proxy, so a goal the policy reaches beyond its space keeps that answer."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import numpy as np
 
 from urplanner_core.planning import interface
-from urplanner_core.planning.stages.base import LearnedStage, StageContext
+from urplanner_core.planning.stages.base import Candidate, LearnedStage, StageContext
 
 
 class Proxy(LearnedStage):
@@ -30,3 +36,19 @@ class Proxy(LearnedStage):
         if ctx.proxy is None:
             return None
         return planner.plan(ctx.scene, target, ctx.request.q_start, rng, ctx.learned_time_left())
+
+    def candidates(self, ctx: StageContext) -> Iterator[Candidate]:
+        """One candidate per first rollout planner: toward the proxy, or with
+        ``proxy_first`` toward the goal itself (the request's terminal settings)."""
+        if not ctx.config.proxy_first:
+            yield from super().candidates(ctx)
+            return
+        if ctx.proxy is None or ctx.policy is None:
+            return
+        req = ctx.request
+        for planner, rng in ctx.firsts:
+            left = ctx.learned_time_left()
+            if left <= 0:
+                return
+            result = planner.plan(ctx.scene, req.base_T_goal, req.q_start, rng, left)
+            yield Candidate(f"{planner.name}+{self.suffix}", result, ctx.terminal, ctx.policy)

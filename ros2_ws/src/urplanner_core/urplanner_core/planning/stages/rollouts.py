@@ -9,6 +9,15 @@ A tight goal (:func:`~urplanner_core.planning.request.tight_goal`) gets the firs
 only: of the 17 such bench goals (default, Scenario 3, shelf_cell; 500 each) the first
 (μ(s)) rollout answered 2 and nothing after it answered one (APE2's rollout took up to
 ~70 ms there before it was compiled).
+
+A goal outside the space the policy was trained for (``PipelineConfig.proxy_first``, the
+``proxy`` stage on) is approached through its proxy, the nearest pose of that space
+(:mod:`.proxy`): the rollouts observe a goal of their training distribution, and the
+terminal stage, its capture radius widened by the proxy's offset, turns the wrist or moves
+the last centimetres. A policy's network answers the poses it learned; asked a goal turned
+beyond its orientation range it extrapolates (a cage cell trained for ±5.5° of yaw, goals
+turned 22–45°: every μ(s) and APE2 rollout toward the goal itself overlapped a wall within
+3–23 steps, while rollouts toward the proxy answered).
 """
 
 from __future__ import annotations
@@ -42,14 +51,17 @@ class Rollouts:
         rollouts = [(p, rng, stall) for p, rng in ctx.firsts] + [(p, rng, 0) for p, rng in retries]
         if req.tight_goal is not None:
             rollouts = rollouts[:1]  # a tight goal: the first rollout only (module docstring)
+        aim = ctx.proxy if ctx.config.proxy_first else None
+        target = req.base_T_goal if aim is None else aim
+        terminal = ctx.widened(aim)
         for planner, rng, steps in rollouts:
             left = ctx.learned_time_left()
             if left <= 0:
                 return
             if isinstance(planner, LearnedPlanner):
                 result = planner.plan(
-                    ctx.scene, req.base_T_goal, req.q_start, rng, left, stall_steps=steps
+                    ctx.scene, target, req.q_start, rng, left, stall_steps=steps
                 )
             else:  # another planner in the policy's place (a test's stand-in)
-                result = planner.plan(ctx.scene, req.base_T_goal, req.q_start, rng, left)
-            yield Candidate(planner.name, result, ctx.terminal, ctx.policy)
+                result = planner.plan(ctx.scene, target, req.q_start, rng, left)
+            yield Candidate(planner.name, result, terminal, ctx.policy)
