@@ -343,9 +343,10 @@ def test_bench_workcell_writes_its_table(tmp_path, capsys):
 
     out = tmp_path / "bench.md"
     args = ["bench", "workcell", "--scenes", "bookshelf_small_0001", "--classes", "seen,moving",
-            "--n", "2", "--no-progress", "--out", str(out)]
+            "--n", "2", "--no-progress", "--no-proxy-first", "--out", str(out)]
     assert main(args) == 0
     text = out.read_text()
+    assert "--no-proxy-first" in text  # the command line the table records
     assert "<!-- begin workcell -->" in text and "| bookshelf_small_0001 |" in text
     rows = [line for line in text.splitlines() if line.startswith("| bookshelf_small_0001")]
     assert [r.split(" | ")[2] for r in rows] == ["seen", "moving"]
@@ -370,6 +371,7 @@ def test_learned_config_switches_the_optional_stages():
     assert bare.terminal_settings.limit_recoveries == 0 and not bare.terminal_settings.unwind
     assert learned_config(frozenset({"via"})).stages == ("via",)
     assert "via" not in learned_config(STAGES - {"via"}).stages
+    assert full.proxy_first and not learned_config(proxy_first=False).proxy_first
     with pytest.raises(ValueError, match="unknown pipeline stages"):
         learned_config(frozenset({"warp"}))
 

@@ -32,13 +32,15 @@ DEFAULT_SCENES = "default,scenario1_kuka,scenario2_panda_simple,scenario3_panda_
 STAGES = frozenset(PIPELINE_STAGES)
 
 
-def learned_config(stages: frozenset[str] = STAGES) -> PipelineConfig:
+def learned_config(stages: frozenset[str] = STAGES, proxy_first: bool = True) -> PipelineConfig:
     """The service's pipeline with the fallback off and only ``stages`` of :data:`STAGES`
-    on (an ablation of the stages; the service runs them all)."""
+    on (an ablation of the stages; the service runs them all); ``proxy_first=False``: the
+    direct rollouts aim at the goal itself (``PipelineConfig.proxy_first``'s ablation)."""
     unknown = sorted(set(stages) - STAGES)
     if unknown:
         raise ValueError(f"unknown pipeline stages {unknown} (of {', '.join(sorted(STAGES))})")
-    return service_config(PipelineConfig(stages=tuple(s for s in PIPELINE_STAGES if s in stages)))
+    on = tuple(s for s in PIPELINE_STAGES if s in stages)
+    return service_config(PipelineConfig(stages=on, proxy_first=proxy_first))
 
 
 def bench_scene(
@@ -53,12 +55,14 @@ def bench_scene(
     baseline: bool = True,
     rotated_yaw: float | None = None,
     stages: frozenset[str] = STAGES,
+    proxy_first: bool = True,
 ) -> tuple[str, dict[str, dict[str, float | str]]]:
     """``(policy name, {class: summary})`` of one scene (``baseline=False``: the learned
-    pipeline alone, no RRTConnect columns; ``stages``: the learned pipeline's optional
-    stages that are on, see :func:`learned_config`)."""
+    pipeline alone, no RRTConnect columns; ``stages``, ``proxy_first``: the learned
+    pipeline's optional stages that are on and where its direct rollouts aim, see
+    :func:`learned_config`)."""
     scene = load_scene(scene_name)
-    learned = PlanningPipeline(scene, policies, learned_config(stages))
+    learned = PlanningPipeline(scene, policies, learned_config(stages, proxy_first))
     if learned.default_policy is None:
         raise UserError(f"no policy for scene '{scene.name}' in {policies}")
     classical = classical_pipeline(scene) if baseline else None
@@ -165,6 +169,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the learned pipeline's optional stages that are on (comma-separated of "
         f"{', '.join(sorted(STAGES))}, or 'none'; default all, as the service)",
     )
+    parser.add_argument(
+        "--no-proxy-first",
+        action="store_true",
+        help="the direct rollouts aim at a goal outside the policy's trained space itself, "
+        "and the proxy stage at its proxy (the ablation; the service aims at the proxy first)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
 
@@ -204,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
                 baseline=not args.no_baseline,
                 rotated_yaw=None if args.rotated_yaw is None else np.radians(args.rotated_yaw),
                 stages=stages,
+                proxy_first=not args.no_proxy_first,
             )
         results.append((name, policy, rows))
     body = table(results, args.n)
@@ -216,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
             + (" --no-baseline" if args.no_baseline else "")
             + (f" --rotated-yaw {args.rotated_yaw:g}" if args.rotated_yaw is not None else "")
             + (f" --stages {','.join(sorted(stages)) or 'none'}" if stages != STAGES else "")
+            + (" --no-proxy-first" if args.no_proxy_first else "")
             + f" --out {args.out} --section {args.section}"
         )
         write_section(args.out, args.section, command, body)
