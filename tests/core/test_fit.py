@@ -106,6 +106,10 @@ def test_fit_trains_installs_and_resumes(cell, tmp_path):
     record = json.loads((policies / scene.name / "fit.json").read_text())
     assert record["chosen"] == "recipe" and record["scene_hash"] == scene.content_hash
     assert (policies / scene.name / "validation.json").exists()
+    # The share the policy's own rollout answered in validation goes with the rung's record.
+    share = json.loads((policies / scene.name / "validation.json").read_text())["rollout_share"]
+    assert record["rungs"][0]["rollout_share"] == share == result.rungs[0].rollout_share
+    assert any("by the policy's own rollout" in line for line in lines)
     assert any("recipe: the former README recipe" in line for line in lines)
     assert any("installed" in line for line in lines)
     if result.success >= 0.01:

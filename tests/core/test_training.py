@@ -212,6 +212,40 @@ def test_periodic_evaluation_keeps_the_best_policy_without_changing_training(sce
         TrainConfig(eval_every=-1)
 
 
+def test_validation_ties_keep_the_policy_whose_own_rollout_answers_more(
+    scene, tmp_path, monkeypatch
+):
+    """At equal validation success the kept policy is the one the direct rollouts answered
+    more calls for (no later stage: the faster plans); success still comes first, and an
+    older record without the share loses a tie."""
+    from urplanner_core.evaluation import workcell
+
+    config = replace(_config(tmp_path / "t"), eval_every=2, eval_goals=2)
+    trainer = Trainer(scene, config)
+    trainer.out.mkdir(parents=True)
+    outcome = {}
+    monkeypatch.setattr(workcell, "run_class", lambda *a, **k: [])
+    monkeypatch.setattr(workcell, "summarize", lambda calls: {"queries": 2.0, **outcome})
+    best = trainer.out / "policy_best.json"
+    kept = []
+    for episode, (success, share) in enumerate(
+        [(0.5, 0.5), (0.5, 1.0), (0.5, 0.5), (1.0, 0.0), (0.5, 1.0), (1.0, 0.5)]
+    ):
+        trainer.episode = episode
+        outcome.update(learned_success=success, rollout_share=share)
+        assert trainer.evaluate_and_keep_best() == success
+        kept.append(json.loads(best.read_text())["episode"])
+    assert kept == [0, 1, 1, 3, 3, 5]
+    record = json.loads(best.read_text())
+    assert (record["success_rate"], record["rollout_share"]) == (1.0, 0.5)
+    del record["rollout_share"]  # a record written before the share was
+    best.write_text(json.dumps(record))
+    trainer.episode = 6
+    outcome.update(learned_success=1.0, rollout_share=0.1)
+    trainer.evaluate_and_keep_best()
+    assert json.loads(best.read_text())["episode"] == 6
+
+
 def test_threads_setting_is_applied_and_validated(scene, tmp_path):
     before = torch.get_num_threads()
     try:

@@ -211,6 +211,7 @@ class RungResult:
     episode: int | None = None
     tcp_length_m: float | None = None
     classes: dict[str, float] = field(default_factory=dict)
+    rollout_share: float | None = None
     note: str = ""
 
     def line(self) -> str:
@@ -220,6 +221,8 @@ class RungResult:
         else:
             per = ", ".join(f"{k} {100 * v:.0f}%" for k, v in self.classes.items())
             result = f"validated {100 * self.success:.0f}% ({per}) at episode {self.episode}"
+            if self.rollout_share is not None:
+                result += f", {100 * self.rollout_share:.0f}% by the policy's own rollout"
         note = f"; {self.note}" if self.note else ""
         return f"{self.name}: {self.status} after {self.wall_s:.0f} s, {result}{note}"
 
@@ -280,22 +283,29 @@ def _write_json(path: Path, data: dict[str, object]) -> None:
     write_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
-def _validation(folder: Path) -> tuple[float | None, int | None, float | None, dict[str, float]]:
-    """The best validation of a rung's run (``policy_best.json``)."""
+Validation = tuple[float | None, int | None, float | None, dict[str, float], float | None]
+
+
+def _validation(folder: Path) -> Validation:
+    """The best validation of a rung's run (``policy_best.json``): success, episode, mean TCP
+    length, per-class success, and the share the policy's own rollout answered (``None``
+    where the record predates it)."""
     record = _read_json(folder / "policy_best.json")
     if "success_rate" not in record or not (folder / "policy_best.pt").exists():
-        return None, None, None, {}
+        return None, None, None, {}, None
     classes = {
         str(k): float(v.get("learned_success", 0.0))
         for k, v in dict(record.get("classes") or {}).items()
         if isinstance(v, dict) and v.get("queries")
     }
     tcp = record.get("tcp_length_m")
+    share = record.get("rollout_share")
     return (
         float(record["success_rate"]),
         int(record.get("episode") or 0),
         float(tcp) if tcp is not None else None,
         classes,
+        float(share) if isinstance(share, (int, float)) else None,
     )
 
 
@@ -461,9 +471,13 @@ def fit(
             result.status = str(old.get("status", "not started"))
             left = f"{max(remaining, 0):.0f} s of the budget left"
             result.note = str(old.get("note", "")) or left
-            result.success, result.episode, result.tcp_length_m, result.classes = _validation(
-                out / folder
-            )
+            (
+                result.success,
+                result.episode,
+                result.tcp_length_m,
+                result.classes,
+                result.rollout_share,
+            ) = _validation(out / folder)
             status = "budget"
             continue
         report(f"fit {name}: {rung.name}: {rung.why}")
@@ -491,9 +505,13 @@ def fit(
         wall = time.monotonic() - t0
         result.wall_s += wall
         spent += wall
-        result.success, result.episode, result.tcp_length_m, result.classes = _validation(
-            out / folder
-        )
+        (
+            result.success,
+            result.episode,
+            result.tcp_length_m,
+            result.classes,
+            result.rollout_share,
+        ) = _validation(out / folder)
         report(f"fit {name}: {result.line()}")
         _write_json(state_path, _state(name, scene_hash, config, results, status, None))
         if result.success is not None and result.success >= config.target:
@@ -507,7 +525,11 @@ def fit(
     if candidates:
         chosen = max(
             candidates,
-            key=lambda r: (r.success, -(r.tcp_length_m if r.tcp_length_m is not None else 1e9)),
+            key=lambda r: (
+                r.success,
+                r.rollout_share or 0.0,
+                -(r.tcp_length_m if r.tcp_length_m is not None else 1e9),
+            ),
         )
     else:
         status = "failed"

@@ -793,7 +793,8 @@ class Trainer:
 
         Success is the planner service's (fallback off; ``eval_goals`` calls of each of
         :meth:`validation_classes`, drawn with :data:`VALIDATION_SEED`); ties are broken by
-        the shorter mean TCP path.
+        the share the policy's own rollout answered (no later stage: the faster plans),
+        then by the shorter mean TCP path.
 
         Returns the success rate. ``policy_best.json`` records the episode and the result.
         """
@@ -802,11 +803,15 @@ class Trainer:
         from urplanner_core.planning.service_planner import learned_pipeline
 
         best_json = self.out / "policy_best.json"
-        best = (-1.0, -np.inf)
+        best = (-1.0, -1.0, -np.inf)
         if best_json.exists():
             try:
                 record = json.loads(best_json.read_text())
-                best = (float(record["success_rate"]), -(record.get("tcp_length_m") or np.inf))
+                best = (
+                    float(record["success_rate"]),
+                    float(record.get("rollout_share") or 0.0),  # none before it was recorded
+                    -(record.get("tcp_length_m") or np.inf),
+                )
             except (ValueError, KeyError, TypeError) as exc:
                 raise RunError(f"{best_json}: unreadable ({exc})") from None
         tmp = self.out / "policy_eval.pt.tmp"
@@ -829,12 +834,15 @@ class Trainer:
             lengths += [c.learned.path_length for c in calls if c.learned.success]
         rates = [c["learned_success"] for c in classes.values() if c["queries"]]
         success = float(np.mean(rates)) if rates else 0.0
+        shares = [c["rollout_share"] for c in classes.values() if c["queries"]]
+        direct = float(np.mean(shares)) if shares else 0.0
         tcp = float(np.mean(lengths)) if lengths else np.inf
-        if (success, -tcp) > best:
+        if (success, direct, -tcp) > best:
             os.replace(tmp, self.out / "policy_best.pt")
             record = {
                 "episode": self.episode,
                 "success_rate": success,
+                "rollout_share": direct,
                 "tcp_length_m": tcp if np.isfinite(tcp) else None,
                 "classes": classes,
             }
