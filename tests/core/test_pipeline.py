@@ -681,6 +681,43 @@ def test_proxy_goal_is_the_nearest_pose_of_the_trained_space(scene, untrained_po
     assert pipeline.proxy_goal("untrained", scene.goal_in_base(far, region.rotation)) is None
 
 
+def test_the_trained_space_test_answers_as_scipys_angles(scene, untrained_policy):
+    """``in_trained_space`` (plain float arithmetic, run on every request) agrees with the
+    scipy ``Rotation`` test it short-cuts, on goals inside, outside and at the edges of the
+    region and the orientation range; at pitch ±90° it defers to scipy (``False``)."""
+    from scipy.spatial.transform import Rotation
+
+    from urplanner_core.agents.policy import load_policy
+    from urplanner_core.planning.stages.aims import in_trained_space
+    from urplanner_core.scene.scene import rpy_matrix
+
+    policy = load_policy(untrained_policy, scene)
+    region = scene.target_region
+    limit = np.array([0.2, 0.15, float(region.orientation_range[2])])
+    wide = replace(scene, target_region=replace(region, orientation_range=limit))
+    rng = np.random.default_rng(4)
+    agree = {True: 0, False: 0}
+    for k in range(600):
+        position = region.center + (rng.random(3) - 0.5) * region.size * 1.4
+        rpy = (rng.random(3) * 2 - 1) * limit * 1.4
+        if k % 5 == 0:  # exactly on an edge of the range
+            rpy[k % 3] = limit[k % 3] * np.sign(rpy[k % 3])
+        world_T_goal = np.eye(4)
+        world_T_goal[:3, :3] = region.rotation @ rpy_matrix(rpy)
+        world_T_goal[:3, 3] = position
+        angles = Rotation.from_matrix(region.rotation.T @ world_T_goal[:3, :3]).as_euler("xyz")
+        half = 0.5 * region.size
+        expected = bool(np.all(np.abs(position - region.center) <= half)
+                        and np.all(np.abs(angles) <= limit + 1e-9))
+        assert in_trained_space(wide, policy, world_T_goal) == expected, (position, rpy)
+        agree[expected] += 1
+    assert min(agree.values()) > 100  # both answers were exercised
+    upright = np.eye(4)
+    upright[:3, :3] = region.rotation @ rpy_matrix(np.array([0.0, np.pi / 2, 0.0]))
+    upright[:3, 3] = region.center
+    assert not in_trained_space(wide, policy, upright)
+
+
 class _ReachesOnly:
     """A fake rollout planner that answers ``path`` for the goal ``target`` only (every
     goal it is asked for lands in ``aimed``) and fails for any other."""

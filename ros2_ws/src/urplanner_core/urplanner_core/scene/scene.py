@@ -93,10 +93,12 @@ class TargetRegion:
         rpy = (rng.random((n, 3)) * 2.0 - 1.0) * self.orientation_range
         return pos, self.rotation @ rpy_matrix(rpy)
 
-    @property
+    @cached_property
     def rotation(self) -> np.ndarray:
-        """``(3, 3)`` goal orientation."""
-        return quat_xyzw_to_matrix(self.orientation)
+        """``(3, 3)`` goal orientation (computed once, read-only: every request reads it)."""
+        rot = quat_xyzw_to_matrix(self.orientation)
+        rot.setflags(write=False)
+        return rot
 
     def sub_area_centres(self, per_axis: int = 5) -> np.ndarray:
         """Centres of the ``per_axis²`` sub-areas tiling the region's x–y extent at its centre

@@ -4,12 +4,46 @@ region's nominal orientation at its position, :mod:`.nominal`)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from urplanner_core.agents.policy import Policy
 from urplanner_core.geometry.pose import rotation_angle
 from urplanner_core.scene.scene import Scene
+
+
+def _goal_margin(policy: Policy) -> float:
+    calls = policy.metadata.get("calls")
+    return float(calls.get("goal_margin", 0.0)) if isinstance(calls, dict) else 0.0
+
+
+def in_trained_space(scene: Scene, policy: Policy, world_T_goal: np.ndarray) -> bool:
+    """Whether the goal ``world_T_goal`` lies in the space ``policy`` was trained for: its
+    position in the target region grown by the policy's ``goal_margin``, its roll/pitch/yaw
+    relative to the region's orientation (scipy's extrinsic ``"xyz"`` angles,
+    ``R = Rz(yaw) Ry(pitch) Rx(roll)``) within the range. The common answer of
+    :func:`proxy_goal` (every goal of the region has no proxy) in plain float arithmetic,
+    ~30x cheaper than scipy's ``Rotation``; near the angles' singularity (pitch ±90°) it
+    answers ``False`` and :func:`proxy_goal` decides with scipy."""
+    region = scene.target_region
+    margin = _goal_margin(policy)
+    goal = np.asarray(world_T_goal, dtype=float)
+    for p, c, size in zip(goal[:3, 3].tolist(), region.center.tolist(), region.size.tolist()):
+        if abs(p - c) > 0.5 * size + margin:
+            return False
+    r = (region.rotation.T @ goal[:3, :3]).tolist()
+    sin_pitch = -r[2][0]
+    if abs(sin_pitch) > 1.0 - 1e-9:
+        return False
+    tol = 1e-9
+    roll, pitch, yaw = region.orientation_range.tolist()
+    return (
+        abs(math.atan2(r[2][1], r[2][2])) <= roll + tol
+        and abs(math.asin(sin_pitch)) <= pitch + tol
+        and abs(math.atan2(r[1][0], r[0][0])) <= yaw + tol
+    )
 
 
 def proxy_goal(
@@ -19,11 +53,11 @@ def proxy_goal(
     ``None`` when ``base_T_goal`` lies in that space or its proxy is more than
     ``max_offset`` (m) away."""
     region = scene.target_region
-    calls = policy.metadata.get("calls")
-    margin = float(calls.get("goal_margin", 0.0)) if isinstance(calls, dict) else 0.0
-    world_T_goal = np.linalg.inv(scene.base_T_world) @ np.asarray(base_T_goal, float)
+    world_T_goal = scene.world_T_base @ np.asarray(base_T_goal, float)
+    if in_trained_space(scene, policy, world_T_goal):
+        return None
     position = world_T_goal[:3, 3]
-    half = 0.5 * region.size + margin
+    half = 0.5 * region.size + _goal_margin(policy)
     clamped = np.clip(position, region.center - half, region.center + half)
     relative = Rotation.from_matrix(region.rotation.T @ world_T_goal[:3, :3])
     rpy = relative.as_euler("xyz")
