@@ -30,8 +30,9 @@ def in_trained_space(scene: Scene, policy: Policy, world_T_goal: np.ndarray) -> 
     region = scene.target_region
     margin = _goal_margin(policy)
     goal = np.asarray(world_T_goal, dtype=float)
-    for p, c, size in zip(goal[:3, 3].tolist(), region.center.tolist(), region.size.tolist()):
-        if abs(p - c) > 0.5 * size + margin:
+    position, centre, size = goal[:3, 3].tolist(), region.center.tolist(), region.size.tolist()
+    for p, c, extent in zip(position, centre, size, strict=True):
+        if abs(p - c) > 0.5 * extent + margin:
             return False
     r = (region.rotation.T @ goal[:3, :3]).tolist()
     sin_pitch = -r[2][0]
