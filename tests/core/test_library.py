@@ -276,7 +276,10 @@ def test_live_update_retrieval_and_exact_check(scene, library):
     box = ObstacleUpdate("add", "new_box", "box", (0.1, 0.1, 0.1), (0.3, 0.45, 0.1))
     result = planner.update([box])
     assert result.version == 1 and result.obstacles == 6
-    request = PlanningRequest(_goal(scene), scene.start_configuration, timeout=20.0)
+    # A generous timeout: the request takes ~0.5 s here, but a fresh clone's loaded test run
+    # once spent all of 20 s in it (the learned stages' 2 s, then the fallback's IK and
+    # search) and answered TIMED_OUT; what is tested is the retrieval and the fallback.
+    request = PlanningRequest(_goal(scene), scene.start_configuration, timeout=120.0)
     response = planner.plan(request, np.random.default_rng(0))
     assert "sub-policy 'tight' retrieved" in response.message
     assert "[scene version 1]" in response.message
