@@ -214,6 +214,16 @@ class RungResult:
     rollout_share: float | None = None
     note: str = ""
 
+    def read_validation(self, folder: Path) -> None:
+        """Take the best validation of the rung's run in ``folder`` (:func:`_validation`)."""
+        (
+            self.success,
+            self.episode,
+            self.tcp_length_m,
+            self.classes,
+            self.rollout_share,
+        ) = _validation(folder)
+
     def line(self) -> str:
         """One line for the terminal."""
         if self.success is None:
@@ -471,13 +481,7 @@ def fit(
             result.status = str(old.get("status", "not started"))
             left = f"{max(remaining, 0):.0f} s of the budget left"
             result.note = str(old.get("note", "")) or left
-            (
-                result.success,
-                result.episode,
-                result.tcp_length_m,
-                result.classes,
-                result.rollout_share,
-            ) = _validation(out / folder)
+            result.read_validation(out / folder)
             status = "budget"
             continue
         report(f"fit {name}: {rung.name}: {rung.why}")
@@ -505,13 +509,7 @@ def fit(
         wall = time.monotonic() - t0
         result.wall_s += wall
         spent += wall
-        (
-            result.success,
-            result.episode,
-            result.tcp_length_m,
-            result.classes,
-            result.rollout_share,
-        ) = _validation(out / folder)
+        result.read_validation(out / folder)
         report(f"fit {name}: {result.line()}")
         _write_json(state_path, _state(name, scene_hash, config, results, status, None))
         if result.success is not None and result.success >= config.target:
