@@ -145,6 +145,11 @@ def test_vectorized_parameterization_is_toppras_own(scene, rrt_path):
     for order, ours in enumerate(param(times)):
         np.testing.assert_allclose(ours, trajectory(times, order), atol=1e-9)
     assert isinstance(path, CubicPath)
+    # The compiled sampler is the same arithmetic, time-scaled too, past both ends as well.
+    param.scale = 1.3
+    times = np.linspace(-0.05, 1.3 * trajectory.duration + 0.05, 307)
+    for ours, reference in zip(param.sample(times), param(times), strict=True):
+        np.testing.assert_array_equal(ours, reference)
 
 
 def test_cubic_path_is_scipys_not_a_knot_spline(scene, rrt_path, monkeypatch):

@@ -536,6 +536,25 @@ def test_corner_densified_spline_keeps_to_the_straight_segments(default_scene):
     corners = np.array([q0, q0 + 0.8, q0 + np.array([0.8, -0.4, 0.8, 0.2, 0.8, 0.3, 0.8])])
     corners = np.clip(corners, robot.lower + 0.05, robot.upper - 0.05)
     knots = _corner_densify(corners, 0.05, 0.15)
+    # Per segment, the knots are at the sorted distinct distances (rounded to 1e-12 rad):
+    # every step from each end up to the span (or half the segment), n pieces between.
+    rng = np.random.default_rng(5)
+    wander = np.clip(q0 + np.cumsum(rng.normal(0.0, 0.3, (6, 7)), axis=0), robot.lower,
+                     robot.upper)  # fmt: skip
+    for path in (corners, wander, np.vstack([corners[:1], corners])):
+        expected = [path[:1]]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            length = np.abs(b - a).max()
+            if length <= 1e-12:
+                continue
+            near = min(0.15, 0.5 * length)
+            fine = np.arange(0.05, near + 1e-12, 0.05)
+            n = max(1, int(np.ceil((length - 2 * near) / 0.2 - 1e-12)))
+            coarse = near + (length - 2 * near) * np.arange(n + 1) / n
+            t = np.unique(np.concatenate([fine, coarse, length - fine, [length]]).round(12))
+            expected.append(a + (t[t > 1e-12] / length)[:, None] * (b - a))
+        np.testing.assert_allclose(_corner_densify(path, 0.05, 0.15), np.vstack(expected),
+                                   rtol=0, atol=1e-12)  # fmt: skip
     for row in corners:  # every waypoint is a knot
         assert np.any(np.all(np.isclose(knots, row), axis=1))
     steps = np.abs(np.diff(knots, axis=0)).max(axis=1)

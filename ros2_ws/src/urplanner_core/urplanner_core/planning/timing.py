@@ -268,10 +268,23 @@ class CubicPath(_WaypointPath):
 
 def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
     """``q_path (T, dof)`` with knots every ``step`` rad within ``span`` of each waypoint
-    and every ``4 step`` in between (the largest joint change measures distance)."""
-    out = [q_path[:1]]
-    for a, b in zip(q_path[:-1], q_path[1:], strict=True):
-        length = float(np.abs(b - a).max())
+    and every ``4 step`` in between (the largest joint change measures distance); one
+    compiled pass (:func:`_corner_knots`)."""
+    return _corner_knots(np.ascontiguousarray(q_path, dtype=float), float(step), float(span))
+
+
+@numba.njit(cache=True, nogil=True)
+def _corner_knots(
+    q_path: np.ndarray, step: float, span: float
+) -> np.ndarray:  # pragma: no cover - compiled; tested
+    """:func:`_corner_densify`: per segment of ``q_path``, the path fractions ``t / length``
+    of the sorted distinct knot distances ``t`` (rounded to 1e-12 rad): every ``step`` from
+    each end up to ``min(span, length / 2)``, and ``n`` equal pieces of the middle."""
+    dof = q_path.shape[1]
+    out = [q_path[0].copy()]
+    for k in range(q_path.shape[0] - 1):
+        a, b = q_path[k], q_path[k + 1]
+        length = np.abs(b - a).max()
         if length <= 1e-12:
             continue
         near = min(span, 0.5 * length)
@@ -279,10 +292,17 @@ def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
         middle = length - 2 * near
         n = max(1, math.ceil(middle / (4 * step) - 1e-12))
         coarse = near + middle * np.arange(n + 1) / n  # near ... length - near
-        t = np.unique(np.concatenate([fine, coarse, length - fine, [length]]).round(12))
-        t = t[t > 1e-12]
-        out.append(a + (t / length)[:, None] * (b - a))
-    return np.vstack(out)
+        t = np.concatenate((fine, coarse, length - fine, np.array([length])))
+        t = np.sort(np.round(t, 12))
+        last = 0.0
+        for x in t:
+            if x > 1e-12 and x != last:
+                out.append(a + (x / length) * (b - a))
+                last = x
+    dense = np.empty((len(out), dof))
+    for i in range(len(out)):
+        dense[i] = out[i]
+    return dense
 
 
 def _spline_paths(
@@ -398,6 +418,14 @@ class _Parameterization:
             q, dq, ddq = _eval_cubic(*self._pieces, np.ascontiguousarray(s))
         return q, dq * sd[:, None], ddq * (sd**2)[:, None] + dq * sdd[:, None]
 
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`__call__`, for a piecewise cubic path in one compiled pass (the law, the
+        spline and the chain rule: :func:`_sample_cubic`, the same arithmetic)."""
+        if self._pieces is None:
+            return self(times)
+        times = np.ascontiguousarray(times, dtype=float)
+        return _sample_cubic(self.t, self.s, self.sd, self.u, self.scale, times, *self._pieces)
+
 
 def rest_to_rest_velocities(instance: toppra_algorithm.TOPPRA) -> np.ndarray | None:
     """TOPP-RA's rest-to-rest path velocities ``ṡ_i (N+1,)`` on ``instance``'s grid, or
@@ -491,6 +519,57 @@ def _eval_cubic(
             dq[k, j] = (3.0 * c0 * t + 2.0 * c1) * t + c2
             ddq[k, j] = 6.0 * c0 * t + 2.0 * c1
     return q, dq, ddq
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_cubic(
+    t: np.ndarray,
+    s_grid: np.ndarray,
+    sd_grid: np.ndarray,
+    u: np.ndarray,
+    k: float,
+    times: np.ndarray,
+    x: np.ndarray,
+    c: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tested
+    """:meth:`_Parameterization.__call__` along a piecewise cubic (breakpoints ``x``,
+    coefficients ``c``): TOPP-RA's constant-acceleration law on its grid ``(t, s_grid,
+    sd_grid, u)`` at ``times / k``, then :func:`_eval_cubic`'s rule and the chain rule."""
+    n, m, dof = times.shape[0], c.shape[1], c.shape[2]
+    last = u.shape[0] - 1
+    q = np.empty((n, dof))
+    dq = np.empty((n, dof))
+    ddq = np.empty((n, dof))
+    tau = times / k + t[0]
+    idx = np.searchsorted(t, tau, side="right") - 1
+    piece = np.empty(n, dtype=np.int64)
+    s = np.empty(n)
+    for r in range(n):
+        i = min(max(idx[r], 0), last)
+        dt = tau[r] - t[i]
+        s[r] = min(max(s_grid[i] + dt * sd_grid[i] + 0.5 * dt**2 * u[i], 0.0), s_grid[-1])
+    piece[:] = np.searchsorted(x, s, side="right") - 1
+    for r in range(n):
+        i = min(max(idx[r], 0), last)
+        dt = tau[r] - t[i]
+        sd = (sd_grid[i] + dt * u[i]) / k
+        sdd = u[i] / k**2
+        p = min(max(piece[r], 0), m - 1)
+        h = s[r] - x[p]
+        for j in range(dof):
+            c0, c1, c2, c3 = c[0, p, j], c[1, p, j], c[2, p, j], c[3, p, j]
+            d1 = (3.0 * c0 * h + 2.0 * c1) * h + c2
+            q[r, j] = ((c0 * h + c1) * h + c2) * h + c3
+            dq[r, j] = d1 * sd
+            ddq[r, j] = (6.0 * c0 * h + 2.0 * c1) * (sd * sd) + d1 * sdd
+    return q, dq, ddq
+
+
+def warm_up(dof: int) -> None:
+    """Load the compiled spline evaluation that :func:`time_parameterize` reaches only for
+    some paths (the joint-limit probe of a path near a limit), so that no request compiles
+    it; :func:`time_parameterize` of any path loads the others."""
+    CubicPath(np.arange(4.0), np.zeros((4, dof)))(np.zeros(1))
 
 
 def _ratio(values: np.ndarray, limits: np.ndarray) -> float:
@@ -602,7 +681,7 @@ def _time_along(
         duration = param.duration * param.scale
         n = min(cfg.max_points, max(2, math.ceil(duration / cfg.sample_period) + 1))
         times = np.linspace(0.0, duration, 4 * (n - 1) + 1)
-        fine = param(times)
+        fine = param.sample(times)
         excess = max(_ratio(fine[1], v_max), math.sqrt(_ratio(fine[2], a_max)))
         if excess <= 1.0 + cfg.limit_tolerance:
             return times, fine
