@@ -149,25 +149,40 @@ def test_compiled_ape2_rollout_is_the_python_rollout(scene_name, shield, horizon
     _assert_same_rollouts(scene, fast, slow, goals)
 
 
-@pytest.mark.parametrize("select", ["actor", "ape2"])
-def test_a_stalled_rollout_stops_on_the_same_path(select):
+@pytest.mark.parametrize(("select", "progress"), [("actor", 0.0), ("ape2", 0.0), ("actor", 1e-3)])
+def test_a_stalled_rollout_stops_on_the_same_path(select, progress, monkeypatch):
     """Scenario 2's policy comes within a few cm of its goals and circles there until the
-    step cap: with the stall stop the rollout ends ``stall_steps`` after its closest state,
-    on the same steps as the capped rollout (a prefix of them), still within the capture
-    radius; the Python loop stops at the same step; without a capture radius it never
-    stalls."""
+    step cap: with the stall stop the rollout ends ``stall_steps`` after its closest state
+    (with ``stall_progress``, after the last step that came that much closer), on the same
+    steps as the capped rollout (a prefix of them), still within the capture radius; the
+    Python loop stops at the same step; without a capture radius it never stalls."""
     from urplanner_core.agents.policy import load_policy
+    from urplanner_core.env import kernels
     from urplanner_core.evaluation.harness import generalization_goals
     from urplanner_core.planning.learned import LearnedPlanner, resolve_policy_path
 
     scene = load_scene("scenario2_panda_simple")
     policy = load_policy(resolve_policy_path(scene.name))
     capped = LearnedPlanner(policy, select=select, capture_radius=0.1)
-    stalling = LearnedPlanner(policy, select=select, capture_radius=0.1, stall_steps=30)
-    python = LearnedPlanner(policy, select=select, capture_radius=0.1, compiled=False)
+    record = []  # (errors, outcome) of each compiled rollout
+
+    def recorded(rollout):
+        def run(*args, **kwargs):
+            out = rollout(*args, **kwargs)
+            record.append((out[1], out[2]))
+            return out
+
+        return run
+
+    for name in ("actor_rollout", "ape2_rollout"):
+        monkeypatch.setattr(kernels, name, recorded(getattr(kernels, name)))
+    stop = {"capture_radius": 0.1, "stall_progress": progress}
+    stalling = LearnedPlanner(policy, select=select, stall_steps=30, **stop)
+    python = LearnedPlanner(policy, select=select, compiled=False, **stop)
     unbounded = LearnedPlanner(policy, select=select, stall_steps=30)  # no capture radius
-    with pytest.raises(ValueError, match="stall_steps"):
-        LearnedPlanner(policy, capture_radius=0.1, stall_steps=-1)
+    for bad in ({"stall_steps": -1}, {"stall_progress": -1e-3}):
+        with pytest.raises(ValueError, match="stall_steps and stall_progress"):
+            LearnedPlanner(policy, capture_radius=0.1, **bad)
     stalled = agree = 0
     goals = generalization_goals(scene, 6, 5, ["seen"])["seen"]
     for g, goal in enumerate(goals):
@@ -189,6 +204,17 @@ def test_a_stalled_rollout_stops_on_the_same_path(select):
         np.testing.assert_allclose(long[: len(short)], short, atol=1e-12)
         tcp = scene.robot.tcp_pose(b.path.positions[-1])[:3, 3]
         assert np.linalg.norm(tcp - base_T_goal[:3, 3]) <= 0.1
+        # It stopped 30 steps after the last step that lowered the best error by more than
+        # the progress, on the capped rollout's steps (the compiled loops' own errors; the
+        # calls: capped, stalling, unbounded).
+        assert (progress == 0) == ("by more" not in b.message)
+        (capped_errors, _), (errors, outcome) = record[-3], record[-2]
+        np.testing.assert_array_equal(capped_errors[: len(errors)], errors)
+        best, last = errors[0], 0
+        for k, e in enumerate(errors):
+            if e < best - progress:
+                best, last = e, k
+        assert len(errors) - 1 - last == 30 and outcome == kernels.ROLLOUT_STALLED
         # The Python loop stops at the same step (float32 arithmetic may differ in the last
         # bits between BLAS calls, which APE2's argmax can turn into another step).
         agree += c.message == b.message and np.allclose(
@@ -264,3 +290,27 @@ def test_compiled_shortcut_pass_is_the_python_one(scene_name):
                 np.testing.assert_array_equal(two, _greedy_pass(checker, got, cfg))
             checks.clear()
     assert len(kept) >= 3, kept  # paths shortened to different lengths
+
+
+def test_environments_of_one_scene_share_the_compiled_constants():
+    """A planner builds an environment per rollout; the next one takes the constants of the
+    last when they are its own (same robot, boxes, reward settings), and builds its own
+    otherwise, with the same evaluations either way."""
+    scene = load_scene("default")
+    first = ReachEnv(scene)
+    first.reset()
+    again = ReachEnv(scene)
+    again.share_kernel_data(first)
+    assert again.kernel_data is first.kernel_data
+    other_reward = ReachEnv(scene, EnvConfig(zeta=first.config.zeta + 1.0))
+    other_reward.share_kernel_data(first)
+    other_scene = ReachEnv(load_scene("scenario3_panda_complex"))
+    other_scene.share_kernel_data(first)
+    for env in (other_reward, other_scene):
+        assert env.kernel_data is not first.kernel_data
+    fresh = ReachEnv(scene)
+    q = scene.start_configuration[None] + np.linspace(0.0, 0.3, 5)[:, None]
+    goal = first.sample_goal()
+    shared, own = again.evaluate(q, goal), fresh.evaluate(q, goal)
+    for field in ("obs", "reward", "position_error", "collided", "base_T_tcp"):
+        np.testing.assert_array_equal(getattr(shared, field), getattr(own, field))

@@ -536,11 +536,17 @@ ROLLOUT_REACHED, ROLLOUT_COLLIDED, ROLLOUT_STEP_CAP, ROLLOUT_STALLED = 0, 1, 2, 
 
 @numba.njit(cache=True, nogil=True)
 def _stalled(
-    errors: np.ndarray, k: int, best: np.ndarray, stall_steps: int, stall_radius: float
+    errors: np.ndarray,
+    k: int,
+    best: np.ndarray,
+    stall_steps: int,
+    stall_radius: float,
+    stall_progress: float,
 ) -> bool:  # pragma: no cover - compiled; tested vs Python
-    """After step ``k`` (its error ``errors[k]``): track ``best = [error, step]`` and say
-    whether the rollout stalled (:data:`ROLLOUT_STALLED`; ``stall_steps`` 0: never)."""
-    if errors[k] < best[0]:
+    """After step ``k`` (its error ``errors[k]``): track ``best = [error, step]``, the last
+    step that lowered the best error by more than ``stall_progress`` (m), and say whether
+    the rollout stalled (:data:`ROLLOUT_STALLED`; ``stall_steps`` 0: never)."""
+    if errors[k] < best[0] - stall_progress:
         best[0], best[1] = errors[k], k
         return False
     return stall_steps > 0 and best[0] <= stall_radius and k - best[1] >= stall_steps
@@ -560,6 +566,7 @@ def actor_rollout(
     biases: tuple[np.ndarray, ...],
     stall_steps: int = 0,
     stall_radius: float = -1.0,
+    stall_progress: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The μ(s) rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`, compiled.
 
@@ -575,9 +582,10 @@ def actor_rollout(
         max_steps, max_joint_step, q_low, q_high: the environment's step cap, action scale
             and joint bounds (limits less the margin).
         weights, biases: the actor's layers, float32 ``(in, out)`` / ``(out,)``.
-        stall_steps, stall_radius: stop (:data:`ROLLOUT_STALLED`) once the best position
-            error so far is within ``stall_radius`` (m) and ``stall_steps`` steps have not
-            lowered it (0: run to the goal, an overlap or the cap).
+        stall_steps, stall_radius, stall_progress: stop (:data:`ROLLOUT_STALLED`) once the
+            best position error so far is within ``stall_radius`` (m) and ``stall_steps``
+            steps have not lowered it by more than ``stall_progress`` (m) (``stall_steps``
+            0: run to the goal, an overlap or the cap).
 
     Returns:
         ``waypoints (n + 1, dof)`` (start first; the overlapping step excluded),
@@ -596,6 +604,7 @@ def actor_rollout(
         tuple(np.ascontiguousarray(b, dtype=np.float32) for b in biases),
         int(stall_steps),
         float(stall_radius),
+        float(stall_progress),
         *data.constants,
     )
 
@@ -614,6 +623,7 @@ def _actor_rollout(
     biases: tuple,
     stall_steps: int,
     stall_radius: float,
+    stall_progress: float,
     axis_k: np.ndarray,
     axis_kk: np.ndarray,
     parent_rot: np.ndarray,
@@ -680,7 +690,7 @@ def _actor_rollout(
         errors[k + 1] = out[2][0]
         if out[6][0] and not before[0]:
             return path[: k + 2], errors[: k + 2], 0
-        if _stalled(errors, k + 1, best, stall_steps, stall_radius):
+        if _stalled(errors, k + 1, best, stall_steps, stall_radius, stall_progress):
             return path[: k + 2], errors[: k + 2], 3
     return path, errors, 2
 
@@ -703,6 +713,7 @@ def ape2_rollout(
     shield: bool,
     stall_steps: int = 0,
     stall_radius: float = -1.0,
+    stall_progress: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The APE2 rollout of :class:`~urplanner_core.planning.learned.LearnedPlanner`,
     compiled: at every step the M×N+1 candidates of Eq. 4.2 (μ(s) first, then μ(s) plus
@@ -721,7 +732,7 @@ def ape2_rollout(
         normalization: the observation's offset and scale (float32), for the critics.
         noise: ``(max_steps, M·N, act_dim)`` the perturbations (σ_m already applied).
         eta, horizon, shield: η of Eq. 4.6, H of Eq. 4.4, the shield.
-        stall_steps, stall_radius: as :func:`actor_rollout`.
+        stall_steps, stall_radius, stall_progress: as :func:`actor_rollout`.
 
     Returns:
         As :func:`actor_rollout`.
@@ -756,6 +767,7 @@ def ape2_rollout(
         bool(shield),
         int(stall_steps),
         float(stall_radius),
+        float(stall_progress),
         *data.constants,
     )
 
@@ -781,6 +793,7 @@ def _ape2_rollout(
     shield: bool,
     stall_steps: int,
     stall_radius: float,
+    stall_progress: float,
     axis_k: np.ndarray,
     axis_kk: np.ndarray,
     parent_rot: np.ndarray,
@@ -880,7 +893,7 @@ def _ape2_rollout(
         errors[k + 1] = out[2][best]
         if out[6][best] and not collided0:
             return path[: k + 2], errors[: k + 2], 0
-        if _stalled(errors, k + 1, best_error, stall_steps, stall_radius):
+        if _stalled(errors, k + 1, best_error, stall_steps, stall_radius, stall_progress):
             return path[: k + 2], errors[: k + 2], 3
     return path, errors, 2
 

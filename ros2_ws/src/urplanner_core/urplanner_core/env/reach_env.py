@@ -328,6 +328,20 @@ class ReachEnv:
             self._kernel_boxes = self.boxes
         return self._kernel
 
+    def share_kernel_data(self, other: ReachEnv) -> None:
+        """Take ``other``'s compiled-evaluation constants when they are this environment's
+        (the same robot, boxes, reward settings and goal rule), rather than building them
+        on first use: a planner builds one environment per rollout, and the constants cost
+        more than its first evaluation."""
+        if (
+            other._kernel is not None
+            and other._kernel_boxes is self.boxes
+            and other.robot is self.robot
+            and other.reward_config == self.reward_config
+            and other.config.collision_voids_goal == self.config.collision_voids_goal
+        ):
+            self._kernel, self._kernel_boxes = other._kernel, other._kernel_boxes
+
     # -- dynamics ---------------------------------------------------------------------
     def next_q(self, q: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``q (dof,) or (B, dof)`` + bounded ``actions (B, dof)`` → ``(B, dof)`` within the

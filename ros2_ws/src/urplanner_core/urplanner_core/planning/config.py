@@ -59,6 +59,13 @@ class PipelineConfig:
             30 steps after the nearest state cut them to 72-133 steps on average and moved
             the nearest state of 3-8 of them by at most 3.7 mm. The retries run to the cap:
             their exploration answered a Scenario 1 goal that no stalled rollout did.
+        rollout_stall_progress: for the stall stop, a step comes closer only when it lowers
+            the best error so far by more than this (m). Scenario 1's policy comes within
+            2 cm in ~60 steps and then creeps to ~1.4 cm by the cap, by ~0.05 mm a step;
+            30 steps without any improvement (the setting before) let 100 seen rollouts
+            run 122 steps on average; 15 steps without 1 mm of progress, 87 (Scenario 2
+            67 → 48, table_pick 82 → 61, shelf_cell 47 → 40; the same goals answered on
+            the seven scenes, the terminal stage covering the last centimetre).
         seed: seeds the retries (``seed + i``) when the caller passes no generator.
         fallback: use IK + OMPL RRTConnect when every rollout fails.
         fallback_time_limit: RRTConnect's search budget (s), within the request's timeout.
@@ -127,7 +134,8 @@ class PipelineConfig:
     timeout: float = 5.0
     rollout_order: tuple[str, ...] = ("actor", "ape2")
     retries: int = 3
-    rollout_stall_steps: int = 30
+    rollout_stall_steps: int = 15
+    rollout_stall_progress: float = 0.001
     seed: int = 0
     fallback: bool = True
     fallback_time_limit: float = 2.0
@@ -169,7 +177,7 @@ class PipelineConfig:
             raise ValueError("PipelineConfig: timeout and fallback_time_limit must be > 0")
         if not self.rollout_order or not set(self.rollout_order) <= {"actor", "ape2"}:
             raise ValueError("PipelineConfig: rollout_order must list 'actor' and/or 'ape2'")
-        if self.retries < 0 or self.rollout_stall_steps < 0:
+        if self.retries < 0 or self.rollout_stall_steps < 0 or self.rollout_stall_progress < 0:
             raise ValueError("PipelineConfig: retries and rollout_stall_steps must be >= 0")
         if min(self.exact_step, self.max_joint_step, self.sample_period, self.tcp_step) <= 0:
             raise ValueError("PipelineConfig: steps and sample_period must be > 0")

@@ -40,10 +40,11 @@ def resolve_policy_path(ref: str) -> Path:
     raise PolicyError(f"policy '{ref}' not found (neither a file nor {shipped})")
 
 
-def _stalled_message(errors: list[float], stall_steps: int) -> str:
+def _stalled_message(errors: list[float], stall_steps: int, progress: float = 0.0) -> str:
+    by = f" by more than {1000 * progress:g} mm" if progress > 0 else ""
     return (
-        f"no step came closer to the goal than {min(errors):.3f} m in {stall_steps} steps "
-        f"(step {len(errors) - 1})"
+        f"no step came closer to the goal than {min(errors):.3f} m{by} in {stall_steps} "
+        f"steps (step {len(errors) - 1})"
     )
 
 
@@ -62,6 +63,7 @@ class LearnedPlanner:
         compiled: bool = True,
         shield: bool = True,
         stall_steps: int = 0,
+        stall_progress: float = 0.0,
     ) -> None:
         """Args:
         policy: the trained policy.
@@ -86,12 +88,17 @@ class LearnedPlanner:
             the goal, an overlap or the step cap); its answer is the same path, to the
             state nearest the goal. :meth:`plan` may set it per call
             (``PipelineConfig.rollout_stall_steps``).
+        stall_progress: a step comes closer for the stall stop only when it lowers the
+            best error so far by more than this (m): a policy that creeps towards the goal
+            by a fraction of a millimetre a step, which the terminal stage covers in a few
+            steps, stops too (``PipelineConfig.rollout_stall_progress``).
         """
         if capture_radius is not None and not capture_radius > 0:
             raise ValueError("capture_radius must be > 0 or None")
-        if stall_steps < 0:
-            raise ValueError("stall_steps must be >= 0")
+        if stall_steps < 0 or not stall_progress >= 0:
+            raise ValueError("stall_steps and stall_progress must be >= 0")
         self.stall_steps = stall_steps
+        self.stall_progress = float(stall_progress)
         self.capture_radius = capture_radius
         #: Run μ(s) rollouts as one compiled loop (``False``: step by step in Python, the
         #: definition the compiled loop is tested against).
@@ -109,6 +116,8 @@ class LearnedPlanner:
         self.name = f"urplanner:{policy.name}" + ("" if select == "actor" else f"+{select}")
         self.training_cost_s = policy.metadata.get("training_time_s")
         self._checker: tuple[Scene, SegmentChecker] | None = None
+        #: The last rollout's environment, whose compiled constants the next one shares.
+        self._last_env: ReachEnv | None = None
 
     def _segments(self, scene: Scene) -> SegmentChecker:
         """The compiled segment check of ``scene`` (built once per scene object; the
@@ -148,6 +157,9 @@ class LearnedPlanner:
             message = "start configuration overlaps an expanded obstacle"
             return self._failed(PlanStatus.START_INVALID, message, start_time)
         env = ReachEnv(scene, self.policy.env_config, rng)
+        if self._last_env is not None:
+            env.share_kernel_data(self._last_env)
+        self._last_env = env
         obs = env.reset(base_T_goal=base_T_goal, q_start=q_start)
         if (
             self.compiled
@@ -182,14 +194,14 @@ class LearnedPlanner:
     def _captured(
         self,
         scene: Scene,
-        waypoints: list[np.ndarray],
-        errors: list[float],
+        waypoints: list[np.ndarray] | np.ndarray,
+        errors: list[float] | np.ndarray,
         why: str,
         start_time: float,
     ) -> PlanResult:
         """The path to the free state nearest the goal, if within the capture radius."""
         best = int(np.argmin(errors))
-        if self.capture_radius is None or errors[best] > self.capture_radius:
+        if self.capture_radius is None or float(errors[best]) > self.capture_radius:
             return self._failed(PlanStatus.PLANNING_FAILED, why, start_time)
         path = JointPath(
             scene.robot.joint_names,
@@ -218,10 +230,10 @@ class LearnedPlanner:
         if outcome == kernels.ROLLOUT_COLLIDED:
             why = f"rollout overlapped an obstacle at step {len(q_path)}"
         elif outcome == kernels.ROLLOUT_STALLED:
-            why = _stalled_message(errors, stall)
+            why = _stalled_message(errors, stall, self.stall_progress)
         else:
             why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
-        return self._captured(scene, list(q_path), errors, why, start_time)
+        return self._captured(scene, q_path, errs, why, start_time)
 
     def _compiled_rollout(
         self, scene: Scene, env: ReachEnv, obs: np.ndarray, start_time: float, stall: int
@@ -244,6 +256,7 @@ class LearnedPlanner:
             biases,
             stall,
             self._stall_radius,
+            self.stall_progress,
         )
         return self._outcome(scene, q_path, errs, outcome, max_steps, start_time, stall)
 
@@ -284,6 +297,7 @@ class LearnedPlanner:
             self.shield,
             stall,
             self._stall_radius,
+            self.stall_progress,
         )
         return self._outcome(scene, q_path, errs, outcome, max_steps, start_time, stall)
 
@@ -330,14 +344,14 @@ class LearnedPlanner:
             errors.append(result.position_error)
             if result.success:
                 return self._path(scene, np.array(waypoints), start_time)
-            if result.position_error < closest[0]:
+            if result.position_error < closest[0] - self.stall_progress:
                 closest = (result.position_error, len(errors) - 1)
             elif (
                 stall > 0
                 and closest[0] <= self._stall_radius
                 and len(errors) - 1 - closest[1] >= stall
             ):
-                why = _stalled_message(errors, stall)
+                why = _stalled_message(errors, stall, self.stall_progress)
                 return self._captured(scene, waypoints, errors, why, start_time)
         why = f"goal not reached in {max_steps} steps (position error {errors[-1]:.3f} m)"
         return self._captured(scene, waypoints, errors, why, start_time)

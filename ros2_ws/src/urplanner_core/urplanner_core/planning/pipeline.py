@@ -77,6 +77,7 @@ from urplanner_core.planning.stages.aims import nominal_goal, proxy_goal
 from urplanner_core.planning.stages.base import FALLBACK_NAME, Stage, StageContext
 from urplanner_core.planning.terminal import terminal_stage
 from urplanner_core.planning.timing import TimingError, time_parameterize
+from urplanner_core.planning.timing import warm_up as timing_warm_up
 from urplanner_core.scene.goals import GoalCheck
 from urplanner_core.scene.scene import Scene
 from urplanner_core.verify import new_exact_clearance
@@ -147,10 +148,13 @@ class PlanningPipeline:
                 self.skipped[name] = str(exc)
                 self.for_other_scenes.add(name)
                 continue
-            capture = self.config.terminal.capture_radius
+            stop = {
+                "capture_radius": self.config.terminal.capture_radius,
+                "stall_progress": self.config.rollout_stall_progress,
+            }
             self.planners[name] = (
-                LearnedPlanner(policy, select="actor", capture_radius=capture),
-                LearnedPlanner(policy, select="ape2", capture_radius=capture),
+                LearnedPlanner(policy, select="actor", **stop),
+                LearnedPlanner(policy, select="ape2", **stop),
             )
         for name, pair in (rollout_planners or {}).items():
             if name not in self.planners:
@@ -227,6 +231,7 @@ class PlanningPipeline:
                 planner.plan(self.scene, robot.tcp_pose(q), q, np.random.default_rng(0), 0.5)
             break
         step = np.where(q + 0.01 <= robot.upper, 0.01, -0.01)
+        timing_warm_up(robot.dof)
         with contextlib.suppress(TimingError):
             trajectory = time_parameterize(
                 robot, np.stack([q, q + step]), 0.25, 0.25, self.config.timing
