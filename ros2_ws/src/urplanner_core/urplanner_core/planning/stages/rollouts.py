@@ -26,6 +26,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from urplanner_core.planning.interface import Planner
 from urplanner_core.planning.learned import LearnedPlanner
 from urplanner_core.planning.stages.base import Candidate, StageContext
 
@@ -42,13 +43,15 @@ class Rollouts:
             return
         ape2 = ctx.planners[1]
         req = ctx.request
-        retries = [
-            (ape2, np.random.default_rng(ctx.config.seed + i)) for i in range(ctx.config.retries)
-        ]
+        # The retries' generators (seeded ``seed + i``) are made when a retry runs: most
+        # requests end at the first rollout.
+        retries = [(ape2, ctx.config.seed + i) for i in range(ctx.config.retries)]
         # The first rollouts stop when they stall near the goal; the retries explore to
         # the step cap (PipelineConfig.rollout_stall_steps).
         stall = ctx.config.rollout_stall_steps
-        rollouts = [(p, rng, stall) for p, rng in ctx.firsts] + [(p, rng, 0) for p, rng in retries]
+        rollouts: list[tuple[Planner, np.random.Generator | int, int]] = [
+            (p, rng, stall) for p, rng in ctx.firsts
+        ] + [(p, seed, 0) for p, seed in retries]
         if req.tight_goal is not None:
             rollouts = rollouts[:1]  # a tight goal: the first rollout only (module docstring)
         aim = ctx.proxy if ctx.config.proxy_first else None
@@ -58,6 +61,8 @@ class Rollouts:
             left = ctx.learned_time_left()
             if left <= 0:
                 return
+            if not isinstance(rng, np.random.Generator):
+                rng = np.random.default_rng(rng)
             if isinstance(planner, LearnedPlanner):
                 result = planner.plan(
                     ctx.scene, target, req.q_start, rng, left, stall_steps=steps
