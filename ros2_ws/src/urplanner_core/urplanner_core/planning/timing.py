@@ -21,9 +21,9 @@ down by the uniform time scaling ``t → k·t`` with ``k = max(v_excess, √a_ex
 path and the rest-to-rest ends stay the same, velocities scale by 1/k and accelerations by
 1/k², so the result complies exactly (no hand-written timing law, no second solve).
 TOPP-RA's own ``ParametrizeConstAccel`` law (constant path acceleration between grid
-points) is evaluated vectorized, from TOPP-RA's public output (the path velocity at each
-grid point), rather than with its per-sample Python loop, the spline and both its
-derivatives sampled in one compiled pass over scipy's piecewise-cubic coefficients. The
+points) is evaluated from TOPP-RA's public output (the path velocity at each grid point),
+rather than with its per-sample Python loop: the law, the spline and both its derivatives
+in one compiled pass over scipy's piecewise-cubic coefficients (the same arithmetic). The
 solve itself is TOPP-RA's, stage by stage through toppra's compiled seidel solver
 (:func:`rest_to_rest_velocities`: the same path velocities, without its per-stage Python).
 The cubic spline is scipy's not-a-knot ``CubicSpline`` (toppra's ``SplineInterpolator``),
