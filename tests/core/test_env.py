@@ -205,7 +205,8 @@ def test_reward_matches_eq_3_9_and_3_10_from_geometry(scene):
 
 
 def test_densify_matches_the_per_segment_definition():
-    """Vectorized densify == interpolating each segment in ceil(max|Δq| / step) steps."""
+    """The compiled densify == interpolating each segment in ceil(max|Δq| / step) steps, to
+    the bit; a bad path or step is refused."""
     from urplanner_core.env.space import densify
 
     def reference(q_path, max_step):
@@ -225,5 +226,8 @@ def test_densify_matches_the_per_segment_definition():
             dense, owner = densify(q, step)
             ref_dense, ref_owner = reference(q, step)
             np.testing.assert_array_equal(owner, ref_owner)
-            np.testing.assert_allclose(dense, ref_dense, atol=1e-15)
+            np.testing.assert_array_equal(dense, ref_dense)
             assert np.abs(np.diff(dense, axis=0)).max(initial=0.0) <= step + 1e-12
+    for bad, step in ((np.zeros((0, 7)), 0.01), (np.zeros(7), 0.01), (q, 0.0)):
+        with pytest.raises(ValueError, match="q_path|max_step"):
+            densify(bad, step)

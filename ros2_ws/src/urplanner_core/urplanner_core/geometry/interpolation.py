@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 
@@ -21,13 +24,37 @@ def densify(q_path: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray
         raise ValueError("q_path must be (T, dof) with T >= 1")
     if max_step <= 0:
         raise ValueError("max_step must be > 0")
-    delta = np.diff(q_path, axis=0)
-    steps = np.abs(delta).max(axis=1, initial=0.0)
-    # Sub-steps per segment, then for every output configuration its segment and fraction.
-    n = np.maximum(1, np.ceil(steps / max_step - 1e-12).astype(int))
-    seg = np.repeat(np.arange(len(delta)), n)
-    first = np.cumsum(n) - n
-    frac = (np.arange(len(seg)) - np.repeat(first, n) + 1) / np.repeat(n, n)
-    dense = q_path[seg] + frac[:, None] * delta[seg]
-    owner = np.concatenate([np.zeros(1, dtype=int), seg + 1])
-    return np.concatenate([q_path[:1], dense]), owner
+    # C-contiguous and writeable: numba compiles a specialization of its own for read-only
+    # arrays (a timed trajectory's positions are), which a request would then compile.
+    return _densify(np.require(q_path, np.float64, ("C", "W")), float(max_step))
+
+
+@numba.njit(cache=True, nogil=True)
+def _densify(
+    q_path: np.ndarray, max_step: float
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tested vs NumPy
+    """:func:`densify` in one compiled pass: segment ``i`` gets ``n_i = max(1, ceil(max |Δq|
+    / max_step - 1e-12))`` configurations ``q_i + (k / n_i) Δq``, ``k = 1 … n_i`` (the same
+    arithmetic as the NumPy rule it replaced, to the bit)."""
+    n_seg, dof = q_path.shape[0] - 1, q_path.shape[1]
+    counts = np.empty(n_seg, dtype=np.int64)
+    total = 1
+    for i in range(n_seg):
+        step = 0.0
+        for j in range(dof):
+            step = max(step, abs(q_path[i + 1, j] - q_path[i, j]))
+        counts[i] = max(1, math.ceil(step / max_step - 1e-12))
+        total += counts[i]
+    dense = np.empty((total, dof))
+    owner = np.zeros(total, dtype=np.int64)
+    dense[0] = q_path[0]
+    row = 1
+    for i in range(n_seg):
+        n = counts[i]
+        for k in range(1, n + 1):
+            frac = k / n
+            for j in range(dof):
+                dense[row, j] = q_path[i, j] + frac * (q_path[i + 1, j] - q_path[i, j])
+            owner[row] = i + 1
+            row += 1
+    return dense, owner

@@ -270,7 +270,8 @@ def _corner_densify(q_path: np.ndarray, step: float, span: float) -> np.ndarray:
     """``q_path (T, dof)`` with knots every ``step`` rad within ``span`` of each waypoint
     and every ``4 step`` in between (the largest joint change measures distance); one
     compiled pass (:func:`_corner_knots`)."""
-    return _corner_knots(np.ascontiguousarray(q_path, dtype=float), float(step), float(span))
+    q_path = np.require(q_path, np.float64, ("C", "W"))  # one compiled specialization
+    return _corner_knots(q_path, float(step), float(span))
 
 
 @numba.njit(cache=True, nogil=True)
