@@ -204,6 +204,35 @@ def test_correction_rounds_add_expert_plans_from_where_the_clone_fails(scene, me
     assert path.shape[1] == scene.robot.dof and (hit is None or hit < len(path))
 
 
+def test_correction_rounds_that_would_end_after_the_deadline_are_skipped(
+    scene, memory, tmp_path
+):
+    """With a deadline too near for a round (its plans' budget and a fit), the clone of the
+    memory is returned at once, the rounds skipped with the reason; a far deadline runs
+    them; the trainer passes its ``validate_by``, which a resume does not check."""
+    import time
+
+    from urplanner_core.training import clone
+
+    env = ReachEnv(scene, EnvConfig(max_steps=40))
+    trainer = Trainer(scene, _config(tmp_path), expert=memory)
+    lines = []
+    near = time.time() + clone.ROUND_BUDGET_S / 2
+    bc, kept, report = clone.clone_expert(
+        scene, env, memory, trainer.calls, (32, 32), 200, seed=0, rounds=2,
+        report=lines.append, deadline=near,
+    )  # fmt: skip
+    assert kept is memory and report.failed == [] and report.corrections == []
+    assert "correction rounds 1-2 skipped" in lines[-1] and "deadline" in lines[-1]
+    far = time.time() + 10 * clone.ROUND_BUDGET_S
+    _, grown, report = clone.clone_expert(
+        scene, env, memory, trainer.calls, (32, 32), 200, seed=0, rounds=1, deadline=far
+    )
+    assert len(report.failed) == 1 and grown.size() >= memory.size()
+    due = Trainer(scene, replace(_config(tmp_path / "due"), validate_by=near), expert=memory)
+    assert due.settings() == Trainer(scene, _config(tmp_path / "now"), expert=memory).settings()
+
+
 def test_goal_postures_are_where_the_demonstrations_arrive(scene, memory):
     """Corrections aim at the arrival posture of the nearest demonstration: the memory's
     rows whose TCP is at its goal, with that goal (base frame) and configuration."""

@@ -163,6 +163,36 @@ def test_fit_without_budget_starts_nothing(cell, tmp_path):
     assert not (tmp_path / "policies").exists()
 
 
+def test_each_rung_is_told_to_validate_a_validation_cycle_before_the_budget_ends(
+    cell, tmp_path, monkeypatch
+):
+    """The fit gives every rung's run the budget's end less one validation cycle as the time
+    to validate by (``urplanner train --validate-by``: the clone's correction rounds end
+    before it); a run that fails is recorded with its reason."""
+    import time
+
+    from urplanner_core.training.jobs import JobError
+
+    told = []
+
+    def record(jobs, progress=None, stop=None):  # noqa: ARG001 (run_jobs' signature)
+        told.extend(jobs)
+        raise JobError("recorded, not run")
+
+    monkeypatch.setattr(fitting, "run_jobs", record)
+    start = time.time()
+    result = fitting.fit(cell, tmp_path / "fit", tmp_path / "policies",
+                         _quick(rungs=("expert", "recipe")), progress=False,
+                         report=lambda _line: None)  # fmt: skip
+    assert [job.name for job in told] == ["expert", "recipe"]
+    for job in told:
+        assert start + 600.0 - fitting.MIN_RUNG_S <= job.validate_by
+        assert job.validate_by <= time.time() + 600.0 - fitting.MIN_RUNG_S
+        assert job.command()[-2] == "--validate-by"
+    assert result.policy is None and result.rungs[0].status == "failed"
+    assert "recorded, not run" in result.rungs[0].note
+
+
 def test_fit_refuses_a_scene_that_does_not_load(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: [unclosed\n")

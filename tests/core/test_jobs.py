@@ -133,6 +133,12 @@ def test_identity_covers_scene_options_and_init_from_file(tmp_path):
         base.identity
     )
     assert TrainJob("a", scene, tmp_path / "run", ("--episodes", "3")).identity != base.identity
+    # A deadline is when, not what: the same run, resumed by a rerun with another deadline;
+    # its child is told it on the command line.
+    due = TrainJob("a", scene, tmp_path / "run", ("--episodes", "2"), validate_by=1.5e9)
+    assert due.identity == base.identity
+    assert due.command()[-2:] == ["--validate-by", "1500000000.000"]
+    assert "--validate-by" not in base.command()
     data = yaml.safe_load(DEFAULT.read_text())
     data["obstacles"][0]["center"][0] += 0.01
     moved = tmp_path / "moved.yaml"

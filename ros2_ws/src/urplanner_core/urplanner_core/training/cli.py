@@ -93,6 +93,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     _flag(parser, "--critic-warmup", TrainConfig, "critic_warmup")
     _flag(parser, "--bc-start", TrainConfig, "bc_start")
     _flag(parser, "--bc-rounds", TrainConfig, "bc_rounds")
+    _flag(parser, "--validate-by", TrainConfig, "validate_by", type=float)
     parser.add_argument("--no-progress", action="store_true")
     calls = parser.add_argument_group("call distribution (urplanner_core.training.calls)")
     calls.add_argument(
@@ -279,6 +280,7 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
         critic_warmup=getattr(args, "critic_warmup", TrainConfig.critic_warmup),
         bc_start=getattr(args, "bc_start", 0),
         bc_rounds=getattr(args, "bc_rounds", 0),
+        validate_by=getattr(args, "validate_by", None),
     )
 
 

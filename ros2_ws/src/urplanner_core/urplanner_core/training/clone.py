@@ -13,6 +13,7 @@ too). μ_BC is fitted again on the grown memory after every round.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -194,10 +195,12 @@ def clone_expert(
     seed: int,
     rounds: int = 0,
     report: Callable[[str], None] = lambda _text: None,
+    deadline: float | None = None,
 ) -> tuple[BCPolicy, ReplayBuffer, CloneReport]:
     """μ_BC after ``rounds`` correction rounds; returns it, the expert memory grown by the
     corrections (``memory`` itself when none was added) and the report; ``report`` gets
-    a line per fit and round."""
+    a line per fit and round. ``deadline`` (``time.time()``): a round starts only if its
+    plans' budget (:data:`ROUND_BUDGET_S`) and a fit as long as the first end before it."""
     from urplanner_core.diffusion.expert import trajectory_transitions
 
     done = CloneReport()
@@ -207,9 +210,17 @@ def clone_expert(
     def fitted() -> None:
         report(f"clone: mu_BC fitted to {done.rows} rows ({steps} steps, loss {done.loss:.3f})")
 
+    started = time.time()
     bc, done.rows, done.loss = fit_clone(env, memory, hidden, steps, seed)
+    fit_s = time.time() - started
     fitted()
     for k in range(rounds):
+        if deadline is not None and time.time() + ROUND_BUDGET_S + fit_s > deadline:
+            report(
+                f"clone: correction rounds {k + 1}-{rounds} skipped: the run validates by "
+                f"its deadline, {max(deadline - time.time(), 0.0):.0f} s away"
+            )
+            break
         paths, failed = corrections(scene, probe, bc, calls, rng, goal_postures(env, memory))
         done.rollouts = ROLLOUTS
         done.failed.append(failed)

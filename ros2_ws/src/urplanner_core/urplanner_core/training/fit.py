@@ -27,7 +27,11 @@ answered: the fit stops), when it *stalls* (:data:`STALL_EVALS` validations in a
 without a better one, while below ``target``: the next rung starts), when its episodes
 are done, or at its share of the budget (wall time of all rungs, the expert data included;
 the next rung starts; a rung without a validation yet goes on to its first) or the
-budget's end.
+budget's end. Each rung's run is told to validate by the budget's end less one validation
+cycle (``urplanner train --validate-by``): the behaviour clone skips the correction rounds
+that would end later, so a slow machine validates (and the fit installs) the clone rather
+than stopping the rung in its rounds with nothing validated (a generated bookshelf cell's
+8-minute fit on a loaded machine installed nothing that way).
 
 The chosen policy is installed where the service finds it: ``POLICIES/<scene name>.pt``
 with a folder ``POLICIES/<scene name>/`` holding ``fit.json`` (what was tried, why it
@@ -466,15 +470,18 @@ def fit(
         old = earlier.get(rung.name, {})
         result = RungResult(rung.name, rung.why, folder, wall_s=float(old.get("wall_s", 0.0)))
         results.append(result)
+        remaining = config.budget_s - spent
+        last = k == len(config.climb()) - 1
+        allowed = remaining if last else min(remaining, rung.share * config.budget_s)
         job = TrainJob(
             rung.name,
             scene_path,
             out / folder,
             (*rung.args, "--stop-validation", f"{config.target:g}", *threads),
+            # The behaviour clone's correction rounds leave one validation cycle before
+            # the budget's end: a rung stopped before its first validation installs nothing.
+            validate_by=time.time() + remaining - MIN_RUNG_S,
         )
-        remaining = config.budget_s - spent
-        last = k == len(config.climb()) - 1
-        allowed = remaining if last else min(remaining, rung.share * config.budget_s)
         if not job.done and remaining < MIN_RUNG_S:
             # Too little budget to go on: a rung that ran before keeps its record and its
             # validated policy (a rerun with the same budget installs the fit's best).

@@ -103,12 +103,17 @@ class TrainJob:
         scene: scene YAML path.
         out: the run's output folder.
         args: further ``urplanner train`` options (``--episodes``, ``--critics``, …).
+        validate_by: the wall-clock time (``time.time()``) by which the run should have
+            validated (``urplanner train --validate-by``, added to the command line). When,
+            not what: not part of the :attr:`identity`, so a rerun with a later deadline
+            resumes the same run.
     """
 
     name: str
     scene: Path
     out: Path
     args: tuple[str, ...] = ()
+    validate_by: float | None = None
 
     @property
     def episodes(self) -> int:
@@ -162,6 +167,8 @@ class TrainJob:
         checkpoint)."""
         cmd = [sys.executable, "-m", "urplanner_core.cli", "train", "--scene", str(self.scene)]
         cmd += ["--out", str(self.out), "--no-progress", *self.args]
+        if self.validate_by is not None:
+            cmd += ["--validate-by", f"{self.validate_by:.3f}"]
         if (self.out / "checkpoint.pt").exists():
             cmd.append("--resume")
         elif restart:

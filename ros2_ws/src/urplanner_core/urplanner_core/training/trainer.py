@@ -220,6 +220,12 @@ class TrainConfig:
             out on training calls, IK + RRTConnect plans from where it fails join the
             expert memory, and μ_BC is fitted again (DAgger-style,
             :mod:`urplanner_core.training.clone`). 0 = the clone of EM alone.
+        validate_by: with ``bc_rounds``, the wall-clock time (``time.time()``) by which the
+            clone should be validated: a correction round starts only if its longest time
+            (its plans' budget and a fit) ends before then, so a run given a deadline
+            (``urplanner fit``: the budget's end less one validation cycle) validates its
+            clone in time rather than being stopped in its rounds with nothing validated.
+            When, not what: not among the settings a resume checks. ``None``: every round.
         threads: torch intra-op threads of the run (0 = one per CPU core). The default, 1,
             lets several runs share a machine; on an otherwise idle machine more threads
             make each update faster (APE2:5C on 2 cores: ~1.3x per interaction). Results
@@ -253,6 +259,7 @@ class TrainConfig:
     critic_warmup: int = field(default=2000, metadata=in_range(0))
     bc_start: int = field(default=0, metadata=in_range(0, 10_000_000))
     bc_rounds: int = field(default=0, metadata=in_range(0, 100))
+    validate_by: float | None = None
 
     def __post_init__(self) -> None:
         if self.threads < 0:
@@ -443,6 +450,7 @@ class Trainer:
             self.config.seed,
             self.config.bc_rounds,
             report=self.note,
+            deadline=self.config.validate_by,
         )
         agent = self.agent
         agent.actor.load_state_dict(bc.actor.state_dict())
