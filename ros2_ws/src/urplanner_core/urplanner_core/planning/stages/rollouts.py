@@ -64,9 +64,7 @@ class Rollouts:
             if not isinstance(rng, np.random.Generator):
                 rng = np.random.default_rng(rng)
             if isinstance(planner, LearnedPlanner):
-                result = planner.plan(
-                    ctx.scene, target, req.q_start, rng, left, stall_steps=steps
-                )
+                result = planner.plan(ctx.scene, target, req.q_start, rng, left, stall_steps=steps)
             else:  # another planner in the policy's place (a test's stand-in)
                 result = planner.plan(ctx.scene, target, req.q_start, rng, left)
             yield Candidate(planner.name, result, terminal, ctx.policy)
