@@ -223,7 +223,7 @@ def test_correction_rounds_that_would_end_after_the_deadline_are_skipped(
         report=lines.append, deadline=near,
     )  # fmt: skip
     assert kept is memory and report.failed == [] and report.corrections == []
-    assert "correction rounds 1-2 skipped" in lines[-1] and "deadline" in lines[-1]
+    assert "2 of 2 correction rounds skipped" in lines[-1] and "deadline" in lines[-1]
     far = time.time() + 10 * clone.ROUND_BUDGET_S
     _, grown, report = clone.clone_expert(
         scene, env, memory, trainer.calls, (32, 32), 200, seed=0, rounds=1, deadline=far

@@ -217,8 +217,8 @@ def clone_expert(
     for k in range(rounds):
         if deadline is not None and time.time() + ROUND_BUDGET_S + fit_s > deadline:
             report(
-                f"clone: correction rounds {k + 1}-{rounds} skipped: the run validates by "
-                f"its deadline, {max(deadline - time.time(), 0.0):.0f} s away"
+                f"clone: {rounds - k} of {rounds} correction rounds skipped: the run "
+                f"validates by its deadline, {max(deadline - time.time(), 0.0):.0f} s away"
             )
             break
         paths, failed = corrections(scene, probe, bc, calls, rng, goal_postures(env, memory))
