@@ -171,7 +171,9 @@ def terminal_stage(
     eye = np.eye(6) * cfg.damping**2
     q = np.asarray(q_start, dtype=float).copy()
     path: list[np.ndarray] = []
-    rng = np.random.default_rng(0)  # the escapes' directions: the same answer every time
+    # The escapes' directions, seeded: the same answer every time (made at the first escape;
+    # most calls need none).
+    rng: np.random.Generator | None = None
     recoveries = 0
 
     def errors_at(qq: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
@@ -249,6 +251,7 @@ def terminal_stage(
             return result(False, _no_progress(pos_err, rot_err))
         q_new, (err_new, pos_new, rot_new, poses_new) = step
         if not checker.segments_free(q, q_new[None], cfg.check_step)[0]:
+            rng = np.random.default_rng(0) if rng is None else rng
             escaped = _null_space_escape(jac, q, q_new, low, high, cfg, checker, rng)
             if escaped is None:
                 return result(False, _refusal(scene, q, q_new, cfg.check_step, pos_err, rot_err))
