@@ -9,6 +9,10 @@ so the test knows where a signal landed. Modes:
 - ``callback``: a callback of the main thread runs a long Python loop;
 - ``worker``: a callback on another thread of a multi-threaded executor blocks in a sleep;
 - ``hang``: the node's ``close()`` never returns (the deadline must end the process);
+- ``gil``: ``close()`` sleeps in a C call that holds the GIL (no Python thread can run:
+  faulthandler's watchdog must end the process);
+- ``teardown``: an object that lives until the interpreter's teardown blocks forever when
+  it is destroyed, and an ``atexit`` function says ``at exit``;
 - ``swallow``: building the node swallows the first KeyboardInterrupt (as Python does for
   one raised inside a ctypes callback, e.g. numba's object cache while a kernel loads),
   says ``swallowed`` and goes on to spin: the signal must be delivered again.
@@ -16,6 +20,8 @@ so the test knows where a signal landed. Modes:
 
 from __future__ import annotations
 
+import atexit
+import ctypes
 import sys
 import threading
 import time
@@ -62,6 +68,15 @@ class Probe(Node):
         say("closed")
         if MODE == "hang":
             threading.Event().wait()
+        if MODE == "gil":
+            ctypes.PyDLL(None).sleep(3600)  # a PyDLL call keeps the GIL
+
+
+class Lingering:
+    """Destroyed only in the interpreter's teardown (a module global), where it blocks."""
+
+    def __del__(self) -> None:
+        threading.Event().wait()
 
 
 def run(node: Probe) -> None:
@@ -76,6 +91,10 @@ def run(node: Probe) -> None:
     else:
         rclpy.spin(node)
 
+
+if MODE == "teardown":
+    LINGERING = Lingering()
+    atexit.register(say, "at exit")
 
 if __name__ == "__main__":
     shutdown.main(Probe, [], run=run, grace=float(sys.argv[2]) if len(sys.argv) > 2 else 6.0)

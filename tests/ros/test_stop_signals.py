@@ -205,6 +205,34 @@ def test_a_clean_up_that_never_ends_is_cut_off_with_every_thread_s_stack():
     assert not lingering
 
 
+def test_a_clean_up_stuck_holding_the_gil_is_cut_off_by_faulthandler_s_watchdog():
+    child = _probe("gil", grace=1.0)
+    try:
+        assert child.wait_line("spinning"), child.log
+        status, took, lingering = child.stop_within(signal.SIGTERM, EXIT_BOUND_S)
+    finally:
+        child.kill_group()
+    assert status == shutdown.FORCED_EXIT_STATUS, f"status {status} after {took:.1f} s"
+    # The deadline's thread never got the GIL; the watchdog dumped the stacks and exited.
+    assert "closed" in child.log and "not stopped" not in child.log, child.log
+    assert "Timeout (0:00:03)!" in child.log and "in close" in child.log, child.log
+    assert not lingering
+
+
+def test_a_node_stopped_by_a_signal_runs_atexit_and_skips_the_interpreter_s_teardown():
+    child = _probe("teardown")
+    try:
+        assert child.wait_line("spinning"), child.log
+        status, took, lingering = child.stop_within(signal.SIGINT, EXIT_BOUND_S)
+    finally:
+        child.kill_group()
+    # A teardown that blocks would have held it until faulthandler's watchdog (status 1).
+    assert status == 0, f"status {status} after {took:.1f} s:\n{child.log}"
+    assert "closed" in child.log and "at exit" in child.log, child.log
+    assert "Timeout" not in child.log, child.log
+    assert not lingering
+
+
 def test_a_second_signal_does_not_interrupt_the_clean_up():
     child = _probe("hang", grace=2.0)
     try:

@@ -33,10 +33,18 @@ and :class:`Interrupts` handles both signals:
 - From the first signal on, a deadline runs: if the process has not ended
   ``grace`` s later (a clean-up stuck behind a long C call or a stuck thread), the stack of
   every thread goes to stderr and the process exits with :data:`FORCED_EXIT_STATUS`.
+  That deadline is a Python thread, which cannot run while the main thread holds the GIL
+  in a C call that never returns, nor once the interpreter tears itself down; so
+  faulthandler's watchdog (a C thread that needs no GIL) backs it up :data:`BACKSTOP_S`
+  later, dumping the stacks and exiting with the same status.
+- A node's :func:`main` stopped by a signal runs the clean-up and the ``atexit``
+  functions, then leaves with ``os._exit``: the interpreter's teardown (module globals'
+  and C++ libraries' destructors) is skipped, a hang there being one no deadline can end.
 """
 
 from __future__ import annotations
 
+import atexit
 import faulthandler
 import os
 import signal
@@ -63,8 +71,11 @@ NodeT = TypeVar("NodeT", bound=Node)
 STOP_GRACE_S = 6.0
 #: Exit status of a node that cannot start because of its input (as ``urplanner``'s CLI).
 START_ERROR_STATUS = 2
-#: Exit status of a forced exit (the clean-up did not end within the grace time).
+#: Exit status of a forced exit (the clean-up did not end within the grace time); also
+#: faulthandler's, whose watchdog is the backstop (module docs).
 FORCED_EXIT_STATUS = 1
+#: Seconds after the grace time at which faulthandler's watchdog ends the process.
+BACKSTOP_S = 2.0
 #: Seconds a node's ``main`` waits for callback threads still running after a signal.
 EXIT_JOIN_S = 1.0
 #: The signals that stop a node.
@@ -133,6 +144,7 @@ class Interrupts:
         """Cancel the deadline, stop the thread, restore the previous handlers."""
         if self._deadline is not None:
             self._deadline.cancel()
+            faulthandler.cancel_dump_traceback_later()
         self._stopping.set()
         signal.set_wakeup_fd(self._old_fd)
         try:
@@ -192,6 +204,8 @@ class Interrupts:
                 self._deadline = threading.Timer(self.grace, self._expire)
                 self._deadline.daemon = True
                 self._deadline.start()
+                # The backstop where no Python thread can run (module docs).
+                faulthandler.dump_traceback_later(self.grace + BACKSTOP_S, exit=True)
             if self._redeliver_thread is None:
                 self._redeliver_thread = threading.Thread(
                     target=self._redeliver, name="urplanner-redeliver", daemon=True
@@ -338,7 +352,8 @@ def main(
 
     After a signal, callback threads that are still running (a long plan on an executor's
     pool thread) would hold the interpreter's exit until they end: they get
-    ``EXIT_JOIN_S`` s, then the process exits without waiting for them.
+    ``EXIT_JOIN_S`` s, then the process exits without waiting for them, after the
+    ``atexit`` functions and without the interpreter's teardown (module docs).
     """
     interrupts = Interrupts(kwargs.pop("grace", STOP_GRACE_S))  # type: ignore[arg-type]
     status = run_node(make_node, args, exiting=True, interrupts=interrupts, **kwargs)
@@ -354,10 +369,23 @@ def main(
                 f"[urplanner] stopped on {interrupts.received}; not waiting for the threads "
                 f"still running: {', '.join(left)}\n"
             )
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(status)
+        _exit_after_atexit(status)
     sys.exit(status)
+
+
+def _exit_after_atexit(status: int) -> NoReturn:
+    """Run the ``atexit`` functions (logging's flush, multiprocessing's children), flush
+    the standard streams and end the process with ``status`` at once (module docs); the
+    deadlines still hold meanwhile."""
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # closed or gone: nothing left to lose
+                pass
+        os._exit(status)
 
 
 def init(args: list[str] | None = None) -> Interrupts:
