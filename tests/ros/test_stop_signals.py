@@ -212,7 +212,7 @@ def test_a_clean_up_stuck_holding_the_gil_is_cut_off_by_faulthandler_s_watchdog(
         status, took, lingering = child.stop_within(signal.SIGTERM, EXIT_BOUND_S)
     finally:
         child.kill_group()
-    assert status == shutdown.FORCED_EXIT_STATUS, f"status {status} after {took:.1f} s"
+    assert status == shutdown.FORCED_EXIT_STATUS, f"status {status}, {took:.1f} s:\n{child.log}"
     # The deadline's thread never got the GIL; the watchdog dumped the stacks and exited.
     assert "closed" in child.log and "not stopped" not in child.log, child.log
     assert "Timeout (0:00:03)!" in child.log and "in close" in child.log, child.log
@@ -231,6 +231,73 @@ def test_a_node_stopped_by_a_signal_runs_atexit_and_skips_the_interpreter_s_tear
     assert "closed" in child.log and "at exit" in child.log, child.log
     assert "Timeout" not in child.log, child.log
     assert not lingering
+
+
+def _start(module: str) -> Child:
+    """A console script's way in (:func:`urplanner_ros.start.run`) to ``module``."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(PROBE.parent)!r}); "
+        f"from urplanner_ros import start; start.run({module!r})"
+    )
+    return Child([sys.executable, "-c", code], ros_env(module_domain(__name__)))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_node_s_modules_load_ends_it_at_once_without_a_traceback(sig):
+    child = _start("slow_import_probe")
+    try:
+        assert child.wait_line("importing"), child.log
+        status, took, lingering = child.stop_within(sig, EXIT_BOUND_S)
+    finally:
+        child.kill_group()
+    assert status == -int(sig), f"status {status} after {took:.1f} s:\n{child.log}"
+    assert f"{signal.Signals(sig).name} while starting: stopped" in child.log
+    assert "Traceback" not in child.log and "ImportError" not in child.log, child.log
+    assert not lingering
+
+
+def test_the_premise_a_sigint_in_a_compiled_module_s_initialization_is_an_import_error():
+    code = f"import sys; sys.path.insert(0, {str(PROBE.parent)!r}); import slow_import_probe"
+    child = Child([sys.executable, "-c", code], ros_env(module_domain(__name__)))
+    try:
+        assert child.wait_line("importing"), child.log
+        status, _, _ = child.stop_within(signal.SIGINT, EXIT_BOUND_S)
+    finally:
+        child.kill_group()
+    assert status == 1 and "ImportError: initialization failed" in child.log, child.log
+
+
+def test_a_node_s_main_runs_with_the_handlers_that_were_in_place(tmp_path, monkeypatch):
+    from urplanner_ros import start
+
+    (tmp_path / "handlers_probe.py").write_text(
+        "import signal\nseen = []\n"
+        "def main():\n"
+        "    seen.extend(signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM))\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
+    start.run("handlers_probe")
+    import handlers_probe
+
+    assert handlers_probe.seen == before
+    assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == before
+
+
+def test_every_console_script_starts_through_the_early_handlers():
+    import importlib.metadata
+
+    from urplanner_ros import start
+
+    scripts = [
+        e for e in importlib.metadata.entry_points(group="console_scripts")
+        if e.value.startswith("urplanner_ros.")
+    ]  # fmt: skip
+    assert len(scripts) >= 12
+    for script in scripts:
+        assert script.value == f"urplanner_ros.start:{script.name}", script
+        target = getattr(start, script.name)
+        assert target.func is start.run and importlib.util.find_spec(target.args[0]), script
 
 
 def test_a_second_signal_does_not_interrupt_the_clean_up():

@@ -117,6 +117,7 @@ class Interrupts:
         self._guard: object | None = None
         self._guard_lock = threading.Lock()
         self._deadline: threading.Timer | None = None
+        self._backstop = False
         self._saved: dict[int, object] = {}
         self._old_fd = -1
         self._reader, self._writer = socket.socketpair()
@@ -144,6 +145,7 @@ class Interrupts:
         """Cancel the deadline, stop the thread, restore the previous handlers."""
         if self._deadline is not None:
             self._deadline.cancel()
+        if self._backstop:
             faulthandler.cancel_dump_traceback_later()
         self._stopping.set()
         signal.set_wakeup_fd(self._old_fd)
@@ -167,9 +169,17 @@ class Interrupts:
         self._raised = True
         self._holding = True
 
+    def _arm_backstop(self) -> None:
+        """Start faulthandler's watchdog, once (module docs). The signal handler does, as
+        the main thread may go on to hold the GIL before the watching thread runs."""
+        if self.grace is not None and not self._backstop:
+            self._backstop = True
+            faulthandler.dump_traceback_later(self.grace + BACKSTOP_S, exit=True)
+
     def _handler(self, signum: int, frame: object) -> None:
         self.received = self.received or signal.Signals(signum).name
         self._signum = self._signum or signum
+        self._arm_backstop()
         if self._raised:
             return  # the clean-up runs: the deadline ends it if it hangs
         if in_native_code(frame):
@@ -204,8 +214,7 @@ class Interrupts:
                 self._deadline = threading.Timer(self.grace, self._expire)
                 self._deadline.daemon = True
                 self._deadline.start()
-                # The backstop where no Python thread can run (module docs).
-                faulthandler.dump_traceback_later(self.grace + BACKSTOP_S, exit=True)
+                self._arm_backstop()
             if self._redeliver_thread is None:
                 self._redeliver_thread = threading.Thread(
                     target=self._redeliver, name="urplanner-redeliver", daemon=True
