@@ -15,7 +15,11 @@ worker (when all are busy, a worker that finishes goes to the request that has w
 longest, so none starves), sends it the request and the current
 request defaults (:meth:`PlannerPool.set_request_defaults`; each worker applies them
 before planning, so a change reaches every worker, replacements included) and waits for
-the answer or the worker's end. A worker that dies mid-request (killed, crashed) or does
+the answer or the worker's end. A worker that finishes while requests wait is sent the
+longest-waiting one's request by the thread that received its answer, before that thread
+reads the answer: the worker does not wait for the waiting thread to be scheduled (with
+8 clients on 2 cores that thread waited for the GIL behind the answering thread's response
+message, ~1 ms of every ~5 ms plan). A worker that dies mid-request (killed, crashed) or does
 not answer within the request's timeout plus ``answer_margin`` (it is then killed) gives
 that request a ``FAILURE`` answer saying so; a replacement starts in the background and
 the other workers keep serving. A replacement that fails to start is retried for as long as
@@ -192,6 +196,16 @@ def _serve(conn: Connection, spec: PipelineSpec, owner: int) -> None:
             conn.send(reply)
 
 
+def _send(worker: _Worker, message: bytes) -> bool:
+    """Send a request's ``message`` to ``worker``; ``False`` when its end of the pipe is
+    closed (it died)."""
+    try:
+        worker.conn.send_bytes(message)
+    except OSError:
+        return False
+    return True
+
+
 class _Worker:
     """One worker process and the parent's end of its pipe."""
 
@@ -255,6 +269,10 @@ class _Worker:
         self.kill()
 
 
+#: A worker handed to a waiting request, and whether that request was sent to it.
+_Handed = tuple[_Worker, bool]
+
+
 class PlannerPool:
     """``workers`` planner processes serving :meth:`plan` from many threads.
 
@@ -289,8 +307,11 @@ class PlannerPool:
         self._config = spec.config
         self._lock = threading.Lock()
         self._free: collections.deque[_Worker] = collections.deque()  # idle, oldest first
-        # Requests waiting for a worker, in arrival order; each gets one (None: give up).
-        self._waiters: collections.deque[Future[_Worker | None]] = collections.deque()
+        # Requests waiting for a worker, in arrival order, with their message: each gets a
+        # worker and whether the message was sent to it (None: give up).
+        self._waiters: collections.deque[tuple[Future[_Handed | None], bytes]] = (
+            collections.deque()
+        )
         self._busy: dict[int, _Worker] = {}
         self._live: dict[int, _Worker] = {}  # idle or busy
         self._starting: dict[int, _Worker | None] = {}  # replacement thread id → its worker
@@ -359,24 +380,18 @@ class PlannerPool:
             message = pickle.dumps((request, _request_defaults(config)))
         except Exception as exc:  # nothing sent: no worker involved
             return self._failure(t0, f"the request cannot be sent to a planner worker: {exc!r}")
-        while True:
-            worker = self._take()
-            if worker is None:
-                return self._failure(t0, self._unavailable())
-            try:
-                worker.conn.send_bytes(message)
-                break
-            except OSError:  # its end of the pipe is closed: it died before this request
-                self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
+        worker = self._take(message)
+        if worker is None:
+            return self._failure(t0, self._unavailable())
         timeout = request.timeout
         if not (math.isfinite(timeout) and timeout > 0):
             timeout = config.timeout
         limit = min(timeout + self.answer_margin, MAX_WAIT)
-        reply, why = None, ""
+        data, why = None, ""
         try:
             ready = wait([worker.conn, worker.process.sentinel], limit)
             if worker.conn in ready:
-                reply = worker.conn.recv()
+                data = worker.conn.recv_bytes()
             elif not ready:
                 why = (
                     f"planner worker {worker.pid} did not answer within {limit:g} s (timeout "
@@ -384,12 +399,10 @@ class PlannerPool:
                 )
         except (EOFError, OSError):  # the worker's end of the pipe closed: it died
             pass
-        except Exception as exc:  # e.g. an answer that does not unpickle: state unknown
-            why = f"the exchange with planner worker {worker.pid} failed ({exc!r}); it was killed"
         except BaseException:  # an interrupt: do not leave the worker checked out
             self._retire(worker, f"planner worker {worker.pid}: its request was interrupted")
             raise
-        if reply is None:
+        if data is None:
             why = why or f"planner worker {worker.pid} {worker.end()} while planning this request"
             replacing = self._retire(worker, why)
             return self._failure(
@@ -397,64 +410,76 @@ class PlannerPool:
                 f"{why}: the request was not planned"
                 + ("; a replacement worker is starting" if replacing else ""),
             )
+        # The whole answer is in: the worker waits for its next request (module docs).
         self._offer(worker)
-        kind, payload = reply
+        try:
+            kind, payload = pickle.loads(data)
+        except Exception as exc:  # an unreadable answer: this request fails, the worker serves on
+            return self._failure(
+                t0, f"the answer of planner worker {worker.pid} could not be read: {exc!r}"
+            )
         if kind == "ok":
             return payload
         return self._failure(t0, f"internal error in planner worker {worker.pid}: {payload}")
 
-    def _take(self) -> _Worker | None:
-        """A free, live worker: the next one to finish goes to the request that has waited
-        longest. ``None`` when the pool cannot serve (closed, or no worker left)."""
+    def _take(self, message: bytes) -> _Worker | None:
+        """A live worker that has been sent ``message``: a free one, else the next one to
+        finish goes to the request that has waited longest (sent the message by the thread
+        that frees it, :meth:`_offer`). ``None`` when the pool cannot serve (closed, or no
+        worker left)."""
         while True:
             with self._lock:
                 if self._closed or self._cannot_serve():
                     return None
-                slot: Future[_Worker | None] | None = None
+                slot: Future[_Handed | None] | None = None
                 if self._free:
                     worker = self._free.popleft()
+                    self._busy[worker.pid] = worker
                 else:
                     slot = Future()
-                    self._waiters.append(slot)
+                    self._waiters.append((slot, message))
             if slot is not None:
-                worker = slot.result()
-                if worker is None:
+                handed = slot.result()
+                if handed is None:
                     return None
-            if not worker.process.is_alive():  # died while idle
-                self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
-                continue
-            with self._lock:
-                self._busy[worker.pid] = worker
-            return worker
+                worker, sent = handed
+            else:
+                sent = worker.process.is_alive() and _send(worker, message)
+            if sent:
+                return worker
+            # Its end of the pipe is closed: it died before this request.
+            self._retire(worker, f"planner worker {worker.pid} {worker.end()} while idle")
 
     def _cannot_serve(self) -> bool:
         """No worker serves and every replacement's last start failed (lock held)."""
         return not self._live and self._failing >= len(self._starting) > 0
 
     def _offer(self, worker: _Worker) -> None:
-        """A worker is free: to the longest-waiting request, else idle (stopped if the
-        pool is closed)."""
+        """A worker is free: sent the longest-waiting request's message and handed to it,
+        else idle (stopped if the pool is closed)."""
         slot = None
         with self._lock:
-            self._busy.pop(worker.pid, None)
             closed = self._closed
             if closed:
+                self._busy.pop(worker.pid, None)
                 self._live.pop(worker.pid, None)
             elif self._waiters:
-                slot = self._waiters.popleft()
+                slot, message = self._waiters.popleft()
+                self._busy[worker.pid] = worker  # planning that request from now on
             else:
+                self._busy.pop(worker.pid, None)
                 self._free.append(worker)
         if closed:
             worker.stop()
         elif slot is not None:
-            slot.set_result(worker)
+            slot.set_result((worker, _send(worker, message)))
 
     def _wake_waiters(self) -> None:
         """Answer every waiting request ``None`` (the pool cannot serve them)."""
         with self._lock:
             waiters = list(self._waiters)
             self._waiters.clear()
-        for slot in waiters:
+        for slot, _ in waiters:
             slot.set_result(None)
 
     def _retire(self, worker: _Worker, why: str) -> bool:
