@@ -123,6 +123,11 @@ def evaluate_pipeline(
         rollout_select: the rollout the "rollout" column measures (``actor`` = μ(s), what
             the pipeline tries first, or ``ape2``).
         seed: request ``g`` uses ``default_rng([seed, g])`` for both.
+
+    The rollout column runs first; then the pipeline, warmed up, answers the requests back
+    to back, as the service's worker does. (Interleaved with the rollout column's 200-step
+    APE2 rollouts, which take the caches, a request took ~0.5-1.3 ms longer: Scenario 1's
+    p50 5.5-5.8 ms against 4.4-5.1 ms in alternated rounds of the same goals.)
     """
     if not goals:
         raise ValueError("evaluate_pipeline needs at least one goal")
@@ -134,12 +139,13 @@ def evaluate_pipeline(
     reasons: Counter[str] = Counter()
     pos, rot, times, tcp, unshort, clear = [], [], [], [], [], []
     for g, goal in enumerate(goals):
-        base_T_goal = goal.in_base(scene)
-        plain = rollout.plan(scene, base_T_goal, start, np.random.default_rng([seed, g]))
+        plain = rollout.plan(scene, goal.in_base(scene), start, np.random.default_rng([seed, g]))
         reached.append(plain.success)
+    pipeline.warm_up()
+    for g, goal in enumerate(goals):
         response = pipeline.plan(
             PlanningRequest(
-                base_T_goal,
+                goal.in_base(scene),
                 start,
                 policy=policy.name,
                 position_tolerance=position_tolerance,
