@@ -306,7 +306,9 @@ class PlannerPool:
         self._ctx = forkserver.context()  # warm forks (urplanner_core.execution.forkserver)
         self._config = spec.config
         self._lock = threading.Lock()
-        self._free: collections.deque[_Worker] = collections.deque()  # idle, oldest first
+        # Idle workers, the most recently busy last: a request takes that one, whose caches
+        # still hold the pipeline's code and data.
+        self._free: collections.deque[_Worker] = collections.deque()
         # Requests waiting for a worker, in arrival order, with their message: each gets a
         # worker and whether the message was sent to it (None: give up).
         self._waiters: collections.deque[tuple[Future[_Handed | None], bytes]] = (
@@ -433,7 +435,7 @@ class PlannerPool:
                     return None
                 slot: Future[_Handed | None] | None = None
                 if self._free:
-                    worker = self._free.popleft()
+                    worker = self._free.pop()
                     self._busy[worker.pid] = worker
                 else:
                     slot = Future()
