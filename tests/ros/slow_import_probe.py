@@ -2,8 +2,8 @@
 compiled module's initialization (a pybind11 one such as scipy's pypocketfft), which turns
 a KeyboardInterrupt raised while it runs into ``ImportError: initialization failed``."""
 
-print("importing", flush=True)
 try:
+    print("importing", flush=True)  # inside the try: the signal may come from here on
     while True:
         sum(range(1000))
 except KeyboardInterrupt as exc:
