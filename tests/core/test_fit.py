@@ -193,6 +193,65 @@ def test_each_rung_is_told_to_validate_a_validation_cycle_before_the_budget_ends
     assert "recorded, not run" in result.rungs[0].note
 
 
+def _validated(results: dict[str, tuple[float, float]]):
+    """A ``run_jobs`` that "trains" each rung to the validation ``results[name]`` (success,
+    rollout share), written as ``urplanner train`` writes it; the rungs run are recorded."""
+    ran: list[str] = []
+
+    def run(jobs, progress=None, stop=None):  # noqa: ARG001 (run_jobs' signature)
+        for job in jobs:
+            ran.append(job.name)
+            success, share = results[job.name]
+            job.out.mkdir(parents=True, exist_ok=True)
+            (job.out / "policy_best.pt").write_bytes(job.name.encode())
+            record = {"episode": 50, "success_rate": success, "rollout_share": share,
+                      "tcp_length_m": 0.5, "classes": {}}
+            (job.out / "policy_best.json").write_text(json.dumps(record))
+
+    return run, ran
+
+
+@pytest.mark.parametrize(
+    ("results", "ran", "chosen"),
+    [
+        # The target reached with the rollout doing the work: the fit stops there.
+        ({"expert": (1.0, 0.95)}, ["expert"], "expert"),
+        # Reached, but later stages rescued most answers: the next rung tries, and the
+        # rung whose own rollout answers is installed (success first, then the share).
+        ({"expert": (1.0, 0.4), "recipe": (1.0, 1.0)}, ["expert", "recipe"], "recipe"),
+        # No later rung does better: the one at the target is installed, and the cell
+        # counts as answered.
+        ({"expert": (1.0, 0.4), "recipe": (0.6, 1.0), "critics5": (0.97, 0.5)},
+         ["expert", "recipe", "critics5"], "expert"),
+    ],
+)
+def test_a_rung_at_the_target_whose_rollout_answers_little_sends_the_fit_on(
+    cell, tmp_path, monkeypatch, results, ran, chosen
+):
+    run, recorded = _validated(results)
+    monkeypatch.setattr(fitting, "run_jobs", run)
+    lines: list[str] = []
+    result = fitting.fit(cell, tmp_path / "fit", tmp_path / "policies",
+                         _quick(rungs=("expert", "recipe", "critics5")), progress=False,
+                         report=lines.append)  # fmt: skip
+    assert recorded == ran
+    assert result.chosen == chosen and result.status == "answered"
+    assert result.policy.read_bytes() == chosen.encode()
+    going_on = [line for line in lines if "tries for a policy whose rollout" in line]
+    assert len(going_on) == (len(ran) > 1)
+    if going_on:
+        assert "its own rollout answered 40% (< 90%)" in going_on[0]
+    # --rollout-target 0: success alone ends the fit, as before.
+    run, recorded = _validated(results)
+    monkeypatch.setattr(fitting, "run_jobs", run)
+    fitting.fit(cell, tmp_path / "fit0", tmp_path / "policies0",
+                _quick(rungs=("expert", "recipe", "critics5"), rollout_target=0.0),
+                progress=False, report=lines.append)  # fmt: skip
+    assert recorded == ["expert"]
+    with pytest.raises(ValueError, match="rollout_target"):
+        fitting.FitConfig(rollout_target=1.5)
+
+
 def test_fit_refuses_a_scene_that_does_not_load(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: [unclosed\n")

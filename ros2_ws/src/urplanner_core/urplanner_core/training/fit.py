@@ -22,9 +22,12 @@ Every rung validates through the planner service's pipeline every 50 episodes (f
 off, 1 mm / 0.01 rad, timed, exact-checked: :meth:`Trainer.evaluate_and_keep_best
 <urplanner_core.training.trainer.Trainer.evaluate_and_keep_best>`) and keeps its best
 validated policy; DRL runs are not monotone, so the fit keeps the best policy over all
-rungs, not the last. A rung ends when its validation reaches ``target`` (the cell is
-answered: the fit stops), when it *stalls* (:data:`STALL_EVALS` validations in a row
-without a better one, while below ``target``: the next rung starts), when its episodes
+rungs, not the last (success first, then the share its own rollout answered). A rung
+ends when its validation reaches ``target`` (the cell is answered: the fit stops, unless
+the policy's own rollout answered less than ``rollout_target`` of the calls and a later
+rung is left: that rung tries for a policy whose rollout does the work), when it
+*stalls* (:data:`STALL_EVALS` validations in a row without a better one, while below
+``target``: the next rung starts), when its episodes
 are done, or at its share of the budget (wall time of all rungs, the expert data included;
 the next rung starts; a rung without a validation yet goes on to its first) or the
 budget's end. Each rung's run is told to validate by the budget's end less one validation
@@ -84,6 +87,11 @@ BC_ROUNDS = 2
 #: generated bins cell where RRTConnect took 2-4 s per query and missed half of them, the
 #: 125 demonstrations alone took 866 s of a 900 s budget.
 DEMO_BUDGET_S = 240.0
+#: Share of the validation calls the policy's own rollout must answer for a rung at the
+#: target to end the fit. On a generated shelf cell the expert rung's behaviour clone
+#: validated 100 %, but its rollout answered 40 % (the later stages the rest, slower); the
+#: recipe rung alone reached 100 % with its rollout answering 100 %, in 74 s.
+ROLLOUT_TARGET = 0.9
 #: Why a rung stopped at the end of the whole budget.
 BUDGET_SPENT = "the budget is spent"
 
@@ -165,6 +173,10 @@ class FitConfig:
         evidence_calls: calls per class of the stage evidence measured once the policy is
             installed (:mod:`~urplanner_core.evaluation.stage_evidence`: the order the
             pipeline runs its later stages in); 0 measures none.
+        rollout_target: the share of validation calls the policy's own rollout must answer
+            (no later stage) for a rung at ``target`` to end the fit; below it the next
+            rung runs within the budget, and the best over all rungs is installed (success
+            first, then the rollout share).
     """
 
     budget_s: float = 900.0
@@ -176,12 +188,17 @@ class FitConfig:
     eval_every: int = EVAL_EVERY
     eval_goals: int = EVAL_GOALS
     evidence_calls: int = 15
+    rollout_target: float = ROLLOUT_TARGET
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.budget_s) and self.budget_s > 0):
             raise ValueError(f"FitConfig.budget_s must be > 0, got {self.budget_s}")
         if not 0 < self.target <= 1:
             raise ValueError(f"FitConfig.target must be in (0, 1], got {self.target}")
+        if not 0 <= self.rollout_target <= 1:
+            raise ValueError(
+                f"FitConfig.rollout_target must be in [0, 1], got {self.rollout_target}"
+            )
         if self.seed < 0 or self.threads < 0 or self.evidence_calls < 0:
             raise ValueError("FitConfig: seed, threads and evidence_calls must be >= 0")
         if (self.episodes is not None and self.episodes < 1) or min(
@@ -464,6 +481,7 @@ def fit(
     spent = sum(float(r.get("wall_s", 0.0)) for r in earlier.values())
     results: list[RungResult] = []
     status = "ladder"
+    reached = False  # a rung reached the target below the rollout target
     threads = ("--threads", str(config.threads))
     for k, rung in enumerate(config.climb()):
         folder = f"{k}_{rung.name}"
@@ -520,8 +538,16 @@ def fit(
         report(f"fit {name}: {result.line()}")
         _write_json(state_path, _state(name, scene_hash, config, results, status, None))
         if result.success is not None and result.success >= config.target:
-            status = "answered"
-            break
+            share = result.rollout_share
+            if share is None or share >= config.rollout_target or last:
+                status = "answered"
+                break
+            reached = True
+            report(
+                f"fit {name}: {rung.name} reached the target, but its own rollout answered "
+                f"{100 * share:.0f}% (< {100 * config.rollout_target:.0f}%): the next rung "
+                "tries for a policy whose rollout does the work"
+            )
         if watch.reason == BUDGET_SPENT or spent >= config.budget_s - MIN_RUNG_S:
             status = "budget"
             break
@@ -536,6 +562,9 @@ def fit(
                 -(r.tcp_length_m if r.tcp_length_m is not None else 1e9),
             ),
         )
+        if reached:
+            # A rung reached the target; its rollout share sent the fit on to the next rung.
+            status = "answered"
     else:
         status = "failed"
     policy = None
@@ -545,7 +574,12 @@ def fit(
     _write_json(state_path, record)
     result = FitResult(name, status, results, chosen.name if chosen else None, policy, spent)
     why = {
-        "answered": f"validation reached the target {100 * config.target:.0f}%",
+        "answered": f"validation reached the target {100 * config.target:.0f}%"
+        + (
+            ""
+            if chosen is None or (chosen.rollout_share or 0.0) >= config.rollout_target
+            else f" (no rung's own rollout reached {100 * config.rollout_target:.0f}%)"
+        ),
         "budget": f"the budget ({config.budget_s:.0f} s) is spent",
         "ladder": "every rung ran below the target",
         "failed": "no rung produced a validated policy",
@@ -675,6 +709,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=FitConfig.evidence_calls,
         help="calls per class of the installed policy's stage evidence (0: none)",
     )
+    parser.add_argument(
+        "--rollout-target",
+        type=float,
+        default=ROLLOUT_TARGET,
+        help="share of validation calls the policy's own rollout must answer for a rung at "
+        f"the target to end the fit (default {ROLLOUT_TARGET:g}; 0: success alone)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
 
@@ -694,6 +735,7 @@ def run(args: argparse.Namespace) -> int:
             eval_every=args.eval_every,
             eval_goals=args.eval_goals,
             evidence_calls=args.evidence_calls,
+            rollout_target=args.rollout_target,
         )
     except ValueError as exc:
         raise UserError(f"fit: {exc}") from None
