@@ -72,11 +72,12 @@ class Stack:
             ],
         )
         self.arm = FakeArm(context=ctx, namespace=namespace) if arm else None
-        nodes = [self.server] + ([self.arm] if arm else [])
+        nodes = [self.server.nodes()] + ([(self.arm,)] if arm else [])
         self.executors = [PooledExecutor(4, context=ctx), SingleThreadedExecutor(context=ctx)]
         self.threads = []
-        for executor, node in zip(self.executors, nodes, strict=False):
-            executor.add_node(node)
+        for executor, group in zip(self.executors, nodes, strict=False):
+            for node in group:
+                executor.add_node(node)
             thread = threading.Thread(target=executor.spin, daemon=True)
             thread.start()
             self.threads.append(thread)

@@ -45,7 +45,8 @@ def ros():
         parameter_overrides=[Parameter("scene", value=SCENE_PATH), Parameter("workers", value=0)],
     )
     server_exec = PooledExecutor(4, context=ctx)
-    server_exec.add_node(server)
+    for each in server.nodes():
+        server_exec.add_node(each)
     spinner = threading.Thread(target=server_exec.spin, daemon=True)
     spinner.start()
     node = rclpy.create_node("test_pick_services_client", context=ctx)

@@ -86,7 +86,8 @@ def ros(tmp_path_factory):
         ],
     )
     server_exec = PooledExecutor(4, context=ctx)
-    server_exec.add_node(server)
+    for each in server.nodes():
+        server_exec.add_node(each)
     spinner = threading.Thread(target=server_exec.spin, daemon=True)
     spinner.start()
     client_node = rclpy.create_node("test_planner_client", context=ctx)
@@ -519,3 +520,62 @@ def test_a_burst_of_fifty_clients_at_the_documented_depth_is_queued_not_dropped(
     finally:
         for client in clients:
             ros["node"].destroy_client(client)
+
+
+def test_the_plan_services_live_on_a_node_of_their_own_with_the_planners_names():
+    """``~/plan`` and ``~/plan_cartesian`` are served by ``request_node`` (its executor's
+    wait set holds them alone) under the names the planner node resolves them to: its
+    namespace and its own remapping rules."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        server = PlannerServer(
+            context=ctx,
+            namespace="/names_test",
+            cli_args=["--ros-args", "-r", "~/plan_cartesian:=straight_lines"],
+            parameter_overrides=[Parameter("workers", value=0)],
+        )
+        try:
+            requests = server.request_node
+            assert server.nodes() == (server, requests)
+            assert requests.get_fully_qualified_name() == "/names_test/urplanner_requests"
+            assert server.service.srv_name == "/names_test/urplanner/plan"
+            assert server.cartesian_service.srv_name == "/names_test/straight_lines"
+            # The two services alone: no parameter services on the request node.
+            assert sorted(s.srv_name for s in requests.services) == [
+                "/names_test/straight_lines",
+                "/names_test/urplanner/plan",
+            ]
+            assert not any(s.srv_name.endswith("/plan") for s in server.services)
+        finally:
+            server.destroy_node()
+    finally:
+        ctx.try_shutdown()
+
+
+def test_serve_ends_with_an_error_raised_on_the_request_executor(monkeypatch):
+    """An error of the request node's executor (its own thread in ``serve``) ends ``serve``
+    with that error, as one of the node's executor would, and both executors stop."""
+    from urplanner_ros import planner_server
+
+    class Failing(PooledExecutor):
+        def spin(self) -> None:
+            if any(n.get_name() == "serve_test_requests" for n in self.get_nodes()):
+                raise RuntimeError("the request executor failed")
+            super().spin()
+
+    monkeypatch.setattr(planner_server, "PooledExecutor", Failing)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("serve_test", context=ctx)
+        node.declare_parameter("threads", 2)
+        node.request_node = rclpy.create_node("serve_test_requests", context=ctx)
+        with pytest.raises(RuntimeError, match="the request executor failed"):
+            planner_server.serve(node)
+        assert not [t for t in threading.enumerate() if t.name == "urplanner_requests"]
+        assert node.executor is None or node.executor._is_shutdown
+        node.request_node.destroy_node()
+        node.destroy_node()
+    finally:
+        ctx.try_shutdown()

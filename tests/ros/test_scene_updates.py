@@ -92,7 +92,8 @@ def ros(tmp_path_factory):
         ],
     )
     server_exec = PooledExecutor(4, context=ctx)
-    server_exec.add_node(server)
+    for each in server.nodes():
+        server_exec.add_node(each)
     spinner = threading.Thread(target=server_exec.spin, daemon=True)
     spinner.start()
     node = rclpy.create_node("test_scene_updates_client", context=ctx)

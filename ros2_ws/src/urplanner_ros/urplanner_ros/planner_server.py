@@ -4,17 +4,24 @@ A thin node: PlanToPose request → :mod:`urplanner_ros.conversions` → the cor
 :class:`~urplanner_core.planning.pipeline.PlanningPipeline` → response. The pipeline runs
 in ``workers`` processes (:class:`~urplanner_core.execution.planner_pool.PlannerPool`, each
 rebuilt from the same scene, robot, robot_description text, policies and settings), so
-concurrent requests use every core; the service has its own reentrant callback group on a
-multi-threaded executor (:class:`~urplanner_ros.executors.PooledExecutor`) of ``threads``
-threads, each of which waits for a worker without holding the GIL, so up to ``threads``
-requests are in flight at once and a slow one blocks neither the others nor the
-joint_states subscription. A worker that dies mid-request gives that request a FAILURE
-answer; a replacement starts and the node keeps serving. The
-trajectory message is built once for the response and the ``~/planned_trajectory``
-topic (published only while a subscriber is matched); the scene's markers are built once
-and each plan adds its TCP path and goal (at most every 0.1 s, the latest plan's). Both
-are published by a thread of their own (:mod:`urplanner_ros.plan_publisher`) after the
-response has been sent, so the caller does not wait for them.
+concurrent requests use every core. The two plan services (``~/plan``,
+``~/plan_cartesian``) live on a node of their own in the same process,
+:attr:`PlannerServer.request_node` (``<name>_requests``: no parameter services, no rosout,
+no global arguments; the service names are this node's, remapping included), spun by
+:func:`serve` on a multi-threaded executor
+(:class:`~urplanner_ros.executors.PooledExecutor`) of its own: rclpy 7.1 rebuilds an
+executor's wait set from every entity of its nodes on each wake, and the planner node's ~20
+(parameter services, the action, the subscription, publisher events) cost ~1 ms of GIL-held
+CPU per request (8 clients on 2 cores: 111.6-131.7 → 138.6-182.2 req/s, three alternated
+runs, ``docs/benchmarks.md``). Each of its ``threads`` threads waits for a worker without
+holding the GIL, so up to ``threads`` requests are in flight at once and a slow one blocks
+neither the others nor the joint_states subscription. A worker that dies mid-request gives
+that request a FAILURE answer; a replacement starts and the node keeps serving. The
+trajectory message is built once for the response and the ``~/planned_trajectory`` topic
+(published only while a subscriber is matched); the scene's markers are built once and each
+plan adds its TCP path and goal (at most every 0.1 s, the latest plan's). Both are
+published by a thread of their own (:mod:`urplanner_ros.plan_publisher`) after the response
+has been sent, so the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 ``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests
@@ -59,6 +66,7 @@ import numpy as np
 from geometry_msgs.msg import Pose
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -180,8 +188,9 @@ PARAMETERS: dict[str, Param] = {
     ),
     "threads": Param(
         16,
-        "Threads of the executor that runs the callbacks (main() only): up to this many "
-        "requests and MoveToPose goals are in flight at once, the rest wait in the queue.",
+        "Threads of each executor that runs the callbacks (main() only; the plan services "
+        "have their own): up to this many requests and MoveToPose goals are in flight at "
+        "once, the rest wait in the queue.",
         low=1,
     ),
     "command_topic": Param(
@@ -340,20 +349,32 @@ class PlannerServer(Node):
             reliability=ReliabilityPolicy.RELIABLE,
         )
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", latched)
+        # The plan services on a node of their own, with this node's service names (module
+        # docs): its executor's wait set holds them alone.
+        self.request_node = Node(
+            f"{self.get_name()}_requests",
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            enable_rosout=False,
+            start_parameter_services=False,
+            parameter_overrides=[Parameter("start_type_description_service", value=False)],
+        )
+        requests = ReentrantCallbackGroup()
         # Deeper than the default 10, so a burst of concurrent clients queues, not drops.
-        self.service = self.create_service(
+        self.service = self.request_node.create_service(
             PlanToPose,
-            "~/plan",
+            self.resolve_service_name("~/plan"),
             self._on_plan,
             qos_profile=SERVICE_QOS,
-            callback_group=self._plan_group,
+            callback_group=requests,
         )
-        self.cartesian_service = self.create_service(
+        self.cartesian_service = self.request_node.create_service(
             PlanCartesian,
-            "~/plan_cartesian",
+            self.resolve_service_name("~/plan_cartesian"),
             self._on_plan_cartesian,
             qos_profile=SERVICE_QOS,
-            callback_group=self._plan_group,
+            callback_group=requests,
         )
         # Its own group on the multi-threaded executor: a long update (the build runs in
         # its callback, holding no lock requests need) delays neither plans nor the
@@ -418,8 +439,14 @@ class PlannerServer(Node):
         self.live.close()
         self.planner.close()
 
+    def nodes(self) -> tuple[Node, Node]:
+        """This node and :attr:`request_node`: an executor that spins the planner spins
+        both (:func:`serve` gives each an executor of its own)."""
+        return self, self.request_node
+
     def destroy_node(self) -> None:
-        """Stop the planner workers, then destroy the node."""
+        """Stop serving requests, stop the planner workers, then destroy the node."""
+        self.request_node.destroy_node()
         self.close()
         super().destroy_node()
 
@@ -740,17 +767,39 @@ class PlannerServer(Node):
 
 
 def serve(node: PlannerServer) -> None:
-    """Spin ``node`` on a :class:`PooledExecutor` of its ``threads``, with the heap frozen
+    """Spin ``node`` on a :class:`PooledExecutor` of its ``threads`` and its
+    :attr:`~PlannerServer.request_node` on another, in a thread, with the heap frozen
     (:func:`~urplanner_core.planning.pipeline.frozen_heap`), until shutdown. On the way out
     the callbacks still running (a plan, a scene update) get ``STOP_WAIT_S`` to finish; the
     node's clean-up then runs regardless (:mod:`urplanner_ros.shutdown` bounds the rest)."""
-    executor = PooledExecutor(int(node.get_parameter("threads").value))
+    threads = int(node.get_parameter("threads").value)
+    executor = PooledExecutor(threads, context=node.context)
+    requests = PooledExecutor(threads, context=node.context)
+    failed: list[BaseException] = []
+
+    def spin_requests() -> None:
+        try:
+            requests.spin()
+        except BaseException as exc:  # noqa: BLE001 (re-raised by serve, as a spin's would be)
+            failed.append(exc)
+            executor.shutdown(timeout_sec=0.0)  # the node stops with it
+
+    spinner = threading.Thread(target=spin_requests, name="urplanner_requests", daemon=True)
     try:
         executor.add_node(node)
+        requests.add_node(node.request_node)
         with frozen_heap():
+            spinner.start()
             executor.spin()
     finally:
+        # Both at once: the callbacks still running get STOP_WAIT_S in all.
+        stopper = threading.Thread(target=requests.shutdown, args=(STOP_WAIT_S,), daemon=True)
+        stopper.start()
         executor.shutdown(timeout_sec=STOP_WAIT_S)
+        stopper.join(STOP_WAIT_S)
+        spinner.join(STOP_WAIT_S)
+    if failed:
+        raise failed[0]
 
 
 def main(args: list[str] | None = None) -> None:
