@@ -10,18 +10,18 @@ concurrent requests use every core. The two plan services (``~/plan``,
 no global arguments; the service names are this node's, remapping included), spun by
 :func:`serve` on a multi-threaded executor
 (:class:`~urplanner_ros.executors.PooledExecutor`) of its own: rclpy 7.1 rebuilds an
-executor's wait set from every entity of its nodes on each wake, and the planner node's ~20
-(parameter services, the action, the subscription, publisher events) cost ~1 ms of GIL-held
-CPU per request (8 clients on 2 cores: 111.6-131.7 → 138.6-182.2 req/s, three alternated
-runs, ``docs/benchmarks.md``). Each of its ``threads`` threads waits for a worker without
-holding the GIL, so up to ``threads`` requests are in flight at once and a slow one blocks
-neither the others nor the joint_states subscription. A worker that dies mid-request gives
-that request a FAILURE answer; a replacement starts and the node keeps serving. The
-trajectory message is built once for the response and the ``~/planned_trajectory`` topic
-(published only while a subscriber is matched); the scene's markers are built once and each
-plan adds its TCP path and goal (at most every 0.1 s, the latest plan's). Both are
-published by a thread of their own (:mod:`urplanner_ros.plan_publisher`) after the response
-has been sent, so the caller does not wait for them.
+executor's wait set from every entity of its nodes on each wake, and the planner node has
+~20 (parameter services, the action, the subscription, publisher events): the server's CPU
+per request fell by 0.05-1.2 ms (mean 2.96 → 2.39 ms, 8 clients, four alternated runs,
+``docs/benchmarks.md``). Each of its ``threads`` threads waits for a worker without holding
+the GIL, so up to ``threads`` requests are in flight at once and a slow one blocks neither
+the others nor the joint_states subscription. A worker that dies mid-request gives that
+request a FAILURE answer; a replacement starts and the node keeps serving. The trajectory
+message is built once for the response and the ``~/planned_trajectory`` topic (published
+only while a subscriber is matched); the scene's markers are built once and each plan adds
+its TCP path and goal (at most every 0.1 s, the latest plan's). Both are published by a
+thread of their own (:mod:`urplanner_ros.plan_publisher`) after the response has been sent,
+so the caller does not wait for them.
 With no arguments it serves ``models/scenes/default.yaml`` with the policies of
 ``models/policies`` (the one trained for the scene is chosen automatically).
 ``~/update_scene`` (``UpdateScene``) adds, moves and removes obstacles between requests
