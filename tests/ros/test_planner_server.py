@@ -579,3 +579,31 @@ def test_serve_ends_with_an_error_raised_on_the_request_executor(monkeypatch):
         node.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+def test_serve_stopped_before_the_request_executor_spins_ends_with_that_stop(monkeypatch):
+    """A signal that lands in ``serve`` before its request thread started (the services
+    are discoverable from the node's construction on) ends it with that interrupt, not with
+    an error of the clean-up (a stop trial under load exited 1: "cannot join thread before
+    it is started")."""
+    from urplanner_ros import planner_server
+
+    class Interrupted(PooledExecutor):
+        def add_node(self, node) -> bool:
+            if node.get_name() == "serve_stop_requests":
+                raise KeyboardInterrupt
+            return super().add_node(node)
+
+    monkeypatch.setattr(planner_server, "PooledExecutor", Interrupted)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("serve_stop", context=ctx)
+        node.declare_parameter("threads", 2)
+        node.request_node = rclpy.create_node("serve_stop_requests", context=ctx)
+        with pytest.raises(KeyboardInterrupt):
+            planner_server.serve(node)
+        node.request_node.destroy_node()
+        node.destroy_node()
+    finally:
+        ctx.try_shutdown()

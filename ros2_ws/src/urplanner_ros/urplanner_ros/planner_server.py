@@ -797,7 +797,8 @@ def serve(node: PlannerServer) -> None:
         stopper.start()
         executor.shutdown(timeout_sec=STOP_WAIT_S)
         stopper.join(STOP_WAIT_S)
-        spinner.join(STOP_WAIT_S)
+        if spinner.ident is not None:  # a signal may come before it started
+            spinner.join(STOP_WAIT_S)
     if failed:
         raise failed[0]
 
