@@ -553,32 +553,47 @@ def test_the_plan_services_live_on_a_node_of_their_own_with_the_planners_names()
         ctx.try_shutdown()
 
 
+def _serve_with(monkeypatch, executor: type, name: str):
+    """``serve`` of a bare node ``name`` (``threads`` 2) and its request node
+    ``<name>_requests``, each executor an ``executor``; the nodes are destroyed after."""
+    from urplanner_ros import planner_server
+
+    monkeypatch.setattr(planner_server, "PooledExecutor", executor)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node(name, context=ctx)
+        node.declare_parameter("threads", 2)
+        node.request_node = rclpy.create_node(f"{name}_requests", context=ctx)
+        try:
+            planner_server.serve(node)
+        finally:
+            node.request_node.destroy_node()
+            node.destroy_node()
+    finally:
+        ctx.try_shutdown()
+
+
 def test_serve_ends_with_an_error_raised_on_the_request_executor(monkeypatch):
     """An error of the request node's executor (its own thread in ``serve``) ends ``serve``
     with that error, as one of the node's executor would, and both executors stop."""
-    from urplanner_ros import planner_server
-
     class Failing(PooledExecutor):
         def spin(self) -> None:
             if any(n.get_name() == "serve_test_requests" for n in self.get_nodes()):
                 raise RuntimeError("the request executor failed")
             super().spin()
 
-    monkeypatch.setattr(planner_server, "PooledExecutor", Failing)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("serve_test", context=ctx)
-        node.declare_parameter("threads", 2)
-        node.request_node = rclpy.create_node("serve_test_requests", context=ctx)
-        with pytest.raises(RuntimeError, match="the request executor failed"):
-            planner_server.serve(node)
-        assert not [t for t in threading.enumerate() if t.name == "urplanner_requests"]
-        assert node.executor is None or node.executor._is_shutdown
-        node.request_node.destroy_node()
-        node.destroy_node()
-    finally:
-        ctx.try_shutdown()
+    executors: list[PooledExecutor] = []
+
+    class Recorded(Failing):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            executors.append(self)
+
+    with pytest.raises(RuntimeError, match="the request executor failed"):
+        _serve_with(monkeypatch, Recorded, "serve_test")
+    assert not [t for t in threading.enumerate() if t.name == "urplanner_requests"]
+    assert len(executors) == 2 and all(e._is_shutdown for e in executors)
 
 
 def test_serve_stopped_before_the_request_executor_spins_ends_with_that_stop(monkeypatch):
@@ -586,24 +601,11 @@ def test_serve_stopped_before_the_request_executor_spins_ends_with_that_stop(mon
     are discoverable from the node's construction on) ends it with that interrupt, not with
     an error of the clean-up (a stop trial under load exited 1: "cannot join thread before
     it is started")."""
-    from urplanner_ros import planner_server
-
     class Interrupted(PooledExecutor):
         def add_node(self, node) -> bool:
             if node.get_name() == "serve_stop_requests":
                 raise KeyboardInterrupt
             return super().add_node(node)
 
-    monkeypatch.setattr(planner_server, "PooledExecutor", Interrupted)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("serve_stop", context=ctx)
-        node.declare_parameter("threads", 2)
-        node.request_node = rclpy.create_node("serve_stop_requests", context=ctx)
-        with pytest.raises(KeyboardInterrupt):
-            planner_server.serve(node)
-        node.request_node.destroy_node()
-        node.destroy_node()
-    finally:
-        ctx.try_shutdown()
+    with pytest.raises(KeyboardInterrupt):
+        _serve_with(monkeypatch, Interrupted, "serve_stop")
